@@ -1,0 +1,241 @@
+r"""Kuramoto network physics as pure, batched, differentiable tensor functions.
+
+This module is the single source of truth for the dynamics: the PettingZoo, Gymnasium and TorchRL
+environments and the trainers all call these functions. Every function takes tensors of shape
+``(*B, N)`` (any batch shape ``B``, ``N`` oscillators in the last dimension) and an :class:`EdgeList`
+of the coupling graph; neighbour sums are a gather over ``src`` and an ``index_add`` into ``dst``, so
+one evaluation costs ``O(|E|)`` and no dense ``N x N`` matrix is built. Functions run on any device and
+in float32 or float64, and are differentiable end to end.
+
+Units and sign convention
+-------------------------
+Time is dimensionless (the paper's ``t``), phases ``theta`` are in radians, frequencies ``x`` in radians
+per time unit. The control ``u_i`` is a per-node gain on the coupling: **a positive ``u_i`` is
+attractive (synchronising)**, as in the paper's eq. (kuramoto). The authors' public code flips the sign
+of the neighbour sum and of the controller output (the two flips cancel); we follow the paper.
+``coupling`` is the scalar ``K / N``. ``w`` is an optional additive disturbance (zero by default).
+
+Equations (numbering of the paper)
+----------------------------------
+First-order plant, eq. (kuramoto), with a disturbance::
+
+    theta_i' = omega_i + (K u_i / N) sum_j P_ij sin(theta_j - theta_i) + w_i
+
+Second-order "passive" plant, eq. (passive_kuramoto), state ``(theta, x)`` with ``x = theta'``::
+
+    theta_i' = x_i
+    x_i'     = (K u_i / N) sum_j P_ij cos(theta_j - theta_i) (x_j - x_i) + w_i,     y_i = x_i
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import networkx as nx
+import numpy as np
+import torch
+from torch import Tensor
+
+from .graphs import EdgeList
+
+__all__ = [
+    "PLANTS",
+    "INTEGRATORS",
+    "neighbour_sum",
+    "first_order_rhs",
+    "second_order_rhs",
+    "euler_step",
+    "rk4_step",
+    "plant_step",
+    "order_parameter",
+    "edge_sin2",
+    "stage_cost",
+    "critical_coupling",
+]
+
+PLANTS = ("first_order", "second_order")
+INTEGRATORS = ("euler", "rk4")
+
+State = tuple[Tensor, ...]
+
+
+def neighbour_sum(edge_values: Tensor, edges: EdgeList) -> Tensor:
+    """Sum per-edge values ``(*B, E)`` into their receiving node: ``(*B, N)``, ``out_i = sum_{j->i}``."""
+    shape = edge_values.shape[:-1] + (edges.n_nodes,)
+    out = edge_values.new_zeros(shape)
+    return out.index_add(-1, edges.dst, edge_values)
+
+
+def first_order_rhs(
+    theta: Tensor,
+    u: Tensor,
+    omega: Tensor,
+    edges: EdgeList,
+    coupling: float | Tensor,
+    w: Tensor | None = None,
+) -> Tensor:
+    """Phase velocity of the first-order plant, paper eq. (kuramoto).
+
+    Args:
+        theta: phases ``(*B, N)``.
+        u: per-node gains ``(*B, N)`` (positive = attractive).
+        omega: natural frequencies, broadcastable to ``(*B, N)``.
+        edges: coupling graph.
+        coupling: ``K / N``.
+        w: optional disturbance, broadcastable to ``(*B, N)``.
+
+    Returns:
+        ``theta'`` of shape ``(*B, N)``.
+    """
+    diff = theta[..., edges.src] - theta[..., edges.dst]
+    pull = neighbour_sum(edges.weight * torch.sin(diff), edges)
+    out = omega + coupling * u * pull
+    return out if w is None else out + w
+
+
+def second_order_rhs(
+    theta: Tensor,
+    x: Tensor,
+    u: Tensor,
+    edges: EdgeList,
+    coupling: float | Tensor,
+    w: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Right-hand side of the second-order plant, paper eq. (passive_kuramoto).
+
+    Returns:
+        ``(theta', x')``, each ``(*B, N)``: ``theta' = x`` and
+        ``x_i' = (K u_i / N) sum_j P_ij cos(theta_j - theta_i) (x_j - x_i) + w_i``.
+    """
+    src, dst = edges.src, edges.dst
+    g = torch.cos(theta[..., src] - theta[..., dst])
+    pull = neighbour_sum(edges.weight * g * (x[..., src] - x[..., dst]), edges)
+    x_dot = coupling * u * pull
+    if w is not None:
+        x_dot = x_dot + w
+    return x, x_dot
+
+
+def euler_step(f: Callable[[State], State], state: State, dt: float) -> State:
+    """One forward-Euler step ``s + dt f(s)`` of a tuple-valued state."""
+    return tuple(s + dt * d for s, d in zip(state, f(state), strict=True))
+
+
+def rk4_step(f: Callable[[State], State], state: State, dt: float) -> State:
+    """One classical fourth-order Runge-Kutta step of a tuple-valued state."""
+
+    def shift(k: State, h: float) -> State:
+        return tuple(s + h * d for s, d in zip(state, k, strict=True))
+
+    k1 = f(state)
+    k2 = f(shift(k1, dt / 2))
+    k3 = f(shift(k2, dt / 2))
+    k4 = f(shift(k3, dt))
+    return tuple(
+        s + (dt / 6) * (a + 2 * b + 2 * c + d)
+        for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True)
+    )
+
+
+_STEPPERS = {"euler": euler_step, "rk4": rk4_step}
+
+
+def plant_step(
+    plant: str,
+    theta: Tensor,
+    x: Tensor,
+    u: Tensor,
+    omega: Tensor,
+    edges: EdgeList,
+    coupling: float | Tensor,
+    dt: float,
+    method: str = "euler",
+    w: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Advance the plant by one sampling period ``dt`` with the gain ``u`` held constant (ZOH).
+
+    Both plants report the pair ``(theta, x)``: for the second-order plant ``x`` is its state; for
+    the first-order plant ``x`` is the instantaneous frequency ``theta'`` at the new phases under the
+    held gain (the input ``x`` is then unused), so ``[theta, x]`` is always ``[theta, theta_dot]``.
+
+    Args:
+        plant: ``"first_order"`` or ``"second_order"``.
+        theta: current phases ``(*B, N)``.
+        x: current frequencies ``(*B, N)`` (second-order state; unused by the first-order plant).
+        u: gains ``(*B, N)``, held over the step.
+        omega: natural frequencies (first-order plant only; ignored by the second-order one).
+        edges: coupling graph.
+        coupling: ``K / N``.
+        w: optional disturbance, broadcastable to ``(*B, N)``.
+        dt: step ``> 0``.
+        method: ``"euler"`` (what the paper trained with) or ``"rk4"``.
+
+    Returns:
+        ``(theta_next, x_next)``.
+    """
+    try:
+        stepper = _STEPPERS[method]
+    except KeyError:
+        raise ValueError(f"unknown integrator {method!r}; choose one of {INTEGRATORS}") from None
+    if plant == "second_order":
+
+        def f(s: State) -> State:
+            return second_order_rhs(s[0], s[1], u, edges, coupling, w)
+
+        theta_n, x_n = stepper(f, (theta, x), dt)
+        return theta_n, x_n
+    if plant == "first_order":
+
+        def f1(s: State) -> State:
+            return (first_order_rhs(s[0], u, omega, edges, coupling, w),)
+
+        (theta_n,) = stepper(f1, (theta,), dt)
+        return theta_n, first_order_rhs(theta_n, u, omega, edges, coupling, w)
+    raise ValueError(f"unknown plant {plant!r}; choose one of {PLANTS}")
+
+
+def order_parameter(z: Tensor) -> Tensor:
+    """Kuramoto order parameter ``r(z) = |mean_j exp(i z_j)|`` over the last dimension.
+
+    Equal to the paper's ``N^-1 sqrt(sum_ij cos(z_j - z_i))``; ``0 <= r <= 1``, ``r = 1`` iff all
+    ``z_j`` agree modulo ``2 pi``. Returns shape ``(*B,)``.
+    """
+    return torch.hypot(torch.cos(z).mean(-1), torch.sin(z).mean(-1))
+
+
+def edge_sin2(z: Tensor, edges: EdgeList) -> Tensor:
+    """Per-node disagreement ``sum_j P_ij sin^2(z_j - z_i)``, shape ``(*B, N)``."""
+    s = torch.sin(z[..., edges.src] - z[..., edges.dst])
+    return neighbour_sum(edges.weight * s * s, edges)
+
+
+def stage_cost(z: Tensor, u: Tensor, edges: EdgeList, beta: float = 0.0) -> Tensor:
+    """Stage cost ``l = sum_ij P_ij sin^2(z_j - z_i) + beta |u|^2`` of eq. (opt_prob), shape ``(*B,)``.
+
+    ``z`` is the phases (as in the paper's text) or the frequencies (as in the authors' code); the
+    double sum counts each undirected edge twice, as ``sum_ij`` does.
+    """
+    cost = edge_sin2(z, edges).sum(-1)
+    if beta:
+        cost = cost + beta * (u * u).sum(-1)
+    return cost
+
+
+def critical_coupling(graph: nx.Graph, omega: Sequence[float] | np.ndarray | Tensor) -> float:
+    """Critical coupling ``K_c = N max_ij |(L^+ omega)_i - (L^+ omega)_j|``.
+
+    ``L^+`` is the Moore-Penrose pseudo-inverse of the coupling graph's Laplacian; the maximum runs over
+    all pairs, as recorded in ``REFERENCE.md`` for the authors' experiment (the paper uses
+    ``K = 0.1 K_c``). Computed once at set-up in float64 (dense ``N x N`` here only, never in a step).
+    """
+    om = np.asarray(omega.detach().cpu() if isinstance(omega, Tensor) else omega, dtype=np.float64)
+    n = graph.number_of_nodes()
+    if om.shape != (n,):
+        raise ValueError(f"omega must have shape ({n},), got {om.shape}")
+    if not np.all(np.isfinite(om)):
+        raise ValueError("omega contains NaN or inf")
+    lap = (
+        nx.laplacian_matrix(graph, nodelist=range(n), weight="weight").toarray().astype(np.float64)
+    )
+    a = np.linalg.pinv(lap, hermitian=True) @ om
+    return float(n * (a.max() - a.min()))

@@ -1,0 +1,320 @@
+r"""The distributed port-Hamiltonian controller of Zakwan & Ferrari-Trecate, eq. (Controller).
+
+For ``N`` sub-controllers on a communication graph ``P_c`` (self-loops included: every agent sees
+itself), with state ``xi`` of shape ``(*B, N, n)`` (``n = state_dim``) and input ``y`` / output ``u``
+of shape ``(*B, N, m)`` (``m = input_dim``)::
+
+    xi' = [J - (alpha I + Lambda)] dH/dxi (xi) + G y          (eq. Controller)
+    u   = G^T dH/dxi (xi)
+
+* ``J = blkdiag(J_i)``, ``J_i = A_i - A_i^T`` with ``A_i`` free: skew-symmetric for any ``A``.
+* ``Lambda = diag(exp(d))`` with ``d`` free: positive diagonal.
+* ``G`` block-sparse with exactly the pattern of ``P_c``: one free ``n x m`` block ``G_ij`` for every
+  ``(i, j)`` with ``P_c[i, j] = 1``; ``(G y)_i = sum_{j in N_c(i)} G_ij y_j`` and
+  ``u_j = sum_{i : j in N_c(i)} G_ij^T dH_i``. With ``decentralised=True``, ``G = blkdiag(G_i)`` (the
+  paper's footnote).
+* ``alpha >= epsilon * lambda_max(G G^T)``, recomputed from the current parameters at every call
+  (Theorem 2 needs only the inequality); see :meth:`PortHamiltonianController.alpha`.
+* ``H(xi) = sum_i H_i(xi_i)`` is separable across agents (see :mod:`ph_policy.hamiltonians`), so
+  ``dH/dxi_i`` depends on ``xi_i`` alone and each sub-controller stays local.
+
+Sign convention and loop closure
+--------------------------------
+With this ``u`` the storage function satisfies, for every ``xi`` and ``y`` (Theorem 2 / its proof)::
+
+    dH/dt = dH^T xi' = -dH^T (alpha I + Lambda) dH + u^T y  <=  u^T y - epsilon |u|^2,
+
+i.e. the controller is epsilon-output-strictly passive from ``y`` to ``u`` and its L2 gain is at
+most ``1 / epsilon``. The paper closes the loop in *negative* feedback (Fig. small_gain_theorem): the
+plant receives ``-u``. :func:`plant_gain` is that interconnection, used everywhere the loop is closed.
+
+Locality: ``xi_i'`` depends on ``xi_i`` and on ``y_j`` for ``j in N_c(i)``; ``u_i`` depends on ``xi_j``
+for ``j`` with ``i in N_c(j)`` (= ``N_c(i)``, the graph is undirected). The forward pass costs
+``O(|E_c|)``; no dense ``Nn x Nn`` object is built (only :meth:`matrices`, for tests, builds them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import networkx as nx
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from .hamiltonians import HAMILTONIANS, make_hamiltonian
+
+__all__ = ["PortHamiltonianController", "PHStructure", "plant_gain", "communication_pattern"]
+
+
+def plant_gain(u: Tensor) -> Tensor:
+    """Negative-feedback interconnection of the paper: the plant's input is ``-u``.
+
+    ``u`` is the controller output ``G^T dH/dxi`` of shape ``(*B, N, 1)``; the returned gain has the
+    plant's shape ``(*B, N)`` (a positive gain is attractive in :mod:`kuramoto_env.physics`).
+    """
+    return -u.squeeze(-1)
+
+
+def communication_pattern(adjacency) -> np.ndarray:
+    """Validate a communication graph and return its boolean ``N x N`` pattern with self-loops.
+
+    Args:
+        adjacency: an ``N x N`` array-like of 0/1 (or non-negative weights; any non-zero entry is a
+            link) or an undirected ``networkx.Graph`` on nodes ``0..N-1``.
+
+    Raises:
+        ValueError: non-square, asymmetric, NaN/inf, negative entries, fewer than 2 nodes, or a directed
+            graph.
+    """
+    if isinstance(adjacency, nx.Graph):
+        if adjacency.is_directed():
+            raise ValueError("the communication graph must be undirected")
+        n = adjacency.number_of_nodes()
+        a = nx.to_numpy_array(adjacency, nodelist=sorted(adjacency.nodes), weight=None)
+    else:
+        if isinstance(adjacency, Tensor):
+            adjacency = adjacency.detach().cpu().numpy()
+        a = np.asarray(adjacency, dtype=np.float64)
+        if a.ndim != 2 or a.shape[0] != a.shape[1]:
+            raise ValueError(f"adjacency must be a square N x N matrix, got shape {a.shape}")
+        n = a.shape[0]
+        if not np.all(np.isfinite(a)):
+            raise ValueError("adjacency contains NaN or inf")
+        if np.any(a < 0):
+            raise ValueError("adjacency has negative entries")
+        if not np.array_equal(a != 0, (a != 0).T):
+            raise ValueError(
+                "adjacency is not symmetric; the communication graph must be undirected"
+            )
+    if n < 2:
+        raise ValueError(f"need at least 2 agents, got {n}")
+    pattern = a != 0
+    np.fill_diagonal(pattern, True)
+    return pattern
+
+
+@dataclass(frozen=True)
+class PHStructure:
+    """The controller's structured matrices, materialised once per parameter value.
+
+    Computing them once per rollout (rather than once per step) is what keeps a closed-loop
+    simulation cheap: the parameters do not change within a rollout.
+
+    Attributes:
+        jr: ``(N, n, n)`` blocks of ``J - (alpha I + Lambda)``.
+        g: ``(E_c, n, m)`` blocks ``G_ij`` of the block-sparse ``G``, one per communication edge.
+        alpha: the scalar damping ``alpha`` (a 0-d tensor).
+    """
+
+    jr: Tensor
+    g: Tensor
+    alpha: Tensor
+
+
+class PortHamiltonianController(nn.Module):
+    """Distributed pH controller with L2 gain ``<= 1/epsilon`` for any parameters (Theorem 2).
+
+    Args:
+        adjacency: communication graph, ``N x N`` array or networkx graph (self-loops are added).
+        state_dim: ``n``, state size of each sub-controller (2 in the paper).
+        input_dim: ``m``, size of each agent's ``y_i`` and ``u_i`` (1 for Kuramoto).
+        epsilon: output strict passivity index ``epsilon > 0``; the L2 gain is ``<= 1/epsilon``.
+        hamiltonian: ``"logcosh"`` (paper eq. hamiltonian_example), ``"quadratic"`` or ``"mlp"``.
+        hamiltonian_kwargs: forwarded to the Hamiltonian (e.g. ``bias=True``, ``hidden=16``).
+        decentralised: use ``G = blkdiag(G_i)`` (no communication) instead of the graph's pattern.
+        alpha_bound: how ``lambda_max(G G^T)`` is bounded: ``"schur"`` (default, ``O(|E_c|)``,
+            certified: ``lambda_max(G G^T) = |G|_2^2 <= max_i sum_j |G_ij|_F * max_j sum_i |G_ij|_F``,
+            the Schur test applied to the matrix of block norms, which dominates ``|G|_2``) or
+            ``"exact"`` (dense ``eigvalsh`` of ``G^T G``; small graphs only).
+        init_scale: standard deviation of the initial entries of ``G`` and ``A``.
+        seed: seed of the parameter initialisation (own generator; global RNG untouched).
+        device, dtype: where the parameters live.
+
+    Shapes: ``xi`` is ``(*B, N, n)``; ``y`` and ``u`` are ``(*B, N, m)``.
+    """
+
+    def __init__(
+        self,
+        adjacency,
+        state_dim: int = 2,
+        input_dim: int = 1,
+        epsilon: float = 0.85,
+        hamiltonian: str = "logcosh",
+        hamiltonian_kwargs: dict | None = None,
+        decentralised: bool = False,
+        alpha_bound: str = "schur",
+        init_scale: float = 0.5,
+        seed: int = 0,
+        device=None,
+        dtype=torch.float32,
+    ):
+        super().__init__()
+        if not isinstance(epsilon, (int, float)) or not np.isfinite(epsilon) or epsilon <= 0:
+            raise ValueError(f"epsilon must be a finite number > 0, got {epsilon!r}")
+        for name, val in (("state_dim", state_dim), ("input_dim", input_dim)):
+            if not isinstance(val, int) or isinstance(val, bool) or val < 1:
+                raise ValueError(f"{name} must be a positive integer, got {val!r}")
+        if hamiltonian not in HAMILTONIANS:
+            raise ValueError(f"unknown hamiltonian {hamiltonian!r}; choose one of {HAMILTONIANS}")
+        if alpha_bound not in ("schur", "exact"):
+            raise ValueError(f"unknown alpha_bound {alpha_bound!r}; choose 'schur' or 'exact'")
+        pattern = communication_pattern(adjacency)
+        if decentralised:
+            pattern = np.eye(pattern.shape[0], dtype=bool)
+        n_agents = pattern.shape[0]
+        self.n_agents = n_agents
+        self.state_dim = state_dim
+        self.input_dim = input_dim
+        self.epsilon = float(epsilon)
+        self.decentralised = decentralised
+        self.alpha_bound = alpha_bound
+        row, col = np.nonzero(pattern)  # block (row, col): xi_row <- y_col
+        self.register_buffer("pattern", torch.as_tensor(pattern, device=device), persistent=False)
+        self.register_buffer("row", torch.as_tensor(row, dtype=torch.long, device=device))
+        self.register_buffer("col", torch.as_tensor(col, dtype=torch.long, device=device))
+
+        gen = torch.Generator().manual_seed(int(seed))
+        n, m, e = state_dim, input_dim, len(row)
+
+        def randn(*shape):
+            return (init_scale * torch.randn(*shape, generator=gen, dtype=dtype)).to(device)
+
+        self.A = nn.Parameter(randn(n_agents, n, n))
+        self.d = nn.Parameter(torch.full((n_agents, n), -2.0, dtype=dtype, device=device))
+        self.G = nn.Parameter(randn(e, n, m))
+        self.H = make_hamiltonian(
+            hamiltonian,
+            n_agents,
+            n,
+            generator=gen,
+            device=device,
+            dtype=dtype,
+            **(hamiltonian_kwargs or {}),
+        )
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def l2_gain_bound(self) -> float:
+        """The certified L2 gain bound ``1 / epsilon`` (Theorem 2)."""
+        return 1.0 / self.epsilon
+
+    @property
+    def n_edges(self) -> int:
+        """Number of blocks of ``G`` (communication edges, self-loops included)."""
+        return int(self.row.numel())
+
+    def skew(self) -> Tensor:
+        """The blocks ``J_i = A_i - A_i^T``, shape ``(N, n, n)``."""
+        return self.A - self.A.transpose(-1, -2)
+
+    def lambda_max_bound(self, g: Tensor | None = None) -> Tensor:
+        """An upper bound of ``lambda_max(G G^T)`` (exact with ``alpha_bound="exact"``)."""
+        g = self.G if g is None else g
+        if self.alpha_bound == "exact":
+            return torch.linalg.eigvalsh(self._dense_g(g).T @ self._dense_g(g))[-1]
+        norms = torch.linalg.matrix_norm(g, ord="fro")  # (E_c,) >= spectral norm of each block
+        zeros = norms.new_zeros(self.n_agents)
+        row_sum = zeros.index_add(0, self.row, norms).max()
+        col_sum = zeros.index_add(0, self.col, norms).max()
+        return row_sum * col_sum
+
+    def alpha(self) -> Tensor:
+        """Damping ``alpha = epsilon * bound(lambda_max(G G^T))``, from the current parameters."""
+        return self.epsilon * self.lambda_max_bound()
+
+    def structure(self) -> PHStructure:
+        """Materialise ``J - (alpha I + Lambda)``, the blocks of ``G`` and ``alpha`` once."""
+        alpha = self.alpha()
+        damping = torch.diag_embed(alpha + torch.exp(self.d))
+        return PHStructure(jr=self.skew() - damping, g=self.G, alpha=alpha)
+
+    def _dense_g(self, g: Tensor) -> Tensor:
+        n, m, big_n = self.state_dim, self.input_dim, self.n_agents
+        dense = g.new_zeros(big_n, n, big_n, m)
+        dense[self.row, :, self.col, :] = g
+        return dense.reshape(big_n * n, big_n * m)
+
+    def matrices(self) -> dict[str, Tensor]:
+        """Explicit dense ``J`` and ``R = alpha I + Lambda`` (``Nn x Nn``), ``G`` (``Nn x Nm``), alpha.
+
+        For tests and inspection on small graphs; the forward pass never builds these.
+        """
+        s = self.structure()
+        j = torch.block_diag(*self.skew())
+        r = s.alpha * torch.eye(j.shape[0], dtype=j.dtype, device=j.device) + torch.diag(
+            torch.exp(self.d).reshape(-1)
+        )
+        return {"J": j, "R": r, "G": self._dense_g(self.G), "alpha": s.alpha}
+
+    # ------------------------------------------------------------------ dynamics
+    def hamiltonian(self, xi: Tensor) -> Tensor:
+        """Storage function ``H(xi) = sum_i H_i(xi_i) >= 0``, shape ``(*B,)``."""
+        self._check_xi(xi)
+        return self.H(xi).sum(-1)
+
+    def grad_hamiltonian(self, xi: Tensor) -> Tensor:
+        """``dH/dxi`` of shape ``(*B, N, n)`` (closed form for logcosh/quadratic)."""
+        return self.H.grad(xi)
+
+    def output(self, grad: Tensor, structure: PHStructure | None = None) -> Tensor:
+        """``u = G^T dH/dxi``: ``u_j = sum_{i : j in N_c(i)} G_ij^T dH_i``, shape ``(*B, N, m)``."""
+        g = self.G if structure is None else structure.g
+        contrib = torch.einsum("enm,...en->...em", g, grad[..., self.row, :])
+        out = grad.new_zeros(grad.shape[:-1] + (self.input_dim,))
+        return out.index_add(-2, self.col, contrib)
+
+    def input_injection(self, y: Tensor, structure: PHStructure | None = None) -> Tensor:
+        """``G y``: ``(G y)_i = sum_{j in N_c(i)} G_ij y_j``, shape ``(*B, N, n)``."""
+        g = self.G if structure is None else structure.g
+        contrib = torch.einsum("enm,...em->...en", g, y[..., self.col, :])
+        out = y.new_zeros(y.shape[:-1] + (self.state_dim,))
+        return out.index_add(-2, self.row, contrib)
+
+    def dynamics(
+        self, xi: Tensor, y: Tensor, structure: PHStructure | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """Continuous-time controller, eq. (Controller): returns ``(xi_dot, u)``.
+
+        Args:
+            xi: ``(*B, N, n)`` controller state.
+            y: ``(*B, N, m)`` plant outputs seen by the controller.
+            structure: the output of :meth:`structure` for the current parameters, to reuse across
+                the steps of one rollout (computed here when omitted).
+        """
+        self._check_xi(xi)
+        self._check_y(y, xi)
+        s = self.structure() if structure is None else structure
+        grad = self.grad_hamiltonian(xi)
+        xi_dot = torch.einsum("nab,...nb->...na", s.jr, grad) + self.input_injection(y, s)
+        return xi_dot, self.output(grad, s)
+
+    def initial_state(self, batch_shape=(), device=None, dtype=None) -> Tensor:
+        """``xi(0) = 0`` of shape ``(*batch_shape, N, n)``."""
+        p = self.G
+        return torch.zeros(
+            (*tuple(batch_shape), self.n_agents, self.state_dim),
+            device=p.device if device is None else device,
+            dtype=p.dtype if dtype is None else dtype,
+        )
+
+    def forward(self, xi: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
+        """Alias of :meth:`dynamics`."""
+        return self.dynamics(xi, y)
+
+    # ------------------------------------------------------------------ checks
+    def _check_xi(self, xi: Tensor) -> None:
+        if not isinstance(xi, Tensor):
+            raise TypeError(f"xi must be a torch.Tensor, got {type(xi).__name__}")
+        want = (self.n_agents, self.state_dim)
+        if xi.dim() < 2 or tuple(xi.shape[-2:]) != want:
+            raise ValueError(
+                f"xi must have shape (*B, {want[0]}, {want[1]}), got {tuple(xi.shape)}"
+            )
+
+    def _check_y(self, y: Tensor, xi: Tensor) -> None:
+        if not isinstance(y, Tensor):
+            raise TypeError(f"y must be a torch.Tensor, got {type(y).__name__}")
+        want = (*xi.shape[:-2], self.n_agents, self.input_dim)
+        if tuple(y.shape) != want:
+            raise ValueError(f"y must have shape {want} to match xi, got {tuple(y.shape)}")

@@ -1,0 +1,1 @@
+"""Trainers: direct differentiable rollouts and RL baselines on the Kuramoto environment."""
