@@ -1,10 +1,21 @@
 """Distributed port-Hamiltonian controllers with an L2-gain guarantee, and MLP baselines."""
 
-from .controller import PHStructure, PortHamiltonianController, communication_pattern, plant_gain
+from .baselines import CentralisedMLP, DistributedGRU, DistributedMLP
+from .controller import (
+    STEP_METHODS,
+    PHStructure,
+    PortHamiltonianController,
+    communication_pattern,
+    plant_gain,
+)
 from .hamiltonians import HAMILTONIANS
 
 __all__ = [
     "HAMILTONIANS",
+    "STEP_METHODS",
+    "CentralisedMLP",
+    "DistributedGRU",
+    "DistributedMLP",
     "PHStructure",
     "PortHamiltonianController",
     "communication_pattern",

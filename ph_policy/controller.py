@@ -44,7 +44,15 @@ from torch import Tensor, nn
 
 from .hamiltonians import HAMILTONIANS, make_hamiltonian
 
-__all__ = ["PortHamiltonianController", "PHStructure", "plant_gain", "communication_pattern"]
+__all__ = [
+    "PortHamiltonianController",
+    "PHStructure",
+    "STEP_METHODS",
+    "plant_gain",
+    "communication_pattern",
+]
+
+STEP_METHODS = ("euler", "discrete_gradient")
 
 
 def plant_gain(u: Tensor) -> Tensor:
@@ -183,6 +191,7 @@ class PortHamiltonianController(nn.Module):
         self.A = nn.Parameter(randn(n_agents, n, n))
         self.d = nn.Parameter(torch.full((n_agents, n), -2.0, dtype=dtype, device=device))
         self.G = nn.Parameter(randn(e, n, m))
+        self.step_info: dict | None = None  # solver report of the last discrete-gradient step
         self.H = make_hamiltonian(
             hamiltonian,
             n_agents,
@@ -288,6 +297,63 @@ class PortHamiltonianController(nn.Module):
         grad = self.grad_hamiltonian(xi)
         xi_dot = torch.einsum("nab,...nb->...na", s.jr, grad) + self.input_injection(y, s)
         return xi_dot, self.output(grad, s)
+
+    def step(
+        self,
+        xi: Tensor,
+        y: Tensor,
+        dt: float,
+        method: str = "euler",
+        structure: PHStructure | None = None,
+        tol: float | None = None,
+        max_iter: int = 50,
+    ) -> tuple[Tensor, Tensor]:
+        r"""Advance one sampling period ``dt`` with ``y`` held constant: returns ``(xi_next, u)``.
+
+        Methods (see ``docs/ph_policy.md``):
+
+        * ``"euler"`` (what the paper trained with): ``u_k = G^T dH(xi_k)``,
+          ``xi_{k+1} = xi_k + dt * xi_dot(xi_k, y_k)``. Dissipativity is *not* preserved for large
+          ``dt``.
+        * ``"discrete_gradient"``: the implicit structure-preserving step
+          ``xi_{k+1} = xi_k + dt [(J - R) gbar + G y_k]``, ``u_k = G^T gbar`` with ``gbar`` a discrete
+          gradient of ``H`` at ``(xi_k, xi_{k+1})``; it satisfies
+          ``H(xi_{k+1}) - H(xi_k) <= dt (u_k^T y_k - epsilon |u_k|^2)`` for every ``dt > 0`` and every
+          parameter value, up to the solver residual. See :func:`ph_policy.discrete.discrete_gradient_step`
+          for the derivation, the solver and its gradient. The solver's report (residual, iterations,
+          convergence) is stored in :attr:`step_info` after each call.
+
+        Args:
+            xi: ``(*B, N, n)`` controller state ``xi_k``.
+            y: ``(*B, N, m)`` plant outputs ``y_k``, held over the step.
+            dt: sampling period ``> 0``.
+            method: ``"euler"`` or ``"discrete_gradient"``.
+            structure: the output of :meth:`structure`, reused across the steps of one rollout.
+            tol: residual tolerance of the implicit solve (default ``1e-10`` in float64, ``1e-5`` in
+                float32); ignored by ``"euler"``.
+            max_iter: Newton iterations at most (``"discrete_gradient"`` only).
+        """
+        if (
+            not isinstance(dt, (int, float, Tensor))
+            or not float(dt) > 0
+            or not np.isfinite(float(dt))
+        ):
+            raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
+        if method == "euler":
+            xi_dot, u = self.dynamics(xi, y, structure)
+            return xi + dt * xi_dot, u
+        if method == "discrete_gradient":
+            from .discrete import discrete_gradient_step
+
+            self._check_xi(xi)
+            self._check_y(y, xi)
+            s = self.structure() if structure is None else structure
+            xi_next, u, info = discrete_gradient_step(
+                self, xi, y, dt, s, tol=tol, max_iter=max_iter
+            )
+            self.step_info = info
+            return xi_next, u
+        raise ValueError(f"unknown step method {method!r}; choose one of {STEP_METHODS}")
 
     def initial_state(self, batch_shape=(), device=None, dtype=None) -> Tensor:
         """``xi(0) = 0`` of shape ``(*batch_shape, N, n)``."""

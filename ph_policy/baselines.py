@@ -1,0 +1,340 @@
+r"""Unstructured baseline policies (no stability guarantee), with the pH controller's interface.
+
+Every policy here is an ``nn.Module`` with the closed-loop interface shared with
+:class:`~ph_policy.PortHamiltonianController`:
+
+* attributes ``n_agents``, ``input_dim`` (``m``; 1 for Kuramoto) and ``state_dim`` (0 for static
+  policies);
+* ``initial_state(batch_shape=(), device=None, dtype=None) -> (*B, N, state_dim)``;
+* ``structure()`` -> ``None`` (nothing to cache per rollout);
+* ``step(state, y, dt, method="euler", structure=None) -> (next_state, u)`` with ``y`` and ``u`` of
+  shape ``(*B, N, m)``;
+* ``dynamics(state, y, structure=None) -> (state_dot, u)`` for the continuous-time (static) MLPs,
+  whose ``state_dot`` is the empty ``(*B, N, 0)``; the GRU is discrete-time only.
+
+The sign convention is the pH controller's: the plant receives :func:`~ph_policy.plant_gain` of ``u``
+(``-u``), so a trainer can swap policies without changing the loop.
+
+Inputs of the distributed policies: agent ``i`` sees the outputs ``y_j`` of its communication
+neighbourhood ``N_c(i)`` (itself first, then its neighbours in ascending order), padded to the
+maximum degree with zeros, followed by the 0/1 mask of real entries (so a shared network can tell a
+padded slot from a zero output): ``(1 + d_max) * (m + 1)`` features per agent.
+
+Seeding: parameters are drawn from each module's own ``torch.Generator`` (``seed``) with PyTorch's
+default ``nn.Linear`` law ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``; the global RNG is not touched
+(torchrl's constructors draw from it, so the draws are replaced in place).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torchrl.modules import MLP, MultiAgentMLP
+
+from .controller import communication_pattern
+
+__all__ = ["CentralisedMLP", "DistributedMLP", "DistributedGRU", "neighbourhood_table"]
+
+
+def neighbourhood_table(adjacency) -> tuple[np.ndarray, np.ndarray]:
+    """Padded neighbourhood table of a communication graph, self first.
+
+    Args:
+        adjacency: ``N x N`` array-like or undirected networkx graph (see
+            :func:`~ph_policy.communication_pattern`).
+
+    Returns:
+        ``index`` of shape ``(N, 1 + d_max)`` (int64): row ``i`` is ``i`` then its neighbours in
+        ascending order, padded with ``i``; ``mask`` of the same shape, ``True`` on real entries.
+    """
+    pattern = communication_pattern(adjacency)
+    n = pattern.shape[0]
+    neigh = [[j for j in np.flatnonzero(pattern[i]) if j != i] for i in range(n)]
+    width = 1 + max(len(v) for v in neigh)
+    index = np.repeat(np.arange(n)[:, None], width, axis=1)
+    mask = np.zeros((n, width), dtype=bool)
+    for i, v in enumerate(neigh):
+        index[i, 1 : 1 + len(v)] = v
+        mask[i, : 1 + len(v)] = True
+    return index, mask
+
+
+def _seeded_reinit(module: nn.Module, generator: torch.Generator) -> None:
+    """Redraw every ``*weight`` / ``*bias`` of ``module`` from ``generator`` (``nn.Linear`` law).
+
+    Weights have shape ``(..., out, in)`` (a leading agent dimension is allowed); a bias uses the
+    ``fan_in`` of the weight with the same prefix.
+    """
+    named = dict(module.named_parameters())
+    with torch.no_grad():
+        for name, p in named.items():
+            if name.endswith("weight"):
+                fan_in = p.shape[-1]
+            elif name.endswith("bias"):
+                fan_in = named[name[: -len("bias")] + "weight"].shape[-1]
+            else:  # pragma: no cover - no other parameters in these modules
+                continue
+            bound = 1.0 / math.sqrt(fan_in)
+            draw = torch.rand(p.shape, generator=generator, dtype=torch.float64)
+            p.copy_((2.0 * draw - 1.0) * bound)
+
+
+class _Policy(nn.Module):
+    """Shape checks and the interface pieces that all baselines share."""
+
+    n_agents: int
+    input_dim: int
+    state_dim: int
+
+    def structure(self) -> None:
+        """Nothing to cache per rollout: returns ``None``."""
+        return None
+
+    def _param(self) -> Tensor:
+        return next(self.parameters())
+
+    def initial_state(self, batch_shape=(), device=None, dtype=None) -> Tensor:
+        """Zero state of shape ``(*batch_shape, N, state_dim)``."""
+        p = self._param()
+        return torch.zeros(
+            (*tuple(batch_shape), self.n_agents, self.state_dim),
+            device=p.device if device is None else device,
+            dtype=p.dtype if dtype is None else dtype,
+        )
+
+    def _check(self, state: Tensor, y: Tensor) -> None:
+        for name, t in (("state", state), ("y", y)):
+            if not isinstance(t, Tensor):
+                raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+        want_y = (self.n_agents, self.input_dim)
+        if y.dim() < 2 or tuple(y.shape[-2:]) != want_y:
+            raise ValueError(
+                f"y must have shape (*B, {want_y[0]}, {want_y[1]}), got {tuple(y.shape)}"
+            )
+        want_s = (*y.shape[:-2], self.n_agents, self.state_dim)
+        if tuple(state.shape) != want_s:
+            raise ValueError(f"state must have shape {want_s} to match y, got {tuple(state.shape)}")
+
+    @staticmethod
+    def _check_dt(dt) -> None:
+        if (
+            not isinstance(dt, (int, float, Tensor))
+            or not float(dt) > 0
+            or not math.isfinite(float(dt))
+        ):
+            raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
+
+
+class _StaticPolicy(_Policy):
+    """A static map ``u = pi(y)``: ``state_dim = 0``, continuous or discrete time alike."""
+
+    state_dim = 0
+
+    def policy(self, y: Tensor) -> Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def dynamics(self, state: Tensor, y: Tensor, structure=None) -> tuple[Tensor, Tensor]:
+        """``(state_dot, u)`` with the empty ``state_dot`` of shape ``(*B, N, 0)``."""
+        self._check(state, y)
+        return torch.zeros_like(state), self.policy(y)
+
+    def step(
+        self, state: Tensor, y: Tensor, dt: float, method: str = "euler", structure=None
+    ) -> tuple[Tensor, Tensor]:
+        """``(state, u = pi(y_k))``; ``method`` is accepted for interface parity (any name)."""
+        self._check_dt(dt)
+        self._check(state, y)
+        return state, self.policy(y)
+
+    def forward(self, y: Tensor) -> Tensor:
+        """``u = pi(y)``, shape ``(*B, N, m)``."""
+        return self.policy(y)
+
+
+class CentralisedMLP(_StaticPolicy):
+    """Centralised static MLP: every agent's ``u_i`` is a function of all outputs ``y`` (dense).
+
+    ``u = MLP(flatten(y))`` reshaped to ``(*B, N, m)``: ``N m`` inputs, ``N m`` outputs, so the first
+    and last layers are dense in ``N`` (the baseline that ignores the communication graph).
+
+    Args:
+        n_agents: ``N``.
+        input_dim: ``m``.
+        hidden: width of the hidden layers.
+        depth: number of hidden layers.
+        activation: activation class (``nn.Tanh`` by default).
+        seed, device, dtype: parameter initialisation and placement.
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        input_dim: int = 1,
+        hidden: int = 64,
+        depth: int = 2,
+        activation: type[nn.Module] = nn.Tanh,
+        seed: int = 0,
+        device=None,
+        dtype=torch.float32,
+    ):
+        super().__init__()
+        if not isinstance(n_agents, int) or n_agents < 1:
+            raise ValueError(f"n_agents must be a positive integer, got {n_agents!r}")
+        _check_int("input_dim", input_dim)
+        _check_int("hidden", hidden)
+        self.n_agents, self.input_dim = n_agents, input_dim
+        self.net = MLP(
+            in_features=n_agents * input_dim,
+            out_features=n_agents * input_dim,
+            depth=depth,
+            num_cells=hidden,
+            activation_class=activation,
+            device=device,
+        ).to(dtype=dtype)
+        _seeded_reinit(self.net, torch.Generator().manual_seed(int(seed)))
+
+    def policy(self, y: Tensor) -> Tensor:
+        """``u = MLP(flatten(y))``, shape ``(*B, N, m)``."""
+        flat = y.reshape(*y.shape[:-2], self.n_agents * self.input_dim)
+        return self.net(flat).reshape(y.shape)
+
+
+class _Neighbourhood(nn.Module):
+    """Gather each agent's padded neighbourhood of outputs plus the mask: ``(*B, N, D (m + 1))``."""
+
+    def __init__(self, adjacency, device=None):
+        super().__init__()
+        index, mask = neighbourhood_table(adjacency)
+        self.register_buffer("index", torch.as_tensor(index, device=device), persistent=False)
+        self.register_buffer("mask", torch.as_tensor(mask, device=device), persistent=False)
+        self.width = index.shape[1]
+
+    def forward(self, y: Tensor) -> Tensor:
+        n, d = self.index.shape
+        mask = self.mask.to(y.dtype)
+        gathered = y[..., self.index, :] * mask[..., None]  # (*B, N, D, m)
+        gathered = gathered.reshape(*y.shape[:-2], n, d * y.shape[-1])
+        return torch.cat([gathered, mask.expand(*y.shape[:-2], n, d)], dim=-1)
+
+
+class DistributedMLP(_StaticPolicy):
+    """Distributed static MLP on ``torchrl.modules.MultiAgentMLP``: ``u_i = MLP_i(y_{N_c(i)})``.
+
+    Each agent sees only its padded neighbourhood (self first, then neighbours, then the mask; see the
+    module docstring), so ``u_i`` depends on ``y_j`` for ``j in N_c(i)`` only.
+
+    Args:
+        adjacency: communication graph (``N x N`` array or networkx graph; self-loops are implied).
+        share_params: one MLP for all agents (``True``) or one per agent (``False``).
+        input_dim: ``m``.
+        hidden: width of the hidden layers.
+        depth: number of hidden layers.
+        activation: activation class (``nn.Tanh`` by default).
+        seed, device, dtype: parameter initialisation and placement.
+    """
+
+    def __init__(
+        self,
+        adjacency,
+        share_params: bool = True,
+        input_dim: int = 1,
+        hidden: int = 32,
+        depth: int = 2,
+        activation: type[nn.Module] = nn.Tanh,
+        seed: int = 0,
+        device=None,
+        dtype=torch.float32,
+    ):
+        super().__init__()
+        _check_int("input_dim", input_dim)
+        _check_int("hidden", hidden)
+        self.neigh = _Neighbourhood(adjacency, device=device)
+        self.n_agents, self.input_dim = self.neigh.index.shape[0], input_dim
+        self.share_params = bool(share_params)
+        self.net = MultiAgentMLP(
+            n_agent_inputs=self.neigh.width * (input_dim + 1),
+            n_agent_outputs=input_dim,
+            n_agents=self.n_agents,
+            centralized=False,
+            share_params=self.share_params,
+            depth=depth,
+            num_cells=hidden,
+            activation_class=activation,
+            device=device,
+        ).to(dtype=dtype)
+        _seeded_reinit(self.net, torch.Generator().manual_seed(int(seed)))
+
+    def policy(self, y: Tensor) -> Tensor:
+        """``u_i = MLP_i(padded neighbourhood of y)``, shape ``(*B, N, m)``."""
+        return self.net(self.neigh(y))
+
+
+class DistributedGRU(_Policy):
+    """Per-agent recurrent baseline: a GRU cell on each agent's padded neighbourhood of outputs.
+
+    **Discrete time only**: ``h_{k+1} = GRUCell(x_k, h_k)`` with ``x_k`` the padded neighbourhood of
+    ``y_k`` (see the module docstring), ``u_k = W h_{k+1} + c`` (the cell has direct feedthrough from
+    ``y_k`` to ``u_k``, as a recurrent policy usually has). The state is the hidden vector,
+    ``state_dim = hidden``, ``h_0 = 0``. The weights are shared by all agents (one ``nn.GRUCell``
+    applied to every agent), so the policy is distributed: ``u_i`` depends on ``y_j`` for
+    ``j in N_c(i)`` only (and, through ``h``, on the past of that neighbourhood only). ``dt`` is
+    accepted for interface parity and ignored; :meth:`dynamics` raises.
+
+    Args:
+        adjacency: communication graph (``N x N`` array or networkx graph).
+        hidden: hidden size (= ``state_dim``).
+        input_dim: ``m``.
+        seed, device, dtype: parameter initialisation and placement.
+    """
+
+    def __init__(
+        self,
+        adjacency,
+        hidden: int = 16,
+        input_dim: int = 1,
+        seed: int = 0,
+        device=None,
+        dtype=torch.float32,
+    ):
+        super().__init__()
+        _check_int("input_dim", input_dim)
+        _check_int("hidden", hidden)
+        self.neigh = _Neighbourhood(adjacency, device=device)
+        self.n_agents, self.input_dim, self.state_dim = self.neigh.index.shape[0], input_dim, hidden
+        self.cell = nn.GRUCell(
+            self.neigh.width * (input_dim + 1), hidden, device=device, dtype=dtype
+        )
+        self.head = nn.Linear(hidden, input_dim, device=device, dtype=dtype)
+        gen = torch.Generator().manual_seed(int(seed))
+        with torch.no_grad():  # nn.GRUCell's law: U(-1/sqrt(hidden), 1/sqrt(hidden)) for all
+            for p in self.cell.parameters():
+                draw = torch.rand(p.shape, generator=gen, dtype=torch.float64)
+                p.copy_((2.0 * draw - 1.0) / math.sqrt(hidden))
+        _seeded_reinit(self.head, gen)
+
+    def dynamics(self, state: Tensor, y: Tensor, structure=None):
+        """Not available: the GRU is a discrete-time policy; use :meth:`step`."""
+        raise NotImplementedError(
+            "DistributedGRU is discrete-time only and has no continuous-time dynamics; use step()"
+        )
+
+    def step(
+        self, state: Tensor, y: Tensor, dt: float, method: str = "euler", structure=None
+    ) -> tuple[Tensor, Tensor]:
+        """``(h_{k+1}, u_k)``: one GRU update on the padded neighbourhood of ``y_k``."""
+        self._check_dt(dt)
+        self._check(state, y)
+        x = self.neigh(y)
+        batch = x.shape[:-1]
+        h = self.cell(x.reshape(-1, x.shape[-1]), state.reshape(-1, self.state_dim)).reshape(
+            *batch, self.state_dim
+        )
+        return h, self.head(h)
+
+
+def _check_int(name: str, val) -> None:
+    if not isinstance(val, int) or isinstance(val, bool) or val < 1:
+        raise ValueError(f"{name} must be a positive integer, got {val!r}")
