@@ -1,0 +1,435 @@
+r"""Direct differentiable training of a closed-loop policy on a Kuramoto network.
+
+Reads top to bottom: :func:`build_problem` (graph, ``omega``, ``K``, initial conditions) ->
+:func:`make_policy` -> :func:`train` (Adam on the cost of eq. (opt_prob), gradients by
+backpropagation through :func:`train.rollout.closed_loop_rollout` or by the adjoint method) ->
+:func:`evaluate` (the numbers of ``metrics.json``).
+
+Randomness: one ``torch.Generator`` per purpose, never the global RNG. ``seed`` draws ``omega`` and
+the training initial conditions (in that order) and initialises the parameters; ``seed + 1`` drives
+the mini-batch shuffling (its state is checkpointed); the held-out set is drawn with
+``test_seed`` (default ``seed + 10_000``). The graphs use ``graph_seed`` (1, as the authors).
+
+Output folder: ``config.json`` (the full :class:`~train.config.TrainConfig`), ``checkpoint.pt``
+(model, optimizer, generator state, epoch, loss history, written atomically every
+``checkpoint_every`` epochs) and ``metrics.json`` at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import networkx as nx
+import torch
+from torch import Tensor, nn
+
+from kuramoto_env.graphs import EdgeList, edge_list, make_graph
+from kuramoto_env.physics import critical_coupling, order_parameter
+
+from .config import TrainConfig, config_from_dict, validate
+from .rollout import Rollout, adjoint_rollout, closed_loop_rollout
+
+__all__ = [
+    "Problem",
+    "build_problem",
+    "sample_initial_conditions",
+    "make_policy",
+    "rollout",
+    "train",
+    "evaluate",
+    "load_run",
+    "METRIC_FIELDS",
+]
+
+METRIC_FIELDS = (
+    "train_seconds",
+    "epochs",
+    "final_loss",
+    "r_final_train",
+    "r_final_test_mean",
+    "r_final_test_min",
+    "r_hold_test_mean",
+    "control_energy",
+)
+"""The fields ``metrics.json`` always holds (more are added, see :func:`evaluate`)."""
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.json"
+CHECKPOINT_FILE = "checkpoint.pt"
+# Settings that may change between an interrupted run and its resumption (they do not change the
+# numbers: device placement is checked elsewhere, threads and logging do not enter the arithmetic).
+_RESUMABLE_FIELDS = ("threads", "log_every", "checkpoint_every", "epochs")
+
+
+@dataclass
+class Problem:
+    """Everything fixed by the configuration: graph, physics constants, initial conditions.
+
+    Attributes:
+        graph: the coupling (= communication) graph.
+        edges: its :class:`EdgeList` on the run's device and dtype.
+        omega: ``(N,)`` natural frequencies.
+        k_c: critical coupling ``K_c``; ``coupling = coupling_ratio * K_c / N`` is ``K / N``.
+        coupling: ``K / N``.
+        train_theta0, train_x0: ``(S, N)`` training initial conditions.
+        test_theta0, test_x0: ``(n_test, N)`` held-out initial conditions (another seed).
+    """
+
+    graph: nx.Graph
+    edges: EdgeList
+    omega: Tensor
+    k_c: float
+    coupling: float
+    train_theta0: Tensor
+    train_x0: Tensor
+    test_theta0: Tensor
+    test_x0: Tensor
+
+
+def _dtype(cfg: TrainConfig) -> torch.dtype:
+    return getattr(torch, cfg.dtype)
+
+
+def sample_initial_conditions(
+    cfg: TrainConfig, n: int, generator: torch.Generator, omega: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Draw ``n`` initial conditions ``(theta(0), x(0))``, each ``(n, N)``, from ``cfg``'s law.
+
+    ``theta(0) ~ N(0, theta0_scale^2)`` or ``U(-theta0_scale, theta0_scale)``; for the second-order
+    plant ``x(0) ~ N(0, x0_std^2)``; for the first-order plant ``x(0) = omega`` (its frequency before
+    the controller acts, ``theta' = omega`` at zero gain). Drawn in float64 on the CPU with
+    ``generator``, then cast: the same seed gives the same set on every device and dtype.
+    """
+    shape = (n, cfg.n_agents)
+    if cfg.theta0_dist == "normal":
+        theta = cfg.theta0_scale * torch.randn(shape, generator=generator, dtype=torch.float64)
+    else:
+        draw = torch.rand(shape, generator=generator, dtype=torch.float64)
+        theta = cfg.theta0_scale * (2.0 * draw - 1.0)
+    x = cfg.x0_std * torch.randn(shape, generator=generator, dtype=torch.float64)
+    if cfg.plant == "first_order":
+        x = omega.detach().cpu().to(torch.float64).expand(shape).clone()
+    kw = {"device": cfg.device, "dtype": _dtype(cfg)}
+    return theta.to(**kw), x.to(**kw)
+
+
+def build_problem(cfg: TrainConfig) -> Problem:
+    """Graph, ``omega``, ``K = coupling_ratio K_c`` and both sets of initial conditions."""
+    validate(cfg)
+    graph = make_graph(cfg.topology, cfg.n_agents, seed=cfg.graph_seed)
+    if not nx.is_connected(graph):
+        raise ValueError(
+            f"the {cfg.topology} graph with N={cfg.n_agents}, graph_seed={cfg.graph_seed} is "
+            "disconnected: the network cannot synchronise; pick another graph_seed"
+        )
+    dtype = _dtype(cfg)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    omega64 = cfg.omega_std * torch.randn(cfg.n_agents, generator=gen, dtype=torch.float64)
+    k_c = critical_coupling(graph, omega64.numpy())
+    coupling = cfg.coupling_ratio * k_c / cfg.n_agents
+    omega = omega64.to(device=cfg.device, dtype=dtype)
+    train_theta0, train_x0 = sample_initial_conditions(cfg, cfg.n_train, gen, omega)
+    test_gen = torch.Generator().manual_seed(cfg.resolved_test_seed)
+    test_theta0, test_x0 = sample_initial_conditions(cfg, cfg.n_test, test_gen, omega)
+    return Problem(
+        graph=graph,
+        edges=edge_list(graph, device=cfg.device, dtype=dtype),
+        omega=omega,
+        k_c=k_c,
+        coupling=coupling,
+        train_theta0=train_theta0,
+        train_x0=train_x0,
+        test_theta0=test_theta0,
+        test_x0=test_x0,
+    )
+
+
+def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
+    """The policy named by ``cfg.policy``, built from :mod:`ph_policy` on ``graph``.
+
+    ``ph``: :class:`ph_policy.PortHamiltonianController` (eq. Controller; learned ``J``, ``Lambda``,
+    block-sparse ``G`` on the graph's pattern, log-cosh Hamiltonian, ``epsilon``). Baselines:
+    :class:`ph_policy.CentralisedMLP`, :class:`ph_policy.DistributedMLP` (shared weights) and
+    :class:`ph_policy.DistributedGRU`, with ``cfg.hidden`` units. All take ``cfg.seed``.
+    """
+    import ph_policy
+
+    kw = {"seed": cfg.seed, "device": cfg.device, "dtype": _dtype(cfg)}
+    if cfg.policy == "ph":
+        return ph_policy.PortHamiltonianController(
+            graph,
+            state_dim=cfg.state_dim,
+            epsilon=cfg.epsilon,
+            hamiltonian=cfg.hamiltonian,
+            hamiltonian_kwargs={"bias": cfg.bias},
+            init_scale=cfg.init_scale,
+            **kw,
+        )
+    if cfg.policy == "centralised_mlp":
+        return ph_policy.CentralisedMLP(cfg.n_agents, hidden=cfg.hidden, **kw)
+    if cfg.policy == "distributed_mlp":
+        return ph_policy.DistributedMLP(graph, hidden=cfg.hidden, **kw)
+    if cfg.policy == "gru":
+        return ph_policy.DistributedGRU(graph, hidden=cfg.hidden, **kw)
+    raise ValueError(f"unknown policy {cfg.policy!r}")
+
+
+def rollout(
+    cfg: TrainConfig,
+    problem: Problem,
+    policy: nn.Module,
+    theta0: Tensor,
+    x0: Tensor,
+    n_steps: int | None = None,
+    record: bool = False,
+    gradient: str = "bptt",
+) -> Rollout:
+    """Closed-loop rollout of ``policy`` from ``(theta0, x0)`` with ``cfg``'s settings."""
+    if gradient == "adjoint":
+        return adjoint_rollout(
+            policy,
+            cfg.plant,
+            theta0,
+            x0,
+            problem.omega,
+            problem.edges,
+            problem.coupling,
+            cfg.horizon,
+            beta=cfg.beta,
+            cost_on=cfg.cost_on,
+        )
+    return closed_loop_rollout(
+        policy,
+        cfg.plant,
+        theta0,
+        x0,
+        problem.omega,
+        problem.edges,
+        problem.coupling,
+        cfg.dt,
+        cfg.n_steps if n_steps is None else n_steps,
+        method=cfg.integrator,
+        beta=cfg.beta,
+        cost_on=cfg.cost_on,
+        record=record,
+        policy_method=cfg.controller_step,
+    )
+
+
+# --------------------------------------------------------------------------- checkpoints
+def _atomic_write_bytes(path: Path, write) -> None:
+    """Write via ``write(fileobj)`` to a temp file in ``path``'s folder, fsync, then rename."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _write_json(path: Path, data: dict) -> None:
+    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
+    _atomic_write_bytes(path, lambda f: f.write(text.encode()))
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    _atomic_write_bytes(path, lambda f: torch.save(state, f))
+
+
+def _comparable(cfg_dict: dict) -> dict:
+    return {k: v for k, v in cfg_dict.items() if k not in _RESUMABLE_FIELDS}
+
+
+def _prepare_out(out: Path, cfg: TrainConfig, resume: bool) -> dict | None:
+    """Create ``out``; refuse a folder holding another run; return the checkpoint to resume."""
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path, ckpt_path = out / CONFIG_FILE, out / CHECKPOINT_FILE
+    holds_run = cfg_path.exists() or ckpt_path.exists()
+    if holds_run and not resume:
+        raise ValueError(
+            f"{out} already holds a run ({CONFIG_FILE} / {CHECKPOINT_FILE}); pass --resume to "
+            "continue it or choose another --out"
+        )
+    if not holds_run:
+        return None
+    if cfg_path.exists():
+        old = json.loads(cfg_path.read_text())
+        if _comparable(old) != _comparable(cfg.to_dict()):
+            diff = sorted(
+                k
+                for k in set(old) | set(cfg.to_dict())
+                if k not in _RESUMABLE_FIELDS and old.get(k) != cfg.to_dict().get(k)
+            )
+            raise ValueError(
+                f"--resume: {out} holds a run with another configuration (fields differ: {diff})"
+            )
+    if not ckpt_path.exists():
+        return None
+    return torch.load(ckpt_path, map_location=cfg.device, weights_only=False)
+
+
+# --------------------------------------------------------------------------- training
+def train(
+    cfg: TrainConfig,
+    out: str | os.PathLike | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> tuple[nn.Module, dict]:
+    """Train ``cfg.policy`` on ``cfg``'s problem; return the trained policy and its metrics.
+
+    Each epoch is one pass over the ``S`` training initial conditions in mini-batches of
+    ``batch_size`` (all at once when 0), one Adam step per mini-batch, on the cost of eq. (opt_prob).
+    With ``out``, writes ``config.json``, checkpoints and ``metrics.json`` there (see the module
+    docstring); ``resume`` continues the run found in ``out`` and ends with the same parameters as an
+    uninterrupted run (the checkpoint holds everything that the remaining epochs depend on).
+    """
+    validate(cfg)
+    out_path = Path(out) if out is not None else None
+    ckpt = _prepare_out(out_path, cfg, resume) if out_path is not None else None
+    if out_path is not None:
+        _write_json(out_path / CONFIG_FILE, cfg.to_dict())
+    old_threads = torch.get_num_threads()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    try:
+        return _train(cfg, out_path, ckpt, progress)
+    finally:
+        torch.set_num_threads(old_threads)
+
+
+def _train(cfg, out_path, ckpt, progress):
+    from tqdm.auto import tqdm
+
+    problem = build_problem(cfg)
+    policy = make_policy(cfg, problem.graph)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
+    shuffle = torch.Generator().manual_seed(cfg.seed + 1)
+    start, losses, seconds = 0, [], 0.0
+    if ckpt is not None:
+        policy.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        shuffle.set_state(ckpt["shuffle_generator"])
+        start, losses, seconds = ckpt["epoch"], list(ckpt["losses"]), ckpt["train_seconds"]
+
+    def checkpoint(epoch: int) -> None:
+        if out_path is None:
+            return
+        state = {
+            "model": policy.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "shuffle_generator": shuffle.get_state(),
+            "epoch": epoch,
+            "losses": losses,
+            "train_seconds": seconds + time.perf_counter() - t0,
+            "config": cfg.to_dict(),
+        }
+        _save_checkpoint(out_path / CHECKPOINT_FILE, state)
+
+    s = cfg.n_train
+    batch = s if cfg.batch_size == 0 else cfg.batch_size
+    theta0, x0 = problem.train_theta0, problem.train_x0
+    bar = tqdm(
+        range(start, cfg.epochs),
+        initial=start,
+        total=cfg.epochs,
+        disable=not progress,
+        desc=f"{cfg.policy} {cfg.topology}",
+        dynamic_ncols=True,
+    )
+    t0 = time.perf_counter()
+    for epoch in bar:
+        order = torch.randperm(s, generator=shuffle) if batch < s else None
+        epoch_loss, r_min = 0.0, 1.0
+        for b in range(0, s, batch):
+            idx = None if order is None else order[b : b + batch].to(cfg.device)
+            th, xx = (theta0, x0) if idx is None else (theta0[idx], x0[idx])
+            ro = rollout(cfg, problem, policy, th, xx, gradient=cfg.gradient)
+            optimizer.zero_grad(set_to_none=True)
+            ro.cost.backward()
+            optimizer.step()
+            epoch_loss += ro.cost.detach() * th.shape[0] / s
+            r_min = torch.minimum(torch.as_tensor(r_min), ro.r_final.detach().min())
+        losses.append(epoch_loss)
+        if progress and (epoch % cfg.log_every == 0 or epoch == cfg.epochs - 1):
+            bar.set_postfix(loss=f"{float(epoch_loss):.3e}", r_min=f"{float(r_min):.6f}")
+        if (epoch + 1) % cfg.checkpoint_every == 0 and epoch + 1 < cfg.epochs:
+            losses[:] = [float(v) for v in losses]
+            checkpoint(epoch + 1)
+    bar.close()
+    losses[:] = [float(v) for v in losses]
+    if start < cfg.epochs or ckpt is None:
+        checkpoint(cfg.epochs)
+    seconds += time.perf_counter() - t0
+    metrics = evaluate(cfg, problem, policy)
+    metrics.update(
+        train_seconds=seconds,
+        epochs=cfg.epochs,
+        initial_loss=losses[0] if losses else math.nan,
+        last_epoch_loss=losses[-1] if losses else math.nan,
+        losses=losses,
+    )
+    if out_path is not None:
+        _write_json(out_path / METRICS_FILE, metrics)
+    return policy, metrics
+
+
+@torch.no_grad()
+def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
+    """The numbers of ``metrics.json`` for the current parameters.
+
+    ``final_loss``: the cost on the training set (BPTT rollout); ``r_final_train``: min over the
+    training initial conditions of ``r(T)``; on the held-out set, ``r(T)`` mean and min and the mean
+    ``r(hold_factor T)`` (the closed loop simulated past the horizon); ``control_energy``: the mean
+    over the held-out set of ``int_0^T |u|^2 dt`` (``u`` the plant's gain). Also: the same on the
+    training set, ``r(0)``, the uncontrolled held-out ``r(T)``, ``max |u|`` and ``K_c``.
+    """
+    tr = rollout(cfg, problem, policy, problem.train_theta0, problem.train_x0)
+    n_hold = cfg.n_steps * cfg.hold_factor
+    te = rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0, n_hold, record=True)
+    z = te.x if cfg.cost_on == "frequencies" else te.theta  # (n_hold + 1, n_test, N)
+    r = order_parameter(z)
+    r_T, r_hold = r[cfg.n_steps], r[-1]
+    u_T = te.u[: cfg.n_steps]
+    energy = cfg.dt * (u_T * u_T).sum(-1).sum(0)
+    z0 = problem.test_x0 if cfg.cost_on == "frequencies" else problem.test_theta0
+    return {
+        "final_loss": float(tr.cost),
+        "r_final_train": float(tr.r_final.min()),
+        "r_final_train_mean": float(tr.r_final.mean()),
+        "r_final_test_mean": float(r_T.mean()),
+        "r_final_test_min": float(r_T.min()),
+        "r_hold_test_mean": float(r_hold.mean()),
+        "r_hold_test_min": float(r_hold.min()),
+        "r_initial_test_mean": float(order_parameter(z0).mean()),
+        "control_energy": float(energy.mean()),
+        "control_energy_train": float(tr.energy.mean()),
+        "u_max_abs_test": float(u_T.abs().max()),
+        "hold_time": cfg.horizon * cfg.hold_factor,
+        "k_c": problem.k_c,
+        "coupling_K": problem.coupling * cfg.n_agents,
+        "n_parameters": sum(p.numel() for p in policy.parameters()),
+    }
+
+
+def load_run(out: str | os.PathLike) -> tuple[TrainConfig, Problem, nn.Module, dict | None]:
+    """Load a finished (or checkpointed) run: its config, problem, policy and metrics."""
+    out = Path(out)
+    cfg = config_from_dict(json.loads((out / CONFIG_FILE).read_text()))
+    problem = build_problem(cfg)
+    policy = make_policy(cfg, problem.graph)
+    ckpt = torch.load(out / CHECKPOINT_FILE, map_location=cfg.device, weights_only=False)
+    policy.load_state_dict(ckpt["model"])
+    metrics_path = out / METRICS_FILE
+    metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
+    return cfg, problem, policy, metrics

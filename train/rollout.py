@@ -1,0 +1,277 @@
+r"""The closed loop (Kuramoto plant + policy) as one differentiable rollout, and the paper's cost.
+
+Loop closure (sampled data, zero-order hold), for ``k = 0 .. n_steps - 1``::
+
+    y_k              = x_k[..., None]                          (plant output, eq. passive_kuramoto)
+    (s_{k+1}, u_k)   = policy.step(s_k, y_k, dt, structure=c)  (u_k at the start of the step)
+    (theta, x)_{k+1} = plant_step(plant, theta_k, x_k, plant_gain(u_k), ...)   (u held over the step)
+
+``c = policy.structure()`` is computed once per rollout (the parameters do not change within one).
+The plant receives ``plant_gain(u) = -u``: the paper's negative-feedback interconnection.
+
+Cost, eq. (opt_prob): the mean over the ``S`` initial conditions of the time average over ``[0, T]``
+of the stage cost ``l = (1/N) [sum_ij P_ij sin^2(z_j - z_i) + beta |u|^2]``, with ``z`` the
+frequencies ``x`` (as the authors' code does) or the phases ``theta``. The time average is the
+right-endpoint Riemann sum over the grid for the disagreement term (the state at ``T`` counts, the
+state at ``0`` does not depend on the parameters) and the left-endpoint sum for ``u`` (``u_k`` is
+held over ``[t_k, t_{k+1})``)::
+
+    J = mean_S (1 / n_steps) sum_{k=1}^{n_steps} (1/N) [ sin2(z_k) + beta |u_{k-1}|^2 ]
+
+The ``1/N`` is the authors' normalisation; it does not change the minimiser. As ``dt -> 0`` the sum
+tends to ``(1/T) int_0^T l dt``, which :func:`adjoint_rollout` integrates exactly (up to the ODE
+solver's tolerance) over the continuous-time closed loop, with gradients by the adjoint method.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from kuramoto_env.graphs import EdgeList
+from kuramoto_env.physics import (
+    edge_sin2,
+    order_parameter,
+    plant_step,
+    second_order_rhs,
+)
+from ph_policy import DistributedGRU, plant_gain
+
+__all__ = [
+    "Rollout",
+    "closed_loop_rollout",
+    "adjoint_rollout",
+    "policy_step",
+    "is_discrete_time",
+    "COST_ON",
+]
+
+COST_ON = ("frequencies", "phases")
+
+
+@dataclass
+class Rollout:
+    """Result of a closed-loop rollout.
+
+    Attributes:
+        cost: scalar cost ``J`` of eq. (opt_prob) (mean over the batch), differentiable.
+        cost_per_ic: ``(*B,)`` the cost of each initial condition.
+        theta: phases, ``(n_steps + 1, *B, N)`` when recorded, else only the final ``(*B, N)``.
+        x: frequencies, same layout as ``theta``.
+        u: plant gains ``plant_gain(u_k)``, ``(n_steps, *B, N)`` when recorded, else ``None``.
+        energy: ``(*B,)`` control energy ``int_0^T |u|^2 dt`` (left Riemann sum, ZOH-exact).
+        r_final: ``(*B,)`` order parameter of the cost variable ``z`` at ``T``.
+    """
+
+    cost: Tensor
+    cost_per_ic: Tensor
+    theta: Tensor
+    x: Tensor
+    u: Tensor | None
+    energy: Tensor
+    r_final: Tensor
+
+
+def is_discrete_time(policy: nn.Module) -> bool:
+    """Whether ``policy`` only has a discrete-time ``step`` (the GRU baseline)."""
+    return isinstance(policy, DistributedGRU)
+
+
+def policy_step(
+    policy: nn.Module,
+    state: Tensor,
+    y: Tensor,
+    dt: float,
+    method: str = "euler",
+    structure=None,
+) -> tuple[Tensor, Tensor]:
+    """One sampling period of a policy: ``(next_state, u_k)`` with ``u_k`` at the start of the step.
+
+    ``method`` is passed to the policy's own ``step`` (the common closed-loop interface of
+    :mod:`ph_policy`: ``"euler"``, or ``"discrete_gradient"`` for the pH controller), except
+    ``"rk4"``, which integrates a continuous-time policy's ``dynamics`` over the period with ``y``
+    held (classical Runge-Kutta; ``u_k`` from the state at the start of the period).
+    """
+    if method != "rk4" or is_discrete_time(policy):
+        return policy.step(state, y, dt, method=method, structure=structure)
+    d1, u = policy.dynamics(state, y, structure)
+    d2, _ = policy.dynamics(state + (dt / 2) * d1, y, structure)
+    d3, _ = policy.dynamics(state + (dt / 2) * d2, y, structure)
+    d4, _ = policy.dynamics(state + dt * d3, y, structure)
+    return state + (dt / 6) * (d1 + 2 * d2 + 2 * d3 + d4), u
+
+
+def _structure(policy: nn.Module):
+    return policy.structure() if hasattr(policy, "structure") else None
+
+
+def _check_cost_on(cost_on: str) -> None:
+    if cost_on not in COST_ON:
+        raise ValueError(f"unknown cost_on {cost_on!r}; choose one of {COST_ON}")
+
+
+def closed_loop_rollout(
+    policy: nn.Module,
+    plant: str,
+    theta0: Tensor,
+    x0: Tensor,
+    omega: Tensor,
+    edges: EdgeList,
+    coupling: float,
+    dt: float,
+    n_steps: int,
+    method: str = "euler",
+    beta: float = 0.0,
+    cost_on: str = "frequencies",
+    record: bool = False,
+    policy_method: str | None = None,
+) -> Rollout:
+    """Simulate the sampled-data closed loop and return the cost of eq. (opt_prob).
+
+    Gradients by backpropagation through the discretised rollout. The loop body holds only the
+    policy step and the plant step; the structure of the policy, the stage cost and the control
+    energy are computed once per rollout (the latter two on the stacked trajectory).
+
+    Args:
+        policy: a policy with ``initial_state``, ``structure`` and ``step`` (or ``dynamics``).
+        plant: ``"first_order"`` or ``"second_order"`` (see :func:`kuramoto_env.physics.plant_step`).
+        theta0: initial phases ``(*B, N)``.
+        x0: initial frequencies ``(*B, N)`` (for the first-order plant: ``theta'`` before control).
+        omega: natural frequencies, broadcastable to ``(*B, N)`` (first-order plant only).
+        edges: the coupling graph.
+        coupling: ``K / N``.
+        dt: sampling period ``> 0``.
+        n_steps: number of periods (``T = n_steps dt``).
+        method: ``"euler"`` or ``"rk4"``, the plant's integrator within a period.
+        beta: weight of ``|u|^2`` in the stage cost.
+        cost_on: ``"frequencies"`` (authors' code) or ``"phases"`` (paper's text).
+        record: keep the whole trajectory (for evaluation and figures) instead of the last state.
+        policy_method: the policy's step method (see :func:`policy_step`); default ``method``.
+    """
+    _check_cost_on(cost_on)
+    policy_method = method if policy_method is None else policy_method
+    structure = _structure(policy)
+    batch = theta0.shape[:-1]
+    state = policy.initial_state(batch, device=theta0.device, dtype=theta0.dtype)
+    theta, x = theta0, x0
+    thetas, xs, us = [theta0], [x0], []
+    for _ in range(n_steps):
+        state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
+        gain = plant_gain(u)
+        theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, dt, method)
+        thetas.append(theta)
+        xs.append(x)
+        us.append(gain)
+    z = torch.stack(xs[1:] if cost_on == "frequencies" else thetas[1:])  # (n_steps, *B, N)
+    u_all = torch.stack(us)
+    u_sq = (u_all * u_all).sum(-1)  # (n_steps, *B)
+    stage = edge_sin2(z, edges).sum(-1)
+    if beta:
+        stage = stage + beta * u_sq
+    cost_per_ic = stage.mean(0) / edges.n_nodes
+    energy = dt * u_sq.sum(0)
+    z_final = x if cost_on == "frequencies" else theta
+    return Rollout(
+        cost=cost_per_ic.mean(),
+        cost_per_ic=cost_per_ic,
+        theta=torch.stack(thetas) if record else theta,
+        x=torch.stack(xs) if record else x,
+        u=u_all if record else None,
+        energy=energy,
+        r_final=order_parameter(z_final),
+    )
+
+
+class _ClosedLoopODE(nn.Module):
+    """The joint continuous-time closed loop with the running cost and energy as extra states."""
+
+    def __init__(self, policy, plant, omega, edges, coupling, beta, cost_on):
+        super().__init__()
+        self.policy = policy
+        self.plant = plant
+        self.omega = omega
+        self.edges = edges
+        self.coupling = coupling
+        self.beta = beta
+        self.cost_on = cost_on
+
+    def forward(self, t, s):
+        theta, x, xi, _, _ = s
+        # The structure is rebuilt at every evaluation so that the adjoint pass can differentiate
+        # through it; this path is for exactness, not speed.
+        xi_dot, u = self.policy.dynamics(xi, x.unsqueeze(-1), _structure(self.policy))
+        gain = plant_gain(u)
+        theta_dot, x_dot = second_order_rhs(theta, x, gain, self.edges, self.coupling)
+        z = x if self.cost_on == "frequencies" else theta
+        u_sq = (gain * gain).sum(-1)
+        stage = edge_sin2(z, self.edges).sum(-1) + self.beta * u_sq
+        return theta_dot, x_dot, xi_dot, stage, u_sq
+
+
+def adjoint_rollout(
+    policy: nn.Module,
+    plant: str,
+    theta0: Tensor,
+    x0: Tensor,
+    omega: Tensor,
+    edges: EdgeList,
+    coupling: float,
+    horizon: float,
+    beta: float = 0.0,
+    cost_on: str = "frequencies",
+    method: str = "dopri5",
+    rtol: float = 1e-7,
+    atol: float = 1e-9,
+    options: dict | None = None,
+) -> Rollout:
+    """The continuous-time closed loop, cost ``(1/T) int_0^T l dt``, gradients by the adjoint method.
+
+    Uses ``torchdiffeq.odeint_adjoint`` over the joint state ``(theta, x, xi)`` plus the running cost
+    and energy (``y = x`` and ``u`` are continuous here: no zero-order hold). Only continuous-time
+    policies (with ``dynamics``: the pH controller, the static MLPs) qualify; a discrete-time policy
+    such as the GRU raises ``ValueError``. Only the second-order plant: in the first-order plant
+    the output ``y = theta'`` depends on ``u`` algebraically, which has no ODE form for a policy
+    with feed-through (use ``gradient="bptt"`` there).
+    """
+    from torchdiffeq import odeint_adjoint
+
+    _check_cost_on(cost_on)
+    if plant != "second_order":
+        raise ValueError(
+            f"the adjoint rollout supports plant='second_order' only, got {plant!r}; "
+            "use gradient='bptt'"
+        )
+    if is_discrete_time(policy):
+        raise ValueError(
+            f"{type(policy).__name__} is a discrete-time policy; the adjoint method needs a "
+            "continuous-time policy (pH controller or static MLP); use gradient='bptt'"
+        )
+    batch = theta0.shape[:-1]
+    xi0 = policy.initial_state(batch, device=theta0.device, dtype=theta0.dtype)
+    zeros = theta0.new_zeros(batch)
+    func = _ClosedLoopODE(policy, plant, omega, edges, coupling, beta, cost_on)
+    t = torch.tensor([0.0, float(horizon)], dtype=theta0.dtype, device=theta0.device)
+    params = tuple(p for p in policy.parameters() if p.requires_grad)
+    theta, x, xi, c, e = odeint_adjoint(
+        func,
+        (theta0, x0, xi0, zeros, zeros),
+        t,
+        rtol=rtol,
+        atol=atol,
+        method=method,
+        options=options,
+        adjoint_params=params,
+    )
+    cost_per_ic = c[-1] / (horizon * edges.n_nodes)
+    z_final = x[-1] if cost_on == "frequencies" else theta[-1]
+    return Rollout(
+        cost=cost_per_ic.mean(),
+        cost_per_ic=cost_per_ic,
+        theta=theta[-1],
+        x=x[-1],
+        u=None,
+        energy=e[-1],
+        r_final=order_parameter(z_final),
+    )
