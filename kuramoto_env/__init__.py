@@ -1,19 +1,48 @@
-"""Kuramoto oscillator networks: batched physics and PettingZoo / Gymnasium / TorchRL environments."""
+"""Kuramoto oscillator networks: batched physics and PettingZoo / Gymnasium / TorchRL environments.
+
+Public API (everything else may change):
+
+- physics and graphs: :mod:`kuramoto_env.physics` (``plant_step``, ``order_parameter``,
+  ``stage_cost``, ``edge_sin2``, ``critical_coupling``), ``make_graph``, ``edge_list``,
+  ``EdgeList``, ``neighbour_table``, ``validate_graph``;
+- configuration and core: :class:`KuramotoConfig`, :class:`KuramotoNetwork` (with
+  ``sample_initial_state``), ``new_generator``;
+- front-ends: :func:`parallel_env` (PettingZoo), ``KuramotoSync-v0`` / :class:`KuramotoGymEnv` /
+  :class:`KuramotoVectorEnv` (Gymnasium), ``kuramoto_env.torchrl.KuramotoTorchEnv`` (TorchRL, imported
+  lazily so that ``import kuramoto_env`` does not import torchrl).
+
+Importing the package registers ``KuramotoSync-v0`` with Gymnasium and ``kuramoto_sync_v0`` with
+PettingZoo's registry.
+"""
 
 from . import physics
+from .config import ConfigError, KuramotoConfig
 from .graphs import TOPOLOGIES, EdgeList, edge_list, make_graph, neighbour_table, validate_graph
-from .physics import critical_coupling, order_parameter, plant_step, stage_cost
+from .network import KuramotoNetwork, new_generator
+from .pettingzoo_env import KuramotoParallelEnv, parallel_env
+from .physics import critical_coupling, edge_sin2, order_parameter, plant_step, stage_cost
+from .registration import register_envs
 
 __all__ = [
     "TOPOLOGIES",
+    "ConfigError",
     "EdgeList",
+    "KuramotoConfig",
+    "KuramotoNetwork",
+    "KuramotoParallelEnv",
     "critical_coupling",
     "edge_list",
+    "edge_sin2",
     "make_graph",
     "neighbour_table",
+    "new_generator",
     "order_parameter",
+    "parallel_env",
     "physics",
     "plant_step",
+    "register_envs",
     "stage_cost",
     "validate_graph",
 ]
+
+register_envs()

@@ -1,0 +1,236 @@
+"""Typed configuration shared by the PettingZoo, Gymnasium and TorchRL front-ends.
+
+Every front-end takes the same keyword arguments; they are parsed into one :class:`KuramotoConfig`
+(see :meth:`KuramotoConfig.from_kwargs`), which validates every field and rejects unknown keys with
+an error that lists the valid ones. Defaults follow the paper's experiment (second-order plant,
+eq. (passive_kuramoto); ``K = 0.1 K_c``; ``T = 3`` on 30 grid points, forward Euler) as recorded in
+``REFERENCE.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from dataclasses import dataclass, field
+from typing import Any
+
+import networkx as nx
+import torch
+
+from .graphs import TOPOLOGIES
+from .physics import INTEGRATORS, PLANTS
+
+__all__ = ["KuramotoConfig", "ConfigError", "REWARD_MODES", "COST_SIGNALS"]
+
+REWARD_MODES = ("local", "global")
+COST_SIGNALS = ("phase", "frequency")
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+class ConfigError(TypeError, ValueError):
+    """Bad configuration: an unknown key (a ``TypeError``) or a bad value (a ``ValueError``)."""
+
+
+@dataclass(frozen=True)
+class KuramotoConfig:
+    """Configuration of a Kuramoto network environment (all front-ends).
+
+    The network: a coupling graph (``topology``), a communication graph (``comm_topology``, default
+    the coupling graph), natural frequencies ``omega`` and a coupling ``K``. The episode: initial
+    conditions, the step ``dt`` and the limit ``max_steps``. The task: the action bounds, the reward
+    and the divergence test.
+    """
+
+    n_agents: int = 64
+    """Number of oscillators (agents) ``N >= 2``; a perfect square for ``"square_lattice"``."""
+
+    topology: str | nx.Graph = "complete"
+    """Coupling graph ``P``: one of ``"complete"``, ``"erdos_renyi"``, ``"square_lattice"``,
+    ``"watts_strogatz"``, or a ``networkx.Graph`` with ``n_agents`` nodes. Must be connected."""
+
+    graph_params: dict[str, Any] = field(default_factory=dict)
+    """Parameters of the coupling topology: ``p`` (Erdos-Renyi, default 0.3); ``k``, ``p``
+    (Watts-Strogatz, defaults 5 and 0.3)."""
+
+    graph_seed: int | None = 1
+    """Seed of the random topologies (the paper's preset uses 1). Independent of ``seed``."""
+
+    comm_topology: str | nx.Graph | None = None
+    """Communication graph (who observes whom); ``None`` means the coupling graph."""
+
+    comm_graph_params: dict[str, Any] = field(default_factory=dict)
+    """Parameters of ``comm_topology`` (as ``graph_params``)."""
+
+    plant: str = "second_order"
+    """``"second_order"`` (eq. (passive_kuramoto), the paper's plant) or ``"first_order"``
+    (eq. (kuramoto))."""
+
+    integrator: str = "euler"
+    """``"euler"`` (what the paper trained with) or ``"rk4"``; the gain is held over a step."""
+
+    dt: float = 3.0 / 29.0
+    """Sampling period: the paper's horizon ``T = 3`` on 30 grid points gives ``dt = 3/29``."""
+
+    max_steps: int | None = 29
+    """Steps per episode before truncation (``29 * dt = T = 3``); ``None``: never truncate."""
+
+    coupling_scale: float = 0.1
+    """``K = coupling_scale * K_c(omega)``, the paper's ``K = 0.1 K_c``; ignored if ``coupling``."""
+
+    coupling: float | None = None
+    """A fixed coupling strength ``K > 0`` instead of ``coupling_scale * K_c``."""
+
+    omega_std: float = 0.2
+    """Natural frequencies ``omega_i ~ N(0, omega_std^2)``, drawn once per network from the env's
+    seed (used for ``K_c``; in the dynamics of the first-order plant only)."""
+
+    resample_omega: bool = False
+    """Draw a new ``omega`` (and so ``K``) at every reset instead of once per seed."""
+
+    theta_std: float = 0.1
+    """Initial phases ``theta_i(0) ~ N(0, theta_std^2)``."""
+
+    x_std: float = 0.1
+    """Initial frequencies ``x_i(0) ~ N(0, x_std^2)`` (second-order plant). The first-order plant's
+    ``x(0)`` is its frequency ``omega`` before any gain is applied."""
+
+    noise_std: float = 0.0
+    """Disturbance ``w_i ~ N(0, noise_std^2)`` drawn at every step and held over it (0: none)."""
+
+    action_low: float = -100.0
+    """Lower bound of every gain ``u_i``; actions are clipped to ``[action_low, action_high]``."""
+
+    action_high: float = 100.0
+    """Upper bound of every gain ``u_i`` (a positive gain is attractive)."""
+
+    reward_mode: str = "local"
+    """``"local"``: agent ``i`` gets ``-(sum_j P_ij sin^2(z_j - z_i) + beta u_i^2)``;
+    ``"global"``: every agent gets ``-stage_cost / N``. Summed over agents both give ``-stage_cost``."""
+
+    cost_on: str = "phase"
+    """Signal ``z`` of the cost: ``"phase"`` (the paper's text) or ``"frequency"`` (authors' code)."""
+
+    beta: float = 0.0
+    """Control penalty ``beta |u|^2`` of the stage cost (the authors' code used about 5e-8)."""
+
+    relative_phases: bool = False
+    """Add ``sin(theta_j - theta_i)`` and ``cos(theta_j - theta_i)`` over the neighbours to the
+    observation."""
+
+    divergence_threshold: float = 1e3
+    """Terminate (with ``reason`` in the infos) when some ``|x_i|`` exceeds this, or a state is
+    non-finite."""
+
+    seed: int | None = None
+    """Seed of the env's own generator (``omega`` and initial conditions); ``None``: from entropy."""
+
+    dtype: str = "float32"
+    """Floating-point type of the physics: ``"float32"`` or ``"float64"``."""
+
+    device: str = "cpu"
+    """Torch device of the physics (``"cpu"``, ``"cuda"``, ...)."""
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> KuramotoConfig:
+        """Build a config from keyword arguments; an unknown key raises :class:`ConfigError`."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise ConfigError(
+                f"unknown configuration key(s) {unknown}; valid keys are {sorted(names)}"
+            )
+        return cls(**kwargs)
+
+    def replace(self, **changes: Any) -> KuramotoConfig:
+        """Return a copy with ``changes`` applied (validated like the constructor)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ConfigError(
+                f"unknown configuration key(s) {unknown}; valid keys are {sorted(names)}"
+            )
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Fields as a shallow dict (graphs are not copied)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        """``dtype`` as a ``torch.dtype``."""
+        return _DTYPES[self.dtype]
+
+    def __post_init__(self) -> None:
+        dtype = self.dtype
+        if isinstance(dtype, torch.dtype):
+            names = {v: k for k, v in _DTYPES.items()}
+            if dtype not in names:
+                raise ConfigError(f"dtype must be float32 or float64, got {dtype}")
+            object.__setattr__(self, "dtype", names[dtype])
+        elif dtype not in _DTYPES:
+            raise ConfigError(f"dtype must be 'float32' or 'float64', got {dtype!r}")
+        object.__setattr__(self, "device", str(torch.device(self.device)))
+        if not _is_int(self.n_agents):
+            raise ConfigError(f"n_agents must be an integer, got {self.n_agents!r}")
+        if self.n_agents < 2:
+            raise ConfigError(f"n_agents must be >= 2, got {self.n_agents}")
+        for name in ("topology", "comm_topology"):
+            value = getattr(self, name)
+            if value is None and name == "comm_topology":
+                continue
+            if not isinstance(value, nx.Graph) and value not in TOPOLOGIES:
+                raise ConfigError(
+                    f"{name} must be one of {TOPOLOGIES} or a networkx.Graph, got {value!r}"
+                )
+        for name in ("graph_params", "comm_graph_params"):
+            if not isinstance(getattr(self, name), dict):
+                raise ConfigError(f"{name} must be a dict, got {getattr(self, name)!r}")
+        if self.plant not in PLANTS:
+            raise ConfigError(f"plant must be one of {PLANTS}, got {self.plant!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ConfigError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        if self.reward_mode not in REWARD_MODES:
+            raise ConfigError(
+                f"reward_mode must be one of {REWARD_MODES}, got {self.reward_mode!r}"
+            )
+        if self.cost_on not in COST_SIGNALS:
+            raise ConfigError(f"cost_on must be one of {COST_SIGNALS}, got {self.cost_on!r}")
+        positive = {"dt": self.dt, "divergence_threshold": self.divergence_threshold}
+        if self.coupling is not None:
+            positive["coupling"] = self.coupling
+        for name, value in positive.items():
+            if not (_is_real(value) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        non_negative = {
+            "coupling_scale": self.coupling_scale,
+            "omega_std": self.omega_std,
+            "theta_std": self.theta_std,
+            "x_std": self.x_std,
+            "noise_std": self.noise_std,
+            "beta": self.beta,
+        }
+        for name, value in non_negative.items():
+            if not (_is_real(value) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        for name in ("action_low", "action_high"):
+            value = getattr(self, name)
+            if not (_is_real(value) and math.isfinite(value)):
+                raise ConfigError(f"{name} must be a finite number, got {value!r}")
+        if not self.action_low < self.action_high:
+            raise ConfigError(
+                f"need action_low < action_high, got {self.action_low} >= {self.action_high}"
+            )
+        if self.max_steps is not None and (not _is_int(self.max_steps) or self.max_steps < 1):
+            raise ConfigError(f"max_steps must be None or an integer >= 1, got {self.max_steps!r}")
+        if self.seed is not None and not _is_int(self.seed):
+            raise ConfigError(f"seed must be None or an integer, got {self.seed!r}")
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)

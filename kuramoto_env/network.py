@@ -1,0 +1,271 @@
+r"""One Kuramoto network: graphs, edge lists, coupling, initial conditions, and the physics step.
+
+:class:`KuramotoNetwork` is the single core that the PettingZoo, Gymnasium and TorchRL front-ends
+(and the trainers) share. It holds only constants of the network (graphs, edge list, neighbour
+table, the Laplacian's pseudo-inverse for ``K_c``); the dynamic quantities (``theta``, ``x``,
+``omega``, ``K``) are tensors of any batch shape ``(*B, N)`` that its methods take and return, so one
+object serves one network or a batch of ``B`` independent networks on the same graph.
+
+Everything dynamic goes through :mod:`kuramoto_env.physics`: :meth:`KuramotoNetwork.step` is
+:func:`~kuramoto_env.physics.plant_step` (eq. (kuramoto) or eq. (passive_kuramoto)), the reward is
+built from :func:`~kuramoto_env.physics.edge_sin2` (the stage cost of eq. (opt_prob)).
+"""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+import torch
+from torch import Tensor
+
+from .config import KuramotoConfig
+from .graphs import edge_list, make_graph, neighbour_table, validate_graph
+from .physics import edge_sin2, order_parameter, plant_step
+
+__all__ = ["KuramotoNetwork", "new_generator"]
+
+
+def new_generator(seed: int | None, device: torch.device | str = "cpu") -> torch.Generator:
+    """A fresh ``torch.Generator`` on ``device``, seeded with ``seed`` (or OS entropy if ``None``).
+
+    Never touches the global RNG.
+    """
+    gen = torch.Generator(device=device)
+    if seed is None:
+        seed = int(np.random.SeedSequence().generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
+    gen.manual_seed(int(seed))
+    return gen
+
+
+class KuramotoNetwork:
+    """The constants of a Kuramoto network and the pure functions the environments call.
+
+    Shapes: plant signals are ``(*B, N)``; observations ``(*B, N, obs_dim)``; per-network scalars
+    (the coupling ``K / N``) ``(*B, 1)``.
+
+    Args:
+        config: a :class:`KuramotoConfig`; keyword arguments override its fields (or build one).
+        **overrides: configuration fields (unknown keys raise :class:`~kuramoto_env.ConfigError`).
+
+    Attributes:
+        config: the configuration.
+        graph: the coupling graph ``P`` (networkx, nodes ``0..N-1``, connected).
+        comm_graph: the communication graph (the coupling graph unless configured otherwise).
+        edges: :class:`~kuramoto_env.EdgeList` of the coupling graph on ``device`` in ``dtype``.
+        neighbour_index: ``(N, W)`` int64, row ``i`` = ``i`` then its communication neighbours,
+            padded with ``i`` (:func:`~kuramoto_env.neighbour_table`); ``W = 1 + max degree``.
+        neighbour_mask: ``(N, W)`` bool, ``True`` on real entries.
+        obs_dim: length of one agent's observation (see :meth:`observe`).
+    """
+
+    def __init__(self, config: KuramotoConfig | None = None, **overrides) -> None:
+        if config is None:
+            config = KuramotoConfig.from_kwargs(**overrides)
+        elif overrides:
+            config = config.replace(**overrides)
+        self.config = cfg = config
+        self.device = torch.device(cfg.device)
+        self.dtype = cfg.torch_dtype
+        self.graph = make_graph(cfg.topology, cfg.n_agents, seed=cfg.graph_seed, **cfg.graph_params)
+        validate_graph(self.graph, require_connected=True)
+        if cfg.comm_topology is None:
+            self.comm_graph = self.graph
+        else:
+            self.comm_graph = make_graph(
+                cfg.comm_topology, cfg.n_agents, seed=cfg.graph_seed, **cfg.comm_graph_params
+            )
+        self.edges = edge_list(self.graph, device=self.device, dtype=self.dtype)
+        index, mask = neighbour_table(self.comm_graph)
+        self.neighbour_index = torch.as_tensor(index, device=self.device)
+        self.neighbour_mask = torch.as_tensor(mask, device=self.device)
+        n, width = index.shape
+        self.width = width
+        # Padding entries point at an extra zero slot, so one gather gives zero-padded values.
+        self._pad_index = torch.as_tensor(np.where(mask, index, n), device=self.device)
+        self._pad_flat = self._pad_index.reshape(-1)
+        self._mask_f = self.neighbour_mask.to(self.dtype)
+        self.obs_dim = (4 if cfg.relative_phases else 2) * width
+        lap = np.asarray(
+            nx.laplacian_matrix(self.graph, nodelist=range(n)).toarray(),
+            dtype=np.float64,
+        )
+        # L^+ for K_c (set-up and reset only, never in a step).
+        self._lap_pinv = torch.as_tensor(
+            np.linalg.pinv(lap, hermitian=True), dtype=torch.float64, device=self.device
+        )
+        degree = self.edges.degree()
+        u_max = max(abs(cfg.action_low), abs(cfg.action_high))
+        if cfg.reward_mode == "local":
+            self._worst_cost = degree + cfg.beta * u_max**2
+        else:
+            self._worst_cost = (degree.sum() / n + cfg.beta * u_max**2).expand(n)
+
+    # ------------------------------------------------------------------ parameters and resets
+    @property
+    def n_agents(self) -> int:
+        """Number of oscillators ``N``."""
+        return self.config.n_agents
+
+    def critical_coupling(self, omega: Tensor) -> Tensor:
+        """Batched ``K_c = N max_ij |(L^+ omega)_i - (L^+ omega)_j|`` of ``omega (*B, N)``: ``(*B,)``.
+
+        The same quantity as :func:`kuramoto_env.critical_coupling`, in float64.
+        """
+        a = omega.to(torch.float64) @ self._lap_pinv
+        return self.n_agents * (a.amax(-1) - a.amin(-1))
+
+    def coupling_over_n(self, omega: Tensor) -> Tensor:
+        """The factor ``K / N`` of the physics for each network, shape ``(*B, 1)``.
+
+        ``K = coupling_scale * K_c(omega)`` (paper: ``K = 0.1 K_c``) unless ``config.coupling`` fixes
+        ``K``.
+        """
+        cfg = self.config
+        if cfg.coupling is not None:
+            k = torch.full(omega.shape[:-1], float(cfg.coupling), dtype=torch.float64)
+        else:
+            k = cfg.coupling_scale * self.critical_coupling(omega)
+        return (k / self.n_agents).to(device=self.device, dtype=self.dtype).unsqueeze(-1)
+
+    def sample_omega(self, batch_shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
+        """Natural frequencies ``omega ~ N(0, omega_std^2)``, shape ``(*batch_shape, N)``."""
+        shape = (*batch_shape, self.n_agents)
+        return self.config.omega_std * torch.randn(
+            shape, generator=generator, device=self.device, dtype=self.dtype
+        )
+
+    def sample_initial_state(
+        self,
+        batch_shape: tuple[int, ...],
+        generator: torch.Generator,
+        omega: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Sample initial conditions ``(theta(0), x(0))``, each ``(*batch_shape, N)``.
+
+        ``theta_i(0) ~ N(0, theta_std^2)``; for the second-order plant ``x_i(0) ~ N(0, x_std^2)``
+        (the paper's ``(theta, x) ~ N(0, 0.1^2)``); for the first-order plant ``x(0)`` is the
+        frequency before any gain is applied, ``omega`` (which must then be given). The draws use
+        only ``generator`` (theta first, then x), never the global RNG.
+
+        Args:
+            batch_shape: leading shape ``B`` (``()`` for one network).
+            generator: a ``torch.Generator`` on the network's device.
+            omega: natural frequencies ``(*batch_shape, N)`` (first-order plant only).
+        """
+        cfg = self.config
+        shape = (*batch_shape, self.n_agents)
+        kw = {"generator": generator, "device": self.device, "dtype": self.dtype}
+        theta = cfg.theta_std * torch.randn(shape, **kw)
+        if cfg.plant == "second_order":
+            x = cfg.x_std * torch.randn(shape, **kw)
+        else:
+            if omega is None:
+                raise ValueError("the first-order plant needs omega to set x(0) = omega")
+            x = omega.to(device=self.device, dtype=self.dtype).expand(shape).clone()
+        return theta, x
+
+    # ------------------------------------------------------------------ the step
+    def step(
+        self,
+        theta: Tensor,
+        x: Tensor,
+        u: Tensor,
+        omega: Tensor,
+        coupling_over_n: Tensor,
+        generator: torch.Generator | None = None,
+        w: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Advance ``(theta, x)`` by ``dt`` under the held gains ``u (*B, N)``.
+
+        This is :func:`~kuramoto_env.physics.plant_step` with the configured plant and integrator.
+        If ``noise_std > 0`` and no ``w`` is given, a disturbance ``w ~ N(0, noise_std^2)`` is drawn
+        from ``generator``.
+        """
+        cfg = self.config
+        if w is None and cfg.noise_std > 0:
+            if generator is None:
+                raise ValueError("noise_std > 0 needs a generator for the disturbance")
+            w = cfg.noise_std * torch.randn(
+                theta.shape, generator=generator, device=theta.device, dtype=theta.dtype
+            )
+        return plant_step(
+            cfg.plant,
+            theta,
+            x,
+            u,
+            omega,
+            self.edges,
+            coupling_over_n,
+            cfg.dt,
+            cfg.integrator,
+            w,
+        )
+
+    # ------------------------------------------------------------------ outputs of a state
+    def observe(self, theta: Tensor, x: Tensor) -> Tensor:
+        """Per-agent observations ``(*B, N, obs_dim)``, built only from what agent ``i`` may know.
+
+        Layout of agent ``i``'s vector, ``W = 1 + max degree`` of the communication graph and
+        ``n_0 = i, n_1, ...`` the entries of row ``i`` of :attr:`neighbour_index`:
+
+        - ``[0, W)``: outputs ``y_{n_k} = x_{n_k}`` (own output first), 0 on padding;
+        - ``[W, 2W)``: the mask, 1 on real entries, 0 on padding;
+        - if ``relative_phases``: ``[2W, 3W)`` ``sin(theta_{n_k} - theta_i)`` and ``[3W, 4W)``
+          ``cos(theta_{n_k} - theta_i)``, 0 on padding.
+        """
+        batch = x.shape[:-1]
+        n, width = self.n_agents, self.width
+        y_pad = torch.cat([x, x.new_zeros((*batch, 1))], dim=-1)
+        values = y_pad.index_select(-1, self._pad_flat).view(*batch, n, width)
+        mask = self._mask_f.expand(*batch, n, width)
+        parts = [values, mask]
+        if self.config.relative_phases:
+            d = theta[..., self.neighbour_index] - theta.unsqueeze(-1)
+            parts += [torch.sin(d) * mask, torch.cos(d) * mask]
+        return torch.cat(parts, dim=-1)
+
+    def global_state(self, theta: Tensor, x: Tensor) -> Tensor:
+        """The global state ``[theta (N), theta_dot (N)]``, shape ``(*B, 2N)``."""
+        return torch.cat([theta, x], dim=-1)
+
+    def cost_signal(self, theta: Tensor, x: Tensor) -> Tensor:
+        """The signal ``z`` of the cost: the phases or the frequencies (``config.cost_on``)."""
+        return theta if self.config.cost_on == "phase" else x
+
+    def reward(self, theta: Tensor, x: Tensor, u: Tensor) -> Tensor:
+        """Per-agent rewards ``(*B, N)``: the negative stage cost of eq. (opt_prob), shared out.
+
+        ``"local"``: ``r_i = -(sum_j P_ij sin^2(z_j - z_i) + beta u_i^2)``; ``"global"``:
+        ``r_i = -stage_cost(z, u) / N``. Either way ``sum_i r_i = -stage_cost(z, u)``.
+        """
+        cfg = self.config
+        cost = edge_sin2(self.cost_signal(theta, x), self.edges)
+        if cfg.beta:
+            cost = cost + cfg.beta * u * u
+        if cfg.reward_mode == "global":
+            cost = (cost.sum(-1, keepdim=True) / self.n_agents).expand(cost.shape)
+        return -cost
+
+    def sanitize_reward(self, reward: Tensor) -> Tensor:
+        """Replace non-finite rewards by the worst finite value an agent can get."""
+        worst = -self._worst_cost.to(device=reward.device, dtype=reward.dtype)
+        return torch.where(torch.isfinite(reward), reward, worst)
+
+    def diverged(self, theta: Tensor, x: Tensor) -> Tensor:
+        """``(*B,)`` bool: some ``|x_i| > divergence_threshold`` or a non-finite state."""
+        within = x.abs().amax(-1) <= self.config.divergence_threshold
+        return ~within | ~torch.isfinite(theta).all(-1)
+
+    def divergence_reason(self, theta: Tensor, x: Tensor) -> str:
+        """A human-readable reason for the divergence of one network (``theta``, ``x`` of ``(N,)``)."""
+        if not (torch.isfinite(theta).all() and torch.isfinite(x).all()):
+            return "non-finite state"
+        return (
+            f"|x| = {float(x.abs().max()):.3g} exceeds divergence_threshold "
+            f"{self.config.divergence_threshold:g}"
+        )
+
+    @staticmethod
+    def order_parameter(z: Tensor) -> Tensor:
+        """``r(z)`` over the last dimension (:func:`~kuramoto_env.physics.order_parameter`)."""
+        return order_parameter(z)
