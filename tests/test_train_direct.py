@@ -1,0 +1,140 @@
+"""Direct trainer: CLI smoke run, exact resume, structural guarantees after training."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from train import direct
+from train.cli import main
+from train.config import TrainConfig
+from train.direct import METRIC_FIELDS, build_problem, load_run, make_policy, train
+
+TINY = [
+    "--n-agents", "8",
+    "--topology", "watts_strogatz",
+    "--epochs", "12",
+    "--n-train", "4",
+    "--n-test", "16",
+    "--lr", "0.05",
+    "--no-progress",
+]  # fmt: skip
+
+
+def tiny_config(**kw) -> TrainConfig:
+    base = dict(
+        topology="watts_strogatz",
+        n_agents=8,
+        epochs=6,
+        n_train=6,
+        batch_size=4,
+        n_test=8,
+        lr=0.05,
+        checkpoint_every=2,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_cli_smoke_writes_metrics_and_loss_decreases(tmp_path: Path, capsys):
+    out = tmp_path / "run"
+    assert main(["direct", *TINY, "--out", str(out)]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["n_agents"] == 8 and cfg["epochs"] == 12 and cfg["preset"] == "paper"
+    metrics = json.loads((out / "metrics.json").read_text())
+    for name in METRIC_FIELDS:
+        assert name in metrics, name
+        assert isinstance(metrics[name], (int, float))
+    assert metrics["epochs"] == 12
+    assert len(metrics["losses"]) == 12
+    assert metrics["final_loss"] < metrics["initial_loss"]
+    for name in ("r_final_train", "r_final_test_mean", "r_final_test_min", "r_hold_test_mean"):
+        assert 0.0 <= metrics[name] <= 1.0 + 1e-6
+    assert metrics["r_final_test_min"] <= metrics["r_final_test_mean"]
+    assert metrics["control_energy"] > 0 and metrics["train_seconds"] > 0
+    assert (out / "checkpoint.pt").exists()
+    assert not list(out.glob("*.tmp")), "temporary checkpoint files left behind"
+    # The printed summary is the metrics (minus the loss curve).
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["final_loss"] == metrics["final_loss"]
+
+
+def test_cli_refuses_a_folder_holding_another_run(tmp_path: Path, capsys):
+    out = tmp_path / "run"
+    assert main(["direct", *TINY, "--epochs", "1", "--out", str(out)]) == 0
+    assert main(["direct", *TINY, "--epochs", "1", "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    # --resume with another configuration is refused too, naming the field.
+    assert (
+        main(["direct", *TINY, "--epochs", "1", "--seed", "3", "--out", str(out), "--resume"]) == 2
+    )
+    assert "seed" in capsys.readouterr().err
+
+
+def test_resume_after_interruption_gives_identical_parameters(tmp_path: Path, monkeypatch):
+    cfg = tiny_config()
+    ref, _ = train(cfg, out=tmp_path / "ref", progress=False)
+
+    # Interrupt the second run right after its second checkpoint (epoch 4 of 6).
+    real_save = direct._save_checkpoint
+    calls = {"n": 0}
+
+    def crashing_save(path, state):
+        real_save(path, state)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(direct, "_save_checkpoint", crashing_save)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, out=tmp_path / "cut", progress=False)
+    monkeypatch.setattr(direct, "_save_checkpoint", real_save)
+    assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["epoch"] == 4
+    assert not (tmp_path / "cut" / "metrics.json").exists()
+
+    resumed, metrics = train(cfg, out=tmp_path / "cut", resume=True, progress=False)
+    for (name, a), (_, b) in zip(
+        ref.state_dict().items(), resumed.state_dict().items(), strict=True
+    ):
+        assert torch.equal(a, b), name
+    ref_metrics = json.loads((tmp_path / "ref" / "metrics.json").read_text())
+    assert metrics["losses"] == ref_metrics["losses"]
+    # And the run can be reloaded from disk with the same parameters.
+    _, _, loaded, _ = load_run(tmp_path / "cut")
+    for (name, a), (_, b) in zip(
+        ref.state_dict().items(), loaded.state_dict().items(), strict=True
+    ):
+        assert torch.equal(a, b), name
+
+
+def test_trained_ph_controller_keeps_its_structural_guarantees():
+    cfg = tiny_config(epochs=8, lr=0.1, batch_size=0, dtype="float64")
+    policy, _ = train(cfg, progress=False)
+    init = make_policy(cfg, build_problem(cfg).graph)
+    assert not torch.equal(policy.G, init.G), "training did not move G"
+    with torch.no_grad():
+        mats = policy.matrices()
+    j, r, g = mats["J"], mats["R"], mats["G"]
+    assert torch.allclose(j, -j.T, atol=1e-12)
+    lam_max = torch.linalg.eigvalsh(g @ g.T)[-1]
+    assert float(mats["alpha"]) >= policy.epsilon * float(lam_max) * (1 - 1e-9)
+    eig_r = torch.linalg.eigvalsh(r)
+    assert float(eig_r.min()) >= policy.epsilon * float(lam_max) * (1 - 1e-9)
+    # Zero blocks outside the communication pattern (self-loops included), and J block-diagonal.
+    n, m, big_n = policy.state_dim, policy.input_dim, policy.n_agents
+    pattern = build_problem(cfg).graph
+    blocks = g.reshape(big_n, n, big_n, m).abs().sum(dim=(1, 3))
+    for i in range(big_n):
+        for k in range(big_n):
+            if i != k and not pattern.has_edge(i, k):
+                assert blocks[i, k] == 0, (i, k)
+    jb = j.reshape(big_n, n, big_n, n).abs().sum(dim=(1, 3))
+    assert torch.count_nonzero(jb - torch.diag(torch.diag(jb))) == 0
+
+
+@pytest.mark.parametrize("policy", ["centralised_mlp", "distributed_mlp", "gru"])
+def test_baselines_train_with_the_same_trainer(policy):
+    cfg = tiny_config(policy=policy, epochs=5, batch_size=0, hidden=8, lr=0.02)
+    _, metrics = train(cfg, progress=False)
+    assert metrics["final_loss"] < metrics["initial_loss"]
