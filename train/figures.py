@@ -1,0 +1,287 @@
+"""Figures of ``docs/results.md`` and of the demo, from trained runs.
+
+* :func:`fig_uncontrolled`: the uncontrolled network's ``r(t)`` (the paper's Fig. 1): the nominal
+  coupling ``u = 1`` (``K = 0.1 K_c``) on the complete graph, first-order plant (phases) and
+  second-order plant (frequencies), held-out initial conditions as a band.
+* :func:`fig_closed_loop`: the closed loop's ``r(t)`` for the four topologies in a 2 x 2 figure (the
+  paper's Fig. 2): the training initial condition(s), the held-out set as a band (min-max and
+  10-90 %), up to ``hold_factor T``.
+* :func:`fig_control`: the plant's gains ``u_i(t)`` of every agent on the training initial condition.
+
+Every figure is recomputed from the checkpoints (``python -m train figures``); nothing is copied.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from kuramoto_env.graphs import TOPOLOGIES
+from kuramoto_env.physics import order_parameter
+
+from .config import TrainConfig, get_preset
+from .direct import Problem, build_problem, load_run, rollout, train
+
+__all__ = [
+    "ConstantGain",
+    "trajectories",
+    "fig_uncontrolled",
+    "fig_closed_loop",
+    "fig_control",
+    "make_figures",
+    "demo",
+    "run_dir",
+    "ensure_run",
+]
+
+_COLOURS = {
+    "complete": "tab:grey",
+    "erdos_renyi": "tab:blue",
+    "square_lattice": "tab:green",
+    "watts_strogatz": "tab:red",
+}
+_TITLES = {
+    "complete": "complete graph",
+    "erdos_renyi": "Erdos-Renyi G(N, 0.3)",
+    "square_lattice": "square lattice",
+    "watts_strogatz": "Watts-Strogatz (k=5, p=0.3)",
+}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+class ConstantGain(nn.Module):
+    """A stateless "policy" that gives every node the plant gain ``gain`` (the uncontrolled network).
+
+    Follows the closed-loop interface of :mod:`ph_policy` so that it runs through the same rollout;
+    its output is ``u = -gain`` because the plant receives ``plant_gain(u) = -u``.
+    """
+
+    state_dim = 0
+
+    def __init__(self, n_agents: int, gain: float = 1.0):
+        super().__init__()
+        self.n_agents, self.gain = n_agents, float(gain)
+
+    def structure(self) -> None:
+        """Nothing to cache."""
+        return None
+
+    def initial_state(self, batch_shape=(), device=None, dtype=None) -> Tensor:
+        """Empty state ``(*B, N, 0)``."""
+        return torch.zeros((*tuple(batch_shape), self.n_agents, 0), device=device, dtype=dtype)
+
+    def step(self, state, y, dt, method="euler", structure=None):
+        """``(state, u = -gain)``."""
+        return state, torch.full_like(y, -self.gain)
+
+
+@torch.no_grad()
+def trajectories(
+    cfg: TrainConfig, problem: Problem, policy: nn.Module, which: str = "test"
+) -> dict[str, Tensor]:
+    """``t``, ``r(t)`` and the gains ``u(t)`` over ``[0, hold_factor T]``.
+
+    Returns ``t`` ``(n + 1,)``, ``r`` ``(n + 1, S)`` (on the cost variable) and ``u`` ``(n, S, N)``.
+    """
+    theta0, x0 = (
+        (problem.test_theta0, problem.test_x0)
+        if which == "test"
+        else (problem.train_theta0, problem.train_x0)
+    )
+    n = cfg.n_steps * cfg.hold_factor
+    ro = rollout(cfg, problem, policy, theta0, x0, n_steps=n, record=True)
+    z = ro.x if cfg.cost_on == "frequencies" else ro.theta
+    t = cfg.dt * torch.arange(n + 1, dtype=torch.float64)
+    return {"t": t, "r": order_parameter(z).double().cpu(), "u": ro.u.double().cpu()}
+
+
+def _band(ax, t, r, colour, label):
+    lo, hi = r.min(1).values, r.max(1).values
+    q10, q90 = torch.quantile(r, 0.1, dim=1), torch.quantile(r, 0.9, dim=1)
+    ax.fill_between(t, lo, hi, color=colour, alpha=0.15, lw=0, label=f"{label} (min-max)")
+    ax.fill_between(t, q10, q90, color=colour, alpha=0.3, lw=0, label=f"{label} (10-90 %)")
+    ax.plot(t, r.mean(1), color=colour, lw=1.2, ls="--", label=f"{label} (mean)")
+
+
+def run_dir(runs: Path, preset: str, policy: str, topology: str, plant: str = "second_order"):
+    """Folder of one run in the results tree: ``runs/<preset>[-<plant>]/<policy>/<topology>``."""
+    tag = preset if plant == "second_order" else f"{preset}-{plant}"
+    return Path(runs) / tag / policy / topology
+
+
+def ensure_run(
+    runs: Path,
+    preset: str,
+    policy: str,
+    topology: str,
+    plant: str = "second_order",
+    progress: bool = True,
+    **overrides,
+) -> Path:
+    """Train the run if its folder has no ``metrics.json`` (resuming a checkpoint if any)."""
+    out = run_dir(runs, preset, policy, topology, plant)
+    if not (out / "metrics.json").exists():
+        cfg = dataclasses.replace(
+            get_preset(preset), topology=topology, policy=policy, plant=plant, **overrides
+        )
+        train(cfg, out=out, resume=out.exists(), progress=progress)
+    return out
+
+
+def fig_uncontrolled(path: Path, n_agents: int = 64, seed: int = 0) -> Path:
+    """Paper Fig. 1: ``r(t)`` of the uncontrolled network (``u = 1``) on the complete graph."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), sharex=True)
+    for ax, plant, var in zip(
+        axes, ("first_order", "second_order"), ("phases", "frequencies"), strict=True
+    ):
+        cfg = dataclasses.replace(
+            get_preset("paper"),
+            topology="complete",
+            n_agents=n_agents,
+            plant=plant,
+            cost_on=var,
+            seed=seed,
+        )
+        problem = build_problem(cfg)
+        tr = trajectories(cfg, problem, ConstantGain(n_agents), "test")
+        _band(ax, tr["t"], tr["r"], "black", "held-out")
+        ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
+        ax.set_title(f"{plant.replace('_', '-')} plant, r on the {var}")
+        ax.set_xlabel("t")
+        ax.set_ylabel("r(t)")
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(
+        f"Uncontrolled network (u = 1, K = 0.1 K_c), complete graph, N = {n_agents}", fontsize=10
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fig_closed_loop(runs: Path, path: Path, preset: str = "paper") -> Path:
+    """Paper Fig. 2: closed-loop ``r(t)``, four topologies in 2 x 2, held-out set as a band."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5))
+    for ax, topo in zip(axes.flat, TOPOLOGIES, strict=True):
+        cfg, problem, policy, _ = load_run(run_dir(runs, preset, "ph", topo))
+        te = trajectories(cfg, problem, policy, "test")
+        tr = trajectories(cfg, problem, policy, "train")
+        c = _COLOURS[topo]
+        _band(ax, te["t"], te["r"], c, f"held-out ({cfg.n_test})")
+        label = "training IC" if cfg.n_train == 1 else f"training ICs ({cfg.n_train})"
+        ax.plot(tr["t"], tr["r"][:, 0], color=c, lw=1.6, label=label)
+        if cfg.n_train > 1:
+            ax.plot(tr["t"], tr["r"][:, 1:], color=c, lw=0.5, alpha=0.5)
+        ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
+        ax.set_title(_TITLES[topo], fontsize=10)
+        ax.set_xlabel("t")
+        ax.set_ylabel("r(t) (frequencies)" if cfg.cost_on == "frequencies" else "r(t)")
+        lo = float(min(te["r"].min(), tr["r"].min()))
+        ax.set_ylim(max(lo - 0.002, 0.0), 1.0005)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Closed loop with the trained pH controller, preset '{preset}'", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fig_control(runs: Path, path: Path, preset: str = "paper") -> Path:
+    """The plant's gains ``u_i(t) = -(G^T dH/dxi)_i`` on the training initial condition."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
+    for ax, topo in zip(axes.flat, TOPOLOGIES, strict=True):
+        cfg, problem, policy, _ = load_run(run_dir(runs, preset, "ph", topo))
+        tr = trajectories(cfg, problem, policy, "train")
+        u = tr["u"][:, 0, :]  # (n, N): first training IC, all agents
+        t = tr["t"][:-1]
+        ax.step(t, u, where="post", color=_COLOURS[topo], lw=0.5, alpha=0.6)
+        ax.step(t, u.mean(1), where="post", color="k", lw=1.2, label="mean over agents")
+        ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
+        ax.axhline(0.0, color="k", lw=0.4)
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_title(_TITLES[topo], fontsize=10)
+        ax.set_xlabel("t")
+        ax.set_ylabel("plant gain u_i(t)")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Control u(t) of every agent (zero-order hold), preset '{preset}'", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def make_figures(runs: Path, out: Path, progress: bool = True) -> list[Path]:
+    """All figures of ``docs/results.md``; trains the missing ``paper`` pH runs first."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for topo in TOPOLOGIES:
+        ensure_run(runs, "paper", "ph", topo, progress=progress)
+    paths = [
+        fig_uncontrolled(out / "uncontrolled.png"),
+        fig_closed_loop(runs, out / "closed_loop_paper.png", "paper"),
+        fig_control(runs, out / "control_paper.png", "paper"),
+    ]
+    if all((run_dir(runs, "paper_multi", "ph", t) / "metrics.json").exists() for t in TOPOLOGIES):
+        paths.append(fig_closed_loop(runs, out / "closed_loop_paper_multi.png", "paper_multi"))
+        paths.append(fig_control(runs, out / "control_paper_multi.png", "paper_multi"))
+    return paths
+
+
+DEMO = dataclasses.replace(
+    get_preset("paper"),
+    preset="demo",
+    topology="watts_strogatz",
+    n_agents=16,
+    n_train=8,
+    n_test=128,
+    epochs=300,
+    lr=2e-2,
+    checkpoint_every=100,
+)
+"""The demo: the paper's setting on a 16-node Watts-Strogatz network, 8 training conditions."""
+
+
+def demo(out: str | os.PathLike, progress: bool = True) -> Path:
+    """Train :data:`DEMO` into ``out`` (resuming if interrupted) and write ``out/demo.png``."""
+    out = Path(out)
+    if not (out / "metrics.json").exists():
+        train(DEMO, out=out, resume=out.exists(), progress=progress)
+    cfg, problem, policy, metrics = load_run(out)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    te = trajectories(cfg, problem, policy, "test")
+    tr = trajectories(cfg, problem, policy, "train")
+    unc = trajectories(cfg, problem, ConstantGain(cfg.n_agents), "test")
+    _band(ax, unc["t"], unc["r"], "tab:grey", "uncontrolled, u = 1")
+    _band(ax, te["t"], te["r"], "tab:red", f"controlled, held-out ({cfg.n_test})")
+    ax.plot(tr["t"], tr["r"], color="tab:red", lw=0.8)
+    ax.plot([], [], color="tab:red", lw=0.8, label=f"controlled, training ({cfg.n_train})")
+    ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
+    ax.set_xlabel("t")
+    ax.set_ylabel("r(t) on the frequencies")
+    ax.set_title(
+        f"Demo: pH controller, N = {cfg.n_agents} Watts-Strogatz, {cfg.epochs} epochs "
+        f"({metrics['train_seconds']:.0f} s); held-out r(T) = {metrics['r_final_test_mean']:.5f}",
+        fontsize=9,
+    )
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path = out / "demo.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
