@@ -1,0 +1,59 @@
+"""Results tables and figures: generated from runs' metrics, markers rewritten in place."""
+
+import json
+
+from train.figures import ConstantGain, fig_uncontrolled, run_dir
+from train.results import PLAN, write_results
+
+FAKE = {
+    "r_final_train": 0.99999,
+    "r_final_test_mean": 0.99876,
+    "r_final_test_min": 0.95,
+    "r_hold_test_mean": 0.9991,
+    "control_energy": 1234.5,
+    "train_seconds": 3.25,
+}
+
+
+def test_results_tables_come_from_metrics_and_keep_the_prose(tmp_path):
+    runs = tmp_path / "runs"
+    d = run_dir(runs, "paper", "ph", "watts_strogatz")
+    d.mkdir(parents=True)
+    (d / "metrics.json").write_text(json.dumps(FAKE))
+    out = tmp_path / "results.md"
+    out.write_text(
+        "# Title\n\nHand-written prose.\n\n"
+        "<!-- BEGIN table paper second_order -->\nstale\n<!-- END table paper second_order -->\n"
+        "\nMore prose.\n"
+    )
+    write_results(runs, out, train_missing=False)
+    text = out.read_text()
+    assert "Hand-written prose." in text and "More prose." in text and "stale" not in text
+    row = next(line for line in text.splitlines() if line.startswith("| watts_strogatz | pH"))
+    assert "0.99999" in row and "0.99876" in row and "0.95000" in row and "1.23e+03" in row
+    assert "| complete | pH (ours) | not run |" in text
+    assert "<!-- BEGIN one-ic finding -->" in text
+    # Idempotent: a second pass leaves the file unchanged.
+    write_results(runs, out, train_missing=False)
+    assert out.read_text() == text
+
+
+def test_plan_covers_every_preset_topology_and_policy():
+    assert len(PLAN) == len(set(PLAN)) == 4 * 4 * (1 + 1 + 2)
+    assert PLAN[0] == ("paper", "second_order", "complete", "ph")
+
+
+def test_uncontrolled_figure_is_written(tmp_path):
+    path = fig_uncontrolled(tmp_path / "u.png", n_agents=8)
+    assert path.exists() and path.stat().st_size > 1000
+
+
+def test_constant_gain_gives_the_plant_gain_through_plant_gain():
+    import torch
+
+    from ph_policy import plant_gain
+
+    pol = ConstantGain(4, gain=2.0)
+    state = pol.initial_state((3,), dtype=torch.float64)
+    _, u = pol.step(state, torch.zeros(3, 4, 1, dtype=torch.float64), 0.1)
+    assert torch.equal(plant_gain(u), torch.full((3, 4), 2.0, dtype=torch.float64))
