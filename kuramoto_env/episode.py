@@ -105,9 +105,10 @@ class NetworkEpisode:
     def step(self, u: Tensor) -> StepResult:
         """Advance by one ``dt`` under the gains ``u (N,)`` (already validated and clipped)."""
         net = self.net
-        theta, x = net.step(self.theta, self.x, u, self.omega, self.coupling, self.generator)
+        theta, x, reward = net.step_and_reward(
+            self.theta, self.x, u, self.omega, self.coupling, self.generator
+        )
         self.t += 1
-        reward = net.reward(theta, x, u)
         reason = None
         if bool(net.diverged(theta, x)):
             reason = net.divergence_reason(theta, x)

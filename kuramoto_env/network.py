@@ -20,7 +20,7 @@ from torch import Tensor
 
 from .config import KuramotoConfig
 from .graphs import edge_list, make_graph, neighbour_table, validate_graph
-from .physics import edge_sin2, order_parameter, plant_step
+from .physics import edge_sin2, order_parameter, plant_step, plant_step_and_cost
 
 __all__ = ["KuramotoNetwork", "new_generator"]
 
@@ -80,9 +80,13 @@ class KuramotoNetwork:
         self.neighbour_mask = torch.as_tensor(mask, device=self.device)
         n, width = index.shape
         self.width = width
-        # Padding entries point at an extra zero slot, so one gather gives zero-padded values.
-        self._pad_index = torch.as_tensor(np.where(mask, index, n), device=self.device)
-        self._pad_flat = self._pad_index.reshape(-1)
+        # One gather builds [values | mask] from [x, 0, 1]: padding points at the zero slot N, the
+        # mask entries at the zero slot or the one slot N + 1 (no concatenation in the hot path).
+        value_idx = np.where(mask, index, n)
+        mask_idx = np.where(mask, n + 1, n)
+        self._obs_index = torch.as_tensor(
+            np.concatenate([value_idx, mask_idx], axis=1).reshape(-1), device=self.device
+        )
         self._mask_f = self.neighbour_mask.to(self.dtype)
         self.obs_dim = (4 if cfg.relative_phases else 2) * width
         lap = np.asarray(
@@ -182,12 +186,7 @@ class KuramotoNetwork:
         from ``generator``.
         """
         cfg = self.config
-        if w is None and cfg.noise_std > 0:
-            if generator is None:
-                raise ValueError("noise_std > 0 needs a generator for the disturbance")
-            w = cfg.noise_std * torch.randn(
-                theta.shape, generator=generator, device=theta.device, dtype=theta.dtype
-            )
+        w = self._disturbance(theta, generator, w)
         return plant_step(
             cfg.plant,
             theta,
@@ -200,6 +199,57 @@ class KuramotoNetwork:
             cfg.integrator,
             w,
         )
+
+    def step_and_reward(
+        self,
+        theta: Tensor,
+        x: Tensor,
+        u: Tensor,
+        omega: Tensor,
+        coupling_over_n: Tensor,
+        generator: torch.Generator | None = None,
+        w: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`step` and the per-agent rewards of the step: ``(theta_next, x_next, reward)``.
+
+        The reward ``(*B, N)`` is the negative stage cost of eq. (opt_prob) at the state the step
+        starts from, with the gain applied over the step (``-l(z_k, u_k)``, the left-endpoint
+        rule; the convention of Gymnasium's Pendulum), shared out per :meth:`reward_from_cost`.
+        It comes from :func:`~kuramoto_env.physics.plant_step_and_cost`, which reuses the edge
+        terms of the integrator's first stage; ``(theta_next, x_next)`` equal :meth:`step`'s.
+        """
+        cfg = self.config
+        w = self._disturbance(theta, generator, w)
+        theta_n, x_n, cost = plant_step_and_cost(
+            cfg.plant,
+            theta,
+            x,
+            u,
+            omega,
+            self.edges,
+            coupling_over_n,
+            cfg.dt,
+            cfg.integrator,
+            w,
+            cfg.cost_on,
+            cfg.beta,
+        )
+        return theta_n, x_n, self.reward_from_cost(cost)
+
+    def reward_from_cost(self, cost: Tensor) -> Tensor:
+        """Per-agent rewards from per-node costs ``(*B, N)``: ``-cost`` (local) or ``-mean`` (global)."""
+        if self.config.reward_mode == "global":
+            return -(cost.sum(-1, keepdim=True) / self.n_agents).expand(cost.shape)
+        return -cost
+
+    def _disturbance(self, theta, generator, w):
+        if w is None and self.config.noise_std > 0:
+            if generator is None:
+                raise ValueError("noise_std > 0 needs a generator for the disturbance")
+            w = self.config.noise_std * torch.randn(
+                theta.shape, generator=generator, device=theta.device, dtype=theta.dtype
+            )
+        return w
 
     # ------------------------------------------------------------------ outputs of a state
     def observe(self, theta: Tensor, x: Tensor) -> Tensor:
@@ -215,14 +265,13 @@ class KuramotoNetwork:
         """
         batch = x.shape[:-1]
         n, width = self.n_agents, self.width
-        y_pad = torch.cat([x, x.new_zeros((*batch, 1))], dim=-1)
-        values = y_pad.index_select(-1, self._pad_flat).view(*batch, n, width)
-        mask = self._mask_f.expand(*batch, n, width)
-        parts = [values, mask]
+        source = torch.cat([x, x.new_zeros((*batch, 1)), x.new_ones((*batch, 1))], dim=-1)
+        obs = source.index_select(-1, self._obs_index).view(*batch, n, 2 * width)
         if self.config.relative_phases:
+            mask = self._mask_f.expand(*batch, n, width)
             d = theta[..., self.neighbour_index] - theta.unsqueeze(-1)
-            parts += [torch.sin(d) * mask, torch.cos(d) * mask]
-        return torch.cat(parts, dim=-1)
+            obs = torch.cat([obs, torch.sin(d) * mask, torch.cos(d) * mask], dim=-1)
+        return obs
 
     def global_state(self, theta: Tensor, x: Tensor) -> Tensor:
         """The global state ``[theta (N), theta_dot (N)]``, shape ``(*B, 2N)``."""
@@ -233,18 +282,17 @@ class KuramotoNetwork:
         return theta if self.config.cost_on == "phase" else x
 
     def reward(self, theta: Tensor, x: Tensor, u: Tensor) -> Tensor:
-        """Per-agent rewards ``(*B, N)``: the negative stage cost of eq. (opt_prob), shared out.
+        """Per-agent rewards ``(*B, N)`` of the gain ``u`` at the state ``(theta, x)``.
 
         ``"local"``: ``r_i = -(sum_j P_ij sin^2(z_j - z_i) + beta u_i^2)``; ``"global"``:
-        ``r_i = -stage_cost(z, u) / N``. Either way ``sum_i r_i = -stage_cost(z, u)``.
+        ``r_i = -stage_cost(z, u) / N``. Either way ``sum_i r_i = -stage_cost(z, u)``
+        (eq. (opt_prob)). The envs reward a step with this at the state the step starts from
+        (see :meth:`step_and_reward`).
         """
-        cfg = self.config
         cost = edge_sin2(self.cost_signal(theta, x), self.edges)
-        if cfg.beta:
-            cost = cost + cfg.beta * u * u
-        if cfg.reward_mode == "global":
-            cost = (cost.sum(-1, keepdim=True) / self.n_agents).expand(cost.shape)
-        return -cost
+        if self.config.beta:
+            cost = cost + self.config.beta * u * u
+        return self.reward_from_cost(cost)
 
     def sanitize_reward(self, reward: Tensor) -> Tensor:
         """Replace non-finite rewards by the worst finite value an agent can get."""

@@ -48,7 +48,8 @@ class KuramotoParallelEnv(ParallelEnv):
                         communication graph: ``[y_i, y_neighbours..., 0-padding | mask]``
                         (+ ``sin/cos(theta_j - theta_i)`` if ``relative_phases``); ``y = x``
     State               ``Box((2N,), float32)``: ``[theta, theta_dot]``
-    Reward              ``"local"``: ``-(sum_j P_ij sin^2(z_j - z_i) + beta u_i^2)`` at the new state;
+    Reward              ``"local"``: ``-(sum_j P_ij sin^2(z_j - z_i) + beta u_i^2)`` at the state
+                        the step starts from (left-endpoint stage cost, as Gymnasium's Pendulum);
                         ``"global"``: ``-stage_cost / N``; ``z`` = phases or frequencies
     Termination         some ``|x_i| > divergence_threshold`` or a non-finite state; the reason is
                         in ``infos[agent]["reason"]``

@@ -47,6 +47,7 @@ __all__ = [
     "euler_step",
     "rk4_step",
     "plant_step",
+    "plant_step_and_cost",
     "order_parameter",
     "edge_sin2",
     "stage_cost",
@@ -57,6 +58,16 @@ PLANTS = ("first_order", "second_order")
 INTEGRATORS = ("euler", "rk4")
 
 State = tuple[Tensor, ...]
+
+
+def _gather(z: Tensor, index: Tensor) -> Tensor:
+    """``z[..., index]`` via ``index_select`` (several times faster on CPU than advanced indexing)."""
+    return z.index_select(-1, index)
+
+
+def edge_diff(z: Tensor, edges: EdgeList) -> Tensor:
+    """Per-edge differences ``z_j - z_i`` of every directed edge ``j -> i``, shape ``(*B, E)``."""
+    return _gather(z, edges.src) - _gather(z, edges.dst)
 
 
 def neighbour_sum(edge_values: Tensor, edges: EdgeList) -> Tensor:
@@ -87,10 +98,15 @@ def first_order_rhs(
     Returns:
         ``theta'`` of shape ``(*B, N)``.
     """
-    diff = theta[..., edges.src] - theta[..., edges.dst]
-    pull = neighbour_sum(edges.weight * torch.sin(diff), edges)
-    out = omega + coupling * u * pull
-    return out if w is None else out + w
+    return _first_order_parts(theta, u, omega, edges, coupling, w)[0]
+
+
+def _first_order_parts(theta, u, omega, edges, coupling, w):
+    # returns (theta', sin(d_theta), w_ij sin(d_theta)) so a cost can reuse the edge terms
+    sin_d = torch.sin(edge_diff(theta, edges))
+    ws = edges.weight * sin_d
+    out = omega + coupling * u * neighbour_sum(ws, edges)
+    return (out if w is None else out + w), sin_d, ws
 
 
 def second_order_rhs(
@@ -107,27 +123,43 @@ def second_order_rhs(
         ``(theta', x')``, each ``(*B, N)``: ``theta' = x`` and
         ``x_i' = (K u_i / N) sum_j P_ij cos(theta_j - theta_i) (x_j - x_i) + w_i``.
     """
-    src, dst = edges.src, edges.dst
-    g = torch.cos(theta[..., src] - theta[..., dst])
-    pull = neighbour_sum(edges.weight * g * (x[..., src] - x[..., dst]), edges)
-    x_dot = coupling * u * pull
-    if w is not None:
-        x_dot = x_dot + w
+    x_dot = _second_order_parts(theta, x, u, edges, coupling, w)[0]
     return x, x_dot
 
 
-def euler_step(f: Callable[[State], State], state: State, dt: float) -> State:
-    """One forward-Euler step ``s + dt f(s)`` of a tuple-valued state."""
-    return tuple(s + dt * d for s, d in zip(state, f(state), strict=True))
+def _second_order_parts(theta, x, u, edges, coupling, w):
+    # returns (x', d_theta, d_x) so a cost can reuse the edge differences
+    d_theta = edge_diff(theta, edges)
+    d_x = edge_diff(x, edges)
+    pull = neighbour_sum(edges.weight * torch.cos(d_theta) * d_x, edges)
+    x_dot = coupling * u * pull
+    if w is not None:
+        x_dot = x_dot + w
+    return x_dot, d_theta, d_x
 
 
-def rk4_step(f: Callable[[State], State], state: State, dt: float) -> State:
-    """One classical fourth-order Runge-Kutta step of a tuple-valued state."""
+def euler_step(
+    f: Callable[[State], State], state: State, dt: float, k1: State | None = None
+) -> State:
+    """One forward-Euler step ``s + dt f(s)`` of a tuple-valued state (``k1 = f(s)`` optional)."""
+    if k1 is None:
+        k1 = f(state)
+    return tuple(s + dt * d for s, d in zip(state, k1, strict=True))
+
+
+def rk4_step(
+    f: Callable[[State], State], state: State, dt: float, k1: State | None = None
+) -> State:
+    """One classical fourth-order Runge-Kutta step of a tuple-valued state.
+
+    ``k1 = f(state)`` may be passed in when the caller has computed it already.
+    """
 
     def shift(k: State, h: float) -> State:
         return tuple(s + h * d for s, d in zip(state, k, strict=True))
 
-    k1 = f(state)
+    if k1 is None:
+        k1 = f(state)
     k2 = f(shift(k1, dt / 2))
     k3 = f(shift(k2, dt / 2))
     k4 = f(shift(k3, dt))
@@ -194,6 +226,63 @@ def plant_step(
     raise ValueError(f"unknown plant {plant!r}; choose one of {PLANTS}")
 
 
+def plant_step_and_cost(
+    plant: str,
+    theta: Tensor,
+    x: Tensor,
+    u: Tensor,
+    omega: Tensor,
+    edges: EdgeList,
+    coupling: float | Tensor,
+    dt: float,
+    method: str = "euler",
+    w: Tensor | None = None,
+    cost_on: str = "phase",
+    beta: float = 0.0,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`plant_step` plus the per-node stage cost at the state the step starts from.
+
+    Returns ``(theta_next, x_next, cost)`` where ``(theta_next, x_next)`` equals
+    :func:`plant_step`'s result and ``cost (*B, N)`` is
+    ``edge_sin2(z, edges) + beta u^2`` of eq. (opt_prob) at the *current* state (``z = theta`` for
+    ``cost_on="phase"``, ``z = x`` for ``"frequency"``): the left-endpoint stage cost of the step
+    under the held gain ``u``. The cost reuses the edge differences of the first stage of the
+    integrator, so it costs a few ``O(|E|)`` operations instead of a second pass over the edges.
+    """
+    try:
+        stepper = _STEPPERS[method]
+    except KeyError:
+        raise ValueError(f"unknown integrator {method!r}; choose one of {INTEGRATORS}") from None
+    if cost_on not in ("phase", "frequency"):
+        raise ValueError(f"cost_on must be 'phase' or 'frequency', got {cost_on!r}")
+    if plant == "second_order":
+        x_dot, d_theta, d_x = _second_order_parts(theta, x, u, edges, coupling, w)
+
+        def f(s: State) -> State:
+            return second_order_rhs(s[0], s[1], u, edges, coupling, w)
+
+        theta_n, x_n = stepper(f, (theta, x), dt, k1=(x, x_dot))
+        s = torch.sin(d_theta if cost_on == "phase" else d_x)
+        cost = neighbour_sum(edges.weight * s * s, edges)
+    elif plant == "first_order":
+        theta_dot, sin_d, ws = _first_order_parts(theta, u, omega, edges, coupling, w)
+
+        def f1(s: State) -> State:
+            return (first_order_rhs(s[0], u, omega, edges, coupling, w),)
+
+        (theta_n,) = stepper(f1, (theta,), dt, k1=(theta_dot,))
+        x_n = first_order_rhs(theta_n, u, omega, edges, coupling, w)
+        if cost_on == "phase":
+            cost = neighbour_sum(ws * sin_d, edges)
+        else:
+            cost = edge_sin2(x, edges)
+    else:
+        raise ValueError(f"unknown plant {plant!r}; choose one of {PLANTS}")
+    if beta:
+        cost = cost + beta * u * u
+    return theta_n, x_n, cost
+
+
 def order_parameter(z: Tensor) -> Tensor:
     """Kuramoto order parameter ``r(z) = |mean_j exp(i z_j)|`` over the last dimension.
 
@@ -205,7 +294,7 @@ def order_parameter(z: Tensor) -> Tensor:
 
 def edge_sin2(z: Tensor, edges: EdgeList) -> Tensor:
     """Per-node disagreement ``sum_j P_ij sin^2(z_j - z_i)``, shape ``(*B, N)``."""
-    s = torch.sin(z[..., edges.src] - z[..., edges.dst])
+    s = torch.sin(edge_diff(z, edges))
     return neighbour_sum(edges.weight * s * s, edges)
 
 

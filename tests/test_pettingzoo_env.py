@@ -204,9 +204,12 @@ def test_rewards_local_and_global_sum_to_minus_stage_cost():
         env.reset(seed=0, options={"theta": theta})
         acts = {a: np.array([u[i]]) for i, a in enumerate(env.agents)}
         _, rew, *_ = env.step(acts)
-        st = torch.as_tensor(env.state(), dtype=torch.float64)
+        # the reward of a step is the stage cost at the state the step starts from
         cost = kuramoto_env.stage_cost(
-            st[:6], torch.as_tensor(u), env.network.edges.to(dtype=torch.float64), 0.01
+            torch.as_tensor(theta),
+            torch.as_tensor(u),
+            env.network.edges.to(dtype=torch.float64),
+            0.01,
         )
         totals[mode] = sum(rew.values())
         assert totals[mode] == pytest.approx(-float(cost), rel=1e-5)

@@ -1,0 +1,251 @@
+"""TorchRL environment: ``B`` independent Kuramoto networks stepped as one batch.
+
+:class:`KuramotoTorchEnv` is a stateless :class:`torchrl.envs.EnvBase`: the dynamic state travels
+in the tensordict (``"state" = [theta, theta_dot]`` and ``"step_count"``), the constants of each
+network (``omega (B, N)`` and ``K / N (B, 1)``) are attributes of the env, and ``_step`` is one call
+of :meth:`kuramoto_env.KuramotoNetwork.step` plus the reward and the observation. Everything is
+differentiable: gradients of a rollout's return reach a policy's parameters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import Tensor
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from .config import KuramotoConfig
+from .network import KuramotoNetwork, new_generator
+
+__all__ = ["KuramotoTorchEnv"]
+
+
+class KuramotoTorchEnv(EnvBase):
+    r"""Batched Kuramoto synchronisation env (``batch_size = [B]``), agents grouped under ``"agents"``.
+
+    Dynamics: paper eq. (passive_kuramoto) (default) or eq. (kuramoto), via
+    :func:`kuramoto_env.physics.plant_step`; a positive gain is attractive. Same physics, reward,
+    observation layout and episode end as :class:`~kuramoto_env.KuramotoParallelEnv`.
+
+    ==============================  ==============================================================
+    ``("agents", "action")``        ``(B, N, 1)`` gain ``u_i``, spec ``Bounded(action_low,
+                                    action_high)``; clamped to the bounds in ``_step``
+    ``("agents", "observation")``   ``(B, N, obs_dim)``: ``[y_i, y_neighbours, 0-pad | mask]``
+                                    (+ relative phases); see ``KuramotoNetwork.observe``
+    ``("agents", "reward")``        ``(B, N, 1)``: local or global negative stage cost
+    ``"state"``                     ``(B, 2N)``: global state ``[theta, theta_dot]`` (also the
+                                    carrier of the dynamic state between steps)
+    ``"step_count"``                ``(B, 1)`` int64: steps since the last reset
+    ``"done"``, ``"terminated"``,   ``(B, 1)`` bool, at the root (shared by all agents of a
+    ``"truncated"``                 network): terminated on divergence, truncated after
+                                    ``max_steps``
+    ==============================  ==============================================================
+
+    Partial resets: ``"_reset"`` ``(B, 1)``. Exact initial conditions:
+    ``env.reset(TensorDict({"state": s}, [B]), set_state=True)`` starts from ``s = [theta, x]``
+    (the first-order plant's ``x(0)`` is always ``omega``); an ``"omega"`` entry ``(B, N)`` in a
+    reset tensordict replaces the natural frequencies of the reset networks (and their ``K``).
+
+    Seeding: :meth:`set_seed` (or ``seed=`` in the config) creates the env's generator and draws
+    every network's ``omega`` from it; initial conditions and disturbances come from the same
+    generator. No global RNG is used.
+
+    The hot path does no spec validation and builds nothing but the output tensordict. Actions
+    are not checked for NaN (use the PettingZoo env or a ``check_env_specs`` run for that); the
+    divergence test terminates a network whose state became non-finite.
+
+    Args:
+        num_envs: number ``B`` of independent networks (same graph, own ``omega``, ``K`` and
+            state).
+        config: a :class:`~kuramoto_env.KuramotoConfig`; keyword arguments override its fields.
+        **kwargs: configuration fields (``device``, ``dtype``, ``seed``, ... included).
+    """
+
+    batch_locked = True
+    _supports_set_state = True
+
+    def __init__(
+        self, num_envs: int = 1, config: KuramotoConfig | None = None, **kwargs: Any
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.network = net = KuramotoNetwork(config, **kwargs)
+        self.config = cfg = net.config
+        super().__init__(device=net.device, batch_size=torch.Size([num_envs]))
+        self.num_envs = num_envs
+        self.n_agents = n = cfg.n_agents
+        self._make_specs()
+        self._low = cfg.action_low
+        self._high = cfg.action_high
+        self._max_steps = cfg.max_steps
+        self._agents_shape = torch.Size([num_envs, n])
+        self.set_seed(cfg.seed)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        net, cfg = self.network, self.config
+        b, n, dtype, dev = self.num_envs, cfg.n_agents, net.dtype, net.device
+        self.observation_spec = Composite(
+            agents=Composite(
+                observation=Unbounded(shape=(b, n, net.obs_dim), dtype=dtype, device=dev),
+                shape=(b, n),
+            ),
+            state=Unbounded(shape=(b, 2 * n), dtype=dtype, device=dev),
+            step_count=Unbounded(shape=(b, 1), dtype=torch.int64, device=dev),
+            shape=(b,),
+        )
+        self.state_spec = Composite(
+            state=Unbounded(shape=(b, 2 * n), dtype=dtype, device=dev),
+            step_count=Unbounded(shape=(b, 1), dtype=torch.int64, device=dev),
+            shape=(b,),
+        )
+        self.action_spec = Composite(
+            agents=Composite(
+                action=Bounded(
+                    low=cfg.action_low,
+                    high=cfg.action_high,
+                    shape=(b, n, 1),
+                    dtype=dtype,
+                    device=dev,
+                ),
+                shape=(b, n),
+            ),
+            shape=(b,),
+        )
+        self.reward_spec = Composite(
+            agents=Composite(
+                reward=Unbounded(shape=(b, n, 1), dtype=dtype, device=dev), shape=(b, n)
+            ),
+            shape=(b,),
+        )
+        flag = Categorical(n=2, shape=(b, 1), dtype=torch.bool, device=dev)
+        self.done_spec = Composite(
+            done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=(b,)
+        )
+
+    @property
+    def action_key_agents(self) -> tuple[str, str]:
+        """``("agents", "action")``."""
+        return ("agents", "action")
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None) -> None:
+        """New generator from ``seed``; every network's ``omega`` (and ``K``) is redrawn."""
+        self.generator = new_generator(seed, self.network.device)
+        self.omega = self.network.sample_omega((self.num_envs,), self.generator)
+        self.coupling = self.network.coupling_over_n(self.omega)
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs: Any) -> TensorDictBase:
+        net, cfg = self.network, self.config
+        b, n = self.num_envs, self.n_agents
+        reset = None
+        if tensordict is not None:
+            reset = tensordict.get("_reset", None)
+        mask = None if reset is None else reset.reshape(b)
+        if mask is not None and bool(mask.all()):
+            mask = None
+
+        omega_in = None if tensordict is None else tensordict.get("omega", None)
+        if omega_in is not None or cfg.resample_omega:
+            new_omega = (
+                omega_in.to(device=net.device, dtype=net.dtype)
+                if omega_in is not None
+                else net.sample_omega((b,), self.generator)
+            )
+            new_coupling = net.coupling_over_n(new_omega)
+            if mask is None:
+                self.omega, self.coupling = new_omega, new_coupling
+            else:
+                self.omega = torch.where(mask[:, None], new_omega, self.omega)
+                self.coupling = torch.where(mask[:, None], new_coupling, self.coupling)
+
+        theta, x = net.sample_initial_state((b,), self.generator, self.omega)
+        if kwargs.get("set_state") and tensordict is not None and "state" in tensordict.keys():
+            given = tensordict.get("state").to(device=net.device, dtype=net.dtype)
+            theta = given[..., :n]
+            if cfg.plant == "second_order":
+                x = given[..., n:]
+        state = net.global_state(theta, x)
+        step_count = torch.zeros((b, 1), dtype=torch.int64, device=net.device)
+        if mask is not None and tensordict is not None and "state" in tensordict.keys():
+            # keep the networks that are not reset (reset() merges on its own as well)
+            state = torch.where(mask[:, None], state, tensordict.get("state"))
+            old_count = tensordict.get("step_count", None)
+            if old_count is not None:
+                step_count = torch.where(mask[:, None], step_count, old_count)
+        flag = torch.zeros((b, 1), dtype=torch.bool, device=net.device)
+        return self._output(state[..., :n], state[..., n:], state, step_count, None, flag, flag)
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        net, n = self.network, self.n_agents
+        u = tensordict.get(("agents", "action")).squeeze(-1).clamp(self._low, self._high)
+        state = tensordict.get("state")
+        theta, x, reward = net.step_and_reward(
+            state[..., :n], state[..., n:], u, self.omega, self.coupling, self.generator
+        )
+        bad = net.diverged(theta, x).unsqueeze(-1)
+        if bool(bad.any()):
+            lim = self.config.divergence_threshold
+            reward = net.sanitize_reward(reward)
+            theta = torch.nan_to_num(theta, nan=0.0, posinf=lim, neginf=-lim)
+            x = torch.nan_to_num(x, nan=0.0, posinf=lim, neginf=-lim).clamp(-lim, lim)
+        step_count = tensordict.get("step_count") + 1
+        if self._max_steps is None:
+            truncated = torch.zeros_like(bad)
+        else:
+            truncated = (step_count >= self._max_steps) & ~bad
+        state = torch.cat([theta, x], dim=-1)
+        return self._output(theta, x, state, step_count, reward, bad, truncated)
+
+    def _output(
+        self,
+        theta: Tensor,
+        x: Tensor,
+        state: Tensor,
+        step_count: Tensor,
+        reward: Tensor | None,
+        terminated: Tensor,
+        truncated: Tensor,
+    ) -> TensorDictBase:
+        agents = {"observation": self.network.observe(theta, x)}
+        if reward is not None:
+            agents["reward"] = reward.unsqueeze(-1)
+        return TensorDict._new_unsafe(
+            {
+                "agents": TensorDict._new_unsafe(agents, batch_size=self._agents_shape),
+                "state": state,
+                "step_count": step_count,
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
+            },
+            batch_size=self.batch_size,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def theta_x(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
+        """Split the ``"state"`` entry of ``tensordict`` into ``(theta, x)``, each ``(B, N)``."""
+        state = tensordict.get("state")
+        return state[..., : self.n_agents], state[..., self.n_agents :]
+
+    def order_parameter(self, tensordict: TensorDictBase, on: str = "phase") -> Tensor:
+        """``r`` of every network in ``tensordict``, shape ``(B,)``, on phases or frequencies."""
+        theta, x = self.theta_x(tensordict)
+        return self.network.order_parameter(theta if on == "phase" else x)
+
+    def __repr__(self) -> str:
+        cfg = self.config
+        return (
+            f"{type(self).__name__}(num_envs={self.num_envs}, n_agents={cfg.n_agents}, "
+            f"topology={cfg.topology!r}, plant={cfg.plant!r}, device={self.device})"
+        )
+
+
+def _as_tuple(x: int | Sequence[int]) -> tuple[int, ...]:
+    return (x,) if isinstance(x, int) else tuple(x)
