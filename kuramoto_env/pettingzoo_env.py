@@ -22,10 +22,15 @@ __all__ = ["KuramotoParallelEnv", "parallel_env", "observation_bounds"]
 
 
 def observation_bounds(network: KuramotoNetwork) -> tuple[np.ndarray, np.ndarray]:
-    """Lower and upper bounds of one agent's observation (layout of ``KuramotoNetwork.observe``)."""
+    """Lower and upper bounds of one agent's observation (layout of ``KuramotoNetwork.observe``).
+
+    Outputs lie within ``+-divergence_threshold``: beyond it the episode terminates and the
+    reported state is clamped.
+    """
     w = network.width
-    low = [np.full(w, -np.inf), np.zeros(w)]
-    high = [np.full(w, np.inf), np.ones(w)]
+    lim = network.config.divergence_threshold
+    low = [np.full(w, -lim), np.zeros(w)]
+    high = [np.full(w, lim), np.ones(w)]
     if network.config.relative_phases:
         low += [-np.ones(2 * w)]
         high += [np.ones(2 * w)]
