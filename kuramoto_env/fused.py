@@ -1,0 +1,138 @@
+r"""Forward-Euler step of the second-order plant with a hand-written backward pass.
+
+Training differentiates through thousands of small plant steps (``N = 64``, a few hundred edges),
+where the time goes to per-operation overhead, not arithmetic: autograd records about a dozen nodes
+per step and replays each in the backward pass. :class:`SecondOrderEuler` is one autograd node per
+step whose backward is the closed-form vector-Jacobian product below. It computes exactly the same
+numbers as :func:`kuramoto_env.physics.plant_step` with ``plant="second_order"``,
+``method="euler"`` (a test checks values and, with ``gradcheck``, the gradients).
+
+Forward, eq. (passive_kuramoto) with forward Euler (``kappa = K / N``)::
+
+    d_e    = theta_src(e) - theta_dst(e),   dx_e = x_src(e) - x_dst(e),   c_e = P_e cos(d_e)
+    pull_i = sum_{e : dst(e) = i} c_e dx_e
+    theta' = theta + dt x
+    x'     = x + dt kappa u * pull
+
+Backward, for cotangents ``(g_theta', g_x')`` and ``a = dt kappa g_x'``, ``h_e = (a u)_dst(e)``::
+
+    g_u     = a * pull
+    g_x     = g_x' + dt g_theta' + S(h c)
+    g_theta = g_theta' - S(h P sin(d) dx)
+
+where ``S(v)_i = sum_{e : src(e) = i} v_e - sum_{e : dst(e) = i} v_e``. Because the edge list holds
+both directions of every undirected edge, the sum over ``src(e) = i`` equals the sum over
+``dst(e) = i`` of ``v`` at the reversed edge, so ``S(v)`` is one gather and one ``index_add``.
+The backward is not itself differentiable (``once_differentiable``): second derivatives through
+the plant raise an error; use :func:`kuramoto_env.physics.second_order_rhs` for those.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import torch
+from torch import Tensor
+from torch.autograd.function import once_differentiable
+
+from .graphs import EdgeList
+
+__all__ = ["SecondOrderEuler", "second_order_euler", "reverse_edges"]
+
+_REVERSE: dict[int, tuple[weakref.ref, Tensor]] = {}
+
+
+def reverse_edges(edges: EdgeList) -> Tensor:
+    """Index ``rev`` with ``(src, dst)[rev] == (dst, src)``: the reversed twin of every edge.
+
+    Computed once per edge list (cached on its ``src`` tensor).
+
+    Raises:
+        ValueError: if some edge has no reversed twin of the same weight (not an undirected list).
+    """
+    hit = _REVERSE.get(id(edges.src))
+    rev = hit[1] if hit is not None and hit[0]() is edges.src else None
+    if rev is None:
+        n = edges.n_nodes
+        key = edges.src * n + edges.dst
+        order = torch.argsort(key)
+        pos = torch.searchsorted(key[order], edges.dst * n + edges.src).clamp_(max=key.numel() - 1)
+        rev = order[pos]
+        ok = torch.equal(edges.src[rev], edges.dst) and torch.equal(edges.dst[rev], edges.src)
+        if not ok or not torch.equal(edges.weight[rev], edges.weight):
+            raise ValueError("the edge list is not symmetric: every edge needs its reverse twin")
+        key_id = id(edges.src)
+        _REVERSE[key_id] = (weakref.ref(edges.src, lambda _: _REVERSE.pop(key_id, None)), rev)
+    return rev
+
+
+class SecondOrderEuler(torch.autograd.Function):
+    """One forward-Euler step of eq. (passive_kuramoto); see the module docstring."""
+
+    @staticmethod
+    def forward(ctx, theta, x, u, src, dst, rev, weight, coupling, dt):
+        """``(theta + dt x, x + dt coupling u pull)``."""
+        d_theta = theta.index_select(-1, src) - theta.index_select(-1, dst)
+        d_x = x.index_select(-1, src) - x.index_select(-1, dst)
+        c = weight * torch.cos(d_theta)
+        pull = x.new_zeros(torch.broadcast_shapes(x.shape, theta.shape)).index_add_(
+            -1, dst, c * d_x
+        )
+        if isinstance(coupling, Tensor):
+            x_next = x + u * pull * (dt * coupling)
+        else:
+            x_next = torch.addcmul(x, u, pull, value=dt * coupling)
+        ctx.save_for_backward(u, d_theta, d_x, c, pull, src, dst, rev, weight)
+        ctx.scale = dt * coupling
+        ctx.dt = dt
+        ctx.shapes = (theta.shape, x.shape, u.shape)
+        return theta + dt * x, x_next
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_theta, g_x):
+        """Closed-form vector-Jacobian product (module docstring)."""
+        u, d_theta, d_x, c, pull, src, dst, rev, weight = ctx.saved_tensors
+        if g_theta is None:
+            g_theta = torch.zeros_like(pull)
+        if g_x is None:
+            g_x = torch.zeros_like(pull)
+        a = ctx.scale * g_x
+        g_u = a * pull
+        h = (a * u).index_select(-1, dst)
+        v = h * c
+        g_x_in = (g_x + ctx.dt * g_theta).index_add(-1, dst, v.index_select(-1, rev) - v)
+        s = h * weight * torch.sin(d_theta) * d_x
+        g_theta_in = g_theta.index_add(-1, dst, s - s.index_select(-1, rev))
+        return (
+            _sum_to(g_theta_in, ctx.needs_input_grad[0], ctx.shapes[0]),
+            _sum_to(g_x_in, ctx.needs_input_grad[1], ctx.shapes[1]),
+            _sum_to(g_u, ctx.needs_input_grad[2], ctx.shapes[2]),
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+        )
+
+
+def _sum_to(grad: Tensor, needed: bool, shape: torch.Size) -> Tensor | None:
+    """Reduce a broadcast gradient to the input's shape (``None`` when it is not needed)."""
+    if not needed:
+        return None
+    return grad if grad.shape == shape else grad.sum_to_size(shape)
+
+
+def second_order_euler(
+    theta: Tensor, x: Tensor, u: Tensor, edges: EdgeList, coupling: float | Tensor, dt: float
+) -> tuple[Tensor, Tensor]:
+    """Fused forward-Euler step of the second-order plant: ``(theta_next, x_next)``.
+
+    Same numbers as ``plant_step("second_order", ..., method="euler")`` without a disturbance, in
+    one autograd node. ``coupling`` (a float or a tensor broadcastable to ``x``) gets no gradient.
+    """
+    rev = reverse_edges(edges)
+    return SecondOrderEuler.apply(
+        theta, x, u, edges.src, edges.dst, rev, edges.weight, coupling, dt
+    )

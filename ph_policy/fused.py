@@ -1,0 +1,99 @@
+r"""Forward-Euler step of the pH controller with a hand-written backward pass.
+
+Training a controller by backpropagation through a rollout replays every tensor operation of every
+step; for ``N = 64`` agents the cost is per-operation overhead, not arithmetic. For the Hamiltonians
+of the form ``H_i = sum_r phi(z_r)``, ``z = K_i xi_i + b_i`` (``"logcosh"``: ``phi' = tanh``;
+``"quadratic"``: ``phi' = z``) and a scalar input per agent (``m = 1``), :class:`AffineEulerStep` is
+the Euler step of eq. (Controller) as ONE autograd node with a closed-form vector-Jacobian product.
+It computes the same numbers as ``PortHamiltonianController.step(..., method="euler")`` through the
+generic path (a test checks values and, with ``gradcheck``, gradients); the parameters keep their
+meaning, so every structural guarantee is unchanged.
+
+Forward (per agent ``i``; ``E_c`` communication blocks ``g_e = G_{row(e), col(e)}``, each ``n x 1``)::
+
+    z = K xi + b,   t = phi'(z),   grad = K^T t                          (dH/dxi, closed form)
+    u_j   = sum_{e : col(e) = j} g_e . grad_row(e)                       (u = G^T dH/dxi)
+    inj_i = sum_{e : row(e) = i} g_e y_col(e)                            (G y)
+    xi'   = xi + dt (JR grad + inj)                                      (JR = J - alpha I - Lambda)
+
+Backward, for cotangents ``(g_xi', g_u)``, ``s = dt g_xi'``::
+
+    g_JR   = sum_B s grad^T,            g_grad = JR^T s + sum_{e : row(e) = i} g_e g_u,col(e)
+    g_g_e  = sum_B (s_row(e) y_col(e) + grad_row(e) g_u,col(e)),
+    g_y_j  = sum_{e : col(e) = j} g_e . s_row(e)
+    g_K    = sum_B (t g_grad^T + g_z xi^T),   g_z = phi''(z) * (K g_grad),   g_b = sum_B g_z
+    g_xi   = g_xi' + K^T g_z
+
+Not differentiable twice (``once_differentiable``); the ``"mlp"`` Hamiltonian, ``m > 1`` and the
+discrete-gradient step use the generic autograd path.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.autograd.function import once_differentiable
+
+__all__ = ["AffineEulerStep", "FUSED_KINDS"]
+
+FUSED_KINDS = ("logcosh", "quadratic")
+
+
+class AffineEulerStep(torch.autograd.Function):
+    """One Euler step ``(xi, y) -> (xi', u)`` of eq. (Controller); see the module docstring."""
+
+    @staticmethod
+    def forward(ctx, xi, y, jr, g, k, b, row, col, dt, kind):
+        """``xi``: (*B, N, n); ``y``: (*B, N, 1). Returns ``xi'`` (*B, N, n) and ``u`` (*B, N, 1)."""
+        z = (k * xi.unsqueeze(-2)).sum(-1)
+        if b is not None:
+            z = z + b
+        t = torch.tanh(z) if kind == "logcosh" else z
+        grad = (k * t.unsqueeze(-1)).sum(-2)
+        ge = g[..., 0]  # (E_c, n)
+        y1 = y[..., 0]  # (*B, N)
+        u = y1.new_zeros(grad.shape[:-1]).index_add_(
+            -1, col, (ge * grad.index_select(-2, row)).sum(-1)
+        )
+        y_col = y1.index_select(-1, col)  # (*B, E_c)
+        inj = grad.new_zeros(grad.shape).index_add_(-2, row, ge * y_col.unsqueeze(-1))
+        xi_next = xi + dt * ((jr * grad.unsqueeze(-2)).sum(-1) + inj)
+        ctx.save_for_backward(xi, jr, g, k, t, grad, y_col, row, col)
+        ctx.dt = dt
+        ctx.kind = kind
+        ctx.has_bias = b is not None
+        ctx.y_shape = y.shape
+        return xi_next, u.unsqueeze(-1)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_xi_next, g_u):
+        """Closed-form vector-Jacobian product (module docstring)."""
+        xi, jr, g, k, t, grad, y_col, row, col = ctx.saved_tensors
+        batch = tuple(range(grad.dim() - 2))
+        ge = g[..., 0]
+        if g_xi_next is None:
+            g_xi_next = torch.zeros_like(grad)
+        s = ctx.dt * g_xi_next
+        g_jr = (s.unsqueeze(-1) * grad.unsqueeze(-2)).sum(batch)
+        g_grad = (jr * s.unsqueeze(-1)).sum(-2)
+        s_row = s.index_select(-2, row)  # (*B, E_c, n)
+        g_g = s_row * y_col.unsqueeze(-1)
+        if g_u is not None:
+            gu_col = g_u[..., 0].index_select(-1, col).unsqueeze(-1)  # (*B, E_c, 1)
+            g_g = g_g + grad.index_select(-2, row) * gu_col
+            g_grad = g_grad.index_add(-2, row, ge * gu_col)
+        g_g = g_g.sum(batch).unsqueeze(-1)
+        g_y = None
+        if ctx.needs_input_grad[1]:
+            g_y = y_col.new_zeros(grad.shape[:-1]).index_add_(-1, col, (ge * s_row).sum(-1))
+            g_y = g_y.unsqueeze(-1)
+            if g_y.shape != ctx.y_shape:
+                g_y = g_y.sum_to_size(ctx.y_shape)
+        g_k = (t.unsqueeze(-1) * g_grad.unsqueeze(-2)).sum(batch)
+        g_z = (k * g_grad.unsqueeze(-2)).sum(-1)
+        if ctx.kind == "logcosh":
+            g_z = g_z * (1 - t * t)
+        g_k = g_k + (g_z.unsqueeze(-1) * xi.unsqueeze(-2)).sum(batch)
+        g_b = g_z.sum(batch) if ctx.has_bias else None
+        g_xi = g_xi_next + (k * g_z.unsqueeze(-1)).sum(-2)
+        return g_xi, g_y, g_jr, g_g, g_k, g_b, None, None, None, None

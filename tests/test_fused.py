@@ -1,0 +1,95 @@
+"""The fused Euler steps (hand-written backward) agree with the generic autograd path."""
+
+import pytest
+import torch
+
+from kuramoto_env import edge_list, make_graph
+from kuramoto_env.fused import reverse_edges, second_order_euler
+from kuramoto_env.physics import euler_step, second_order_rhs
+from ph_policy import PortHamiltonianController
+from ph_policy.fused import AffineEulerStep
+
+F64 = torch.float64
+
+
+def _graph(n=10, seed=3):
+    return make_graph("watts_strogatz", n, seed=seed, k=4)
+
+
+def _reference_plant(theta, x, u, edges, coupling, dt):
+    def f(s):
+        return second_order_rhs(s[0], s[1], u, edges, coupling)
+
+    return euler_step(f, (theta, x), dt)
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+def test_plant_values_and_gradients(weighted):
+    g = _graph()
+    if weighted:
+        gen = torch.Generator().manual_seed(0)
+        for i, j in g.edges:
+            g[i][j]["weight"] = 0.5 + float(torch.rand((), generator=gen))
+    edges = edge_list(g, dtype=F64)
+    gen = torch.Generator().manual_seed(1)
+    theta, x, u = (
+        torch.randn(3, 10, generator=gen, dtype=F64, requires_grad=True) for _ in range(3)
+    )
+    out = second_order_euler(theta, x, u, edges, 0.7, 0.1)
+    ref = _reference_plant(theta, x, u, edges, 0.7, 0.1)
+    for a, b in zip(out, ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-14)
+    assert torch.autograd.gradcheck(
+        lambda th, xx, uu: second_order_euler(th, xx, uu, edges, 0.7, 0.1), (theta, x, u)
+    )
+
+
+def test_plant_broadcast_gain_gradient():
+    edges = edge_list(_graph(), dtype=F64)
+    theta = torch.randn(4, 10, dtype=F64)
+    x = torch.randn(4, 10, dtype=F64)
+    u = torch.randn(10, dtype=F64, requires_grad=True)  # one gain per node for the whole batch
+    (g_fused,) = torch.autograd.grad(second_order_euler(theta, x, u, edges, 0.3, 0.2)[1].sum(), u)
+    (g_ref,) = torch.autograd.grad(_reference_plant(theta, x, u, edges, 0.3, 0.2)[1].sum(), u)
+    torch.testing.assert_close(g_fused, g_ref)
+
+
+def test_reverse_edges_twins():
+    edges = edge_list(_graph())
+    rev = reverse_edges(edges)
+    assert torch.equal(edges.src[rev], edges.dst) and torch.equal(edges.dst[rev], edges.src)
+
+
+@pytest.mark.parametrize(
+    "hamiltonian,bias", [("logcosh", True), ("logcosh", False), ("quadratic", True)]
+)
+@pytest.mark.parametrize("scale", [1.0, 10.0])
+def test_controller_values_and_gradients(hamiltonian, bias, scale):
+    c = PortHamiltonianController(
+        _graph(), hamiltonian=hamiltonian, hamiltonian_kwargs={"bias": bias}, seed=5, dtype=F64
+    )
+    with torch.no_grad():
+        for p in c.parameters():
+            p.mul_(scale)
+    gen = torch.Generator().manual_seed(2)
+    xi = torch.randn(2, 10, 2, generator=gen, dtype=F64, requires_grad=True)
+    y = torch.randn(2, 10, 1, generator=gen, dtype=F64, requires_grad=True)
+    s = c.structure()
+    leaves = [
+        s.jr.detach().requires_grad_(),
+        c.G.detach().requires_grad_(),
+        c.H.K.detach().requires_grad_(),
+    ]
+    b = c.H.b.detach().requires_grad_() if bias else None
+
+    def fused(xi, y, jr, g, k, *bb):
+        return AffineEulerStep.apply(
+            xi, y, jr, g, k, bb[0] if bb else None, c.row, c.col, 0.1, hamiltonian
+        )
+
+    xi_dot, u_ref = c.dynamics(xi, y, s)
+    xi_next, u = fused(xi, y, s.jr, c.G, c.H.K, *([c.H.b] if bias else []))
+    torch.testing.assert_close(xi_next, xi + 0.1 * xi_dot, rtol=1e-13, atol=1e-12 * scale**3)
+    torch.testing.assert_close(u, u_ref, rtol=1e-13, atol=1e-12 * scale**3)
+    inputs = (xi, y, *leaves, *([b] if bias else []))
+    assert torch.autograd.gradcheck(fused, inputs)
