@@ -101,8 +101,8 @@ class TrainConfig:
     """pH Hamiltonian: ``logcosh`` (eq. hamiltonian_example) or ``quadratic``."""
     bias: bool = True
     """Learn the log-cosh bias ``b`` (the authors' choice: the stored energy behind the large u)."""
-    init_scale: float = 0.5
-    """Standard deviation of the initial entries of ``G`` and ``A`` of the pH controller."""
+    init_scale: float = 1.0
+    """Std of the initial entries of ``G`` and ``A`` (pH): 1.0 reaches the paper's r(T) in 500 epochs."""
     hidden: int = 32
     """Hidden width of the MLP / GRU baselines."""
     seed: int = 0

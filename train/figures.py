@@ -250,7 +250,7 @@ DEMO = dataclasses.replace(
     n_train=8,
     n_test=128,
     epochs=300,
-    lr=2e-2,
+    lr=2e-2,  # 4x the paper's: 300 epochs instead of 500, on 8 conditions
     checkpoint_every=100,
 )
 """The demo: the paper's setting on a 16-node Watts-Strogatz network, 8 training conditions."""
