@@ -72,8 +72,11 @@ def test_cli_refuses_a_folder_holding_another_run(tmp_path: Path, capsys):
     assert "seed" in capsys.readouterr().err
 
 
-def test_resume_after_interruption_gives_identical_parameters(tmp_path: Path, monkeypatch):
-    cfg = tiny_config()
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_resume_after_interruption_gives_identical_parameters(
+    tmp_path: Path, monkeypatch, schedule
+):
+    cfg = tiny_config(lr_schedule=schedule, grad_clip=1.0 if schedule == "cosine" else 0.0)
     ref, _ = train(cfg, out=tmp_path / "ref", progress=False)
 
     # Interrupt the second run right after its second checkpoint (epoch 4 of 6).

@@ -61,6 +61,10 @@ class TrainConfig:
     """Initial conditions per Adam step; ``0`` = all of them (one step per epoch)."""
     lr: float = 5e-3
     """Adam learning rate (the authors' 5e-3)."""
+    lr_schedule: str = "constant"
+    """``constant`` (the authors') or ``cosine`` (decay to 0 over all Adam steps of the run)."""
+    grad_clip: float = 0.0
+    """Clip the gradient's global norm to this value before each Adam step; 0 = no clipping."""
     horizon: float = 3.0
     """Training horizon ``T``."""
     dt: float = 3.0 / 29.0
@@ -216,6 +220,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "cost_on": COST_ON,
         "hamiltonian": ("logcosh", "quadratic"),
         "dtype": DTYPES,
+        "lr_schedule": ("constant", "cosine"),
     }
     for name, allowed in choices.items():
         if getattr(cfg, name) not in allowed:
@@ -228,7 +233,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         value = getattr(cfg, name)
         if not math.isfinite(value) or value <= 0:
             raise ValueError(f"{name} must be a finite number > 0, got {value}")
-    for name in ("coupling_ratio", "omega_std", "theta0_scale", "x0_std", "beta"):
+    for name in ("coupling_ratio", "omega_std", "theta0_scale", "x0_std", "beta", "grad_clip"):
         value = getattr(cfg, name)
         if not math.isfinite(value) or value < 0:
             raise ValueError(f"{name} must be a finite number >= 0, got {value}")

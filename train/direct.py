@@ -64,7 +64,7 @@ METRICS_FILE = "metrics.json"
 CHECKPOINT_FILE = "checkpoint.pt"
 # Settings that may change between an interrupted run and its resumption (they do not change the
 # numbers: device placement is checked elsewhere, threads and logging do not enter the arithmetic).
-_RESUMABLE_FIELDS = ("threads", "log_every", "checkpoint_every", "epochs")
+_RESUMABLE_FIELDS = ("threads", "log_every", "checkpoint_every")
 
 
 @dataclass
@@ -264,7 +264,7 @@ def _prepare_out(out: Path, cfg: TrainConfig, resume: bool) -> dict | None:
     if not holds_run:
         return None
     if cfg_path.exists():
-        old = json.loads(cfg_path.read_text())
+        old = config_from_dict(json.loads(cfg_path.read_text())).to_dict()  # defaults filled in
         if _comparable(old) != _comparable(cfg.to_dict()):
             diff = sorted(
                 k
@@ -314,11 +314,22 @@ def _train(cfg, out_path, ckpt, progress):
     problem = build_problem(cfg)
     policy = make_policy(cfg, problem.graph)
     optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
+    s = cfg.n_train
+    batch = s if cfg.batch_size == 0 else cfg.batch_size
+    n_updates = cfg.epochs * math.ceil(s / batch)
+    scheduler = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=n_updates)
+        if cfg.lr_schedule == "cosine"
+        else None
+    )
+    params = [p for p in policy.parameters() if p.requires_grad]
     shuffle = torch.Generator().manual_seed(cfg.seed + 1)
     start, losses, seconds = 0, [], 0.0
     if ckpt is not None:
         policy.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
+        if scheduler is not None:
+            scheduler.load_state_dict(ckpt["scheduler"])
         shuffle.set_state(ckpt["shuffle_generator"])
         start, losses, seconds = ckpt["epoch"], list(ckpt["losses"]), ckpt["train_seconds"]
 
@@ -328,6 +339,7 @@ def _train(cfg, out_path, ckpt, progress):
         state = {
             "model": policy.state_dict(),
             "optimizer": optimizer.state_dict(),
+            "scheduler": None if scheduler is None else scheduler.state_dict(),
             "shuffle_generator": shuffle.get_state(),
             "epoch": epoch,
             "losses": losses,
@@ -336,8 +348,6 @@ def _train(cfg, out_path, ckpt, progress):
         }
         _save_checkpoint(out_path / CHECKPOINT_FILE, state)
 
-    s = cfg.n_train
-    batch = s if cfg.batch_size == 0 else cfg.batch_size
     theta0, x0 = problem.train_theta0, problem.train_x0
     bar = tqdm(
         range(start, cfg.epochs),
@@ -357,7 +367,11 @@ def _train(cfg, out_path, ckpt, progress):
             ro = rollout(cfg, problem, policy, th, xx, gradient=cfg.gradient)
             optimizer.zero_grad(set_to_none=True)
             ro.cost.backward()
+            if cfg.grad_clip:
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             optimizer.step()
+            if scheduler is not None:
+                scheduler.step()
             epoch_loss += ro.cost.detach() * th.shape[0] / s
             r_min = torch.minimum(torch.as_tensor(r_min), ro.r_final.detach().min())
         losses.append(epoch_loss)
