@@ -226,6 +226,28 @@ class KuramotoConfig:
             raise ConfigError(f"max_steps must be None or an integer >= 1, got {self.max_steps!r}")
         if self.seed is not None and not _is_int(self.seed):
             raise ConfigError(f"seed must be None or an integer, got {self.seed!r}")
+        for name in ("n_agents", "max_steps", "seed", "graph_seed"):
+            value = getattr(self, name)
+            if value is not None:
+                if not _is_int(value):
+                    raise ConfigError(f"{name} must be an integer, got {value!r}")
+                object.__setattr__(self, name, int(value))
+        for name in (
+            "dt",
+            "coupling_scale",
+            "omega_std",
+            "theta_std",
+            "x_std",
+            "noise_std",
+            "action_low",
+            "action_high",
+            "beta",
+            "divergence_threshold",
+            "coupling",
+        ):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, float(value))
 
 
 def _is_real(value: Any) -> bool:

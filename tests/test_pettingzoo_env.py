@@ -229,3 +229,25 @@ def test_registry_and_config_errors():
         parallel_env(n_agents=4, plant="third_order")
     with pytest.raises(ValueError, match="disconnected"):
         parallel_env(n_agents=4, topology=__import__("networkx").empty_graph(4))
+
+
+def test_config_validation():
+    cfg = kuramoto_env.KuramotoConfig(n_agents=np.int64(4), seed=np.int64(2), dtype=torch.float64)
+    assert type(cfg.n_agents) is int and type(cfg.seed) is int and cfg.dtype == "float64"
+    for bad, word in [
+        ({"n_agents": 1}, "n_agents"),
+        ({"dt": 0.0}, "dt"),
+        ({"dt": float("nan")}, "dt"),
+        ({"action_low": 2.0, "action_high": 1.0}, "action_low"),
+        ({"reward_mode": "team"}, "reward_mode"),
+        ({"cost_on": "both"}, "cost_on"),
+        ({"max_steps": 0}, "max_steps"),
+        ({"dtype": "float16"}, "dtype"),
+        ({"topology": "ring"}, "topology"),
+        ({"omega_std": -1.0}, "omega_std"),
+    ]:
+        with pytest.raises(ValueError, match=word):
+            kuramoto_env.KuramotoConfig.from_kwargs(**bad)
+    with pytest.raises(TypeError, match="valid keys"):
+        cfg.replace(n_agent=3)
+    assert cfg.replace(n_agents=9).n_agents == 9

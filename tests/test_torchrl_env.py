@@ -150,3 +150,35 @@ def test_bad_num_envs():
     with pytest.raises(ValueError, match="num_envs"):
         KuramotoTorchEnv(num_envs=0, n_agents=4)
     assert np.isfinite(KuramotoTorchEnv(num_envs=1, n_agents=4).reset()["state"].numpy()).all()
+
+
+def _cross_device(device):
+    cfg = dict(SMALL, dtype="float64", seed=0)
+    cpu = KuramotoTorchEnv(num_envs=2, **cfg)
+    other = KuramotoTorchEnv(num_envs=2, **cfg, device=device)
+    check_env_specs(other)
+    s0 = cpu.reset()["state"]
+
+    def run(env):
+        dev = env.device
+        start = TensorDict({"state": s0.to(dev), "omega": cpu.omega.to(dev)}, [2], device=dev)
+
+        def policy(td):
+            td.set(
+                ("agents", "action"), torch.full((2, 6, 1), 3.0, dtype=torch.float64, device=dev)
+            )
+            return td
+
+        td = env.reset(start, set_state=True)
+        return env.rollout(6, policy, tensordict=td, auto_reset=False)["next", "state"].cpu()
+
+    torch.testing.assert_close(run(other), run(cpu))
+
+
+def test_explicit_cpu_device():
+    _cross_device("cpu")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_matches_cpu():
+    _cross_device("cuda")
