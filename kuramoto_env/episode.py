@@ -9,6 +9,7 @@ computes ``K``; ``reset`` draws the initial condition from the same generator (`
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -110,7 +111,9 @@ class NetworkEpisode:
         )
         self.t += 1
         reason = None
-        if bool(net.diverged(theta, x)):
+        # one network: two reductions and a Python test (cheaper than the batched diverged())
+        x_max, theta_sum = float(x.abs().max()), float(theta.sum())
+        if not (x_max <= net.config.divergence_threshold and math.isfinite(theta_sum)):
             reason = net.divergence_reason(theta, x)
             reward = net.sanitize_reward(reward)
             lim = net.config.divergence_threshold

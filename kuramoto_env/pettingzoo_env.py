@@ -149,7 +149,7 @@ class KuramotoParallelEnv(ParallelEnv):
         rewards = res.reward.to(torch.float64).cpu().tolist()
         info = {} if res.reason is None else {"reason": res.reason}
         out = (
-            {a: obs_np[i] for i, a in enumerate(agents)},
+            dict(zip(agents, obs_np, strict=True)),
             dict(zip(agents, rewards, strict=True)),
             dict.fromkeys(agents, res.terminated),
             dict.fromkeys(agents, res.truncated),

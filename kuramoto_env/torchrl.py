@@ -9,7 +9,6 @@ differentiable: gradients of a rollout's return reach a policy's parameters.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -127,11 +126,6 @@ class KuramotoTorchEnv(EnvBase):
             done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=(b,)
         )
 
-    @property
-    def action_key_agents(self) -> tuple[str, str]:
-        """``("agents", "action")``."""
-        return ("agents", "action")
-
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
         """New generator from ``seed``; every network's ``omega`` (and ``K``) is redrawn."""
@@ -245,7 +239,3 @@ class KuramotoTorchEnv(EnvBase):
             f"{type(self).__name__}(num_envs={self.num_envs}, n_agents={cfg.n_agents}, "
             f"topology={cfg.topology!r}, plant={cfg.plant!r}, device={self.device})"
         )
-
-
-def _as_tuple(x: int | Sequence[int]) -> tuple[int, ...]:
-    return (x,) if isinstance(x, int) else tuple(x)
