@@ -104,3 +104,18 @@ def test_rgb_render():
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.shape[2] == 3
     env.close()
+
+
+def test_make_without_import_registers_through_module_prefix():
+    import subprocess
+    import sys
+
+    code = (
+        "import gymnasium as gym, sys; "
+        "env = gym.make('kuramoto_env:KuramotoSync-v0', n_agents=4); "
+        "assert env.spec.max_episode_steps == 29; "
+        "assert 'kuramoto_env' in sys.modules; print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"

@@ -251,3 +251,17 @@ def test_config_validation():
     with pytest.raises(TypeError, match="valid keys"):
         cfg.replace(n_agent=3)
     assert cfg.replace(n_agents=9).n_agents == 9
+
+
+def test_communication_graph_may_differ_from_coupling_graph():
+    env = parallel_env(
+        n_agents=6,
+        topology="complete",
+        comm_topology="watts_strogatz",
+        comm_graph_params={"k": 2, "p": 0.0},
+    )
+    assert env.network.graph.number_of_edges() == 15
+    assert env.observation_space("oscillator_0").shape == (6,)  # W = 3: self + 2 ring neighbours
+    x = np.arange(6, dtype=float) / 10
+    obs, _ = env.reset(seed=0, options={"x": x})
+    np.testing.assert_allclose(obs["oscillator_0"][:3], [0.0, 0.1, 0.5], rtol=1e-6)
