@@ -159,7 +159,7 @@ FIELD_DOCS = _field_docs()
 
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
-    "paper_multi": TrainConfig(preset="paper_multi", n_train=32, epochs=1000),
+    "paper_multi": TrainConfig(preset="paper_multi", n_train=32, epochs=1500, lr=1e-2),
     "benchmark": TrainConfig(
         preset="benchmark",
         n_train=256,

@@ -17,6 +17,7 @@ Output folder: ``config.json`` (the full :class:`~train.config.TrainConfig`), ``
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -417,7 +418,9 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
     u_T = te.u[: cfg.n_steps]
     energy = cfg.dt * (u_T * u_T).sum(-1).sum(0)
     z0 = problem.test_x0 if cfg.cost_on == "frequencies" else problem.test_theta0
+    fine = _fine_step_check(cfg, problem, policy)
     return {
+        **fine,
         "final_loss": float(tr.cost),
         "r_final_train": float(tr.r_final.min()),
         "r_final_train_mean": float(tr.r_final.mean()),
@@ -434,6 +437,51 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
         "coupling_K": problem.coupling * cfg.n_agents,
         "n_parameters": sum(p.numel() for p in policy.parameters()),
     }
+
+
+FINE_FACTOR = 10
+"""How much finer the step of the discretisation check is (see :func:`_fine_step_check`)."""
+FINE_ICS = 32
+"""How many held-out initial conditions the discretisation check uses (it is 10x longer)."""
+
+
+def _fine_step_check(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
+    """Held-out ``r(T)`` and ``r(hold_factor T)`` when the trained loop runs with a 10x finer step.
+
+    The controller was trained in a sampled-data loop with step ``dt``; a controller that works
+    only because of its discretisation (e.g. a period-2 oscillation of the forward-Euler step that
+    the Euler plant turns into a contraction) loses its performance when the same parameters run
+    at ``dt / 10`` (forward Euler for the plant and the controller, the first ``FINE_ICS``
+    held-out conditions). The GRU is discrete-time: it is not checked (NaN).
+    """
+    from .rollout import is_discrete_time
+
+    if is_discrete_time(policy):
+        return {"r_final_test_mean_fine": math.nan, "r_hold_test_mean_fine": math.nan}
+    fine = dataclasses.replace(cfg, dt=cfg.dt / FINE_FACTOR, integrator="euler")
+    fine.controller_step = "euler" if cfg.controller_step == "rk4" else cfg.controller_step
+    n = cfg.n_steps * FINE_FACTOR
+    theta0, x0 = problem.test_theta0[:FINE_ICS], problem.test_x0[:FINE_ICS]
+    ro = rollout(fine, problem, policy, theta0, x0, n_steps=n * cfg.hold_factor, record=True)
+    z = ro.x if cfg.cost_on == "frequencies" else ro.theta
+    return {
+        "r_final_test_mean_fine": float(order_parameter(z[n]).mean()),
+        "r_hold_test_mean_fine": float(order_parameter(z[-1]).mean()),
+        "fine_step_dt": fine.dt,
+    }
+
+
+def reevaluate(out: str | os.PathLike) -> dict:
+    """Recompute the evaluation of a finished run (keeping its training record) and rewrite it."""
+    cfg, problem, policy, metrics = load_run(out)
+    keep = {
+        k: metrics[k]
+        for k in ("train_seconds", "epochs", "initial_loss", "last_epoch_loss", "losses")
+        if metrics and k in metrics
+    }
+    new = {**(metrics or {}), **evaluate(cfg, problem, policy), **keep}
+    _write_json(Path(out) / METRICS_FILE, new)
+    return new
 
 
 def load_run(out: str | os.PathLike) -> tuple[TrainConfig, Problem, nn.Module, dict | None]:

@@ -14,6 +14,7 @@ Every figure is recomputed from the checkpoints (``python -m train figures``); n
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from kuramoto_env.graphs import TOPOLOGIES
 from kuramoto_env.physics import order_parameter
 
 from .config import TrainConfig, get_preset
-from .direct import Problem, build_problem, load_run, rollout, train
+from .direct import Problem, build_problem, load_run, reevaluate, rollout, train
 
 __all__ = [
     "ConstantGain",
@@ -130,9 +131,17 @@ def ensure_run(
     progress: bool = True,
     **overrides,
 ) -> Path:
-    """Train the run if its folder has no ``metrics.json`` (resuming a checkpoint if any)."""
+    """Train the run if its folder has no ``metrics.json`` (resuming a checkpoint if any).
+
+    A finished run whose metrics predate a metric of :func:`train.direct.evaluate` is re-evaluated
+    from its checkpoint (its training record is kept).
+    """
     out = run_dir(runs, preset, policy, topology, plant)
-    if not (out / "metrics.json").exists():
+    metrics = out / "metrics.json"
+    if metrics.exists():
+        if "r_final_test_mean_fine" not in json.loads(metrics.read_text()):
+            reevaluate(out)
+    else:
         cfg = dataclasses.replace(
             get_preset(preset), topology=topology, policy=policy, plant=plant, **overrides
         )
