@@ -48,11 +48,13 @@ __all__ = [
     "PortHamiltonianController",
     "PHStructure",
     "STEP_METHODS",
+    "ALPHA_BOUNDS",
     "plant_gain",
     "communication_pattern",
 ]
 
 STEP_METHODS = ("euler", "discrete_gradient")
+ALPHA_BOUNDS = ("collatz", "schur", "exact")
 
 
 def plant_gain(u: Tensor) -> Tensor:
@@ -131,10 +133,13 @@ class PortHamiltonianController(nn.Module):
         hamiltonian: ``"logcosh"`` (paper eq. hamiltonian_example), ``"quadratic"`` or ``"mlp"``.
         hamiltonian_kwargs: forwarded to the Hamiltonian (e.g. ``bias=True``, ``hidden=16``).
         decentralised: use ``G = blkdiag(G_i)`` (no communication) instead of the graph's pattern.
-        alpha_bound: how ``lambda_max(G G^T)`` is bounded: ``"schur"`` (default, ``O(|E_c|)``,
-            certified: ``lambda_max(G G^T) = |G|_2^2 <= max_i sum_j |G_ij|_F * max_j sum_i |G_ij|_F``,
-            the Schur test applied to the matrix of block norms, which dominates ``|G|_2``) or
+        alpha_bound: how ``lambda_max(G G^T)`` is bounded (all certified upper bounds or exact):
+            ``"collatz"`` (default, ``O(k |E_c|)``, the tightest certified one; see
+            :meth:`lambda_max_bound`), ``"schur"`` (``O(|E_c|)``,
+            ``lambda_max(G G^T) = |G|_2^2 <= max_i sum_j |G_ij|_F * max_j sum_i |G_ij|_F``, the
+            Schur test applied to the matrix of block norms, which dominates ``|G|_2``) or
             ``"exact"`` (dense ``eigvalsh`` of ``G^T G``; small graphs only).
+        collatz_iters: power iterations ``k`` of the ``"collatz"`` bound.
         init_scale: standard deviation of the initial entries of ``G`` and ``A``.
         seed: seed of the parameter initialisation (own generator; global RNG untouched).
         device, dtype: where the parameters live.
@@ -151,11 +156,12 @@ class PortHamiltonianController(nn.Module):
         hamiltonian: str = "logcosh",
         hamiltonian_kwargs: dict | None = None,
         decentralised: bool = False,
-        alpha_bound: str = "schur",
+        alpha_bound: str = "collatz",
         init_scale: float = 0.5,
         seed: int = 0,
         device=None,
         dtype=torch.float32,
+        collatz_iters: int = 8,
     ):
         super().__init__()
         if not isinstance(epsilon, (int, float)) or not np.isfinite(epsilon) or epsilon <= 0:
@@ -165,8 +171,11 @@ class PortHamiltonianController(nn.Module):
                 raise ValueError(f"{name} must be a positive integer, got {val!r}")
         if hamiltonian not in HAMILTONIANS:
             raise ValueError(f"unknown hamiltonian {hamiltonian!r}; choose one of {HAMILTONIANS}")
-        if alpha_bound not in ("schur", "exact"):
-            raise ValueError(f"unknown alpha_bound {alpha_bound!r}; choose 'schur' or 'exact'")
+        if alpha_bound not in ALPHA_BOUNDS:
+            raise ValueError(f"unknown alpha_bound {alpha_bound!r}; choose one of {ALPHA_BOUNDS}")
+        if not isinstance(collatz_iters, int) or collatz_iters < 0:
+            raise ValueError(f"collatz_iters must be an integer >= 0, got {collatz_iters!r}")
+        self.collatz_iters = collatz_iters
         pattern = communication_pattern(adjacency)
         if decentralised:
             pattern = np.eye(pattern.shape[0], dtype=bool)
@@ -218,12 +227,46 @@ class PortHamiltonianController(nn.Module):
         return self.A - self.A.transpose(-1, -2)
 
     def lambda_max_bound(self, g: Tensor | None = None) -> Tensor:
-        """An upper bound of ``lambda_max(G G^T)`` (exact with ``alpha_bound="exact"``)."""
+        r"""An upper bound of ``lambda_max(G G^T)`` (exact with ``alpha_bound="exact"``).
+
+        ``"collatz"`` (certified, ``O(k |E_c|)``). Let ``M`` be the ``N x N`` non-negative matrix of
+        block norms ``M_ij = |G_ij|_F`` (zero off the pattern) and ``A = M^T M``.
+
+        1. ``|G|_2 <= |M|_2``: for ``x = (x_j)``, ``|G x|^2 = sum_i |sum_j G_ij x_j|^2 <=
+           sum_i (sum_j M_ij |x_j|)^2 = |M xhat|^2 <= |M|_2^2 |x|^2`` with ``xhat_j = |x_j|``
+           (``|G_ij|_2 <= |G_ij|_F``), so ``lambda_max(G G^T) = |G|_2^2 <= |M|_2^2 = rho(A)``.
+        2. Collatz-Wielandt: for ``A >= 0`` and *any* ``v > 0``, ``rho(A) <= c(v) = max_j (A v)_j /
+           v_j``, because ``D^{-1} A D`` (``D = diag(v)``) is similar to ``A`` and its row sums are
+           ``(A v)_j / v_j``, and the spectral radius is at most the max row sum (the
+           infinity-norm).
+        3. ``c(A v) <= c(v)``: ``A v <= c v`` entrywise and ``A >= 0`` give ``A (A v) <= c (A v)``.
+
+        So ``v_0 = 1`` (for which ``c(1) <= max row sum * max column sum`` of ``M``, the ``"schur"``
+        bound) followed by ``k`` power iterations ``v <- A v`` (two ``index_add`` over the edges
+        each, detached: any positive ``v`` certifies) yields a bound that is never above the Schur
+        bound and tends to ``|M|_2^2`` as ``k`` grows. The returned ``c(v_k)`` is differentiable in
+        ``G`` (with ``v_k`` held fixed). ``v`` stays positive because ``A_jj >= M_jj^2`` and
+        ``G_jj`` (the self-loop block) is free; a floor of ``1e-30 max v`` guards exact zeros.
+        """
         g = self.G if g is None else g
         if self.alpha_bound == "exact":
             return torch.linalg.eigvalsh(self._dense_g(g).T @ self._dense_g(g))[-1]
         norms = torch.linalg.matrix_norm(g, ord="fro")  # (E_c,) >= spectral norm of each block
         zeros = norms.new_zeros(self.n_agents)
+        if self.alpha_bound == "collatz":
+
+            def apply_a(m: Tensor, v: Tensor) -> Tensor:  # A v = M^T (M v), O(|E_c|)
+                w = zeros.index_add(0, self.row, m * v[self.col])
+                return zeros.index_add(0, self.col, m * w[self.row])
+
+            with torch.no_grad():
+                m_d = norms.detach()
+                v = torch.ones_like(zeros)
+                for _ in range(self.collatz_iters):
+                    v = apply_a(m_d, v)
+                    v = v / v.max()
+                    v = torch.clamp_min(v, 1e-30)
+            return (apply_a(norms, v) / v).max()
         row_sum = zeros.index_add(0, self.row, norms).max()
         col_sum = zeros.index_add(0, self.col, norms).max()
         return row_sum * col_sum
@@ -307,6 +350,7 @@ class PortHamiltonianController(nn.Module):
         structure: PHStructure | None = None,
         tol: float | None = None,
         max_iter: int = 50,
+        max_halvings: int = 8,
     ) -> tuple[Tensor, Tensor]:
         r"""Advance one sampling period ``dt`` with ``y`` held constant: returns ``(xi_next, u)``.
 
@@ -332,6 +376,8 @@ class PortHamiltonianController(nn.Module):
             tol: residual tolerance of the implicit solve (default ``1e-10`` in float64, ``1e-5`` in
                 float32); ignored by ``"euler"``.
             max_iter: Newton iterations at most (``"discrete_gradient"`` only).
+            max_halvings: how often a period whose solve fails may be halved (non-convex ``H``
+                only; ``"discrete_gradient"`` only).
         """
         if (
             not isinstance(dt, (int, float, Tensor))
