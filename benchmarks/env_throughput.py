@@ -9,7 +9,9 @@ Measures, for ``N = 64`` agents on this machine:
 3. the bare physics step at ``B = 1024`` (``kuramoto_env.physics.plant_step`` alone);
 
 and the ratio of the TorchRL env's time per step to the bare physics step's, and of the TorchRL
-env's agent-steps/s to the PettingZoo API's. Times are medians of ``--repeats`` timed blocks.
+env's agent-steps/s to the PettingZoo API's. Each figure is the best (fastest) of ``--repeats``
+timed blocks, the three measurements interleaved block by block, so that a machine shared with
+other jobs disturbs them alike; the medians are printed too.
 
 Usage::
 
@@ -30,17 +32,19 @@ from kuramoto_env.physics import plant_step
 from kuramoto_env.torchrl import KuramotoTorchEnv
 
 
-def _median_time(fn, steps: int, repeats: int) -> float:
+def _block_timer(fn, steps: int):
+    """A callable that times one block of ``steps`` calls and returns seconds per step."""
     fn(max(steps // 10, 2))  # warm-up
-    times = []
-    for _ in range(repeats):
+
+    def block() -> float:
         t0 = time.perf_counter()
         fn(steps)
-        times.append((time.perf_counter() - t0) / steps)
-    return statistics.median(times)
+        return (time.perf_counter() - t0) / steps
+
+    return block
 
 
-def bench_pettingzoo(cfg: dict, steps: int, repeats: int) -> float:
+def bench_pettingzoo(cfg: dict, steps: int):
     env = kuramoto_env.parallel_env(**cfg, seed=0)
     env.reset(seed=0)
     actions = {a: 1.0 for a in env.possible_agents}
@@ -51,10 +55,10 @@ def bench_pettingzoo(cfg: dict, steps: int, repeats: int) -> float:
                 env.reset()
             env.step(actions)
 
-    return _median_time(run, steps, repeats)
+    return _block_timer(run, steps)
 
 
-def bench_torchrl(cfg: dict, batch: int, steps: int, repeats: int) -> float:
+def bench_torchrl(cfg: dict, batch: int, steps: int):
     env = KuramotoTorchEnv(num_envs=batch, **cfg, seed=0)
     td = env.reset()
     td["agents", "action"] = torch.ones(batch, env.n_agents, 1, dtype=env.network.dtype)
@@ -68,11 +72,14 @@ def bench_torchrl(cfg: dict, batch: int, steps: int, repeats: int) -> float:
             td.set(("agents", "action"), action)
         state["td"] = td
 
-    with torch.no_grad():
-        return _median_time(run, steps, repeats)
+    def run_no_grad(k: int) -> None:
+        with torch.no_grad():
+            run(k)
+
+    return _block_timer(run_no_grad, steps)
 
 
-def bench_physics(cfg: dict, batch: int, steps: int, repeats: int) -> float:
+def bench_physics(cfg: dict, batch: int, steps: int):
     net = kuramoto_env.KuramotoNetwork(**cfg, seed=0)
     gen = kuramoto_env.new_generator(0)
     omega = net.sample_omega((batch,), gen)
@@ -88,8 +95,11 @@ def bench_physics(cfg: dict, batch: int, steps: int, repeats: int) -> float:
             th, xx = plant_step(c.plant, th, xx, u, omega, net.edges, coupling, c.dt, c.integrator)
         state["s"] = (th, xx)
 
-    with torch.no_grad():
-        return _median_time(run, steps, repeats)
+    def run_no_grad(k: int) -> None:
+        with torch.no_grad():
+            run(k)
+
+    return _block_timer(run_no_grad, steps)
 
 
 def main() -> None:
@@ -119,30 +129,44 @@ def main() -> None:
         f"N = {n}, topology = {a.topology}, plant = {a.plant}, integrator = {a.integrator}, "
         f"torch threads = {torch.get_num_threads()}, torch {torch.__version__}"
     )
-    res = {}
+    timers = {}
     if a.only in (None, "pettingzoo"):
-        t = bench_pettingzoo(cfg, a.pz_steps, a.repeats)
-        res["pz"] = t
+        timers["pz"] = bench_pettingzoo(cfg, a.pz_steps)
+    if a.only in (None, "torchrl"):
+        timers["trl"] = bench_torchrl(cfg, b, a.steps)
+    if a.only in (None, "physics"):
+        timers["phys"] = bench_physics(cfg, b, a.steps)
+    samples = {k: [] for k in timers}
+    for _ in range(a.repeats):
+        for k, block in timers.items():
+            samples[k].append(block())
+    res = {k: min(v) for k, v in samples.items()}
+    med = {k: statistics.median(v) for k, v in samples.items()}
+    if "pz" in res:
+        t = res["pz"]
         print(
             f"PettingZoo dict API (1 network): {1 / t:12,.0f} env steps/s "
-            f"{n / t:14,.0f} agent-steps/s  ({t * 1e6:8.1f} us/step)"
+            f"{n / t:14,.0f} agent-steps/s  ({t * 1e6:8.1f} us/step; median {med['pz'] * 1e6:.1f})"
         )
-    if a.only in (None, "torchrl"):
-        t = bench_torchrl(cfg, b, a.steps, a.repeats)
-        res["trl"] = t
+    if "trl" in res:
+        t = res["trl"]
         print(
             f"TorchRL env (B = {b}):           {b / t:12,.0f} env steps/s "
-            f"{b * n / t:14,.0f} agent-steps/s  ({t * 1e3:8.3f} ms/step)"
+            f"{b * n / t:14,.0f} agent-steps/s  ({t * 1e3:8.3f} ms/step; median "
+            f"{med['trl'] * 1e3:.3f})"
         )
-    if a.only in (None, "physics"):
-        t = bench_physics(cfg, b, a.steps, a.repeats)
-        res["phys"] = t
+    if "phys" in res:
+        t = res["phys"]
         print(
             f"bare physics step (B = {b}):     {b / t:12,.0f} env steps/s "
-            f"{b * n / t:14,.0f} agent-steps/s  ({t * 1e3:8.3f} ms/step)"
+            f"{b * n / t:14,.0f} agent-steps/s  ({t * 1e3:8.3f} ms/step; median "
+            f"{med['phys'] * 1e3:.3f})"
         )
     if "trl" in res and "phys" in res:
-        print(f"TorchRL time per step / bare physics:      {res['trl'] / res['phys']:.2f}x")
+        print(
+            f"TorchRL time per step / bare physics:      {res['trl'] / res['phys']:.2f}x "
+            f"(medians: {med['trl'] / med['phys']:.2f}x)"
+        )
     if "trl" in res and "pz" in res:
         ratio = (b / res["trl"]) / (1 / res["pz"])
         print(f"TorchRL agent-steps/s / PettingZoo agent-steps/s: {ratio:,.0f}x")

@@ -180,8 +180,14 @@ class KuramotoTorchEnv(EnvBase):
         net, n = self.network, self.n_agents
         u = tensordict.get(("agents", "action")).squeeze(-1).clamp(self._low, self._high)
         state = tensordict.get("state")
+        # contiguous halves: the gathers on strided views are about twice as slow
         theta, x, reward = net.step_and_reward(
-            state[..., :n], state[..., n:], u, self.omega, self.coupling, self.generator
+            state[..., :n].contiguous(),
+            state[..., n:].contiguous(),
+            u,
+            self.omega,
+            self.coupling,
+            self.generator,
         )
         bad = net.diverged(theta, x).unsqueeze(-1)
         if bool(bad.any()):
