@@ -2,6 +2,7 @@
 
 from .baselines import CentralisedMLP, DistributedGRU, DistributedMLP
 from .controller import (
+    ALPHA_BOUNDS,
     STEP_METHODS,
     PHStructure,
     PortHamiltonianController,
@@ -11,6 +12,7 @@ from .controller import (
 from .hamiltonians import HAMILTONIANS
 
 __all__ = [
+    "ALPHA_BOUNDS",
     "HAMILTONIANS",
     "STEP_METHODS",
     "CentralisedMLP",

@@ -29,8 +29,9 @@ discrete chain rule exactly::
   half-difference), so ``q = artanh(tanh(m) tanh(h)) / h``, ``-> tanh(m)`` as ``h -> 0``.
 * quadratic: the midpoint gradient ``gbar_i = K_i^T (z + z') / 2`` is exact.
 * mlp: Gonzalez' midpoint discrete gradient ``gbar = dH(c) + [(H(xi') - H(xi) - dH(c) . d) / |d|^2] d``
-  with ``c = (xi + xi') / 2`` and ``d = xi' - xi``, per agent (the correction is dropped where
-  ``|d|^2`` underflows, where it is ``O(|d|^2)``).
+  with ``c = (xi + xi') / 2`` and ``d = xi' - xi``, per agent (the correction, ``O(|d|^2)``, is
+  dropped for ``|d| < eps_mach^(1/3)``, where its rounding noise ``~ eps_mach |H| / |d|`` would
+  dominate; (DG) then holds up to ``O(|d|^3)``).
 """
 
 from __future__ import annotations
@@ -189,7 +190,9 @@ class MLPHamiltonian(nn.Module):
         g_mid = self.grad(0.5 * (xi + xi_next))
         dh = self.forward(xi_next) - self.forward(xi)  # (*B, N)
         d2 = (d * d).sum(-1)
-        tiny = torch.finfo(d.dtype).tiny ** 0.5
+        # below |d| = eps_mach^(1/3) the correction (O(|d|^2)) is dominated by the rounding noise of
+        # dh - g_mid . d (~ eps_mach |H| / |d|); dropping it there breaks (DG) by O(|d|^3) only
+        tiny = torch.finfo(d.dtype).eps ** (2.0 / 3.0)
         safe = torch.where(d2 > tiny, d2, torch.ones_like(d2))
         coef = torch.where(d2 > tiny, (dh - (g_mid * d).sum(-1)) / safe, torch.zeros_like(d2))
         return g_mid + coef[..., None] * d
