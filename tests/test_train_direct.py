@@ -18,6 +18,7 @@ TINY = [
     "--n-train", "4",
     "--n-test", "16",
     "--lr", "0.05",
+    "--fine-check", "false",
     "--no-progress",
 ]  # fmt: skip
 
@@ -32,6 +33,7 @@ def tiny_config(**kw) -> TrainConfig:
         n_test=8,
         lr=0.05,
         checkpoint_every=2,
+        fine_check=False,
     )
     base.update(kw)
     return TrainConfig(**base)
@@ -141,3 +143,11 @@ def test_baselines_train_with_the_same_trainer(policy):
     cfg = tiny_config(policy=policy, epochs=5, batch_size=0, hidden=8, lr=0.02)
     _, metrics = train(cfg, progress=False)
     assert metrics["final_loss"] < metrics["initial_loss"]
+
+
+def test_discretisation_check_reports_a_finer_step():
+    cfg = tiny_config(epochs=1, batch_size=0, fine_check=True, hold_factor=2)
+    _, metrics = train(cfg, progress=False)
+    assert 0.0 <= metrics["r_final_test_mean_fine"] <= 1.0 + 1e-6
+    assert 0.0 <= metrics["r_hold_test_mean_fine"] <= 1.0 + 1e-6
+    assert metrics["fine_step_dt"] == pytest.approx(cfg.dt / 10)

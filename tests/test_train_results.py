@@ -44,7 +44,7 @@ def test_plan_covers_every_preset_topology_and_policy():
 
 
 def test_uncontrolled_figure_is_written(tmp_path):
-    path = fig_uncontrolled(tmp_path / "u.png", n_agents=8)
+    path = fig_uncontrolled(tmp_path / "u.png", n_agents=8, n_test=16)
     assert path.exists() and path.stat().st_size > 1000
 
 

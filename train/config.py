@@ -93,6 +93,8 @@ class TrainConfig:
     """Seed of the held-out set; ``-1`` = ``seed + 10_000`` (always different from the training seed)."""
     hold_factor: int = 5
     """Consensus is checked on the held-out set up to ``hold_factor * horizon``."""
+    fine_check: bool = True
+    """Also evaluate the held-out set with a 10x finer step (the discretisation check)."""
     cost_on: str = "frequencies"
     """Variable of the disagreement cost and of ``r``: ``frequencies`` (authors) or ``phases``."""
     beta: float = 5e-8

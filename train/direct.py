@@ -456,7 +456,7 @@ def _fine_step_check(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> d
     """
     from .rollout import is_discrete_time
 
-    if is_discrete_time(policy):
+    if is_discrete_time(policy) or not cfg.fine_check:
         return {"r_final_test_mean_fine": math.nan, "r_hold_test_mean_fine": math.nan}
     fine = dataclasses.replace(cfg, dt=cfg.dt / FINE_FACTOR, integrator="euler")
     fine.controller_step = "euler" if cfg.controller_step == "rk4" else cfg.controller_step

@@ -149,7 +149,7 @@ def ensure_run(
     return out
 
 
-def fig_uncontrolled(path: Path, n_agents: int = 64, seed: int = 0) -> Path:
+def fig_uncontrolled(path: Path, n_agents: int = 64, seed: int = 0, n_test: int = 256) -> Path:
     """Paper Fig. 1: ``r(t)`` of the uncontrolled network (``u = 1``) on the complete graph."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), sharex=True)
@@ -163,6 +163,7 @@ def fig_uncontrolled(path: Path, n_agents: int = 64, seed: int = 0) -> Path:
             plant=plant,
             cost_on=var,
             seed=seed,
+            n_test=n_test,
         )
         problem = build_problem(cfg)
         tr = trajectories(cfg, problem, ConstantGain(n_agents), "test")
