@@ -86,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     res.add_argument(
         "--only", nargs="*", default=None, help="presets to train (default: all in the plan)"
     )
+    res.add_argument("--policies", nargs="*", default=None, help="policies to train (default all)")
+    res.add_argument("--plants", nargs="*", default=None, help="plants to train (default all)")
     res.add_argument("--no-train", action="store_true", help="only read existing runs")
     res.add_argument("--no-progress", action="store_true")
     return parser
@@ -133,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
                 presets=args.only,
                 train_missing=not args.no_train,
                 progress=not args.no_progress,
+                policies=args.policies,
+                plants=args.plants,
             )
             print(f"wrote {path}")
     except ValueError as err:

@@ -131,8 +131,13 @@ def write_results(
     presets: list[str] | None = None,
     train_missing: bool = True,
     progress: bool = True,
+    policies: list[str] | None = None,
+    plants: list[str] | None = None,
 ) -> Path:
-    """Train the missing runs of :data:`PLAN` (restricted to ``presets``) and write ``out``."""
+    """Train the missing runs of :data:`PLAN`, then write the tables to ``out``.
+
+    ``presets``, ``policies`` and ``plants`` restrict which runs are trained (all when omitted).
+    """
     runs, out = Path(runs), Path(out)
     wanted = set(PRESET_PLANTS) if not presets else set(presets)
     unknown = wanted - set(PRESET_PLANTS)
@@ -140,7 +145,11 @@ def write_results(
         raise ValueError(f"unknown presets {sorted(unknown)}; choose from {tuple(PRESET_PLANTS)}")
     if train_missing:
         for preset, plant, topo, pol in PLAN:
-            if preset in wanted:
+            if (
+                preset in wanted
+                and (not policies or pol in policies)
+                and (not plants or plant in plants)
+            ):
                 ensure_run(runs, preset, pol, topo, plant, progress=progress)
     text = out.read_text() if out.exists() else "# Results\n"
     for preset, plants in PRESET_PLANTS.items():
