@@ -105,6 +105,8 @@ class TrainConfig:
     """State size per sub-controller (the paper: 2)."""
     hamiltonian: str = "logcosh"
     """pH Hamiltonian: ``logcosh`` (eq. hamiltonian_example) or ``quadratic``."""
+    alpha_bound: str = "schur"
+    """pH bound of ``lambda_max(G G^T)`` in ``alpha``: ``schur`` (used here), ``collatz``, ``exact``."""
     bias: bool = True
     """Learn the log-cosh bias ``b`` (the authors' choice: the stored energy behind the large u)."""
     init_scale: float = 1.0
@@ -223,6 +225,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "hamiltonian": ("logcosh", "quadratic"),
         "dtype": DTYPES,
         "lr_schedule": ("constant", "cosine"),
+        "alpha_bound": ("schur", "collatz", "exact"),
     }
     for name, allowed in choices.items():
         if getattr(cfg, name) not in allowed:

@@ -169,6 +169,7 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
             epsilon=cfg.epsilon,
             hamiltonian=cfg.hamiltonian,
             hamiltonian_kwargs={"bias": cfg.bias},
+            alpha_bound=cfg.alpha_bound,
             init_scale=cfg.init_scale,
             **kw,
         )
