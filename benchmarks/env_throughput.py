@@ -11,7 +11,9 @@ Measures, for ``N = 64`` agents on this machine:
 and the ratio of the TorchRL env's time per step to the bare physics step's, and of the TorchRL
 env's agent-steps/s to the PettingZoo API's. Each figure is the best (fastest) of ``--repeats``
 timed blocks, the three measurements interleaved block by block, so that a machine shared with
-other jobs disturbs them alike; the medians are printed too.
+other jobs disturbs them alike; the medians are printed too, and the ratios are also given in
+process CPU time (with one thread, the time the benchmark actually ran, whatever else the machine
+was doing).
 
 Usage::
 
@@ -33,13 +35,13 @@ from kuramoto_env.torchrl import KuramotoTorchEnv
 
 
 def _block_timer(fn, steps: int):
-    """A callable that times one block of ``steps`` calls and returns seconds per step."""
+    """A callable that times one block of ``steps`` calls: (wall, process CPU) seconds per step."""
     fn(max(steps // 10, 2))  # warm-up
 
-    def block() -> float:
-        t0 = time.perf_counter()
+    def block() -> tuple[float, float]:
+        c0, t0 = time.process_time(), time.perf_counter()
         fn(steps)
-        return (time.perf_counter() - t0) / steps
+        return (time.perf_counter() - t0) / steps, (time.process_time() - c0) / steps
 
     return block
 
@@ -140,36 +142,32 @@ def main() -> None:
     for _ in range(a.repeats):
         for k, block in timers.items():
             samples[k].append(block())
-    res = {k: min(v) for k, v in samples.items()}
-    med = {k: statistics.median(v) for k, v in samples.items()}
-    if "pz" in res:
-        t = res["pz"]
+    res = {k: min(w for w, _ in v) for k, v in samples.items()}
+    med = {k: statistics.median(w for w, _ in v) for k, v in samples.items()}
+    cpu = {k: min(c for _, c in v) for k, v in samples.items()}
+    names = {
+        "pz": "PettingZoo dict API (1 network):",
+        "trl": f"TorchRL env (B = {b}):",
+        "phys": f"bare physics step (B = {b}):",
+    }
+    for k, t in res.items():
+        envs = 1 if k == "pz" else b
         print(
-            f"PettingZoo dict API (1 network): {1 / t:12,.0f} env steps/s "
-            f"{n / t:14,.0f} agent-steps/s  ({t * 1e6:8.1f} us/step; median {med['pz'] * 1e6:.1f})"
-        )
-    if "trl" in res:
-        t = res["trl"]
-        print(
-            f"TorchRL env (B = {b}):           {b / t:12,.0f} env steps/s "
-            f"{b * n / t:14,.0f} agent-steps/s  ({t * 1e3:8.3f} ms/step; median "
-            f"{med['trl'] * 1e3:.3f})"
-        )
-    if "phys" in res:
-        t = res["phys"]
-        print(
-            f"bare physics step (B = {b}):     {b / t:12,.0f} env steps/s "
-            f"{b * n / t:14,.0f} agent-steps/s  ({t * 1e3:8.3f} ms/step; median "
-            f"{med['phys'] * 1e3:.3f})"
+            f"{names[k]:34s}{envs / t:12,.0f} env steps/s {envs * n / t:14,.0f} agent-steps/s  "
+            f"({t * 1e3:9.4f} ms/step; median {med[k] * 1e3:.4f}; CPU {cpu[k] * 1e3:.4f})"
         )
     if "trl" in res and "phys" in res:
         print(
             f"TorchRL time per step / bare physics:      {res['trl'] / res['phys']:.2f}x "
-            f"(medians: {med['trl'] / med['phys']:.2f}x)"
+            f"(medians: {med['trl'] / med['phys']:.2f}x; CPU time: {cpu['trl'] / cpu['phys']:.2f}x)"
         )
     if "trl" in res and "pz" in res:
         ratio = (b / res["trl"]) / (1 / res["pz"])
-        print(f"TorchRL agent-steps/s / PettingZoo agent-steps/s: {ratio:,.0f}x")
+        ratio_cpu = (b / cpu["trl"]) / (1 / cpu["pz"])
+        print(
+            f"TorchRL agent-steps/s / PettingZoo agent-steps/s: {ratio:,.1f}x "
+            f"(CPU time: {ratio_cpu:,.1f}x)"
+        )
 
 
 if __name__ == "__main__":

@@ -18,9 +18,17 @@ PettingZoo's registry.
 from . import physics
 from .config import ConfigError, KuramotoConfig
 from .graphs import TOPOLOGIES, EdgeList, edge_list, make_graph, neighbour_table, validate_graph
+from .gym_env import KuramotoGymEnv, KuramotoVectorEnv
 from .network import KuramotoNetwork, new_generator
 from .pettingzoo_env import KuramotoParallelEnv, parallel_env
-from .physics import critical_coupling, edge_sin2, order_parameter, plant_step, stage_cost
+from .physics import (
+    critical_coupling,
+    edge_sin2,
+    order_parameter,
+    plant_step,
+    plant_step_and_cost,
+    stage_cost,
+)
 from .registration import register_envs
 
 __all__ = [
@@ -28,8 +36,10 @@ __all__ = [
     "ConfigError",
     "EdgeList",
     "KuramotoConfig",
+    "KuramotoGymEnv",
     "KuramotoNetwork",
     "KuramotoParallelEnv",
+    "KuramotoVectorEnv",
     "critical_coupling",
     "edge_list",
     "edge_sin2",
@@ -40,6 +50,7 @@ __all__ = [
     "parallel_env",
     "physics",
     "plant_step",
+    "plant_step_and_cost",
     "register_envs",
     "stage_cost",
     "validate_graph",
