@@ -2,7 +2,9 @@
 
 ``"rgb_array"`` draws on an off-screen Agg canvas (no pyplot, no global state) and returns a
 ``uint8`` array of shape ``(H, W, 3)``; ``"human"`` draws the same figure in a pyplot window. The
-figure is built once; each frame only updates the artists' data.
+figure is built once; each frame only updates the artists' data, and ``rgb_array`` frames blit:
+the static parts (axes, unit circle, graph edges) are rendered once and restored, and only the
+moving artists are drawn (a full redraw happens when the ``r(t)`` axis has to grow).
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ class KuramotoRenderer:
             self.fig = Figure(figsize=size, dpi=dpi)
             FigureCanvasAgg(self.fig)
         ax_c, ax_g, ax_r = self.fig.subplots(1, 3)
-        self.fig.subplots_adjust(left=0.03, right=0.98, bottom=0.15, top=0.88, wspace=0.25)
+        self.fig.subplots_adjust(left=0.03, right=0.98, bottom=0.15, top=0.8, wspace=0.25)
         n = graph.number_of_nodes()
         ring = np.linspace(0, 2 * np.pi, 200)
         ax_c.plot(np.cos(ring), np.sin(ring), color="0.7", lw=1)
@@ -85,6 +87,18 @@ class KuramotoRenderer:
         ax_r.tick_params(labelsize=7)
         self._ax_r = ax_r
         self._title = self.fig.suptitle("", fontsize=9)
+        self._moving = [
+            (ax_c, self._dots),
+            (ax_c, self._arrow),
+            (ax_g, self._nodes),
+            (ax_r, self._r_phase),
+            (ax_r, self._r_freq),
+        ]
+        self._background = None
+        if mode == "rgb_array":
+            for _, artist in self._moving:
+                artist.set_animated(True)
+            self._title.set_animated(True)
 
     def draw(
         self, theta: np.ndarray, x: np.ndarray, r_phase: list[float], r_freq: list[float]
@@ -101,14 +115,23 @@ class KuramotoRenderer:
         self._r_freq.set_data(t, r_freq)
         if len(t) and t[-1] > self._ax_r.get_xlim()[1]:
             self._ax_r.set_xlim(0, 1.5 * t[-1])
+            self._background = None
         last = r_phase[-1] if r_phase else float("nan")
         self._title.set_text(f"t = {t[-1] if len(t) else 0:.2f}   r(theta) = {last:.4f}")
         if self.mode == "human":
             self.fig.canvas.draw_idle()
             self._plt.pause(0.001)
             return None
-        self.fig.canvas.draw()
-        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        canvas = self.fig.canvas
+        if self._background is None:
+            canvas.draw()  # static parts only: the moving artists are animated
+            self._background = canvas.copy_from_bbox(self.fig.bbox)
+        else:
+            canvas.restore_region(self._background)
+        for ax, artist in self._moving:
+            ax.draw_artist(artist)
+        self.fig.draw_artist(self._title)
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
     def close(self) -> None:
         """Close the window (``human``) and drop the figure."""
