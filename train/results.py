@@ -61,14 +61,19 @@ def _fmt_r(v: float) -> str:
     return f"{v:.5f}"
 
 
+def _fine(m: dict) -> str:
+    v = m.get("r_final_test_mean_fine")
+    return "n/a" if v is None or v != v else _fmt_r(v)  # NaN: discrete-time policy
+
+
 def table(runs: Path, preset: str, plant: str) -> str:
     """The markdown table of one preset and plant: a row per topology and policy."""
     cfg = get_preset(preset)
     hold = cfg.hold_factor
     head = (
         f"| topology | policy | r(T) train | r(T) held-out mean | r(T) held-out min | "
-        f"r({hold}T) held-out mean | control energy | train s |\n"
-        "|---|---|---|---|---|---|---|---|\n"
+        f"r({hold}T) held-out mean | control energy | train s | r(T) held-out at dt/10 |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
     )
     rows = []
     for topo in TOPOLOGIES:
@@ -76,20 +81,22 @@ def table(runs: Path, preset: str, plant: str) -> str:
             m = _load(runs, preset, plant, topo, pol)
             name = POLICY_NAMES[pol]
             if m is None:
-                rows.append(f"| {topo} | {name} | not run | | | | | |")
+                rows.append(f"| {topo} | {name} | not run | | | | | | |")
                 continue
             rows.append(
                 f"| {topo} | {name} | {_fmt_r(m['r_final_train'])} | "
                 f"{_fmt_r(m['r_final_test_mean'])} | {_fmt_r(m['r_final_test_min'])} | "
                 f"{_fmt_r(m['r_hold_test_mean'])} | {m['control_energy']:.3g} | "
-                f"{m['train_seconds']:.1f} |"
+                f"{m['train_seconds']:.1f} | {_fine(m)} |"
             )
     notes = (
         f"\n\n{cfg.n_train} training initial condition(s), {cfg.n_test} held-out ones "
         f"(seed {cfg.resolved_test_seed}), {cfg.epochs} epochs, T = {cfg.horizon:g}, "
         f"dt = {cfg.dt:.4g}, plant `{plant}`. r is on the {cfg.cost_on}; r(T) train is the minimum "
         "over the training initial conditions; control energy is the held-out mean of "
-        "int_0^T |u|^2 dt; train s is the training loop's wall time on the shared 2-core machine."
+        "int_0^T |u|^2 dt; train s is the training loop's wall time on the shared 2-core machine; "
+        "the last column simulates the same trained loop with a 10x smaller step (forward Euler, "
+        "first 32 held-out conditions; n/a for the discrete-time GRU)."
     )
     return head + "\n".join(rows) + notes
 
