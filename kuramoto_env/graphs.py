@@ -130,12 +130,16 @@ class EdgeList:
         dst: ``(E,)`` int64, the node ``i`` that receives the term.
         weight: ``(E,)`` float, ``P_ij``.
         n_nodes: ``N``.
+        unit_weights: ``True`` if every weight is exactly 1 (set by :func:`edge_list`); the physics
+            then skips the multiplication by ``weight`` (bitwise the same result, one ``O(|E|)``
+            operation less).
     """
 
     src: torch.Tensor
     dst: torch.Tensor
     weight: torch.Tensor
     n_nodes: int
+    unit_weights: bool = False
 
     @property
     def n_edges(self) -> int:
@@ -149,6 +153,7 @@ class EdgeList:
             self.dst.to(device),
             self.weight.to(device=device, dtype=dtype),
             self.n_nodes,
+            self.unit_weights,
         )
 
     def degree(self) -> torch.Tensor:
@@ -179,6 +184,7 @@ def edge_list(graph: nx.Graph, device=None, dtype=torch.float32) -> EdgeList:
         torch.as_tensor(dst[order], device=device),
         torch.as_tensor(weight, dtype=dtype, device=device),
         n,
+        bool(np.all(weight == 1.0)),
     )
 
 

@@ -65,6 +65,11 @@ def _gather(z: Tensor, index: Tensor) -> Tensor:
     return z.index_select(-1, index)
 
 
+def _weighted(edge_values: Tensor, edges: EdgeList) -> Tensor:
+    """``P_ij * edge_values``; skipped for unit weights (multiplying by 1 is exact)."""
+    return edge_values if edges.unit_weights else edges.weight * edge_values
+
+
 def edge_diff(z: Tensor, edges: EdgeList) -> Tensor:
     """Per-edge differences ``z_j - z_i`` of every directed edge ``j -> i``, shape ``(*B, E)``."""
     return _gather(z, edges.src) - _gather(z, edges.dst)
@@ -104,7 +109,7 @@ def first_order_rhs(
 def _first_order_parts(theta, u, omega, edges, coupling, w):
     # returns (theta', sin(d_theta), w_ij sin(d_theta)) so a cost can reuse the edge terms
     sin_d = torch.sin(edge_diff(theta, edges))
-    ws = edges.weight * sin_d
+    ws = _weighted(sin_d, edges)
     out = omega + coupling * u * neighbour_sum(ws, edges)
     return (out if w is None else out + w), sin_d, ws
 
@@ -131,7 +136,7 @@ def _second_order_parts(theta, x, u, edges, coupling, w):
     # returns (x', d_theta, d_x) so a cost can reuse the edge differences
     d_theta = edge_diff(theta, edges)
     d_x = edge_diff(x, edges)
-    pull = neighbour_sum(edges.weight * torch.cos(d_theta) * d_x, edges)
+    pull = neighbour_sum(_weighted(torch.cos(d_theta) * d_x, edges), edges)
     x_dot = coupling * u * pull
     if w is not None:
         x_dot = x_dot + w
@@ -263,7 +268,7 @@ def plant_step_and_cost(
 
         theta_n, x_n = stepper(f, (theta, x), dt, k1=(x, x_dot))
         s = torch.sin(d_theta if cost_on == "phase" else d_x)
-        cost = neighbour_sum(edges.weight * s * s, edges)
+        cost = neighbour_sum(_weighted(s * s, edges), edges)
     elif plant == "first_order":
         theta_dot, sin_d, ws = _first_order_parts(theta, u, omega, edges, coupling, w)
 
@@ -295,7 +300,7 @@ def order_parameter(z: Tensor) -> Tensor:
 def edge_sin2(z: Tensor, edges: EdgeList) -> Tensor:
     """Per-node disagreement ``sum_j P_ij sin^2(z_j - z_i)``, shape ``(*B, N)``."""
     s = torch.sin(edge_diff(z, edges))
-    return neighbour_sum(edges.weight * s * s, edges)
+    return neighbour_sum(_weighted(s * s, edges), edges)
 
 
 def stage_cost(z: Tensor, u: Tensor, edges: EdgeList, beta: float = 0.0) -> Tensor:

@@ -100,3 +100,11 @@ def test_lattice_degrees():
     deg = sorted(d for _, d in g.degree())
     assert deg.count(2) == 4 and deg.count(3) == 8 and deg.count(4) == 4
     assert math.isclose(np.mean(deg), 2 * 24 / 16)
+
+
+def test_unit_weight_flag():
+    assert edge_list(make_graph("complete", 4)).unit_weights
+    assert edge_list(make_graph("complete", 4)).to(dtype=torch.float64).unit_weights
+    g = nx.path_graph(3)
+    g[0][1]["weight"] = 2.0
+    assert not edge_list(g).unit_weights
