@@ -151,3 +151,5 @@ def test_discretisation_check_reports_a_finer_step():
     assert 0.0 <= metrics["r_final_test_mean_fine"] <= 1.0 + 1e-6
     assert 0.0 <= metrics["r_hold_test_mean_fine"] <= 1.0 + 1e-6
     assert metrics["fine_step_dt"] == pytest.approx(cfg.dt / 10)
+    assert 0.0 <= metrics["u_sign_flip_rate"] <= 1.0
+    assert metrics["euler_stiffness"] > 0 and metrics["bias_max_abs"] >= 0

@@ -422,6 +422,7 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
     fine = _fine_step_check(cfg, problem, policy)
     return {
         **fine,
+        **diagnostics(cfg, policy, u_T),
         "final_loss": float(tr.cost),
         "r_final_train": float(tr.r_final.min()),
         "r_final_train_mean": float(tr.r_final.mean()),
@@ -438,6 +439,34 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
         "coupling_K": problem.coupling * cfg.n_agents,
         "n_parameters": sum(p.numel() for p in policy.parameters()),
     }
+
+
+@torch.no_grad()
+def diagnostics(cfg: TrainConfig, policy: nn.Module, u: Tensor) -> dict:
+    """Where the control effort comes from, from the held-out gains ``u`` ``(n_steps, S, N)``.
+
+    ``u_sign_flip_rate``: the fraction of steps at which a node's gain changes sign (about 1 for a
+    period-2 oscillation). For the pH controller, ``euler_stiffness = dt alpha max_i |K_i|_2^2``
+    (forward Euler on its damped part is stable only below about 2) and ``bias_max_abs = max |b|``.
+    """
+    flips = (u[1:] * u[:-1] < 0).double().mean() if u.shape[0] > 1 else torch.tensor(math.nan)
+    out = {"u_sign_flip_rate": float(flips), "euler_stiffness": math.nan, "bias_max_abs": math.nan}
+    if hasattr(policy, "alpha") and hasattr(getattr(policy, "H", None), "K"):
+        k2 = torch.linalg.matrix_norm(policy.H.K, ord=2).max() ** 2
+        out["euler_stiffness"] = float(cfg.dt * policy.alpha() * k2)
+        b = getattr(policy.H, "b", None)
+        out["bias_max_abs"] = 0.0 if b is None else float(b.abs().max())
+    return out
+
+
+def add_diagnostics(out: str | os.PathLike) -> dict:
+    """Add :func:`diagnostics` to a finished run's ``metrics.json`` (one held-out rollout)."""
+    cfg, problem, policy, metrics = load_run(out)
+    with torch.no_grad():
+        te = rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0, record=True)
+    metrics = {**(metrics or {}), **diagnostics(cfg, policy, te.u)}
+    _write_json(Path(out) / METRICS_FILE, metrics)
+    return metrics
 
 
 FINE_FACTOR = 10

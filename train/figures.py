@@ -25,7 +25,15 @@ from kuramoto_env.graphs import TOPOLOGIES
 from kuramoto_env.physics import order_parameter
 
 from .config import TrainConfig, get_preset
-from .direct import Problem, build_problem, load_run, reevaluate, rollout, train
+from .direct import (
+    Problem,
+    add_diagnostics,
+    build_problem,
+    load_run,
+    reevaluate,
+    rollout,
+    train,
+)
 
 __all__ = [
     "ConstantGain",
@@ -139,8 +147,11 @@ def ensure_run(
     out = run_dir(runs, preset, policy, topology, plant)
     metrics = out / "metrics.json"
     if metrics.exists():
-        if "r_final_test_mean_fine" not in json.loads(metrics.read_text()):
+        known = json.loads(metrics.read_text())
+        if "r_final_test_mean_fine" not in known:
             reevaluate(out)
+        elif "u_sign_flip_rate" not in known:
+            add_diagnostics(out)
     else:
         cfg = dataclasses.replace(
             get_preset(preset), topology=topology, policy=policy, plant=plant, **overrides

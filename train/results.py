@@ -123,6 +123,30 @@ def _one_ic_finding(runs: Path) -> str:
     return "\n".join(lines)
 
 
+def _diagnostics(runs: Path) -> str:
+    """Where the pH controller's effort comes from, per preset and topology (see ``diagnostics``)."""
+    lines = [
+        "| preset | topology | policy | u sign-flip rate | dt alpha max|K|^2 | max abs(b) | "
+        "r(T) held-out | r(T) held-out at dt/10 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for preset in ("paper", "paper_multi"):
+        for topo in TOPOLOGIES:
+            for pol in ("ph", "distributed_mlp"):
+                m = _load(runs, preset, "second_order", topo, pol)
+                if m is None or "u_sign_flip_rate" not in m:
+                    continue
+                stiff = m["euler_stiffness"]
+                stiff = "n/a" if stiff != stiff else f"{stiff:.3g}"
+                bias = m["bias_max_abs"]
+                bias = "n/a" if bias != bias else f"{bias:.3g}"
+                lines.append(
+                    f"| {preset} | {topo} | {POLICY_NAMES[pol]} | {m['u_sign_flip_rate']:.3f} | "
+                    f"{stiff} | {bias} | {_fmt_r(m['r_final_test_mean'])} | {_fine(m)} |"
+                )
+    return "\n".join(lines)
+
+
 def _replace_block(text: str, name: str, body: str) -> str:
     begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
     block = f"{begin}\n{body}\n{end}"
@@ -164,6 +188,7 @@ def write_results(
             name = f"table {preset} {plant}"
             text = _replace_block(text, name, table(runs, preset, plant))
     text = _replace_block(text, "one-ic finding", _one_ic_finding(runs))
+    text = _replace_block(text, "diagnostics", _diagnostics(runs))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     return out
