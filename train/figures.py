@@ -198,6 +198,10 @@ def fig_closed_loop(runs: Path, path: Path, preset: str = "paper") -> Path:
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.5))
     for ax, topo in zip(axes.flat, TOPOLOGIES, strict=True):
+        if not (run_dir(runs, preset, "ph", topo) / "metrics.json").exists():
+            ax.text(0.5, 0.5, "not trained", ha="center", va="center", transform=ax.transAxes)
+            ax.set_title(_TITLES[topo], fontsize=10)
+            continue
         cfg, problem, policy, _ = load_run(run_dir(runs, preset, "ph", topo))
         te = trajectories(cfg, problem, policy, "test")
         tr = trajectories(cfg, problem, policy, "train")
@@ -257,9 +261,8 @@ def make_figures(runs: Path, out: Path, progress: bool = True) -> list[Path]:
         fig_closed_loop(runs, out / "closed_loop_paper.png", "paper"),
         fig_control(runs, out / "control_paper.png", "paper"),
     ]
-    if all((run_dir(runs, "paper_multi", "ph", t) / "metrics.json").exists() for t in TOPOLOGIES):
+    if any((run_dir(runs, "paper_multi", "ph", t) / "metrics.json").exists() for t in TOPOLOGIES):
         paths.append(fig_closed_loop(runs, out / "closed_loop_paper_multi.png", "paper_multi"))
-        paths.append(fig_control(runs, out / "control_paper_multi.png", "paper_multi"))
     return paths
 
 
@@ -273,6 +276,7 @@ DEMO = dataclasses.replace(
     epochs=300,
     lr=2e-2,  # 4x the paper's: 300 epochs instead of 500, on 8 conditions
     checkpoint_every=100,
+    fine_check=False,
 )
 """The demo: the paper's setting on a 16-node Watts-Strogatz network, 8 training conditions."""
 
