@@ -71,18 +71,14 @@ class SecondOrderEuler(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, theta, x, u, src, dst, rev, weight, coupling, dt):
-        """``(theta + dt x, x + dt coupling u pull)``."""
+        """``(theta + dt x, x + dt (coupling u) pull)``, in the generic path's order of operations."""
         d_theta = theta.index_select(-1, src) - theta.index_select(-1, dst)
         d_x = x.index_select(-1, src) - x.index_select(-1, dst)
-        c = weight * torch.cos(d_theta)
-        pull = x.new_zeros(torch.broadcast_shapes(x.shape, theta.shape)).index_add_(
-            -1, dst, c * d_x
-        )
-        if isinstance(coupling, Tensor):
-            x_next = x + u * pull * (dt * coupling)
-        else:
-            x_next = torch.addcmul(x, u, pull, value=dt * coupling)
-        ctx.save_for_backward(u, d_theta, d_x, c, pull, src, dst, rev, weight)
+        cos = torch.cos(d_theta)
+        v = cos * d_x if weight is None else weight * (cos * d_x)
+        pull = v.new_zeros(v.shape[:-1] + x.shape[-1:]).index_add_(-1, dst, v)
+        x_next = x + dt * (coupling * u * pull)
+        ctx.save_for_backward(u, d_theta, d_x, cos, pull, src, dst, rev, weight)
         ctx.scale = dt * coupling
         ctx.dt = dt
         ctx.shapes = (theta.shape, x.shape, u.shape)
@@ -92,7 +88,8 @@ class SecondOrderEuler(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, g_theta, g_x):
         """Closed-form vector-Jacobian product (module docstring)."""
-        u, d_theta, d_x, c, pull, src, dst, rev, weight = ctx.saved_tensors
+        u, d_theta, d_x, cos, pull, src, dst, rev, weight = ctx.saved_tensors
+        c = cos if weight is None else weight * cos
         if g_theta is None:
             g_theta = torch.zeros_like(pull)
         if g_x is None:
@@ -102,7 +99,9 @@ class SecondOrderEuler(torch.autograd.Function):
         h = (a * u).index_select(-1, dst)
         v = h * c
         g_x_in = (g_x + ctx.dt * g_theta).index_add(-1, dst, v.index_select(-1, rev) - v)
-        s = h * weight * torch.sin(d_theta) * d_x
+        s = h * torch.sin(d_theta) * d_x
+        if weight is not None:
+            s = s * weight
         g_theta_in = g_theta.index_add(-1, dst, s - s.index_select(-1, rev))
         return (
             _sum_to(g_theta_in, ctx.needs_input_grad[0], ctx.shapes[0]),

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .fused import second_order_euler
 from .graphs import EdgeList
 
 __all__ = [
@@ -205,7 +206,9 @@ def plant_step(
         coupling: ``K / N``.
         w: optional disturbance, broadcastable to ``(*B, N)``.
         dt: step ``> 0``.
-        method: ``"euler"`` (what the paper trained with) or ``"rk4"``.
+        method: ``"euler"`` (what the paper trained with) or ``"rk4"``. Euler on the second-order
+            plant without a disturbance runs the fused step of :mod:`kuramoto_env.fused`: the same
+            numbers in one autograd node with a closed-form backward (not twice differentiable).
 
     Returns:
         ``(theta_next, x_next)``.
@@ -215,6 +218,9 @@ def plant_step(
     except KeyError:
         raise ValueError(f"unknown integrator {method!r}; choose one of {INTEGRATORS}") from None
     if plant == "second_order":
+        if method == "euler" and w is None and not _requires_grad(coupling):
+            # Same numbers, one autograd node with a closed-form backward (kuramoto_env.fused).
+            return second_order_euler(theta, x, u, edges, coupling, dt)
 
         def f(s: State) -> State:
             return second_order_rhs(s[0], s[1], u, edges, coupling, w)
@@ -229,6 +235,10 @@ def plant_step(
         (theta_n,) = stepper(f1, (theta,), dt)
         return theta_n, first_order_rhs(theta_n, u, omega, edges, coupling, w)
     raise ValueError(f"unknown plant {plant!r}; choose one of {PLANTS}")
+
+
+def _requires_grad(value) -> bool:
+    return isinstance(value, Tensor) and value.requires_grad
 
 
 def plant_step_and_cost(

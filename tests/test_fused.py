@@ -38,7 +38,7 @@ def test_plant_values_and_gradients(weighted):
     out = second_order_euler(theta, x, u, edges, 0.7, 0.1)
     ref = _reference_plant(theta, x, u, edges, 0.7, 0.1)
     for a, b in zip(out, ref, strict=True):
-        torch.testing.assert_close(a, b, rtol=0, atol=1e-14)
+        torch.testing.assert_close(a, b, rtol=0, atol=0)  # bitwise: same order of operations
     assert torch.autograd.gradcheck(
         lambda th, xx, uu: second_order_euler(th, xx, uu, edges, 0.7, 0.1), (theta, x, u)
     )
