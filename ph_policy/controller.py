@@ -243,9 +243,9 @@ class PortHamiltonianController(nn.Module):
 
         So ``v_0 = 1`` (for which ``c(1) <= max row sum * max column sum`` of ``M``, the ``"schur"``
         bound) followed by ``k`` power iterations ``v <- A v`` (two ``index_add`` over the edges
-        each, detached: any positive ``v`` certifies) yields a bound that is never above the Schur
-        bound and tends to ``|M|_2^2`` as ``k`` grows. The returned ``c(v_k)`` is differentiable in
-        ``G`` (with ``v_k`` held fixed). ``v`` stays positive because ``A_jj >= M_jj^2`` and
+        each) yields a bound that is never above the Schur bound and tends to ``|M|_2^2`` as ``k``
+        grows. The iterations are differentiated through, so ``alpha``'s gradient is that of the
+        value actually used. ``v`` stays positive because ``A_jj >= M_jj^2`` and
         ``G_jj`` (the self-loop block) is free; a floor of ``1e-30 max v`` guards exact zeros.
         """
         g = self.G if g is None else g
@@ -259,13 +259,10 @@ class PortHamiltonianController(nn.Module):
                 w = zeros.index_add(0, self.row, m * v[self.col])
                 return zeros.index_add(0, self.col, m * w[self.row])
 
-            with torch.no_grad():
-                m_d = norms.detach()
-                v = torch.ones_like(zeros)
-                for _ in range(self.collatz_iters):
-                    v = apply_a(m_d, v)
-                    v = v / v.max()
-                    v = torch.clamp_min(v, 1e-30)
+            v = torch.ones_like(zeros)
+            for _ in range(self.collatz_iters):  # differentiated through: alpha's exact gradient
+                v = apply_a(norms, v)
+                v = torch.clamp_min(v / v.max(), 1e-30)
             return (apply_a(norms, v) / v).max()
         row_sum = zeros.index_add(0, self.row, norms).max()
         col_sum = zeros.index_add(0, self.col, norms).max()

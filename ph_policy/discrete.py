@@ -34,12 +34,17 @@ only, and ``(G y_k)_i`` uses the neighbours' *known* outputs; so the implicit eq
 
 Solver
 ------
-Newton's method on ``F(x) = x - xi_k - dt [(J - R) gbar(xi_k, x) + G y_k]`` from ``x = xi_k``, with the
+Newton's method on ``F(x) = x - xi_k - dt [(J - R) gbar(xi_k, x) + G y_k]`` from ``x = xi_k`` (and,
+if that fails, continuation in the step size on the same equation; see ``_solve``), with the
 per-agent ``n x n`` Jacobian from ``n`` autograd passes and a per-agent backtracking (Armijo) line
 search on ``|F_i|^2``: plain Newton diverges on stiff parameters at large ``dt``. It stops when
-``max_i |F_i|_inf <= tol (1 + max |x|)`` (``tol`` defaults to ``1e-10`` in float64 and ``1e-5`` in
-float32). The inequality above holds at a solved step; with a residual ``F`` it holds up to
-``|gbar . F|``, so the residual is reported (:attr:`PortHamiltonianController.step_info`) and tested.
+``|F_i|_inf <= tol * (1 + max(|x_i|, |xi_i|, dt |((J - R) gbar)_i|, dt |(G y)_i|))
++ 64 eps_mach |dF_i/dx_i|_inf |x_i|_inf`` for every agent: a *relative* residual (the terms
+cancel at the solution, so rounding alone leaves ``~ eps_mach`` times their size) plus the rounding
+floor of very stiff parameters; this bound is the ``threshold`` of the report (``tol`` defaults
+to ``1e-10`` in float64 and ``1e-5`` in float32). The inequality above holds at a solved step; with
+a residual ``F`` it holds up to ``|gbar . F|``, so the residual is reported
+(:attr:`PortHamiltonianController.step_info`) and tested.
 
 Existence and uniqueness
 ------------------------
@@ -85,6 +90,29 @@ def _residual(ctrl, xi: Tensor, x: Tensor, jr: Tensor, gy: Tensor, dt: float):
     return f, gbar
 
 
+def _threshold(ctrl, xi, x, jr, gy, dt, tol, jac) -> Tensor:
+    """Per-agent convergence bound ``tol * magnitude + 64 eps_mach |dF/dx|_inf |x|_inf``.
+
+    The second term is the rounding floor of evaluating ``F`` near its root on ill-conditioned
+    (very stiff) parameters; it is ``0`` in exact arithmetic.
+    """
+    floor = 64 * torch.finfo(x.dtype).eps * jac.abs().sum(-1).amax(-1) * x.abs().amax(-1)
+    return tol * _magnitude(ctrl, xi, x, jr, gy, dt) + floor
+
+
+def _magnitude(ctrl, xi: Tensor, x: Tensor, jr: Tensor, gy: Tensor, dt: float) -> Tensor:
+    """Per-agent size ``1 + max(|x|, |xi|, dt |(J - R) gbar|, dt |G y|)`` of the residual's terms.
+
+    The attainable residual is ``~ eps_mach`` times this (the terms cancel at the solution), so the
+    tolerance is relative to it.
+    """
+    gbar = ctrl.H.discrete_grad(xi, x)
+    terms = torch.stack(
+        [x.abs(), xi.abs(), dt * torch.einsum("nab,...nb->...na", jr, gbar).abs(), dt * gy.abs()]
+    )
+    return 1.0 + terms.amax(dim=(0, -1))
+
+
 def _jacobian(ctrl, xi: Tensor, x: Tensor, jr: Tensor, gy: Tensor, dt: float):
     """``F(x)`` and its per-agent Jacobian blocks ``dF_i/dx_i``, shape ``(*B, N, n, n)``."""
     with torch.enable_grad():
@@ -97,25 +125,46 @@ def _jacobian(ctrl, xi: Tensor, x: Tensor, jr: Tensor, gy: Tensor, dt: float):
     return f.detach(), torch.stack(rows, dim=-2)
 
 
-def _newton(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter):
+def _solve(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter):
+    """Newton from ``xi_k``; if it fails, continuation in the step size on the *same* equation.
+
+    The solution ``x(s)`` of ``F_s(x) = 0`` (``dt`` replaced by ``s``) is a smooth path from
+    ``x(0) = xi_k`` to ``x(dt)`` wherever ``dF/dx`` is non-singular (always, for a convex ``H``), so
+    solving at ``s = dt j / M``, ``j = 1..M``, each warm-started at the previous solution, reaches the
+    step's solution for ``M`` large enough (``M = 4, 16, 64`` are tried).
+    """
+    x, jac, total, ok = _newton(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter, xi_d)
+    for m in (4, 16, 64):
+        if ok:
+            break
+        x = xi_d
+        for j in range(1, m + 1):
+            x, jac, k, ok = _newton(ctrl, xi_d, jr_d, gy_d, dt * j / m, tol, max_iter, x)
+            total += k
+            if not ok:
+                break
+    return x, jac, total, ok
+
+
+def _newton(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter, x0):
     """Damped Newton solve of ``F(x) = 0`` from ``x = xi_k``; returns ``(x, jac, iterations, ok)``.
 
     Gives up early (``ok = False``) when the line search of some unconverged agent cannot decrease
     its ``|F_i|^2`` at all (a fold of a non-convex ``H``, where ``dF_i/dx_i`` is singular).
     """
-    x = xi_d.clone()
+    x = x0.clone()
     f, jac = _jacobian(ctrl, xi_d, x, jr_d, gy_d, dt)
     with torch.no_grad():
         for it in range(max_iter + 1):
-            scale = 1.0 + (x.abs().max().item() if x.numel() else 0.0)
-            if f.abs().max().item() <= tol * scale:
+            good = f.abs().amax(-1) <= _threshold(ctrl, xi_d, x, jr_d, gy_d, dt, tol, jac)
+            if bool(good.all()):
                 return x, jac, it, True
             if it == max_iter or not bool(torch.isfinite(jac).all()):
                 break
             direction = -torch.linalg.solve(jac, f[..., None])[..., 0]
             merit = (f * f).sum(-1)  # (*B, N), per agent
             step = torch.ones_like(merit)
-            done = merit <= (tol * scale) ** 2  # converged agents need no step
+            done = good  # converged agents need no step
             x_new, f_new = x, f
             for _ in range(30):  # backtracking: halve the step of every agent not yet accepted
                 x_try = x + step[..., None] * direction
@@ -162,7 +211,7 @@ def discrete_gradient_step(
         average over sub-steps, if any) and ``info`` a dict: ``residual`` (``(*B, N)`` per-agent
         ``|F_i|_inf`` at the returned state, worst over sub-steps), ``max_residual`` (float),
         ``iterations`` (Newton iterations, all sub-steps), ``substeps`` (int), ``converged`` (bool),
-        ``tol`` (float).
+        ``threshold`` (``(*B, N)``, the residual bound that counts as converged), ``tol`` (float).
     """
     dt = float(dt)
     tol = default_tol(xi.dtype) if tol is None else float(tol)
@@ -182,7 +231,7 @@ def _dg_step(ctrl, xi, y, dt, structure, tol, max_iter, halvings_left):
     jr = structure.jr
     gy = ctrl.input_injection(y, structure)
     jr_d, gy_d, xi_d = jr.detach(), gy.detach(), xi.detach()
-    x, jac, iters, ok = _newton(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter)
+    x, jac, iters, ok = _solve(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter)
     if not ok and halvings_left > 0:
         x1, u1, i1 = _dg_step(ctrl, xi, y, dt / 2, structure, tol, max_iter, halvings_left - 1)
         x2, u2, i2 = _dg_step(ctrl, x1, y, dt / 2, structure, tol, max_iter, halvings_left - 1)
@@ -196,6 +245,7 @@ def _dg_step(ctrl, xi, y, dt, structure, tol, max_iter, halvings_left):
                 "iterations": iters + i1["iterations"] + i2["iterations"],
                 "substeps": i1["substeps"] + i2["substeps"],
                 "converged": i1["converged"] and i2["converged"],
+                "threshold": torch.maximum(i1["threshold"], i2["threshold"]),
                 "tol": tol,
             },
         )
@@ -213,14 +263,15 @@ def _dg_step(ctrl, xi, y, dt, structure, tol, max_iter, halvings_left):
     with torch.no_grad():
         f_final, _ = _residual(ctrl, xi_d, xi_next.detach(), jr_d, gy_d, dt)
         residual = f_final.abs().amax(-1)
+        threshold = _threshold(ctrl, xi_d, xi_next.detach(), jr_d, gy_d, dt, tol, jac)
     max_res = residual.max().item() if residual.numel() else 0.0
-    scale = 1.0 + (xi_next.detach().abs().max().item() if xi_next.numel() else 0.0)
     info = {
         "residual": residual,
         "max_residual": max_res,
         "iterations": iters,
         "substeps": 1,
-        "converged": bool(max_res <= tol * scale),
+        "converged": bool((residual <= threshold).all()),
+        "threshold": threshold,
         "tol": tol,
     }
     return xi_next, u, info

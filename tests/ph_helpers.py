@@ -18,7 +18,10 @@ HAMS = ("logcosh", "quadratic", "mlp")
 def random_controller(
     graph="er8", hamiltonian="logcosh", seed=0, scale=1.0, state_dim=2, input_dim=1, **kwargs
 ):
-    """A float64 controller whose every parameter is redrawn ``scale * N(0, 1)`` from ``seed``."""
+    """A float64 controller whose every parameter is redrawn ``scale * N(0, 1)`` from ``seed``.
+
+    With ``scale=None`` the constructor's (seeded) initialisation is kept.
+    """
     g = GRAPHS[graph] if isinstance(graph, str) else graph
     hk = {"bias": True} if hamiltonian != "mlp" else {"hidden": 8}
     ctrl = PortHamiltonianController(
@@ -31,6 +34,8 @@ def random_controller(
         dtype=torch.float64,
         **kwargs,
     )
+    if scale is None:
+        return ctrl
     gen = torch.Generator().manual_seed(1000 + seed)
     with torch.no_grad():
         for p in ctrl.parameters():

@@ -1,0 +1,140 @@
+"""The structure-preserving discrete-gradient step: the discrete dissipation inequality at every
+dt for arbitrary parameters, its residual, consistency with eq. (Controller), its IFT gradient, and
+that forward Euler violates the inequality at large dt."""
+
+import warnings
+
+import pytest
+import torch
+from ph_helpers import HAMS, random_controller, random_signals
+
+DTS = [0.01, 0.1, 0.5, 1.0]
+
+
+def _discrete_balance(ctrl, xi, y, dt, method):
+    xi1, u = ctrl.step(xi, y, dt, method=method)
+    lhs = ctrl.hamiltonian(xi1) - ctrl.hamiltonian(xi)
+    rhs = dt * ((u * y).sum((-1, -2)) - ctrl.epsilon * (u * u).sum((-1, -2)))
+    return xi1, u, lhs, rhs
+
+
+CASES = [("logcosh", 1.0), ("logcosh", 10.0), ("quadratic", 1.0), ("quadratic", 10.0)]
+CASES += [("mlp", None)]  # non-convex H: its default initialisation (see the docs on folds)
+
+
+@pytest.mark.parametrize(("ham", "scale"), CASES)
+@pytest.mark.parametrize("dt", DTS)
+def test_discrete_dissipation_inequality(ham, scale, dt):
+    for seed in range(2):
+        ctrl = random_controller("er8", ham, seed=seed, scale=scale)
+        xi, y = random_signals(ctrl, seed=seed, batch=(4,), scale=3.0)
+        with torch.no_grad():
+            xi1, u, lhs, rhs = _discrete_balance(ctrl, xi, y, dt, "discrete_gradient")
+        info = ctrl.step_info
+        assert info["converged"], info["max_residual"]
+        assert info["residual"].shape == (4, ctrl.n_agents)
+        assert torch.all(info["residual"] <= info["threshold"])
+        # the inequality holds up to |gbar . F| (tiny) and rounding of H
+        tol = 1e-8 * (1 + ctrl.hamiltonian(xi).abs() + rhs.abs())
+        assert torch.all(lhs <= rhs + tol), (lhs - rhs).max()
+
+
+def test_forward_euler_violates_the_inequality_at_large_dt():
+    ctrl = random_controller("er8", "logcosh", seed=0, scale=1.0)
+    xi, y = random_signals(ctrl, seed=0, batch=(64,), scale=3.0)
+    with torch.no_grad():
+        *_, lhs_e, rhs_e = _discrete_balance(ctrl, xi, y, 1.0, "euler")
+        *_, lhs_d, rhs_d = _discrete_balance(ctrl, xi, y, 1.0, "discrete_gradient")
+    assert (lhs_e > rhs_e).float().mean() > 0.5  # Euler: violated on most samples
+    assert torch.all(lhs_d <= rhs_d + 1e-8 * (1 + rhs_d.abs()))
+
+
+@pytest.mark.parametrize("ham", HAMS)
+def test_consistent_with_continuous_time(ham):
+    """The step error against forward Euler shrinks like dt^2 (both are first order)."""
+    ctrl = random_controller("cycle6", ham, seed=1, scale=None if ham == "mlp" else 1.0)
+    xi, y = random_signals(ctrl, seed=1)
+    errs, errs_u = [], []
+    with torch.no_grad():
+        for dt in (1e-2, 1e-3):
+            a, ua = ctrl.step(xi, y, dt, method="discrete_gradient")
+            b, ub = ctrl.step(xi, y, dt, method="euler")
+            errs.append((a - b).abs().max().item())
+            errs_u.append((ua - ub).abs().max().item())
+    assert errs[1] < errs[0] / 30  # state: O(dt^2) apart
+    assert errs_u[1] < errs_u[0] / 5  # output: O(dt) apart
+
+
+def test_sampled_l2_bound_over_a_trajectory():
+    """dt sum |u_k|^2 <= dt / eps^2 sum |y_k|^2 + (2 / eps) (H(xi_0) - H(xi_K)) at dt = 0.5."""
+    ctrl = random_controller("er8", "logcosh", seed=3, scale=3.0)
+    xi, _ = random_signals(ctrl, seed=3, batch=(4,))
+    gen = torch.Generator().manual_seed(3)
+    h0 = ctrl.hamiltonian(xi)
+    uu = torch.zeros(4, dtype=torch.float64)
+    yy = torch.zeros(4, dtype=torch.float64)
+    dt, eps = 0.5, ctrl.epsilon
+    s = ctrl.structure()
+    with torch.no_grad():
+        for _ in range(20):
+            y = 2 * torch.randn(4, ctrl.n_agents, 1, generator=gen, dtype=torch.float64)
+            xi, u = ctrl.step(xi, y, dt, method="discrete_gradient", structure=s)
+            uu += dt * (u * u).sum((-1, -2))
+            yy += dt * (y * y).sum((-1, -2))
+    assert torch.all(uu <= yy / eps**2 + (2 / eps) * (h0 - ctrl.hamiltonian(xi)) + 1e-8)
+
+
+@pytest.mark.parametrize("ham", HAMS)
+def test_implicit_function_gradient_matches_finite_differences(ham):
+    ctrl = random_controller("cycle6", ham, seed=2, scale=None if ham == "mlp" else 1.0)
+    xi, y = random_signals(ctrl, seed=2, batch=(2,))
+    params = dict(ctrl.named_parameters())
+    name = "G"
+
+    def loss_of(yv, g):
+        with torch.no_grad():
+            params[name].copy_(g)
+        xi1, u = ctrl.step(xi, yv, 0.5, method="discrete_gradient", tol=1e-13)
+        return (xi1.sin().sum() + (u * u).sum()), xi1
+
+    g0 = params[name].detach().clone()
+    yv = y.clone().requires_grad_(True)
+    loss, _ = loss_of(yv, g0)
+    gy, gg = torch.autograd.grad(loss, (yv, params[name]))
+    gen = torch.Generator().manual_seed(0)
+    for target, grad in (("y", gy), ("G", gg)):
+        direction = torch.randn(grad.shape, generator=gen, dtype=torch.float64)
+        h = 1e-6
+        if target == "y":
+            lp = loss_of(y + h * direction, g0)[0].item()
+            lm = loss_of(y - h * direction, g0)[0].item()
+        else:
+            lp = loss_of(y, g0 + h * direction)[0].item()
+            lm = loss_of(y, g0 - h * direction)[0].item()
+        fd = (lp - lm) / (2 * h)
+        an = (grad * direction).sum().item()
+        assert abs(fd - an) <= 1e-5 * (1 + abs(fd)), (target, fd, an)
+    with torch.no_grad():
+        params[name].copy_(g0)
+
+
+def test_float32_step_and_residual():
+    from ph_policy import PortHamiltonianController
+
+    ctrl = PortHamiltonianController(random_controller("er8").pattern.cpu().numpy(), seed=0)
+    xi = torch.randn(3, ctrl.n_agents, 2)
+    y = torch.randn(3, ctrl.n_agents, 1)
+    xi1, u = ctrl.step(xi, y, 0.5, method="discrete_gradient")
+    assert xi1.dtype == torch.float32 and u.shape == y.shape
+    assert ctrl.step_info["converged"] and ctrl.step_info["tol"] == 1e-5
+
+
+def test_non_convergence_is_reported():
+    ctrl = random_controller("er8", "logcosh", seed=0, scale=3.0)
+    xi, y = random_signals(ctrl, seed=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ctrl.step(xi, y, 1.0, method="discrete_gradient", max_iter=0, max_halvings=0)
+    assert not ctrl.step_info["converged"]
+    assert ctrl.step_info["max_residual"] > ctrl.step_info["tol"]
+    assert any("did not converge" in str(w.message) for w in caught)
