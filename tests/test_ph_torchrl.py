@@ -1,0 +1,204 @@
+"""PHPolicy: every policy through a rollout of a stand-in EnvBase and of KuramotoTorchEnv, state
+reset by the primer, gradients through the rollout, and the ProbabilisticActor helper."""
+
+import networkx as nx
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase, InitTracker, TransformedEnv
+
+from ph_policy import (
+    CentralisedMLP,
+    DistributedGRU,
+    DistributedMLP,
+    PortHamiltonianController,
+)
+from ph_policy.torchrl import PHPolicy, make_probabilistic_actor
+
+N, B, OBS = 5, 3, 4
+GRAPH = nx.cycle_graph(N)
+
+
+class StandIn(EnvBase):
+    """x' = -x + action (per agent), observation = [x, noise-free neighbour pad...]; differentiable."""
+
+    batch_locked = True
+
+    def __init__(self, dt=0.1):
+        super().__init__(batch_size=[B])
+        self.dt = dt
+        self.observation_spec = Composite(
+            agents=Composite(observation=Unbounded(shape=(B, N, OBS)), shape=(B, N)),
+            x=Unbounded(shape=(B, N)),
+            shape=(B,),
+        )
+        self.state_spec = Composite(x=Unbounded(shape=(B, N)), shape=(B,))
+        self.action_spec = Composite(
+            agents=Composite(action=Bounded(-10, 10, shape=(B, N, 1)), shape=(B, N)), shape=(B,)
+        )
+        self.reward_spec = Composite(
+            agents=Composite(reward=Unbounded(shape=(B, N, 1)), shape=(B, N)), shape=(B,)
+        )
+        flag = Categorical(n=2, shape=(B, 1), dtype=torch.bool)
+        self.done_spec = Composite(
+            done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=(B,)
+        )
+
+    def _obs(self, x):
+        return torch.stack([x, x.roll(1, -1), x.roll(-1, -1), torch.ones_like(x)], -1)
+
+    def _reset(self, td):
+        x = torch.linspace(-1, 1, N).expand(B, N).clone()
+        return TensorDict(
+            {
+                "x": x,
+                "agents": {"observation": self._obs(x)},
+                "done": torch.zeros(B, 1, dtype=torch.bool),
+                "terminated": torch.zeros(B, 1, dtype=torch.bool),
+                "truncated": torch.zeros(B, 1, dtype=torch.bool),
+            },
+            [B],
+        )
+
+    def _step(self, td):
+        x = td["x"]
+        x = x + self.dt * (-x + x * td["agents", "action"].squeeze(-1))
+        return TensorDict(
+            {
+                "x": x,
+                "agents": {"observation": self._obs(x), "reward": -(x * x)[..., None]},
+                "done": torch.zeros(B, 1, dtype=torch.bool),
+                "terminated": torch.zeros(B, 1, dtype=torch.bool),
+                "truncated": torch.zeros(B, 1, dtype=torch.bool),
+            },
+            [B],
+        )
+
+    def _set_seed(self, seed):
+        return seed
+
+
+def make_policy(kind):
+    if kind == "ph":
+        return PortHamiltonianController(GRAPH, seed=0, hamiltonian_kwargs={"bias": True})
+    if kind == "ph_dg":
+        return PortHamiltonianController(GRAPH, seed=0, hamiltonian_kwargs={"bias": True})
+    if kind == "central":
+        return CentralisedMLP(N, hidden=8)
+    if kind == "dmlp":
+        return DistributedMLP(GRAPH, hidden=8)
+    if kind == "gru":
+        return DistributedGRU(GRAPH, hidden=4)
+    raise AssertionError(kind)
+
+
+KINDS = ["ph", "ph_dg", "central", "dmlp", "gru"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_rollout_stand_in(kind):
+    pol = make_policy(kind)
+    module = PHPolicy(pol, dt=0.1, method="discrete_gradient" if kind == "ph_dg" else "euler")
+    env = TransformedEnv(StandIn(), InitTracker())
+    env.append_transform(module.make_tensordict_primer())
+    td = env.rollout(6, module)
+    assert td["agents", "action"].shape == (B, 6, N, 1)
+    assert td["agents", "ph_state"].shape == (B, 6, N, pol.state_dim)
+    torch.testing.assert_close(td["agents", "action"], -td["agents", "ph_output"])
+    # the state is carried: step k's state is step k-1's next state, and starts at the initial one
+    torch.testing.assert_close(
+        td["agents", "ph_state"][:, 1:], td["next", "agents", "ph_state"][:, :-1]
+    )
+    assert torch.all(td["agents", "ph_state"][:, 0] == 0)
+    # the state of the policy is reproduced by stepping it by hand
+    xi = pol.initial_state((B,))
+    for k in range(6):
+        y = td["agents", "observation"][:, k, :, :1]
+        xi, u = pol.step(xi, y, 0.1, method=module.method)
+        torch.testing.assert_close(u, td["agents", "ph_output"][:, k])
+    # a second rollout starts from the reset state again
+    td2 = env.rollout(6, module)
+    torch.testing.assert_close(td2["agents", "action"], td["agents", "action"])
+
+
+@pytest.mark.parametrize("kind", ["ph", "gru"])
+def test_is_init_resets_state(kind):
+    module = PHPolicy(make_policy(kind), dt=0.1)
+    obs = torch.randn(B, N, OBS)
+    state = torch.randn(B, N, module.policy.state_dim)
+    td = TensorDict(
+        {
+            "agents": {"observation": obs, "ph_state": state},
+            "is_init": torch.tensor([[True], [False], [True]]),
+        },
+        [B],
+    )
+    out = module(td.clone())
+    ref = module(
+        TensorDict({"agents": {"observation": obs, "ph_state": torch.zeros_like(state)}}, [B])
+    )
+    torch.testing.assert_close(out["agents", "action"][0], ref["agents", "action"][0])
+    assert not torch.allclose(out["agents", "action"][1], ref["agents", "action"][1])
+
+
+@pytest.mark.parametrize("kind", ["ph", "ph_dg", "dmlp"])
+def test_gradients_through_rollout(kind):
+    pol = make_policy(kind)
+    module = PHPolicy(pol, dt=0.1, method="discrete_gradient" if kind == "ph_dg" else "euler")
+    env = TransformedEnv(StandIn(), module.make_tensordict_primer())
+    td = env.rollout(5, module)
+    td["next", "agents", "reward"].sum().backward()
+    for name, p in pol.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), name
+    assert sum(p.grad.abs().sum() for p in pol.parameters()) > 0
+
+
+def test_probabilistic_actor():
+    pol = make_policy("ph")
+    module = PHPolicy(pol, dt=0.1)
+    actor = make_probabilistic_actor(module, init_log_std=-2.0)
+    env = TransformedEnv(StandIn(), module.make_tensordict_primer())
+    from tensordict.nn import InteractionType, set_interaction_type
+
+    with set_interaction_type(InteractionType.RANDOM):
+        td = env.rollout(4, actor)
+    assert td["agents", "action"].shape == (B, 4, N, 1)
+    assert td["agents", "action_log_prob"].shape == (B, 4, N, 1)
+    torch.testing.assert_close(td["agents", "loc"], -td["agents", "ph_output"])
+    assert not torch.allclose(td["agents", "action"], td["agents", "loc"])
+    td["agents", "action_log_prob"].sum().backward()
+    scale = [m for m in actor.modules() if hasattr(m, "log_std")][0]
+    assert scale.log_std.grad is not None and pol.G.grad is not None
+    # deterministic mode gives the mean
+    with set_interaction_type(InteractionType.DETERMINISTIC):
+        td_det = env.rollout(4, actor)
+    torch.testing.assert_close(td_det["agents", "action"], td_det["agents", "loc"])
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="dt"):
+        PHPolicy(make_policy("ph"), dt=0.0)
+    module = PHPolicy(make_policy("ph"), dt=0.1, y_index=OBS)
+    with pytest.raises(ValueError, match="y_index"):
+        module(TensorDict({"agents": {"observation": torch.zeros(B, N, OBS)}}, [B]))
+
+
+kt = pytest.importorskip("kuramoto_env.torchrl")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_rollout_kuramoto_torch_env(kind):
+    env = kt.KuramotoTorchEnv(num_envs=2, n_agents=N, topology=GRAPH, seed=0, max_steps=8)
+    pol = make_policy(kind)
+    module = PHPolicy(
+        pol, dt=env.config.dt, method="discrete_gradient" if kind == "ph_dg" else "euler"
+    )
+    tenv = TransformedEnv(env, InitTracker())
+    tenv.append_transform(module.make_tensordict_primer())
+    td = tenv.rollout(8, module)
+    assert td["agents", "action"].shape == (2, 8, N, 1)
+    assert torch.isfinite(td["next", "agents", "reward"]).all()
+    torch.testing.assert_close(
+        td["agents", "ph_state"][:, 1:], td["next", "agents", "ph_state"][:, :-1]
+    )
