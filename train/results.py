@@ -126,7 +126,7 @@ def _one_ic_finding(runs: Path) -> str:
 def _diagnostics(runs: Path) -> str:
     """Where the pH controller's effort comes from, per preset and topology (see ``diagnostics``)."""
     lines = [
-        "| preset | topology | policy | u sign-flip rate | dt alpha max|K|^2 | max abs(b) | "
+        "| preset | topology | policy | u sign-flip rate | dt alpha max norm(K_i)^2 | max abs(b) | "
         "r(T) held-out | r(T) held-out at dt/10 |",
         "|---|---|---|---|---|---|---|---|",
     ]
