@@ -51,6 +51,7 @@ __all__ = [
     "ALPHA_BOUNDS",
     "plant_gain",
     "communication_pattern",
+    "communication_edges",
 ]
 
 STEP_METHODS = ("euler", "discrete_gradient")
@@ -102,6 +103,33 @@ def communication_pattern(adjacency) -> np.ndarray:
     pattern = a != 0
     np.fill_diagonal(pattern, True)
     return pattern
+
+
+def communication_edges(adjacency) -> tuple[int, np.ndarray, np.ndarray]:
+    """Sparse form of :func:`communication_pattern`: ``(N, row, col)``, self-loops included.
+
+    ``(row[e], col[e])`` are the non-zero entries of the pattern in row-major order. For a networkx
+    graph (nodes in sorted order) the cost is ``O(N + |E|)`` and no ``N x N`` array is built, so
+    large graphs (``N = 10^5``) are fine; arrays go through :func:`communication_pattern`.
+    """
+    if not isinstance(adjacency, nx.Graph):
+        pattern = communication_pattern(adjacency)
+        row, col = np.nonzero(pattern)
+        return pattern.shape[0], row, col
+    if adjacency.is_directed():
+        raise ValueError("the communication graph must be undirected")
+    nodes = sorted(adjacency.nodes)
+    n = len(nodes)
+    if n < 2:
+        raise ValueError(f"need at least 2 agents, got {n}")
+    index = {v: i for i, v in enumerate(nodes)}
+    pairs = np.array([(index[a], index[b]) for a, b in adjacency.edges() if a != b], dtype=np.int64)
+    pairs = pairs.reshape(-1, 2)
+    diag = np.arange(n, dtype=np.int64)
+    row = np.concatenate([pairs[:, 0], pairs[:, 1], diag])
+    col = np.concatenate([pairs[:, 1], pairs[:, 0], diag])
+    key = np.unique(row * n + col)
+    return n, key // n, key % n
 
 
 @dataclass(frozen=True)
@@ -176,18 +204,16 @@ class PortHamiltonianController(nn.Module):
         if not isinstance(collatz_iters, int) or collatz_iters < 0:
             raise ValueError(f"collatz_iters must be an integer >= 0, got {collatz_iters!r}")
         self.collatz_iters = collatz_iters
-        pattern = communication_pattern(adjacency)
+        n_agents, row, col = communication_edges(adjacency)
         if decentralised:
-            pattern = np.eye(pattern.shape[0], dtype=bool)
-        n_agents = pattern.shape[0]
+            row = col = np.arange(n_agents)
         self.n_agents = n_agents
         self.state_dim = state_dim
         self.input_dim = input_dim
         self.epsilon = float(epsilon)
         self.decentralised = decentralised
         self.alpha_bound = alpha_bound
-        row, col = np.nonzero(pattern)  # block (row, col): xi_row <- y_col
-        self.register_buffer("pattern", torch.as_tensor(pattern, device=device), persistent=False)
+        # block (row, col): xi_row <- y_col
         self.register_buffer("row", torch.as_tensor(row, dtype=torch.long, device=device))
         self.register_buffer("col", torch.as_tensor(col, dtype=torch.long, device=device))
 
@@ -216,6 +242,13 @@ class PortHamiltonianController(nn.Module):
     def l2_gain_bound(self) -> float:
         """The certified L2 gain bound ``1 / epsilon`` (Theorem 2)."""
         return 1.0 / self.epsilon
+
+    @property
+    def pattern(self) -> Tensor:
+        """Dense boolean ``N x N`` communication pattern (self-loops included); small graphs only."""
+        out = torch.zeros(self.n_agents, self.n_agents, dtype=torch.bool, device=self.row.device)
+        out[self.row, self.col] = True
+        return out
 
     @property
     def n_edges(self) -> int:

@@ -1,0 +1,111 @@
+"""Time and peak memory of one pH ``dynamics`` call and one discrete-gradient ``step``.
+
+Usage::
+
+    python benchmarks/policy_step.py [--sizes 64 1000 10000 100000] [--degree 10] [--batch 1]
+        [--dtype float64] [--repeats 5] [--threads N]
+
+For each ``N`` a sparse Erdos-Renyi communication graph of mean degree ``--degree`` is built
+(``networkx.fast_gnp_random_graph``, seed 0) and a logcosh controller (bias on, seed 0). Printed per
+``N``: ``|E_c|`` (blocks of ``G``, self-loops included), the median wall time of ``dynamics`` (with
+the per-rollout ``structure()`` precomputed) and of ``structure()``, the median time of one
+``step(method="discrete_gradient")`` at ``dt = 0.1`` with its Newton iteration count, the time per
+edge of each, and the peak CPU memory allocated during one call (``tracemalloc`` does not see
+torch's allocator, so memory is measured with ``torch.profiler``'s ``profile_memory``: the peak of
+the running sum of allocations and frees). Everything under ``torch.no_grad()``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import networkx as nx
+import torch
+from torch.profiler import ProfilerActivity, profile
+
+from ph_policy import PortHamiltonianController
+
+
+def peak_memory(fn) -> int:
+    """Peak bytes allocated (net of frees) during ``fn()`` on the CPU, from torch.profiler."""
+    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+        fn()
+    events = sorted(
+        (e for e in prof.events() if getattr(e, "self_cpu_memory_usage", 0)),
+        key=lambda e: e.time_range.start,
+    )
+    running = peak = 0
+    for e in events:  # self usage: nested ops are not counted twice
+        running += e.self_cpu_memory_usage
+        peak = max(peak, running)
+    return peak
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[64, 1000, 10000, 100000])
+    ap.add_argument("--degree", type=float, default=10.0)
+    ap.add_argument("--batch", type=int, default=1)
+    ap.add_argument("--dtype", choices=["float32", "float64"], default="float64")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=None)
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    dtype = getattr(torch, args.dtype)
+    print(
+        f"torch {torch.__version__}, threads {torch.get_num_threads()}, {args.dtype}, "
+        f"batch {args.batch}, mean degree {args.degree}"
+    )
+    head = (
+        f"{'N':>7} {'|E_c|':>9} {'dyn ms':>8} {'ns/edge':>8} {'dyn MiB':>8} {'struct ms':>9} "
+        f"{'DG ms':>8} {'iters':>5} {'ns/edge':>8} {'DG MiB':>7}"
+    )
+    print(head)
+    for n in args.sizes:
+        graph = nx.fast_gnp_random_graph(n, min(1.0, args.degree / (n - 1)), seed=0)
+        ctrl = PortHamiltonianController(
+            graph, hamiltonian_kwargs={"bias": True}, seed=0, dtype=dtype
+        )
+        gen = torch.Generator().manual_seed(0)
+        xi = torch.randn(args.batch, n, ctrl.state_dim, generator=gen, dtype=dtype)
+        y = torch.randn(args.batch, n, ctrl.input_dim, generator=gen, dtype=dtype)
+        e = ctrl.n_edges
+        with torch.no_grad():
+            s = ctrl.structure()
+
+            def dyn(ctrl=ctrl, xi=xi, y=y, s=s):
+                return ctrl.dynamics(xi, y, s)
+
+            def dg(ctrl=ctrl, xi=xi, y=y, s=s):
+                return ctrl.step(xi, y, 0.1, method="discrete_gradient", structure=s)
+
+            t_dyn = median_time(dyn, args.repeats)
+            t_struct = median_time(ctrl.structure, args.repeats)
+            t_dg = median_time(dg, max(1, args.repeats // 2))
+            iters = ctrl.step_info["iterations"]
+            m_dyn = peak_memory(dyn)
+            m_dg = peak_memory(dg)
+        per_edge = 1e9 / (e * args.batch)
+        print(
+            f"{n:>7} {e:>9} {1e3 * t_dyn:>8.3f} {t_dyn * per_edge:>8.1f} {m_dyn / 2**20:>8.2f} "
+            f"{1e3 * t_struct:>9.3f} {1e3 * t_dg:>8.2f} {iters:>5} {t_dg * per_edge:>8.1f} "
+            f"{m_dg / 2**20:>7.2f}",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
