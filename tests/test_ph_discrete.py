@@ -130,7 +130,7 @@ def test_float32_step_and_residual():
 
 
 def test_non_convergence_is_reported():
-    ctrl = random_controller("er8", "logcosh", seed=0, scale=3.0)
+    ctrl = random_controller("er8", "quadratic", seed=0, scale=1.0)
     xi, y = random_signals(ctrl, seed=0)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
