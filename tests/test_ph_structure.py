@@ -192,3 +192,18 @@ def test_bad_call_input():
     for dt in (0.0, -0.1, float("nan")):
         with pytest.raises(ValueError, match="dt"):
             ctrl.step(xi, y, dt, method="discrete_gradient")
+
+
+def test_sparse_construction_matches_dense_pattern():
+    from ph_policy.controller import communication_edges, communication_pattern
+
+    for g in GRAPHS.values():
+        n, row, col = communication_edges(g)
+        dense = communication_pattern(g)
+        assert n == dense.shape[0]
+        r2, c2 = np.nonzero(dense)
+        assert np.array_equal(row, r2) and np.array_equal(col, c2)
+        a = PortHamiltonianController(g, seed=0)
+        b = PortHamiltonianController(nx.to_numpy_array(g), seed=0)
+        assert torch.equal(a.row, b.row) and torch.equal(a.col, b.col)
+        assert torch.equal(a.G, b.G)
