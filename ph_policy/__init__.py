@@ -6,6 +6,7 @@ from .controller import (
     STEP_METHODS,
     PHStructure,
     PortHamiltonianController,
+    communication_edges,
     communication_pattern,
     plant_gain,
 )
@@ -20,6 +21,7 @@ __all__ = [
     "DistributedMLP",
     "PHStructure",
     "PortHamiltonianController",
+    "communication_edges",
     "communication_pattern",
     "plant_gain",
 ]
