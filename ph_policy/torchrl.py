@@ -38,7 +38,6 @@ from collections.abc import Callable, Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import (
-    NormalParamExtractor,
     TensorDictModule,
     TensorDictModuleBase,
     TensorDictSequential,
@@ -219,7 +218,3 @@ def make_probabilistic_actor(
 
 def _as_tuple(key: NestedKey | Sequence[str]) -> tuple[str, ...]:
     return (key,) if isinstance(key, str) else tuple(key)
-
-
-# kept importable for users who prefer tensordict's own extractor (loc, scale from one tensor)
-NormalParamExtractor = NormalParamExtractor
