@@ -90,23 +90,23 @@ def _residual(ctrl, xi: Tensor, x: Tensor, jr: Tensor, gy: Tensor, dt: float):
     return f, gbar
 
 
-def _threshold(ctrl, xi, x, jr, gy, dt, tol, jac) -> Tensor:
+def _threshold(ctrl, xi, x, jr, gy, dt, tol, jac, gbar=None) -> Tensor:
     """Per-agent convergence bound ``tol * magnitude + 64 eps_mach |dF/dx|_inf |x|_inf``.
 
     The second term is the rounding floor of evaluating ``F`` near its root on ill-conditioned
     (very stiff) parameters; it is ``0`` in exact arithmetic.
     """
     floor = 64 * torch.finfo(x.dtype).eps * jac.abs().sum(-1).amax(-1) * x.abs().amax(-1)
-    return tol * _magnitude(ctrl, xi, x, jr, gy, dt) + floor
+    return tol * _magnitude(ctrl, xi, x, jr, gy, dt, gbar) + floor
 
 
-def _magnitude(ctrl, xi: Tensor, x: Tensor, jr: Tensor, gy: Tensor, dt: float) -> Tensor:
+def _magnitude(ctrl, xi, x, jr, gy, dt, gbar=None) -> Tensor:
     """Per-agent size ``1 + max(|x|, |xi|, dt |(J - R) gbar|, dt |G y|)`` of the residual's terms.
 
     The attainable residual is ``~ eps_mach`` times this (the terms cancel at the solution), so the
     tolerance is relative to it.
     """
-    gbar = ctrl.H.discrete_grad(xi, x)
+    gbar = ctrl.H.discrete_grad(xi, x) if gbar is None else gbar
     terms = torch.stack(
         [x.abs(), xi.abs(), dt * torch.einsum("nab,...nb->...na", jr, gbar).abs(), dt * gy.abs()]
     )
@@ -114,15 +114,15 @@ def _magnitude(ctrl, xi: Tensor, x: Tensor, jr: Tensor, gy: Tensor, dt: float) -
 
 
 def _jacobian(ctrl, xi: Tensor, x: Tensor, jr: Tensor, gy: Tensor, dt: float):
-    """``F(x)`` and its per-agent Jacobian blocks ``dF_i/dx_i``, shape ``(*B, N, n, n)``."""
+    """``F(x)``, its per-agent Jacobian blocks ``dF_i/dx_i`` ``(*B, N, n, n)``, and ``gbar``."""
     with torch.enable_grad():
         xg = x.detach().requires_grad_(True)
-        f, _ = _residual(ctrl, xi, xg, jr, gy, dt)
+        f, gbar = _residual(ctrl, xi, xg, jr, gy, dt)
         n = x.shape[-1]
         rows = [
             torch.autograd.grad(f[..., a].sum(), xg, retain_graph=a < n - 1)[0] for a in range(n)
         ]
-    return f.detach(), torch.stack(rows, dim=-2)
+    return f.detach(), torch.stack(rows, dim=-2), gbar.detach()
 
 
 def _solve(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter):
@@ -153,10 +153,10 @@ def _newton(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter, x0):
     its ``|F_i|^2`` at all (a fold of a non-convex ``H``, where ``dF_i/dx_i`` is singular).
     """
     x = x0.clone()
-    f, jac = _jacobian(ctrl, xi_d, x, jr_d, gy_d, dt)
+    f, jac, gbar = _jacobian(ctrl, xi_d, x, jr_d, gy_d, dt)
     with torch.no_grad():
         for it in range(max_iter + 1):
-            good = f.abs().amax(-1) <= _threshold(ctrl, xi_d, x, jr_d, gy_d, dt, tol, jac)
+            good = f.abs().amax(-1) <= _threshold(ctrl, xi_d, x, jr_d, gy_d, dt, tol, jac, gbar)
             if bool(good.all()):
                 return x, jac, it, True
             if it == max_iter or not bool(torch.isfinite(jac).all()):
@@ -181,7 +181,7 @@ def _newton(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter, x0):
             if not bool(done.all()):
                 break  # stalled: no descent for some agent
             x = x_new
-            f, jac = _jacobian(ctrl, xi_d, x, jr_d, gy_d, dt)
+            f, jac, gbar = _jacobian(ctrl, xi_d, x, jr_d, gy_d, dt)
     return x, jac, it, False
 
 
