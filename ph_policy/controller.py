@@ -42,7 +42,13 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .hamiltonians import HAMILTONIANS, make_hamiltonian
+from .fused import AffineEulerStep
+from .hamiltonians import (
+    HAMILTONIANS,
+    LogCoshHamiltonian,
+    QuadraticHamiltonian,
+    make_hamiltonian,
+)
 
 __all__ = [
     "PortHamiltonianController",
@@ -53,6 +59,9 @@ __all__ = [
     "communication_pattern",
     "communication_edges",
 ]
+
+# Hamiltonians whose Euler step has the fused, hand-written backward of ph_policy.fused.
+_FUSED_KINDS = {LogCoshHamiltonian: "logcosh", QuadraticHamiltonian: "quadratic"}
 
 STEP_METHODS = ("euler", "discrete_gradient")
 ALPHA_BOUNDS = ("collatz", "schur", "exact")
@@ -388,7 +397,8 @@ class PortHamiltonianController(nn.Module):
 
         * ``"euler"`` (what the paper trained with): ``u_k = G^T dH(xi_k)``,
           ``xi_{k+1} = xi_k + dt * xi_dot(xi_k, y_k)``. Dissipativity is *not* preserved for large
-          ``dt``.
+          ``dt``. For the logcosh and quadratic Hamiltonians with ``m = 1`` this runs the fused step
+          of :mod:`ph_policy.fused` (same numbers, one autograd node, not twice differentiable).
         * ``"discrete_gradient"``: the implicit structure-preserving step
           ``xi_{k+1} = xi_k + dt [(J - R) gbar + G y_k]``, ``u_k = G^T gbar`` with ``gbar`` a discrete
           gradient of ``H`` at ``(xi_k, xi_{k+1})``; it satisfies
@@ -416,6 +426,16 @@ class PortHamiltonianController(nn.Module):
         ):
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         if method == "euler":
+            kind = _FUSED_KINDS.get(type(self.H))
+            if kind is not None and self.input_dim == 1:
+                # Same numbers as the generic path below, one autograd node (ph_policy.fused).
+                self._check_xi(xi)
+                self._check_y(y, xi)
+                s = self.structure() if structure is None else structure
+                h = self.H
+                return AffineEulerStep.apply(
+                    xi, y, s.jr, s.g, h.K, h.b, self.row, self.col, float(dt), kind
+                )
             xi_dot, u = self.dynamics(xi, y, structure)
             return xi + dt * xi_dot, u
         if method == "discrete_gradient":

@@ -31,6 +31,7 @@ discrete-gradient step use the generic autograd path.
 from __future__ import annotations
 
 import torch
+from torch import Tensor
 from torch.autograd.function import once_differentiable
 
 __all__ = ["AffineEulerStep", "FUSED_KINDS"]
@@ -55,7 +56,7 @@ class AffineEulerStep(torch.autograd.Function):
             -1, col, (ge * grad.index_select(-2, row)).sum(-1)
         )
         y_col = y1.index_select(-1, col)  # (*B, E_c)
-        inj = grad.new_zeros(grad.shape).index_add_(-2, row, ge * y_col.unsqueeze(-1))
+        inj = _sum_into_agents(ge.T * y_col.unsqueeze(-2), row, grad.shape[-2])
         xi_next = xi + dt * ((jr * grad.unsqueeze(-2)).sum(-1) + inj)
         ctx.save_for_backward(xi, jr, g, k, t, grad, y_col, row, col)
         ctx.dt = dt
@@ -81,7 +82,7 @@ class AffineEulerStep(torch.autograd.Function):
         if g_u is not None:
             gu_col = g_u[..., 0].index_select(-1, col).unsqueeze(-1)  # (*B, E_c, 1)
             g_g = g_g + grad.index_select(-2, row) * gu_col
-            g_grad = g_grad.index_add(-2, row, ge * gu_col)
+            g_grad = g_grad + _sum_into_agents(ge.T * gu_col.transpose(-1, -2), row, grad.shape[-2])
         g_g = g_g.sum(batch).unsqueeze(-1)
         g_y = None
         if ctx.needs_input_grad[1]:
@@ -97,3 +98,13 @@ class AffineEulerStep(torch.autograd.Function):
         g_b = g_z.sum(batch) if ctx.has_bias else None
         g_xi = g_xi_next + (k * g_z.unsqueeze(-1)).sum(-2)
         return g_xi, g_y, g_jr, g_g, g_k, g_b, None, None, None, None
+
+
+def _sum_into_agents(values_t: Tensor, index: Tensor, n_agents: int) -> Tensor:
+    """``out[..., i, :] = sum_{e : index[e] = i} values[..., e, :]`` from ``values_t`` (*B, n, E).
+
+    The sum runs along the last dimension (``index_add`` there is several times faster on CPU than
+    along ``-2``); the result is returned as a ``(*B, N, n)`` view.
+    """
+    out = values_t.new_zeros(values_t.shape[:-1] + (n_agents,))
+    return out.index_add_(-1, index, values_t).transpose(-1, -2)
