@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint figures bench clean
+.PHONY: demo test lint results figures bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,6 +17,20 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(PY) -m train demo --out runs/demo
+
+# The tables of docs/results.md: trains every run of the plan that runs/results lacks (long).
+results: $(STAMP)
+	$(PY) -m train results --runs runs/results --out docs/results.md
+
+# Every figure under docs/figures from the runs in runs/results (missing paper runs are trained).
+figures: $(STAMP)
+	$(PY) -m train figures --runs runs/results --out docs/figures
+
+# Speed and memory figures quoted in docs/ (printed, never asserted).
+bench: $(STAMP)
+	$(PY) benchmarks/env_throughput.py --threads 1
+	$(PY) benchmarks/policy_step.py
+	$(PY) benchmarks/train_speed.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
