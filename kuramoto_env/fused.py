@@ -37,7 +37,7 @@ from torch.autograd.function import once_differentiable
 
 from .graphs import EdgeList
 
-__all__ = ["SecondOrderEuler", "second_order_euler", "reverse_edges"]
+__all__ = ["SecondOrderEuler", "second_order_euler", "reverse_edges", "euler_forward", "euler_vjp"]
 
 _REVERSE: dict[int, tuple[weakref.ref, Tensor]] = {}
 
@@ -66,54 +66,67 @@ def reverse_edges(edges: EdgeList) -> Tensor:
     return rev
 
 
+def euler_forward(theta, x, u, src, dst, weight, coupling, dt):
+    """Forward of the fused step: ``(theta_next, x_next, saved)``, ``saved`` for :func:`euler_vjp`.
+
+    Same order of operations as the generic path, so the numbers are bitwise those of
+    :func:`kuramoto_env.physics.plant_step`. ``weight`` is ``None`` for unit weights.
+    """
+    d_theta = theta.index_select(-1, src) - theta.index_select(-1, dst)
+    d_x = x.index_select(-1, src) - x.index_select(-1, dst)
+    cos = torch.cos(d_theta)
+    v = cos * d_x if weight is None else weight * (cos * d_x)
+    pull = v.new_zeros(v.shape[:-1] + x.shape[-1:]).index_add_(-1, dst, v)
+    x_next = x + dt * (coupling * u * pull)
+    return theta + dt * x, x_next, (u, d_theta, d_x, cos, pull)
+
+
+def euler_vjp(saved, g_theta, g_x, dst, rev, weight, coupling, dt):
+    """Closed-form vector-Jacobian product of :func:`euler_forward` (module docstring).
+
+    Returns the cotangents ``(g_theta, g_x, g_u)`` of the step's inputs, in the broadcast shape.
+    """
+    u, d_theta, d_x, cos, pull = saved
+    c = cos if weight is None else weight * cos
+    if g_theta is None:
+        g_theta = torch.zeros_like(pull)
+    if g_x is None:
+        g_x = torch.zeros_like(pull)
+    a = (dt * coupling) * g_x
+    g_u = a * pull
+    h = (a * u).index_select(-1, dst)
+    v = h * c
+    g_x_in = (g_x + dt * g_theta).index_add(-1, dst, v.index_select(-1, rev) - v)
+    s = h * torch.sin(d_theta) * d_x
+    if weight is not None:
+        s = s * weight
+    g_theta_in = g_theta.index_add(-1, dst, s - s.index_select(-1, rev))
+    return g_theta_in, g_x_in, g_u
+
+
 class SecondOrderEuler(torch.autograd.Function):
-    """One forward-Euler step of eq. (passive_kuramoto); see the module docstring."""
+    """One forward-Euler step of eq. (passive_kuramoto) as one autograd node (module docstring)."""
 
     @staticmethod
     def forward(ctx, theta, x, u, src, dst, rev, weight, coupling, dt):
-        """``(theta + dt x, x + dt (coupling u) pull)``, in the generic path's order of operations."""
-        d_theta = theta.index_select(-1, src) - theta.index_select(-1, dst)
-        d_x = x.index_select(-1, src) - x.index_select(-1, dst)
-        cos = torch.cos(d_theta)
-        v = cos * d_x if weight is None else weight * (cos * d_x)
-        pull = v.new_zeros(v.shape[:-1] + x.shape[-1:]).index_add_(-1, dst, v)
-        x_next = x + dt * (coupling * u * pull)
-        ctx.save_for_backward(u, d_theta, d_x, cos, pull, src, dst, rev, weight)
-        ctx.scale = dt * coupling
-        ctx.dt = dt
+        """``(theta + dt x, x + dt (coupling u) pull)``."""
+        theta_next, x_next, saved = euler_forward(theta, x, u, src, dst, weight, coupling, dt)
+        ctx.save_for_backward(*saved, dst, rev, weight)
+        ctx.consts = (coupling, dt)
         ctx.shapes = (theta.shape, x.shape, u.shape)
-        return theta + dt * x, x_next
+        return theta_next, x_next
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_theta, g_x):
-        """Closed-form vector-Jacobian product (module docstring)."""
-        u, d_theta, d_x, cos, pull, src, dst, rev, weight = ctx.saved_tensors
-        c = cos if weight is None else weight * cos
-        if g_theta is None:
-            g_theta = torch.zeros_like(pull)
-        if g_x is None:
-            g_x = torch.zeros_like(pull)
-        a = ctx.scale * g_x
-        g_u = a * pull
-        h = (a * u).index_select(-1, dst)
-        v = h * c
-        g_x_in = (g_x + ctx.dt * g_theta).index_add(-1, dst, v.index_select(-1, rev) - v)
-        s = h * torch.sin(d_theta) * d_x
-        if weight is not None:
-            s = s * weight
-        g_theta_in = g_theta.index_add(-1, dst, s - s.index_select(-1, rev))
-        return (
-            _sum_to(g_theta_in, ctx.needs_input_grad[0], ctx.shapes[0]),
-            _sum_to(g_x_in, ctx.needs_input_grad[1], ctx.shapes[1]),
-            _sum_to(g_u, ctx.needs_input_grad[2], ctx.shapes[2]),
-            None,
-            None,
-            None,
-            None,
-            None,
-            None,
+        """:func:`euler_vjp`, reduced to the input shapes."""
+        *saved, dst, rev, weight = ctx.saved_tensors
+        grads = euler_vjp(saved, g_theta, g_x, dst, rev, weight, *ctx.consts)
+        out = tuple(
+            _sum_to(g, need, shape)
+            for g, need, shape in zip(grads, ctx.needs_input_grad[:3], ctx.shapes, strict=True)
         )
+        return (*out, None, None, None, None, None, None)
 
 
 def _sum_to(grad: Tensor, needed: bool, shape: torch.Size) -> Tensor | None:

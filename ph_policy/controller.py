@@ -42,13 +42,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .fused import AffineEulerStep
-from .hamiltonians import (
-    HAMILTONIANS,
-    LogCoshHamiltonian,
-    QuadraticHamiltonian,
-    make_hamiltonian,
-)
+from .fused import AffineEulerStep, fused_kind
+from .hamiltonians import HAMILTONIANS, make_hamiltonian
 
 __all__ = [
     "PortHamiltonianController",
@@ -59,9 +54,6 @@ __all__ = [
     "communication_pattern",
     "communication_edges",
 ]
-
-# Hamiltonians whose Euler step has the fused, hand-written backward of ph_policy.fused.
-_FUSED_KINDS = {LogCoshHamiltonian: "logcosh", QuadraticHamiltonian: "quadratic"}
 
 STEP_METHODS = ("euler", "discrete_gradient")
 ALPHA_BOUNDS = ("collatz", "schur", "exact")
@@ -426,8 +418,8 @@ class PortHamiltonianController(nn.Module):
         ):
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         if method == "euler":
-            kind = _FUSED_KINDS.get(type(self.H))
-            if kind is not None and self.input_dim == 1:
+            kind = fused_kind(self)
+            if kind is not None:
                 # Same numbers as the generic path below, one autograd node (ph_policy.fused).
                 self._check_xi(xi)
                 self._check_y(y, xi)

@@ -34,9 +34,99 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-__all__ = ["AffineEulerStep", "FUSED_KINDS"]
+from .hamiltonians import LogCoshHamiltonian, QuadraticHamiltonian
+
+__all__ = [
+    "AffineEulerStep",
+    "FUSED_KINDS",
+    "fused_kind",
+    "euler_forward",
+    "euler_vjp",
+    "parameter_grads",
+]
 
 FUSED_KINDS = ("logcosh", "quadratic")
+
+
+def fused_kind(controller) -> str | None:
+    """``"logcosh"`` or ``"quadratic"`` if ``controller``'s Euler step can run fused, else ``None``.
+
+    The fused step needs one of those Hamiltonians (closed-form ``phi'`` and ``phi''``) and a
+    scalar input per agent (``input_dim == 1``).
+    """
+    if controller.input_dim != 1:
+        return None
+    return {LogCoshHamiltonian: "logcosh", QuadraticHamiltonian: "quadratic"}.get(
+        type(controller.H)
+    )
+
+
+def euler_forward(xi, y, jr, g, k, b, row, col, dt, kind):
+    """Forward of the fused step: ``(xi_next, u, saved)``, ``saved`` for :func:`euler_vjp`.
+
+    ``xi``: (*B, N, n); ``y``: (*B, N, 1); returns ``xi_next`` (*B, N, n), ``u`` (*B, N, 1).
+    """
+    z = (k * xi.unsqueeze(-2)).sum(-1)
+    if b is not None:
+        z = z + b
+    t = torch.tanh(z) if kind == "logcosh" else z
+    grad = (k * t.unsqueeze(-1)).sum(-2)
+    ge = g[..., 0]  # (E_c, n)
+    y_col = y[..., 0].index_select(-1, col)  # (*B, E_c)
+    u = y_col.new_zeros(grad.shape[:-1]).index_add_(
+        -1, col, (ge * grad.index_select(-2, row)).sum(-1)
+    )
+    inj = _sum_into_agents(ge.T * y_col.unsqueeze(-2), row, grad.shape[-2])
+    xi_next = xi + dt * ((jr * grad.unsqueeze(-2)).sum(-1) + inj)
+    return xi_next, u.unsqueeze(-1), (xi, t, grad, y_col)
+
+
+def euler_vjp(saved, g_xi_next, g_u, jr, g, k, row, col, dt, kind, need_y=True):
+    """State part of the vector-Jacobian product of :func:`euler_forward` (module docstring).
+
+    Returns ``(g_xi, g_y, factors)``: the cotangents of ``xi`` and ``y`` (``None`` unless
+    ``need_y``), and the per-step factors from which :func:`parameter_grads` forms the parameter
+    cotangents. Keeping those apart lets a rollout form them once for all its steps.
+    """
+    xi, t, grad, y_col = saved
+    ge = g[..., 0]
+    if g_xi_next is None:
+        g_xi_next = torch.zeros_like(grad)
+    s = dt * g_xi_next
+    g_grad = (jr * s.unsqueeze(-1)).sum(-2)
+    s_row = s.index_select(-2, row)  # (*B, E_c, n)
+    gu_col = None
+    if g_u is not None:
+        gu_col = g_u[..., 0].index_select(-1, col)  # (*B, E_c)
+        g_grad = g_grad + _sum_into_agents(ge.T * gu_col.unsqueeze(-2), row, grad.shape[-2])
+    g_y = None
+    if need_y:
+        g_y = y_col.new_zeros(grad.shape[:-1]).index_add_(-1, col, (ge * s_row).sum(-1))
+        g_y = g_y.unsqueeze(-1)
+    g_z = (k * g_grad.unsqueeze(-2)).sum(-1)
+    if kind == "logcosh":
+        g_z = g_z * (1 - t * t)
+    g_xi = g_xi_next + (k * g_z.unsqueeze(-1)).sum(-2)
+    return g_xi, g_y, (s, s_row, gu_col, g_grad, g_z)
+
+
+def parameter_grads(saved, factors, has_bias, row, n_batch_dims):
+    """Cotangents ``(g_jr, g_g, g_k, g_b)`` of the parameters, summed over the batch dimensions.
+
+    ``saved`` and ``factors`` are those of :func:`euler_forward` / :func:`euler_vjp`, for one step
+    or stacked over the steps of a rollout (then the time dimension counts as a batch dimension).
+    """
+    xi, t, grad, y_col = saved
+    s, s_row, gu_col, g_grad, g_z = factors
+    batch = tuple(range(n_batch_dims))
+    g_jr = (s.unsqueeze(-1) * grad.unsqueeze(-2)).sum(batch)
+    g_g = s_row * y_col.unsqueeze(-1)
+    if gu_col is not None:
+        g_g = g_g + grad.index_select(-2, row) * gu_col.unsqueeze(-1)
+    g_g = g_g.sum(batch).unsqueeze(-1)
+    g_k = (t.unsqueeze(-1) * g_grad.unsqueeze(-2) + g_z.unsqueeze(-1) * xi.unsqueeze(-2)).sum(batch)
+    g_b = g_z.sum(batch) if has_bias else None
+    return g_jr, g_g, g_k, g_b
 
 
 class AffineEulerStep(torch.autograd.Function):
@@ -44,59 +134,26 @@ class AffineEulerStep(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, xi, y, jr, g, k, b, row, col, dt, kind):
-        """``xi``: (*B, N, n); ``y``: (*B, N, 1). Returns ``xi'`` (*B, N, n) and ``u`` (*B, N, 1)."""
-        z = (k * xi.unsqueeze(-2)).sum(-1)
-        if b is not None:
-            z = z + b
-        t = torch.tanh(z) if kind == "logcosh" else z
-        grad = (k * t.unsqueeze(-1)).sum(-2)
-        ge = g[..., 0]  # (E_c, n)
-        y1 = y[..., 0]  # (*B, N)
-        u = y1.new_zeros(grad.shape[:-1]).index_add_(
-            -1, col, (ge * grad.index_select(-2, row)).sum(-1)
-        )
-        y_col = y1.index_select(-1, col)  # (*B, E_c)
-        inj = _sum_into_agents(ge.T * y_col.unsqueeze(-2), row, grad.shape[-2])
-        xi_next = xi + dt * ((jr * grad.unsqueeze(-2)).sum(-1) + inj)
-        ctx.save_for_backward(xi, jr, g, k, t, grad, y_col, row, col)
-        ctx.dt = dt
-        ctx.kind = kind
+        """See :func:`euler_forward`."""
+        xi_next, u, saved = euler_forward(xi, y, jr, g, k, b, row, col, dt, kind)
+        ctx.save_for_backward(*saved, jr, g, k, row, col)
+        ctx.consts = (dt, kind)
         ctx.has_bias = b is not None
         ctx.y_shape = y.shape
-        return xi_next, u.unsqueeze(-1)
+        return xi_next, u
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_xi_next, g_u):
-        """Closed-form vector-Jacobian product (module docstring)."""
-        xi, jr, g, k, t, grad, y_col, row, col = ctx.saved_tensors
-        batch = tuple(range(grad.dim() - 2))
-        ge = g[..., 0]
-        if g_xi_next is None:
-            g_xi_next = torch.zeros_like(grad)
-        s = ctx.dt * g_xi_next
-        g_jr = (s.unsqueeze(-1) * grad.unsqueeze(-2)).sum(batch)
-        g_grad = (jr * s.unsqueeze(-1)).sum(-2)
-        s_row = s.index_select(-2, row)  # (*B, E_c, n)
-        g_g = s_row * y_col.unsqueeze(-1)
-        if g_u is not None:
-            gu_col = g_u[..., 0].index_select(-1, col).unsqueeze(-1)  # (*B, E_c, 1)
-            g_g = g_g + grad.index_select(-2, row) * gu_col
-            g_grad = g_grad + _sum_into_agents(ge.T * gu_col.transpose(-1, -2), row, grad.shape[-2])
-        g_g = g_g.sum(batch).unsqueeze(-1)
-        g_y = None
-        if ctx.needs_input_grad[1]:
-            g_y = y_col.new_zeros(grad.shape[:-1]).index_add_(-1, col, (ge * s_row).sum(-1))
-            g_y = g_y.unsqueeze(-1)
-            if g_y.shape != ctx.y_shape:
-                g_y = g_y.sum_to_size(ctx.y_shape)
-        g_k = (t.unsqueeze(-1) * g_grad.unsqueeze(-2)).sum(batch)
-        g_z = (k * g_grad.unsqueeze(-2)).sum(-1)
-        if ctx.kind == "logcosh":
-            g_z = g_z * (1 - t * t)
-        g_k = g_k + (g_z.unsqueeze(-1) * xi.unsqueeze(-2)).sum(batch)
-        g_b = g_z.sum(batch) if ctx.has_bias else None
-        g_xi = g_xi_next + (k * g_z.unsqueeze(-1)).sum(-2)
+        """:func:`euler_vjp` and :func:`parameter_grads` for one step."""
+        *saved, jr, g, k, row, col = ctx.saved_tensors
+        need_y = ctx.needs_input_grad[1]
+        g_xi, g_y, factors = euler_vjp(
+            saved, g_xi_next, g_u, jr, g, k, row, col, *ctx.consts, need_y=need_y
+        )
+        if g_y is not None and g_y.shape != ctx.y_shape:
+            g_y = g_y.sum_to_size(ctx.y_shape)
+        g_jr, g_g, g_k, g_b = parameter_grads(saved, factors, ctx.has_bias, row, g_xi.dim() - 2)
         return g_xi, g_y, g_jr, g_g, g_k, g_b, None, None, None, None
 
 

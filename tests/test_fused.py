@@ -93,3 +93,48 @@ def test_controller_values_and_gradients(hamiltonian, bias, scale):
     torch.testing.assert_close(u, u_ref, rtol=1e-13, atol=1e-12 * scale**3)
     inputs = (xi, y, *leaves, *([b] if bias else []))
     assert torch.autograd.gradcheck(fused, inputs)
+
+
+@pytest.mark.parametrize("hamiltonian", ["logcosh", "quadratic"])
+def test_fused_rollout_matches_generic_rollout(hamiltonian):
+    from train.fused_rollout import can_fuse
+    from train.rollout import closed_loop_rollout
+
+    g = _graph()
+    edges = edge_list(g, dtype=F64)
+    c = PortHamiltonianController(
+        g, hamiltonian=hamiltonian, hamiltonian_kwargs={"bias": True}, seed=7, dtype=F64
+    )
+    assert can_fuse(c, "second_order", "euler", "euler", 0.4)
+    assert not can_fuse(c, "second_order", "rk4", "euler", 0.4)
+    gen = torch.Generator().manual_seed(3)
+    theta0 = 0.3 * torch.randn(4, 10, generator=gen, dtype=F64)
+    x0 = (0.3 * torch.randn(4, 10, generator=gen, dtype=F64)).requires_grad_()
+    results = []
+    for fused in (True, False):
+        c.zero_grad()
+        ro = closed_loop_rollout(
+            c,
+            "second_order",
+            theta0,
+            x0,
+            None,
+            edges,
+            0.4,
+            0.1,
+            12,
+            beta=1e-3,
+            record=True,
+            fused=fused,
+        )
+        (g_x0,) = torch.autograd.grad(ro.cost, x0, retain_graph=True)
+        ro.cost.backward()
+        results.append((ro, g_x0, [p.grad.clone() for p in c.parameters()]))
+    (fr, fg, fp), (gr, gg, gp) = results
+    for a, b in ((fr.theta, gr.theta), (fr.x, gr.x), (fr.u, gr.u), (fr.cost, gr.cost)):
+        torch.testing.assert_close(a, b, rtol=1e-13, atol=1e-13)
+    torch.testing.assert_close(fg, gg, rtol=1e-10, atol=1e-12)
+    assert len(fp) == len(gp) > 0
+    for a, b in zip(fp, gp, strict=True):
+        assert torch.count_nonzero(b) > 0
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)

@@ -39,6 +39,8 @@ from kuramoto_env.physics import (
 )
 from ph_policy import DistributedGRU, plant_gain
 
+from .fused_rollout import can_fuse, ph_euler_rollout
+
 __all__ = [
     "Rollout",
     "closed_loop_rollout",
@@ -127,6 +129,7 @@ def closed_loop_rollout(
     cost_on: str = "frequencies",
     record: bool = False,
     policy_method: str | None = None,
+    fused: bool = True,
 ) -> Rollout:
     """Simulate the sampled-data closed loop and return the cost of eq. (opt_prob).
 
@@ -149,35 +152,45 @@ def closed_loop_rollout(
         cost_on: ``"frequencies"`` (authors' code) or ``"phases"`` (paper's text).
         record: keep the whole trajectory (for evaluation and figures) instead of the last state.
         policy_method: the policy's step method (see :func:`policy_step`); default ``method``.
+        fused: run the loop through :func:`train.fused_rollout.ph_euler_rollout` when it applies
+            (:func:`train.fused_rollout.can_fuse`): same numbers, discrete-adjoint gradients in
+            one autograd node. ``False`` forces the generic step-by-step path.
     """
     _check_cost_on(cost_on)
     policy_method = method if policy_method is None else policy_method
     structure = _structure(policy)
     batch = theta0.shape[:-1]
     state = policy.initial_state(batch, device=theta0.device, dtype=theta0.dtype)
-    theta, x = theta0, x0
-    thetas, xs, us = [theta0], [x0], []
-    for _ in range(n_steps):
-        state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
-        gain = plant_gain(u)
-        theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, dt, method)
-        thetas.append(theta)
-        xs.append(x)
-        us.append(gain)
-    z = torch.stack(xs[1:] if cost_on == "frequencies" else thetas[1:])  # (n_steps, *B, N)
-    u_all = torch.stack(us)
+    if fused and can_fuse(policy, plant, method, policy_method, coupling):
+        # The same loop and numbers as below, differentiated by the discrete adjoint in one
+        # autograd node (train.fused_rollout).
+        theta_all, x_all, u_all = ph_euler_rollout(
+            policy, theta0, x0, edges, coupling, dt, n_steps, structure
+        )
+    else:
+        theta, x = theta0, x0
+        thetas, xs, us = [theta0], [x0], []
+        for _ in range(n_steps):
+            state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
+            gain = plant_gain(u)
+            theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, dt, method)
+            thetas.append(theta)
+            xs.append(x)
+            us.append(gain)
+        theta_all, x_all, u_all = torch.stack(thetas), torch.stack(xs), torch.stack(us)
+    z = x_all[1:] if cost_on == "frequencies" else theta_all[1:]  # (n_steps, *B, N)
     u_sq = (u_all * u_all).sum(-1)  # (n_steps, *B)
     stage = edge_sin2(z, edges).sum(-1)
     if beta:
         stage = stage + beta * u_sq
     cost_per_ic = stage.mean(0) / edges.n_nodes
     energy = dt * u_sq.sum(0)
-    z_final = x if cost_on == "frequencies" else theta
+    z_final = z[-1] if n_steps else (x0 if cost_on == "frequencies" else theta0)
     return Rollout(
         cost=cost_per_ic.mean(),
         cost_per_ic=cost_per_ic,
-        theta=torch.stack(thetas) if record else theta,
-        x=torch.stack(xs) if record else x,
+        theta=theta_all if record else theta_all[-1],
+        x=x_all if record else x_all[-1],
         u=u_all if record else None,
         energy=energy,
         r_final=order_parameter(z_final),

@@ -1,0 +1,146 @@
+r"""The Euler closed loop (second-order plant + pH controller) as one autograd node.
+
+Backpropagation through a 30-step rollout of a 64-agent network spends its time in per-operation
+overhead: autograd records and replays a few dozen small nodes per step. :func:`ph_euler_rollout`
+runs the same loop as :func:`train.rollout.closed_loop_rollout` (same order of operations, same
+numbers) with the packages' fused step functions and differentiates it by the *discrete adjoint*:
+the backward pass walks the steps in reverse with the closed-form vector-Jacobian products of
+:func:`kuramoto_env.fused.euler_vjp` (plant) and :func:`ph_policy.fused.euler_vjp` (controller),
+and forms the parameter cotangents once, for all steps together
+(:func:`ph_policy.fused.parameter_grads` over the stacked time dimension). That is exact
+backpropagation through the discretised rollout, not an approximation; a test compares it with the
+generic autograd path. Nothing of the plant or the controller is re-implemented here: this module
+only sequences the packages' functions.
+
+Loop, for ``k = 0 .. T-1`` (``y_k = x_k``, negative feedback ``q_k = -u_k``)::
+
+    (xi_{k+1}, u_k)        = controller Euler step (xi_k, y_k)
+    (theta, x)_{k+1}       = plant Euler step (theta_k, x_k, q_k)
+
+Adjoint recursion, from ``lambda_T`` = the cotangents of the outputs at ``T``::
+
+    (g_theta, g_x, g_q) = plant_vjp(lambda_theta_{k+1}, lambda_x_{k+1})
+    (g_xi, g_y)         = controller_vjp(lambda_xi_{k+1}, g_u = -(g_q + dJ/dq_k))
+    lambda_theta_k = g_theta + dJ/dtheta_k,  lambda_x_k = g_x + g_y + dJ/dx_k,  lambda_xi_k = g_xi
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+from torch.autograd.function import once_differentiable
+
+from kuramoto_env import fused as plant_fused
+from kuramoto_env.graphs import EdgeList
+from ph_policy import PortHamiltonianController
+from ph_policy import fused as policy_fused
+
+__all__ = ["ph_euler_rollout", "can_fuse"]
+
+
+def can_fuse(policy, plant: str, method: str, policy_method: str, coupling) -> bool:
+    """Whether :func:`ph_euler_rollout` applies to this loop.
+
+    It needs a logcosh/quadratic pH controller with ``m = 1``, Euler for both plant and controller,
+    the second-order plant, and a coupling that needs no gradient.
+    """
+    return (
+        isinstance(policy, PortHamiltonianController)
+        and policy_fused.fused_kind(policy) is not None
+        and plant == "second_order"
+        and method == "euler"
+        and policy_method == "euler"
+        and not (isinstance(coupling, Tensor) and coupling.requires_grad)
+    )
+
+
+def ph_euler_rollout(
+    policy: PortHamiltonianController,
+    theta0: Tensor,
+    x0: Tensor,
+    edges: EdgeList,
+    coupling,
+    dt: float,
+    n_steps: int,
+    structure=None,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Closed-loop Euler rollout: ``(thetas, xs, gains)`` of shapes ``(T+1, *B, N)``, same, ``(T, *B, N)``.
+
+    ``gains`` are the plant's inputs ``-u_k``. Differentiable w.r.t. ``theta0``, ``x0`` and the
+    controller's parameters (through ``structure``: ``J - R`` and ``G``, and ``K``, ``b``).
+    """
+    s = policy.structure() if structure is None else structure
+    h = policy.H
+    xi0 = policy.initial_state(theta0.shape[:-1], device=theta0.device, dtype=theta0.dtype)
+    weight = None if edges.unit_weights else edges.weight
+    consts = (
+        edges.src,
+        edges.dst,
+        plant_fused.reverse_edges(edges),
+        weight,
+        coupling,
+        policy.row,
+        policy.col,
+        float(dt),
+        int(n_steps),
+        policy_fused.fused_kind(policy),
+    )
+    return _Rollout.apply(theta0, x0, xi0, s.jr, s.g, h.K, h.b, consts)
+
+
+class _Rollout(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, theta0, x0, xi0, jr, g, k, b, consts):
+        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind = consts
+        theta, x, xi = theta0, x0, xi0
+        thetas, xs, gains, c_saved, p_saved = [theta0], [x0], [], [], []
+        for _ in range(n_steps):
+            xi, u, cs = policy_fused.euler_forward(
+                xi, x.unsqueeze(-1), jr, g, k, b, row, col, dt, kind
+            )
+            q = -u[..., 0]
+            theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
+            thetas.append(theta)
+            xs.append(x)
+            gains.append(q)
+            c_saved.append(cs)
+            p_saved.append(ps)
+        ctx.c_saved, ctx.p_saved = c_saved, p_saved
+        ctx.save_for_backward(jr, g, k)
+        ctx.consts = consts
+        ctx.has_bias = b is not None
+        ctx.shapes = (theta0.shape, x0.shape)
+        return torch.stack(thetas), torch.stack(xs), torch.stack(gains)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_thetas, g_xs, g_gains):
+        jr, g, k = ctx.saved_tensors
+        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind = ctx.consts
+        like = ctx.p_saved[0][4]  # pull: the plant signal's (*B, N) shape
+        zeros = torch.zeros((n_steps + 1, *like.shape), dtype=like.dtype, device=like.device)
+        g_thetas = zeros if g_thetas is None else g_thetas
+        g_xs = zeros if g_xs is None else g_xs
+        g_gains = zeros[:-1] if g_gains is None else g_gains
+        l_theta, l_x, l_xi = g_thetas[n_steps], g_xs[n_steps], None
+        factors = [None] * n_steps
+        for step in range(n_steps - 1, -1, -1):
+            g_th, g_x, g_q = plant_fused.euler_vjp(
+                ctx.p_saved[step], l_theta, l_x, dst, rev, weight, coupling, dt
+            )
+            g_u = -(g_q + g_gains[step]).unsqueeze(-1)
+            l_xi, g_y, factors[step] = policy_fused.euler_vjp(
+                ctx.c_saved[step], l_xi, g_u, jr, g, k, row, col, dt, kind
+            )
+            l_theta = g_th + g_thetas[step]
+            l_x = g_x + g_y[..., 0] + g_xs[step]
+        saved = [torch.stack(parts) for parts in zip(*ctx.c_saved, strict=True)]
+        stacked = [torch.stack(parts) for parts in zip(*factors, strict=True)]
+        n_batch = saved[0].dim() - 2
+        g_jr, g_g, g_k, g_b = policy_fused.parameter_grads(
+            saved, stacked, ctx.has_bias, row, n_batch
+        )
+        g_theta0 = l_theta.sum_to_size(ctx.shapes[0]) if ctx.needs_input_grad[0] else None
+        g_x0 = l_x.sum_to_size(ctx.shapes[1]) if ctx.needs_input_grad[1] else None
+        g_xi0 = l_xi if ctx.needs_input_grad[2] else None
+        return g_theta0, g_x0, g_xi0, g_jr, g_g, g_k, g_b, None
