@@ -43,6 +43,8 @@ __all__ = [
     "euler_forward",
     "euler_vjp",
     "parameter_grads",
+    "to_agent_major",
+    "from_agent_major",
 ]
 
 FUSED_KINDS = ("logcosh", "quadratic")
@@ -61,71 +63,82 @@ def fused_kind(controller) -> str | None:
     )
 
 
+def to_agent_major(v: Tensor) -> Tensor:
+    """``(*B, N, n) -> (N, M, n)`` with ``M = prod(B)`` (a view where possible)."""
+    n_agents, width = v.shape[-2:]
+    return v.reshape(-1, n_agents, width).transpose(0, 1)
+
+
+def from_agent_major(v: Tensor, batch_shape) -> Tensor:
+    """``(N, M, n) -> (*B, N, n)``, the inverse of :func:`to_agent_major`."""
+    return v.transpose(0, 1).reshape(*batch_shape, *v.shape[::2])
+
+
+def _sum_into(values: Tensor, index: Tensor, n_agents: int) -> Tensor:
+    """``out[i] = sum_{e : index[e] = i} values[e]`` along the leading (edge -> agent) dimension."""
+    out = values.new_zeros((n_agents, *values.shape[1:]))
+    return out.index_add_(0, index, values)
+
+
 def euler_forward(xi, y, jr, g, k, b, row, col, dt, kind):
-    """Forward of the fused step: ``(xi_next, u, saved)``, ``saved`` for :func:`euler_vjp`.
+    """Forward of the fused step in the agent-major layout: ``(xi_next, u, saved)``.
 
-    ``xi``: (*B, N, n); ``y``: (*B, N, 1); returns ``xi_next`` (*B, N, n), ``u`` (*B, N, 1).
+    ``xi``: ``(N, M, n)``; ``y``: ``(N, M)`` (``M`` batch entries); returns ``xi_next`` ``(N, M, n)``,
+    ``u`` ``(N, M)`` and ``saved`` for :func:`euler_vjp` / :func:`parameter_grads`. Every per-agent
+    product is one batched matrix multiplication over the agents.
     """
-    z = (k * xi.unsqueeze(-2)).sum(-1)
-    if b is not None:
-        z = z + b
+    n_agents = xi.shape[0]
+    k_t = k.transpose(-1, -2)
+    z = torch.bmm(xi, k_t) if b is None else torch.baddbmm(b.unsqueeze(1), xi, k_t)
     t = torch.tanh(z) if kind == "logcosh" else z
-    grad = (k * t.unsqueeze(-1)).sum(-2)
-    ge = g[..., 0]  # (E_c, n)
-    y_col = y[..., 0].index_select(-1, col)  # (*B, E_c)
-    u = y_col.new_zeros(grad.shape[:-1]).index_add_(
-        -1, col, (ge * grad.index_select(-2, row)).sum(-1)
-    )
-    inj = _sum_into_agents(ge.T * y_col.unsqueeze(-2), row, grad.shape[-2])
-    xi_next = xi + dt * ((jr * grad.unsqueeze(-2)).sum(-1) + inj)
-    return xi_next, u.unsqueeze(-1), (xi, t, grad, y_col)
+    grad = torch.bmm(t, k)  # K^T t
+    u = _sum_into(torch.bmm(grad.index_select(0, row), g)[..., 0], col, n_agents)
+    y_col = y.index_select(0, col).unsqueeze(-1)  # (E_c, M, 1)
+    inj = _sum_into(torch.bmm(y_col, g.transpose(-1, -2)), row, n_agents)
+    xi_next = torch.add(xi, torch.baddbmm(inj, grad, jr.transpose(-1, -2)), alpha=dt)
+    return xi_next, u, (xi, t, grad, y_col)
 
 
-def euler_vjp(saved, g_xi_next, g_u, jr, g, k, row, col, dt, kind, need_y=True):
+def euler_vjp(saved, g_xi_next, g_u, jr, g, k, row, col, dt, kind):
     """State part of the vector-Jacobian product of :func:`euler_forward` (module docstring).
 
-    Returns ``(g_xi, g_y, factors)``: the cotangents of ``xi`` and ``y`` (``None`` unless
-    ``need_y``), and the per-step factors from which :func:`parameter_grads` forms the parameter
-    cotangents. Keeping those apart lets a rollout form them once for all its steps.
+    Agent-major like the forward: ``g_xi_next`` ``(N, M, n)`` (or ``None``), ``g_u`` ``(N, M)`` (or
+    ``None``). Returns ``(g_xi, g_y, factors)``; ``factors`` feed :func:`parameter_grads`, which a
+    rollout calls once for all its steps.
     """
     xi, t, grad, y_col = saved
-    ge = g[..., 0]
+    n_agents = xi.shape[0]
     if g_xi_next is None:
         g_xi_next = torch.zeros_like(grad)
     s = dt * g_xi_next
-    g_grad = (jr * s.unsqueeze(-1)).sum(-2)
-    s_row = s.index_select(-2, row)  # (*B, E_c, n)
+    g_grad = torch.bmm(s, jr)  # JR^T s
+    s_row = s.index_select(0, row)  # (E_c, M, n)
     gu_col = None
     if g_u is not None:
-        gu_col = g_u[..., 0].index_select(-1, col)  # (*B, E_c)
-        g_grad = g_grad + _sum_into_agents(ge.T * gu_col.unsqueeze(-2), row, grad.shape[-2])
-    g_y = None
-    if need_y:
-        g_y = y_col.new_zeros(grad.shape[:-1]).index_add_(-1, col, (ge * s_row).sum(-1))
-        g_y = g_y.unsqueeze(-1)
-    g_z = (k * g_grad.unsqueeze(-2)).sum(-1)
+        gu_col = g_u.index_select(0, col).unsqueeze(-1)  # (E_c, M, 1)
+        g_grad = g_grad + _sum_into(torch.bmm(gu_col, g.transpose(-1, -2)), row, n_agents)
+    g_y = _sum_into(torch.bmm(s_row, g)[..., 0], col, n_agents)
+    g_z = torch.bmm(g_grad, k.transpose(-1, -2))  # K g_grad
     if kind == "logcosh":
         g_z = g_z * (1 - t * t)
-    g_xi = g_xi_next + (k * g_z.unsqueeze(-1)).sum(-2)
+    g_xi = torch.baddbmm(g_xi_next, g_z, k)  # + K^T g_z
     return g_xi, g_y, (s, s_row, gu_col, g_grad, g_z)
 
 
-def parameter_grads(saved, factors, has_bias, row, n_batch_dims):
-    """Cotangents ``(g_jr, g_g, g_k, g_b)`` of the parameters, summed over the batch dimensions.
+def parameter_grads(saved, factors, has_bias, row):
+    """Cotangents ``(g_jr, g_g, g_k, g_b)`` of the parameters, summed over the batch dimension.
 
-    ``saved`` and ``factors`` are those of :func:`euler_forward` / :func:`euler_vjp`, for one step
-    or stacked over the steps of a rollout (then the time dimension counts as a batch dimension).
+    ``saved`` and ``factors`` come from :func:`euler_forward` / :func:`euler_vjp`, for one step or
+    concatenated along the batch dimension (``dim=1``) over the steps of a rollout.
     """
     xi, t, grad, y_col = saved
     s, s_row, gu_col, g_grad, g_z = factors
-    batch = tuple(range(n_batch_dims))
-    g_jr = (s.unsqueeze(-1) * grad.unsqueeze(-2)).sum(batch)
-    g_g = s_row * y_col.unsqueeze(-1)
+    g_jr = torch.bmm(s.transpose(1, 2), grad)
+    g_g = torch.bmm(s_row.transpose(1, 2), y_col)
     if gu_col is not None:
-        g_g = g_g + grad.index_select(-2, row) * gu_col.unsqueeze(-1)
-    g_g = g_g.sum(batch).unsqueeze(-1)
-    g_k = (t.unsqueeze(-1) * g_grad.unsqueeze(-2) + g_z.unsqueeze(-1) * xi.unsqueeze(-2)).sum(batch)
-    g_b = g_z.sum(batch) if has_bias else None
+        g_g = torch.baddbmm(g_g, grad.index_select(0, row).transpose(1, 2), gu_col)
+    g_k = torch.baddbmm(torch.bmm(t.transpose(1, 2), g_grad), g_z.transpose(1, 2), xi)
+    g_b = g_z.sum(1) if has_bias else None
     return g_jr, g_g, g_k, g_b
 
 
@@ -134,34 +147,25 @@ class AffineEulerStep(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, xi, y, jr, g, k, b, row, col, dt, kind):
-        """See :func:`euler_forward`."""
-        xi_next, u, saved = euler_forward(xi, y, jr, g, k, b, row, col, dt, kind)
+        """``xi``: (*B, N, n), ``y``: (*B, N, 1) -> ``xi'`` (*B, N, n), ``u`` (*B, N, 1)."""
+        batch = xi.shape[:-2]
+        xi_am = to_agent_major(xi)
+        y_am = to_agent_major(y)[..., 0]
+        xi_next, u, saved = euler_forward(xi_am, y_am, jr, g, k, b, row, col, dt, kind)
         ctx.save_for_backward(*saved, jr, g, k, row, col)
         ctx.consts = (dt, kind)
         ctx.has_bias = b is not None
-        ctx.y_shape = y.shape
-        return xi_next, u
+        ctx.batch = batch
+        return from_agent_major(xi_next, batch), from_agent_major(u.unsqueeze(-1), batch)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_xi_next, g_u):
         """:func:`euler_vjp` and :func:`parameter_grads` for one step."""
         *saved, jr, g, k, row, col = ctx.saved_tensors
-        need_y = ctx.needs_input_grad[1]
-        g_xi, g_y, factors = euler_vjp(
-            saved, g_xi_next, g_u, jr, g, k, row, col, *ctx.consts, need_y=need_y
-        )
-        if g_y is not None and g_y.shape != ctx.y_shape:
-            g_y = g_y.sum_to_size(ctx.y_shape)
-        g_jr, g_g, g_k, g_b = parameter_grads(saved, factors, ctx.has_bias, row, g_xi.dim() - 2)
-        return g_xi, g_y, g_jr, g_g, g_k, g_b, None, None, None, None
-
-
-def _sum_into_agents(values_t: Tensor, index: Tensor, n_agents: int) -> Tensor:
-    """``out[..., i, :] = sum_{e : index[e] = i} values[..., e, :]`` from ``values_t`` (*B, n, E).
-
-    The sum runs along the last dimension (``index_add`` there is several times faster on CPU than
-    along ``-2``); the result is returned as a ``(*B, N, n)`` view.
-    """
-    out = values_t.new_zeros(values_t.shape[:-1] + (n_agents,))
-    return out.index_add_(-1, index, values_t).transpose(-1, -2)
+        g_xi_am = None if g_xi_next is None else to_agent_major(g_xi_next)
+        g_u_am = None if g_u is None else to_agent_major(g_u)[..., 0]
+        g_xi, g_y, factors = euler_vjp(saved, g_xi_am, g_u_am, jr, g, k, row, col, *ctx.consts)
+        g_jr, g_g, g_k, g_b = parameter_grads(saved, factors, ctx.has_bias, row)
+        g_y = from_agent_major(g_y.unsqueeze(-1), ctx.batch) if ctx.needs_input_grad[1] else None
+        return from_agent_major(g_xi, ctx.batch), g_y, g_jr, g_g, g_k, g_b, None, None, None, None

@@ -69,6 +69,7 @@ def ph_euler_rollout(
     ``gains`` are the plant's inputs ``-u_k``. Differentiable w.r.t. ``theta0``, ``x0`` and the
     controller's parameters (through ``structure``: ``J - R`` and ``G``, and ``K``, ``b``).
     """
+    theta0, x0 = torch.broadcast_tensors(theta0, x0)
     s = policy.structure() if structure is None else structure
     h = policy.H
     xi0 = policy.initial_state(theta0.shape[:-1], device=theta0.device, dtype=theta0.dtype)
@@ -85,20 +86,30 @@ def ph_euler_rollout(
         int(n_steps),
         policy_fused.fused_kind(policy),
     )
-    return _Rollout.apply(theta0, x0, xi0, s.jr, s.g, h.K, h.b, consts)
+    batch = theta0.shape[:-1]
+    n = theta0.shape[-1]
+    thetas, xs, gains = _Rollout.apply(
+        theta0.reshape(-1, n), x0.reshape(-1, n), xi0, s.jr, s.g, h.K, h.b, consts
+    )
+    return (
+        thetas.reshape(n_steps + 1, *batch, n),
+        xs.reshape(n_steps + 1, *batch, n),
+        gains.reshape(n_steps, *batch, n),
+    )
 
 
 class _Rollout(torch.autograd.Function):
+    """Plant signals ``(M, N)`` (batch-major, as the physics); controller state agent-major."""
+
     @staticmethod
     def forward(ctx, theta0, x0, xi0, jr, g, k, b, consts):
         src, dst, rev, weight, coupling, row, col, dt, n_steps, kind = consts
-        theta, x, xi = theta0, x0, xi0
+        theta, x = theta0, x0
+        xi = policy_fused.to_agent_major(xi0)
         thetas, xs, gains, c_saved, p_saved = [theta0], [x0], [], [], []
         for _ in range(n_steps):
-            xi, u, cs = policy_fused.euler_forward(
-                xi, x.unsqueeze(-1), jr, g, k, b, row, col, dt, kind
-            )
-            q = -u[..., 0]
+            xi, u, cs = policy_fused.euler_forward(xi, x.T, jr, g, k, b, row, col, dt, kind)
+            q = -u.T
             theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
             thetas.append(theta)
             xs.append(x)
@@ -109,7 +120,7 @@ class _Rollout(torch.autograd.Function):
         ctx.save_for_backward(jr, g, k)
         ctx.consts = consts
         ctx.has_bias = b is not None
-        ctx.shapes = (theta0.shape, x0.shape)
+        ctx.xi_shape = xi0.shape
         return torch.stack(thetas), torch.stack(xs), torch.stack(gains)
 
     @staticmethod
@@ -117,7 +128,7 @@ class _Rollout(torch.autograd.Function):
     def backward(ctx, g_thetas, g_xs, g_gains):
         jr, g, k = ctx.saved_tensors
         src, dst, rev, weight, coupling, row, col, dt, n_steps, kind = ctx.consts
-        like = ctx.p_saved[0][4]  # pull: the plant signal's (*B, N) shape
+        like = ctx.p_saved[0][4]  # pull: (M, N)
         zeros = torch.zeros((n_steps + 1, *like.shape), dtype=like.dtype, device=like.device)
         g_thetas = zeros if g_thetas is None else g_thetas
         g_xs = zeros if g_xs is None else g_xs
@@ -128,19 +139,16 @@ class _Rollout(torch.autograd.Function):
             g_th, g_x, g_q = plant_fused.euler_vjp(
                 ctx.p_saved[step], l_theta, l_x, dst, rev, weight, coupling, dt
             )
-            g_u = -(g_q + g_gains[step]).unsqueeze(-1)
+            g_u = -(g_q + g_gains[step]).T
             l_xi, g_y, factors[step] = policy_fused.euler_vjp(
                 ctx.c_saved[step], l_xi, g_u, jr, g, k, row, col, dt, kind
             )
             l_theta = g_th + g_thetas[step]
-            l_x = g_x + g_y[..., 0] + g_xs[step]
-        saved = [torch.stack(parts) for parts in zip(*ctx.c_saved, strict=True)]
-        stacked = [torch.stack(parts) for parts in zip(*factors, strict=True)]
-        n_batch = saved[0].dim() - 2
-        g_jr, g_g, g_k, g_b = policy_fused.parameter_grads(
-            saved, stacked, ctx.has_bias, row, n_batch
-        )
-        g_theta0 = l_theta.sum_to_size(ctx.shapes[0]) if ctx.needs_input_grad[0] else None
-        g_x0 = l_x.sum_to_size(ctx.shapes[1]) if ctx.needs_input_grad[1] else None
-        g_xi0 = l_xi if ctx.needs_input_grad[2] else None
-        return g_theta0, g_x0, g_xi0, g_jr, g_g, g_k, g_b, None
+            l_x = g_x + g_y.T + g_xs[step]
+        saved = [torch.cat(parts, dim=1) for parts in zip(*ctx.c_saved, strict=True)]
+        stacked = [torch.cat(parts, dim=1) for parts in zip(*factors, strict=True)]
+        g_jr, g_g, g_k, g_b = policy_fused.parameter_grads(saved, stacked, ctx.has_bias, row)
+        g_xi0 = None
+        if ctx.needs_input_grad[2]:
+            g_xi0 = policy_fused.from_agent_major(l_xi, ctx.xi_shape[:-2])
+        return l_theta, l_x, g_xi0, g_jr, g_g, g_k, g_b, None
