@@ -30,6 +30,7 @@ figures: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/env_throughput.py --threads 1
 	$(PY) benchmarks/policy_step.py
+	$(PY) benchmarks/discrete_inequality.py
 	$(PY) benchmarks/train_speed.py
 
 lint: $(STAMP)
