@@ -22,7 +22,7 @@ from .config import KuramotoConfig
 from .episode import RESET_OPTIONS, NetworkEpisode
 from .network import KuramotoNetwork, new_generator
 from .pettingzoo_env import observation_bounds
-from .render import RENDER_MODES, KuramotoRenderer
+from .render import RENDER_MODES, KuramotoRenderer, check_render_mode
 
 __all__ = ["KuramotoGymEnv", "KuramotoVectorEnv", "make_vector_env"]
 
@@ -77,10 +77,7 @@ class KuramotoGymEnv(gym.Env):
     def __init__(
         self, render_mode: str | None = None, config: KuramotoConfig | None = None, **kwargs: Any
     ) -> None:
-        if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(
-                f"render_mode must be one of {RENDER_MODES} or None, got {render_mode!r}"
-            )
+        check_render_mode(render_mode)
         self.network = KuramotoNetwork(config, **kwargs)
         self.config = self.network.config
         self.render_mode = render_mode

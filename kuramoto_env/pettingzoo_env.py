@@ -16,7 +16,7 @@ from pettingzoo import ParallelEnv
 from .config import KuramotoConfig
 from .episode import NetworkEpisode
 from .network import KuramotoNetwork
-from .render import RENDER_MODES, KuramotoRenderer
+from .render import RENDER_MODES, KuramotoRenderer, check_render_mode
 
 __all__ = ["KuramotoParallelEnv", "parallel_env", "observation_bounds"]
 
@@ -80,10 +80,7 @@ class KuramotoParallelEnv(ParallelEnv):
     def __init__(
         self, render_mode: str | None = None, config: KuramotoConfig | None = None, **kwargs: Any
     ) -> None:
-        if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(
-                f"render_mode must be one of {RENDER_MODES} or None, got {render_mode!r}"
-            )
+        check_render_mode(render_mode)
         self.network = KuramotoNetwork(config, **kwargs)
         self.config = cfg = self.network.config
         self.render_mode = render_mode

@@ -11,9 +11,15 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["KuramotoRenderer", "RENDER_MODES"]
+__all__ = ["KuramotoRenderer", "RENDER_MODES", "check_render_mode"]
 
 RENDER_MODES = ("human", "rgb_array")
+
+
+def check_render_mode(render_mode: str | None) -> None:
+    """Raise ``ValueError`` unless ``render_mode`` is ``None`` or one of :data:`RENDER_MODES`."""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode must be one of {RENDER_MODES} or None, got {render_mode!r}")
 
 
 class KuramotoRenderer:
