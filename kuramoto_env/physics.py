@@ -178,6 +178,13 @@ def rk4_step(
 _STEPPERS = {"euler": euler_step, "rk4": rk4_step}
 
 
+def _stepper(method: str):
+    try:
+        return _STEPPERS[method]
+    except KeyError:
+        raise ValueError(f"unknown integrator {method!r}; choose one of {INTEGRATORS}") from None
+
+
 def plant_step(
     plant: str,
     theta: Tensor,
@@ -213,10 +220,7 @@ def plant_step(
     Returns:
         ``(theta_next, x_next)``.
     """
-    try:
-        stepper = _STEPPERS[method]
-    except KeyError:
-        raise ValueError(f"unknown integrator {method!r}; choose one of {INTEGRATORS}") from None
+    stepper = _stepper(method)
     if plant == "second_order":
         if method == "euler" and w is None and not _requires_grad(coupling):
             # Same numbers, one autograd node with a closed-form backward (kuramoto_env.fused).
@@ -264,10 +268,7 @@ def plant_step_and_cost(
     under the held gain ``u``. The cost reuses the edge differences of the first stage of the
     integrator, so it costs a few ``O(|E|)`` operations instead of a second pass over the edges.
     """
-    try:
-        stepper = _STEPPERS[method]
-    except KeyError:
-        raise ValueError(f"unknown integrator {method!r}; choose one of {INTEGRATORS}") from None
+    stepper = _stepper(method)
     if cost_on not in ("phase", "frequency"):
         raise ValueError(f"cost_on must be 'phase' or 'frequency', got {cost_on!r}")
     if plant == "second_order":
