@@ -82,7 +82,7 @@ def test_resume_after_interruption_gives_identical_parameters(
     ref, _ = train(cfg, out=tmp_path / "ref", progress=False)
 
     # Interrupt the second run right after its second checkpoint (epoch 4 of 6).
-    real_save = direct._save_checkpoint
+    real_save = direct.save_checkpoint
     calls = {"n": 0}
 
     def crashing_save(path, state):
@@ -91,10 +91,10 @@ def test_resume_after_interruption_gives_identical_parameters(
         if calls["n"] == 2:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(direct, "_save_checkpoint", crashing_save)
+    monkeypatch.setattr(direct, "save_checkpoint", crashing_save)
     with pytest.raises(KeyboardInterrupt):
         train(cfg, out=tmp_path / "cut", progress=False)
-    monkeypatch.setattr(direct, "_save_checkpoint", real_save)
+    monkeypatch.setattr(direct, "save_checkpoint", real_save)
     assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["epoch"] == 4
     assert not (tmp_path / "cut" / "metrics.json").exists()
 

@@ -21,7 +21,6 @@ import dataclasses
 import json
 import math
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +34,14 @@ from kuramoto_env.physics import critical_coupling, order_parameter
 
 from .config import TrainConfig, config_from_dict, validate
 from .rollout import Rollout, adjoint_rollout, closed_loop_rollout
+from .runio import (
+    CHECKPOINT_FILE,
+    CONFIG_FILE,
+    METRICS_FILE,
+    prepare_out,
+    save_checkpoint,
+    write_json,
+)
 
 __all__ = [
     "Problem",
@@ -60,9 +67,6 @@ METRIC_FIELDS = (
 )
 """The fields ``metrics.json`` always holds (more are added, see :func:`evaluate`)."""
 
-CONFIG_FILE = "config.json"
-METRICS_FILE = "metrics.json"
-CHECKPOINT_FILE = "checkpoint.pt"
 # Settings that may change between an interrupted run and its resumption (they do not change the
 # numbers: device placement is checked elsewhere, threads and logging do not enter the arithmetic).
 _RESUMABLE_FIELDS = ("threads", "log_every", "checkpoint_every")
@@ -224,61 +228,15 @@ def rollout(
     )
 
 
-# --------------------------------------------------------------------------- checkpoints
-def _atomic_write_bytes(path: Path, write) -> None:
-    """Write via ``write(fileobj)`` to a temp file in ``path``'s folder, fsync, then rename."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _write_json(path: Path, data: dict) -> None:
-    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
-    _atomic_write_bytes(path, lambda f: f.write(text.encode()))
-
-
-def _save_checkpoint(path: Path, state: dict) -> None:
-    _atomic_write_bytes(path, lambda f: torch.save(state, f))
-
-
-def _comparable(cfg_dict: dict) -> dict:
-    return {k: v for k, v in cfg_dict.items() if k not in _RESUMABLE_FIELDS}
-
-
 def _prepare_out(out: Path, cfg: TrainConfig, resume: bool) -> dict | None:
-    """Create ``out``; refuse a folder holding another run; return the checkpoint to resume."""
-    out.mkdir(parents=True, exist_ok=True)
-    cfg_path, ckpt_path = out / CONFIG_FILE, out / CHECKPOINT_FILE
-    holds_run = cfg_path.exists() or ckpt_path.exists()
-    if holds_run and not resume:
-        raise ValueError(
-            f"{out} already holds a run ({CONFIG_FILE} / {CHECKPOINT_FILE}); pass --resume to "
-            "continue it or choose another --out"
-        )
-    if not holds_run:
-        return None
-    if cfg_path.exists():
-        old = config_from_dict(json.loads(cfg_path.read_text())).to_dict()  # defaults filled in
-        if _comparable(old) != _comparable(cfg.to_dict()):
-            diff = sorted(
-                k
-                for k in set(old) | set(cfg.to_dict())
-                if k not in _RESUMABLE_FIELDS and old.get(k) != cfg.to_dict().get(k)
-            )
-            raise ValueError(
-                f"--resume: {out} holds a run with another configuration (fields differ: {diff})"
-            )
-    if not ckpt_path.exists():
-        return None
-    return torch.load(ckpt_path, map_location=cfg.device, weights_only=False)
+    return prepare_out(
+        out,
+        cfg.to_dict(),
+        resume,
+        normalise=lambda d: config_from_dict(d).to_dict(),
+        resumable=_RESUMABLE_FIELDS,
+        map_location=cfg.device,
+    )
 
 
 # --------------------------------------------------------------------------- training
@@ -300,7 +258,7 @@ def train(
     out_path = Path(out) if out is not None else None
     ckpt = _prepare_out(out_path, cfg, resume) if out_path is not None else None
     if out_path is not None:
-        _write_json(out_path / CONFIG_FILE, cfg.to_dict())
+        write_json(out_path / CONFIG_FILE, cfg.to_dict())
     old_threads = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -348,7 +306,7 @@ def _train(cfg, out_path, ckpt, progress):
             "train_seconds": seconds + time.perf_counter() - t0,
             "config": cfg.to_dict(),
         }
-        _save_checkpoint(out_path / CHECKPOINT_FILE, state)
+        save_checkpoint(out_path / CHECKPOINT_FILE, state)
 
     theta0, x0 = problem.train_theta0, problem.train_x0
     bar = tqdm(
@@ -396,7 +354,7 @@ def _train(cfg, out_path, ckpt, progress):
         losses=losses,
     )
     if out_path is not None:
-        _write_json(out_path / METRICS_FILE, metrics)
+        write_json(out_path / METRICS_FILE, metrics)
     return policy, metrics
 
 
@@ -465,7 +423,7 @@ def add_diagnostics(out: str | os.PathLike) -> dict:
     with torch.no_grad():
         te = rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0, record=True)
     metrics = {**(metrics or {}), **diagnostics(cfg, policy, te.u)}
-    _write_json(Path(out) / METRICS_FILE, metrics)
+    write_json(Path(out) / METRICS_FILE, metrics)
     return metrics
 
 
@@ -510,7 +468,7 @@ def reevaluate(out: str | os.PathLike) -> dict:
         if metrics and k in metrics
     }
     new = {**(metrics or {}), **evaluate(cfg, problem, policy), **keep}
-    _write_json(Path(out) / METRICS_FILE, new)
+    write_json(Path(out) / METRICS_FILE, new)
     return new
 
 
