@@ -53,8 +53,9 @@ class KuramotoTorchEnv(EnvBase):
     every network's ``omega`` from it; initial conditions and disturbances come from the same
     generator. No global RNG is used.
 
-    The hot path does no spec validation and builds nothing but the output tensordict. Actions
-    are not checked for NaN (use the PettingZoo env or a ``check_env_specs`` run for that); the
+    The hot path does no spec validation and builds nothing but the output tensordict. A NaN or
+    infinite action raises a ``ValueError`` that names the first offending network and agent (one
+    reduction and one host sync per step); finite actions outside the bounds are clamped. The
     divergence test terminates a network whose state became non-finite.
 
     Args:
@@ -178,7 +179,10 @@ class KuramotoTorchEnv(EnvBase):
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         net, n = self.network, self.n_agents
-        u = tensordict.get(("agents", "action")).squeeze(-1).clamp(self._low, self._high)
+        action = tensordict.get(("agents", "action"))
+        if not bool(torch.isfinite(action).all()):
+            self._raise_bad_action(action)
+        u = action.squeeze(-1).clamp(self._low, self._high)
         state = tensordict.get("state")
         # contiguous halves: the gathers on strided views are about twice as slow
         theta, x, reward = net.step_and_reward(
@@ -226,6 +230,15 @@ class KuramotoTorchEnv(EnvBase):
                 "truncated": truncated,
             },
             batch_size=self.batch_size,
+        )
+
+    def _raise_bad_action(self, action: Tensor) -> None:
+        bad = ~torch.isfinite(action.reshape(self.num_envs, self.n_agents, -1)).all(-1)
+        env_i, agent_i = (int(v) for v in bad.nonzero()[0])
+        value = float(action.reshape(self.num_envs, self.n_agents, -1)[env_i, agent_i, 0])
+        raise ValueError(
+            f"non-finite action {value} for agent oscillator_{agent_i} of network {env_i} "
+            f"({int(bad.sum())} agent action(s) in the batch are NaN or inf)"
         )
 
     # ------------------------------------------------------------------ helpers

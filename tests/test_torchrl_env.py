@@ -133,6 +133,19 @@ def test_divergence_terminates():
     assert torch.isfinite(r["next", "agents", "observation"]).all()
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_action_names_network_and_agent(bad):
+    env = KuramotoTorchEnv(num_envs=3, **SMALL, seed=0)
+    td = env.reset()
+    action = torch.ones(3, env.n_agents, 1)
+    action[2, 4, 0] = bad
+    td["agents", "action"] = action
+    with pytest.raises(ValueError, match="oscillator_4 of network 2"):
+        env.step(td)
+    action[2, 4, 0] = 1e9  # finite and out of bounds: clamped, not an error
+    env.step(td)
+
+
 def test_pettingzoo_wrapper_rollout():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
