@@ -1,5 +1,6 @@
 """Direct trainer: CLI smoke run, exact resume, structural guarantees after training."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -78,7 +79,8 @@ def test_cli_refuses_a_folder_holding_another_run(tmp_path: Path, capsys):
 def test_resume_after_interruption_gives_identical_parameters(
     tmp_path: Path, monkeypatch, schedule
 ):
-    cfg = tiny_config(lr_schedule=schedule, grad_clip=1.0 if schedule == "cosine" else 0.0)
+    cosine = schedule == "cosine"
+    cfg = tiny_config(lr_schedule=schedule, grad_clip=1.0 if cosine else 0.0, keep_best=cosine)
     ref, _ = train(cfg, out=tmp_path / "ref", progress=False)
 
     # Interrupt the second run right after its second checkpoint (epoch 4 of 6).
@@ -111,6 +113,22 @@ def test_resume_after_interruption_gives_identical_parameters(
         ref.state_dict().items(), loaded.state_dict().items(), strict=True
     ):
         assert torch.equal(a, b), name
+
+
+def test_keep_best_ends_with_the_parameters_of_the_lowest_loss_epoch():
+    # Full batch in float64: an epoch's loss is the training cost at the parameters it started
+    # from, so the returned parameters must reproduce the lowest loss of the curve.
+    cfg = tiny_config(epochs=10, lr=0.5, batch_size=0, dtype="float64", keep_best=True)
+    _, metrics = train(cfg, progress=False)
+    losses = metrics["losses"]
+    best = min(range(len(losses)), key=losses.__getitem__)
+    assert metrics["best_epoch"] == best
+    assert metrics["best_epoch_loss"] == losses[best]
+    assert metrics["final_loss"] == pytest.approx(losses[best], rel=1e-9)
+    last, last_metrics = train(dataclasses.replace(cfg, keep_best=False), progress=False)
+    assert last_metrics["losses"] == losses  # same training, only the returned parameters differ
+    if best != len(losses) - 1:
+        assert last_metrics["final_loss"] != pytest.approx(losses[best], rel=1e-9)
 
 
 def test_trained_ph_controller_keeps_its_structural_guarantees():

@@ -65,6 +65,9 @@ class TrainConfig:
     """``constant`` (the authors') or ``cosine`` (decay to 0 over all Adam steps of the run)."""
     grad_clip: float = 0.0
     """Clip the gradient's global norm to this value before each Adam step; 0 = no clipping."""
+    keep_best: bool = False
+    """End with the parameters that the epoch of lowest training loss started from (its loss: the
+    mean over its mini-batches), not the last ones: a guard against a late divergence."""
     horizon: float = 3.0
     """Training horizon ``T``."""
     dt: float = 3.0 / 29.0

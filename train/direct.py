@@ -253,6 +253,8 @@ def train(
     With ``out``, writes ``config.json``, checkpoints and ``metrics.json`` there (see the module
     docstring); ``resume`` continues the run found in ``out`` and ends with the same parameters as an
     uninterrupted run (the checkpoint holds everything that the remaining epochs depend on).
+    With ``cfg.keep_best`` the run ends with the parameters of its epoch of lowest training loss
+    (a guard against a late divergence of Adam; ``best_epoch`` in the metrics says which).
     """
     validate(cfg)
     out_path = Path(out) if out is not None else None
@@ -285,6 +287,9 @@ def _train(cfg, out_path, ckpt, progress):
     params = [p for p in policy.parameters() if p.requires_grad]
     shuffle = torch.Generator().manual_seed(cfg.seed + 1)
     start, losses, seconds = 0, [], 0.0
+    # keep_best: the parameters an epoch started from, for the epoch of lowest loss; with
+    # mini-batches the epoch's loss is the mean over its steps (exact for full-batch training)
+    best = {"loss": math.inf, "epoch": -1, "model": None}
     if ckpt is not None:
         policy.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
@@ -292,6 +297,7 @@ def _train(cfg, out_path, ckpt, progress):
             scheduler.load_state_dict(ckpt["scheduler"])
         shuffle.set_state(ckpt["shuffle_generator"])
         start, losses, seconds = ckpt["epoch"], list(ckpt["losses"]), ckpt["train_seconds"]
+        best = ckpt.get("best", best)
 
     def checkpoint(epoch: int) -> None:
         if out_path is None:
@@ -305,6 +311,7 @@ def _train(cfg, out_path, ckpt, progress):
             "losses": losses,
             "train_seconds": seconds + time.perf_counter() - t0,
             "config": cfg.to_dict(),
+            "best": best,
         }
         save_checkpoint(out_path / CHECKPOINT_FILE, state)
 
@@ -319,6 +326,8 @@ def _train(cfg, out_path, ckpt, progress):
     )
     t0 = time.perf_counter()
     for epoch in bar:
+        if cfg.keep_best:
+            at_start = {k: v.detach().clone() for k, v in policy.state_dict().items()}
         order = torch.randperm(s, generator=shuffle) if batch < s else None
         epoch_loss, r_min = 0.0, 1.0
         for b in range(0, s, batch):
@@ -335,6 +344,8 @@ def _train(cfg, out_path, ckpt, progress):
             epoch_loss += ro.cost.detach() * th.shape[0] / s
             r_min = torch.minimum(torch.as_tensor(r_min), ro.r_final.detach().min())
         losses.append(epoch_loss)
+        if cfg.keep_best and float(epoch_loss) < best["loss"]:  # NaN is never best
+            best = {"loss": float(epoch_loss), "epoch": epoch, "model": at_start}
         if progress and (epoch % cfg.log_every == 0 or epoch == cfg.epochs - 1):
             bar.set_postfix(loss=f"{float(epoch_loss):.3e}", r_min=f"{float(r_min):.6f}")
         if (epoch + 1) % cfg.checkpoint_every == 0 and epoch + 1 < cfg.epochs:
@@ -342,6 +353,8 @@ def _train(cfg, out_path, ckpt, progress):
             checkpoint(epoch + 1)
     bar.close()
     losses[:] = [float(v) for v in losses]
+    if cfg.keep_best and best["model"] is not None:
+        policy.load_state_dict(best["model"])
     if start < cfg.epochs or ckpt is None:
         checkpoint(cfg.epochs)
     seconds += time.perf_counter() - t0
@@ -353,6 +366,8 @@ def _train(cfg, out_path, ckpt, progress):
         last_epoch_loss=losses[-1] if losses else math.nan,
         losses=losses,
     )
+    if cfg.keep_best:
+        metrics.update(best_epoch=best["epoch"], best_epoch_loss=best["loss"])
     if out_path is not None:
         write_json(out_path / METRICS_FILE, metrics)
     return policy, metrics
