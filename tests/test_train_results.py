@@ -2,7 +2,7 @@
 
 import json
 
-from train.figures import ConstantGain, fig_uncontrolled, run_dir
+from train.figures import ConstantGain, ensure_run, fig_uncontrolled, run_dir
 from train.results import PLAN, write_results
 
 FAKE = {
@@ -41,6 +41,22 @@ def test_results_tables_come_from_metrics_and_keep_the_prose(tmp_path):
 def test_plan_covers_every_preset_topology_and_policy():
     assert len(PLAN) == len(set(PLAN)) == 4 * 4 * (1 + 1 + 2)
     assert PLAN[0] == ("paper", "second_order", "complete", "ph")
+
+
+def test_a_run_made_with_other_settings_is_kept_aside_and_retrained(tmp_path):
+    tiny = dict(n_agents=8, n_train=1, n_test=4, fine_check=False, hold_factor=1)
+    out = ensure_run(tmp_path, "paper", "ph", "watts_strogatz", progress=False, epochs=2, **tiny)
+    first = json.loads((out / "metrics.json").read_text())
+    # Same settings (a resumable field aside): the finished run is reused as it is.
+    ensure_run(
+        tmp_path, "paper", "ph", "watts_strogatz", progress=False, epochs=2, threads=0, **tiny
+    )
+    assert json.loads((out / "metrics.json").read_text()) == first
+    # Other settings: the old folder is kept under another name and the run is trained anew.
+    ensure_run(tmp_path, "paper", "ph", "watts_strogatz", progress=False, epochs=3, **tiny)
+    assert json.loads((out / "metrics.json").read_text())["epochs"] == 3
+    stale = out.with_name(out.name + ".stale-0")
+    assert json.loads((stale / "metrics.json").read_text()) == first
 
 
 def test_uncontrolled_figure_is_written(tmp_path):

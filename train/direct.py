@@ -69,7 +69,7 @@ METRIC_FIELDS = (
 
 # Settings that may change between an interrupted run and its resumption (they do not change the
 # numbers: device placement is checked elsewhere, threads and logging do not enter the arithmetic).
-_RESUMABLE_FIELDS = ("threads", "log_every", "checkpoint_every")
+RESUMABLE_FIELDS = ("threads", "log_every", "checkpoint_every")
 
 
 @dataclass
@@ -234,7 +234,7 @@ def _prepare_out(out: Path, cfg: TrainConfig, resume: bool) -> dict | None:
         cfg.to_dict(),
         resume,
         normalise=lambda d: config_from_dict(d).to_dict(),
-        resumable=_RESUMABLE_FIELDS,
+        resumable=RESUMABLE_FIELDS,
         map_location=cfg.device,
     )
 

@@ -24,8 +24,9 @@ from torch import Tensor, nn
 from kuramoto_env.graphs import TOPOLOGIES
 from kuramoto_env.physics import order_parameter
 
-from .config import TrainConfig, get_preset
+from .config import TrainConfig, config_from_dict, get_preset
 from .direct import (
+    RESUMABLE_FIELDS,
     Problem,
     add_diagnostics,
     build_problem,
@@ -34,6 +35,7 @@ from .direct import (
     rollout,
     train,
 )
+from .runio import CONFIG_FILE, METRICS_FILE
 
 __all__ = [
     "ConstantGain",
@@ -141,11 +143,25 @@ def ensure_run(
 ) -> Path:
     """Train the run if its folder has no ``metrics.json`` (resuming a checkpoint if any).
 
-    A finished run whose metrics predate a metric of :func:`train.direct.evaluate` is re-evaluated
-    from its checkpoint (its training record is kept).
+    A run made with other settings than the current preset's (the preset changed since) is stale:
+    its folder is renamed to ``<folder>.stale-<k>`` (kept, never deleted) and the run is trained
+    anew. A finished run whose metrics predate a metric of :func:`train.direct.evaluate` is
+    re-evaluated from its checkpoint (its training record is kept).
     """
     out = run_dir(runs, preset, policy, topology, plant)
-    metrics = out / "metrics.json"
+    cfg = dataclasses.replace(
+        get_preset(preset), topology=topology, policy=policy, plant=plant, **overrides
+    )
+    if (out / CONFIG_FILE).exists():
+        old = config_from_dict(json.loads((out / CONFIG_FILE).read_text())).to_dict()
+        new = cfg.to_dict()
+        if any(old[k] != new[k] for k in new if k not in RESUMABLE_FIELDS):
+            k = 0
+            while out.with_name(f"{out.name}.stale-{k}").exists():
+                k += 1
+            out.rename(out.with_name(f"{out.name}.stale-{k}"))
+            print(f"{out}: made with other settings than the current preset; kept as .stale-{k}")
+    metrics = out / METRICS_FILE
     if metrics.exists():
         known = json.loads(metrics.read_text())
         if "r_final_test_mean_fine" not in known:
@@ -153,9 +169,6 @@ def ensure_run(
         elif "u_sign_flip_rate" not in known:
             add_diagnostics(out)
     else:
-        cfg = dataclasses.replace(
-            get_preset(preset), topology=topology, policy=policy, plant=plant, **overrides
-        )
         train(cfg, out=out, resume=out.exists(), progress=progress)
     return out
 

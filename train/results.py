@@ -36,15 +36,22 @@ POLICY_NAMES = {
 
 
 def _plan() -> list[tuple[str, str, str, str]]:
-    order = []
-    for preset in ("paper", "paper_multi"):
-        order += [(preset, "second_order", t, "ph") for t in TOPOLOGIES]
-    for preset in ("paper", "paper_multi"):
-        order += [(preset, "second_order", t, p) for p in POLICIES[1:] for t in TOPOLOGIES]
-    for plant in PRESET_PLANTS["benchmark"]:
-        order += [("benchmark", plant, t, "ph") for t in TOPOLOGIES]
-    for plant in PRESET_PLANTS["benchmark"]:
-        order += [("benchmark", plant, t, p) for p in POLICIES[1:] for t in TOPOLOGIES]
+    # Cheapest and most asked-for first: the pH rows of the paper's two protocols; the existing
+    # paper baselines; then the sparse graphs (Watts-Strogatz, lattice: the RL comparison's
+    # graphs) before the dense ones, whose runs cost 3-7x more per step.
+    sparse, dense = ("watts_strogatz", "square_lattice"), ("erdos_renyi", "complete")
+    baselines = POLICIES[1:]
+    order = [(p, "second_order", t, "ph") for p in ("paper", "paper_multi") for t in TOPOLOGIES]
+    order += [("paper", "second_order", t, p) for p in baselines for t in TOPOLOGIES]
+    for topos in (sparse, dense):
+        for plant in PRESET_PLANTS["benchmark"]:
+            order += [("benchmark", plant, t, p) for t in topos for p in POLICIES]
+        order += [("paper_multi", "second_order", t, p) for t in topos for p in baselines]
+    assert (
+        len(set(order))
+        == len(order)
+        == sum(len(PRESET_PLANTS[p]) * len(TOPOLOGIES) * len(POLICIES) for p in PRESET_PLANTS)
+    )
     return order
 
 
@@ -164,10 +171,12 @@ def write_results(
     progress: bool = True,
     policies: list[str] | None = None,
     plants: list[str] | None = None,
+    topologies: list[str] | None = None,
 ) -> Path:
     """Train the missing runs of :data:`PLAN`, then write the tables to ``out``.
 
-    ``presets``, ``policies`` and ``plants`` restrict which runs are trained (all when omitted).
+    ``presets``, ``policies``, ``plants`` and ``topologies`` restrict which runs are trained (all
+    when omitted).
     """
     runs, out = Path(runs), Path(out)
     wanted = set(PRESET_PLANTS) if not presets else set(presets)
@@ -180,6 +189,7 @@ def write_results(
                 preset in wanted
                 and (not policies or pol in policies)
                 and (not plants or plant in plants)
+                and (not topologies or topo in topologies)
             ):
                 ensure_run(runs, preset, pol, topo, plant, progress=progress)
     text = out.read_text() if out.exists() else "# Results\n"
