@@ -1,0 +1,217 @@
+"""The RL plan of ``docs/rl.md``: train the missing runs, write the table and the learning curves.
+
+``python -m train rl-results --runs runs/rl --direct-runs runs/results --out docs/rl.md`` trains
+every run of :data:`RL_PLAN` whose folder lacks ``metrics.json`` (an interrupted run resumes from
+its checkpoint), then rewrites the generated block of the markdown file (between
+``<!-- BEGIN rl table -->`` and ``<!-- END rl table -->``; the prose around it is kept) and the
+figure ``docs/figures/rl_learning_curves.png``. The direct-training rows are read from the direct
+trainer's ``benchmark`` runs (``runs/results/benchmark/<policy>/<topology>``, ``make results``);
+those that are missing are shown as "not run". ``--no-train`` only reads the runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from .config import get_preset
+from .results import _replace_block
+from .rl import RL_POLICIES, RLConfig, train_rl
+
+__all__ = [
+    "RL_PLAN",
+    "RL_FRAMES",
+    "RL_TOPOLOGIES",
+    "rl_run_dir",
+    "ensure_rl_run",
+    "write_rl_results",
+]
+
+RL_TOPOLOGIES = ("watts_strogatz", "square_lattice")
+"""The graphs of the RL table."""
+
+RL_ALGO_POLICIES = (
+    ("mappo", "ph"),
+    ("mappo", "mlp"),
+    ("mappo", "distributed_mlp"),
+    ("mappo", "gru"),
+    ("ippo", "ph"),
+    ("ippo", "distributed_mlp"),
+)
+"""The (algorithm, policy) pairs trained on every graph of the table."""
+
+RL_PLAN = [(t, a, p) for t in RL_TOPOLOGIES for a, p in RL_ALGO_POLICIES]
+"""Every run, as ``(topology, algo, policy)``, in order of priority."""
+
+RL_FRAMES = 245_760
+"""Frame budget of every run of the table (128 batches of 32 episodes of 60 steps); chosen from
+``benchmarks/rl_throughput.py`` for about 5 minutes per run on the shared 2-core machine."""
+
+POLICY_NAMES = {
+    "ph": "pH (ours)",
+    "mlp": "centralised MLP",
+    "distributed_mlp": "distributed MLP",
+    "gru": "distributed GRU",
+}
+
+
+def rl_run_dir(runs: Path, topology: str, algo: str, policy: str) -> Path:
+    """Folder of one RL run: ``runs/<topology>/<algo>/<policy>``."""
+    return Path(runs) / topology / algo / policy
+
+
+def rl_config(topology: str, algo: str, policy: str, frames: int = RL_FRAMES) -> RLConfig:
+    """The configuration of one run of the plan (defaults of :class:`RLConfig` otherwise)."""
+    return dataclasses.replace(
+        RLConfig(), topology=topology, algo=algo, policy=policy, frames=frames
+    )
+
+
+def ensure_rl_run(
+    runs: Path, topology: str, algo: str, policy: str, frames: int = RL_FRAMES, progress=True
+) -> Path:
+    """Train the run if its folder has no ``metrics.json`` (resuming a checkpoint if any)."""
+    out = rl_run_dir(runs, topology, algo, policy)
+    if not (out / "metrics.json").exists():
+        cfg = rl_config(topology, algo, policy, frames)
+        train_rl(cfg, out=out, resume=out.exists(), progress=progress)
+    return out
+
+
+def _load(path: Path) -> dict | None:
+    path = Path(path) / "metrics.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _direct_dir(direct_runs: Path, topology: str, policy: str) -> Path:
+    return Path(direct_runs) / "benchmark" / RL_POLICIES[policy] / topology
+
+
+def _direct_frames(metrics: dict) -> int:
+    """Network steps the direct trainer simulated: epochs x training conditions x T / dt."""
+    cfg = get_preset("benchmark")
+    return int(metrics["epochs"]) * cfg.n_train * cfg.n_steps
+
+
+def _row(topology: str, policy: str, method: str, m: dict | None, frames: int | None) -> str:
+    name = POLICY_NAMES[policy]
+    if m is None:
+        return f"| {topology} | {name} | {method} | not run | | | | | |"
+    return (
+        f"| {topology} | {name} | {method} | {m['r_final_test_mean']:.5f} | "
+        f"{m['r_final_test_min']:.5f} | {m['r_hold_test_mean']:.5f} | "
+        f"{m['control_energy']:.3g} | {frames:,} | {m['train_seconds']:.0f} |"
+    )
+
+
+def rl_table(runs: Path, direct_runs: Path) -> str:
+    """The markdown table: a row per topology, policy and method (MAPPO, IPPO, direct)."""
+    head = (
+        "| topology | policy | training | r(T) held-out mean | r(T) held-out min | "
+        "r(5T) held-out mean | control energy | frames | wall s |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
+    )
+    rows = []
+    for topo in RL_TOPOLOGIES:
+        for policy in POLICY_NAMES:
+            for algo in ("mappo", "ippo"):
+                if (algo, policy) not in RL_ALGO_POLICIES:
+                    continue
+                m = _load(rl_run_dir(runs, topo, algo, policy))
+                rows.append(_row(topo, policy, algo.upper(), m, m and m["frames"]))
+            d = _load(_direct_dir(direct_runs, topo, policy))
+            rows.append(_row(topo, policy, "direct", d, d and _direct_frames(d)))
+    cfg = get_preset("benchmark")
+    notes = (
+        f"\n\n`benchmark` preset, N = {cfg.n_agents}, T = {cfg.horizon:g}, dt = {cfg.dt:g}; "
+        f"held-out set of {cfg.n_test} initial conditions (seed {cfg.resolved_test_seed}), "
+        "deterministic policy, evaluated by `train.direct.evaluate` for every row. r is on the "
+        f"{cfg.cost_on}; control energy is the held-out mean of int_0^T |u|^2 dt. frames: network "
+        "steps simulated for training (RL: collected; direct: epochs x training conditions x T/dt, "
+        "each through the differentiable rollout); wall s: the training loop's wall seconds on "
+        "the shared 2-core machine (evaluation excluded)."
+    )
+    return head + "\n".join(rows) + notes
+
+
+def fig_learning_curves(runs: Path, direct_runs: Path, path: Path) -> Path:
+    """Held-out r(T) of the deterministic policy against frames, one panel per graph.
+
+    Direct-training results (where run) are the dashed horizontal lines of the same colour.
+    """
+    from .figures import _plt
+
+    plt = _plt()
+    colours = {
+        "ph": "tab:red",
+        "mlp": "tab:grey",
+        "distributed_mlp": "tab:blue",
+        "gru": "tab:green",
+    }
+    fig, axes = plt.subplots(1, len(RL_TOPOLOGIES), figsize=(11, 4), sharey=True)
+    for ax, topo in zip(axes, RL_TOPOLOGIES, strict=True):
+        for algo, policy in RL_ALGO_POLICIES:
+            m = _load(rl_run_dir(runs, topo, algo, policy))
+            if m is None:
+                continue
+            c = m["curve"]
+            style = "-" if algo == "mappo" else ":"
+            ax.plot(
+                c["frames"],
+                c["r_final_test_mean"],
+                style,
+                color=colours[policy],
+                label=f"{POLICY_NAMES[policy]}, {algo.upper()}",
+            )
+        for policy, colour in colours.items():
+            d = _load(_direct_dir(direct_runs, topo, policy))
+            if d is not None:
+                ax.axhline(
+                    d["r_final_test_mean"],
+                    ls="--",
+                    color=colour,
+                    lw=0.8,
+                    label=f"{POLICY_NAMES[policy]}, direct",
+                )
+        ax.set_title(topo.replace("_", " "))
+        ax.set_xlabel("frames (network steps)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("held-out mean r(T), deterministic policy")
+    axes[-1].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_rl_results(
+    runs: Path,
+    direct_runs: Path,
+    out: Path,
+    figures: Path,
+    train_missing: bool = True,
+    topologies: list[str] | None = None,
+    frames: int = RL_FRAMES,
+    progress: bool = True,
+) -> list[Path]:
+    """Train the missing runs of :data:`RL_PLAN`, then write the table and the figure.
+
+    ``topologies`` restricts the runs trained (all when omitted); the table goes to ``out``, the
+    learning curves to ``figures/rl_learning_curves.png``.
+    """
+    runs, direct_runs, out, figures = Path(runs), Path(direct_runs), Path(out), Path(figures)
+    unknown = set(topologies or ()) - set(RL_TOPOLOGIES)
+    if unknown:
+        raise ValueError(f"unknown topologies {sorted(unknown)}; choose from {RL_TOPOLOGIES}")
+    if train_missing:
+        for topo, algo, policy in RL_PLAN:
+            if not topologies or topo in topologies:
+                ensure_rl_run(runs, topo, algo, policy, frames, progress=progress)
+    text = out.read_text() if out.exists() else "# RL baselines\n"
+    text = _replace_block(text, "rl table", rl_table(runs, direct_runs))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    fig = fig_learning_curves(runs, direct_runs, figures / "rl_learning_curves.png")
+    return [out, fig]
