@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint results figures bench clean
+.PHONY: demo test lint results figures rl-results bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,12 +26,18 @@ results: $(STAMP)
 figures: $(STAMP)
 	$(PY) -m train figures --runs runs/results --out docs/figures
 
+# The RL table of docs/rl.md and docs/figures/rl_learning_curves.png: trains every MAPPO / IPPO
+# run of the plan that runs/rl lacks (about 5 minutes each), reads the direct runs of runs/results.
+rl-results: $(STAMP)
+	$(PY) -m train rl-results --runs runs/rl --direct-runs runs/results --out docs/rl.md --figures docs/figures
+
 # Speed and memory figures quoted in docs/ (printed, never asserted).
 bench: $(STAMP)
 	$(PY) benchmarks/env_throughput.py --threads 1
 	$(PY) benchmarks/policy_step.py
 	$(PY) benchmarks/discrete_inequality.py
 	$(PY) benchmarks/train_speed.py
+	$(PY) benchmarks/rl_throughput.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -5,6 +5,10 @@
     is a flag (``--topology``, ``--n-agents``, ``--plant``, ``--epochs``, ``--seed``, ``--device``,
     ``--lr``, ...) that overrides it. ``--out DIR`` receives ``config.json``, ``checkpoint.pt`` and
     ``metrics.json``; ``--resume`` continues the run in ``DIR``.
+``rl``
+    Train one policy by multi-agent PPO through TorchRL (``--algo mappo|ippo``, ``--policy
+    ph|mlp|distributed_mlp|gru``, ``--topology``, ``--frames``, ``--seed``, ``--device``, every
+    :class:`~train.rl.RLConfig` field as a flag); ``--out`` and ``--resume`` as for ``direct``.
 ``demo``
     A small run (N = 16, Watts-Strogatz, second-order plant; well under a minute on 2 cores) and its
     figure ``demo.png`` in ``--out``.
@@ -14,6 +18,9 @@
 ``results``
     Train every run of the results plan that ``--runs`` lacks (``--only`` restricts the presets),
     then write the markdown tables to ``--out``.
+``rl-results``
+    Train every run of the RL plan (:mod:`train.rl_results`) that ``--runs`` lacks, then write the
+    table of ``docs/rl.md`` and its learning-curve figure.
 """
 
 from __future__ import annotations
@@ -58,7 +65,7 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with its four sub-commands."""
+    """The argument parser with its sub-commands."""
     parser = argparse.ArgumentParser(
         prog="ph-train", description="Train closed-loop policies on Kuramoto networks."
     )
@@ -70,6 +77,21 @@ def build_parser() -> argparse.ArgumentParser:
     direct.add_argument("--resume", action="store_true", help="continue the run found in --out")
     direct.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     _add_config_flags(direct)
+
+    from .rl_config import add_rl_arguments
+
+    rl = sub.add_parser("rl", help="multi-agent PPO (MAPPO / IPPO) through TorchRL")
+    add_rl_arguments(rl)
+
+    rlres = sub.add_parser("rl-results", help="train the RL plan, write docs/rl.md's table")
+    rlres.add_argument("--runs", type=Path, default=Path("runs/rl"))
+    rlres.add_argument("--direct-runs", type=Path, default=Path("runs/results"))
+    rlres.add_argument("--out", type=Path, default=Path("docs/rl.md"))
+    rlres.add_argument("--figures", type=Path, default=Path("docs/figures"))
+    rlres.add_argument("--topologies", nargs="*", default=None, help="graphs to train")
+    rlres.add_argument("--frames", type=int, default=None, help="frame budget of each run")
+    rlres.add_argument("--no-train", action="store_true", help="only read existing runs")
+    rlres.add_argument("--no-progress", action="store_true")
 
     demo = sub.add_parser("demo", help="a small training run and its figure (under a minute)")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
@@ -116,6 +138,31 @@ def main(argv: list[str] | None = None) -> int:
             _, metrics = train(cfg, out=args.out, resume=args.resume, progress=not args.no_progress)
             shown = {k: v for k, v in metrics.items() if k != "losses"}
             print(json.dumps(shown, indent=2, sort_keys=True))
+        elif args.command == "rl":
+            from .rl import train_rl
+            from .rl_config import rl_config_from_args
+
+            cfg = rl_config_from_args(args)
+            _, metrics = train_rl(
+                cfg, out=args.out, resume=args.resume, progress=not args.no_progress
+            )
+            skip = ("losses", "curve", "history")
+            print(json.dumps({k: v for k, v in metrics.items() if k not in skip}, indent=2))
+        elif args.command == "rl-results":
+            from .rl_results import RL_FRAMES, write_rl_results
+
+            paths = write_rl_results(
+                args.runs,
+                args.direct_runs,
+                args.out,
+                args.figures,
+                train_missing=not args.no_train,
+                topologies=args.topologies,
+                frames=args.frames or RL_FRAMES,
+                progress=not args.no_progress,
+            )
+            for path in paths:
+                print(f"wrote {path}")
         elif args.command == "demo":
             from .figures import demo
 
