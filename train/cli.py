@@ -110,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     res.add_argument("--policies", nargs="*", default=None, help="policies to train (default all)")
     res.add_argument("--plants", nargs="*", default=None, help="plants to train (default all)")
+    res.add_argument(
+        "--topologies", nargs="*", default=None, help="topologies to train (default all)"
+    )
     res.add_argument("--no-train", action="store_true", help="only read existing runs")
     res.add_argument("--no-progress", action="store_true")
     return parser
@@ -184,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.no_progress,
                 policies=args.policies,
                 plants=args.plants,
+                topologies=args.topologies,
             )
             print(f"wrote {path}")
     except ValueError as err:

@@ -166,7 +166,15 @@ FIELD_DOCS = _field_docs()
 
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
-    "paper_multi": TrainConfig(preset="paper_multi", n_train=32, epochs=1500, lr=1e-2),
+    "paper_multi": TrainConfig(
+        preset="paper_multi",
+        n_train=32,
+        batch_size=8,
+        epochs=1000,
+        lr=1e-2,
+        lr_schedule="cosine",
+        keep_best=True,
+    ),
     "benchmark": TrainConfig(
         preset="benchmark",
         n_train=256,
