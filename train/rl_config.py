@@ -68,7 +68,7 @@ class RLConfig:
     """Coupling = communication graph: one of ``kuramoto_env.TOPOLOGIES``."""
     n_agents: int = 64
     """Number of oscillators ``N`` (a perfect square for ``square_lattice``)."""
-    frames: int = 500_000
+    frames: int = 245_760
     """Frames to collect (one frame = one step of one network); rounded up to whole batches."""
     num_envs: int = 32
     """Networks simulated in parallel; one batch = ``num_envs`` whole episodes."""
@@ -76,7 +76,7 @@ class RLConfig:
     """Trajectories (episodes) per PPO minibatch; must divide ``num_envs``."""
     ppo_epochs: int = 4
     """Passes of PPO over each collected batch."""
-    lr: float = 3e-4
+    lr: float = 1e-2
     """Adam learning rate (actor, its log-std and critic)."""
     gamma: float = 0.99
     """Discount factor."""
