@@ -14,10 +14,17 @@ from tensordict.nn import InteractionType, set_interaction_type
 import kuramoto_env
 from ph_policy import plant_gain
 from train.cli import main
-from train.direct import METRIC_FIELDS, build_problem, make_policy, sample_initial_conditions
+from train.direct import (
+    METRIC_FIELDS,
+    build_problem,
+    evaluate,
+    make_policy,
+    sample_initial_conditions,
+)
 from train.rl import (
     PPO,
     RLConfig,
+    load_rl_run,
     make_actor,
     make_critic,
     make_env,
@@ -173,6 +180,12 @@ def test_tiny_run_writes_metrics(tmp_path, algo):
         not torch.equal(a, b) for a, b in zip(policy.parameters(), fresh.parameters(), strict=True)
     ]
     assert any(moved)
+    # load_rl_run gives back the trained policy, and the direct trainer's evaluation of it
+    loaded_cfg, tcfg, problem, loaded, metrics = load_rl_run(tmp_path)
+    assert loaded_cfg == cfg and metrics["frames"] == 960
+    for a, b in zip(policy.state_dict().values(), loaded.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    assert evaluate(tcfg, problem, loaded)["r_final_test_mean"] == m["r_final_test_mean"]
 
 
 @pytest.mark.parametrize("name", ["mlp", "distributed_mlp", "gru"])
