@@ -324,3 +324,24 @@ def test_same_ppo_on_the_pettingzoo_wrapper():
             assert all(v == v for v in losses.values())
         collector.shutdown()
     assert any(not torch.equal(a, p) for a, p in zip(before, policy.parameters(), strict=True))
+
+
+# --------------------------------------------------------------------------- docs/rl.md
+def test_rl_results_table_and_figure(tmp_path):
+    """The table shows a run's own numbers, "not run" for the others; prose is kept."""
+    from train.rl_results import rl_run_dir, write_rl_results
+
+    runs = tmp_path / "runs"
+    _, m = train_rl(tiny(), out=rl_run_dir(runs, "watts_strogatz", "mappo", "ph"), progress=False)
+    doc = tmp_path / "rl.md"
+    doc.write_text("# RL\n\nprose kept\n\n<!-- BEGIN rl table -->\nold\n<!-- END rl table -->\n")
+    out, fig = write_rl_results(
+        runs, tmp_path / "no_direct", doc, tmp_path / "figs", train_missing=False
+    )
+    text = out.read_text()
+    assert "prose kept" in text and "old" not in text
+    row = next(line for line in text.splitlines() if "| pH (ours) | MAPPO |" in line)
+    assert f"{m['r_final_test_mean']:.5f}" in row and f"{m['frames']:,}" in row
+    assert "| square_lattice | pH (ours) | MAPPO | not run |" in text
+    assert "| watts_strogatz | pH (ours) | direct | not run |" in text
+    assert fig.exists() and fig.stat().st_size > 0

@@ -88,10 +88,13 @@ def _direct_dir(direct_runs: Path, topology: str, policy: str) -> Path:
     return Path(direct_runs) / "benchmark" / RL_POLICIES[policy] / topology
 
 
-def _direct_frames(metrics: dict) -> int:
-    """Network steps the direct trainer simulated: epochs x training conditions x T / dt."""
-    cfg = get_preset("benchmark")
-    return int(metrics["epochs"]) * cfg.n_train * cfg.n_steps
+def _direct_frames(run: Path, metrics: dict) -> int:
+    """Network steps the direct trainer simulated: epochs x training conditions x T / dt.
+
+    Read from the run's own ``config.json`` (the preset may have changed since it ran).
+    """
+    cfg = json.loads((Path(run) / "config.json").read_text())
+    return int(metrics["epochs"]) * int(cfg["n_train"]) * round(cfg["horizon"] / cfg["dt"])
 
 
 def _row(topology: str, policy: str, method: str, m: dict | None, frames: int | None) -> str:
@@ -120,8 +123,9 @@ def rl_table(runs: Path, direct_runs: Path) -> str:
                     continue
                 m = _load(rl_run_dir(runs, topo, algo, policy))
                 rows.append(_row(topo, policy, algo.upper(), m, m and m["frames"]))
-            d = _load(_direct_dir(direct_runs, topo, policy))
-            rows.append(_row(topo, policy, "direct", d, d and _direct_frames(d)))
+            run = _direct_dir(direct_runs, topo, policy)
+            d = _load(run)
+            rows.append(_row(topo, policy, "direct", d, d and _direct_frames(run, d)))
     cfg = get_preset("benchmark")
     notes = (
         f"\n\n`benchmark` preset, N = {cfg.n_agents}, T = {cfg.horizon:g}, dt = {cfg.dt:g}; "
@@ -178,8 +182,13 @@ def fig_learning_curves(runs: Path, direct_runs: Path, path: Path) -> Path:
         ax.set_xlabel("frames (network steps)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("held-out mean r(T), deterministic policy")
-    axes[-1].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
+    labelled = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            labelled.setdefault(label, handle)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
+    if labelled:
+        fig.legend(labelled.values(), labelled.keys(), loc="lower center", ncol=4, fontsize=7)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
