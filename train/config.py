@@ -183,8 +183,10 @@ PRESETS: dict[str, TrainConfig] = {
         theta0_dist="uniform",
         theta0_scale=math.pi / 4,
         x0_std=0.5,
-        epochs=60,
-        lr=1e-2,
+        epochs=100,
+        lr=2e-2,
+        lr_schedule="cosine",
+        keep_best=True,
         dt=0.05,
     ),
 }
