@@ -139,6 +139,58 @@ def rl_table(runs: Path, direct_runs: Path) -> str:
     return head + "\n".join(rows) + notes
 
 
+CONSTANT_GAINS = (0.0, 1.0, 5.0, 20.0, 50.0, 100.0)
+"""The constant plant gains of :func:`constant_gain_table`."""
+
+
+CONSTANT_ICS = 256
+"""Held-out initial conditions of :func:`constant_gain_table` (the first of the held-out set)."""
+
+
+def constant_gain_table() -> str:
+    """Held-out r(T) and r(5T) of constant plant gains (no feedback) on the table's graphs.
+
+    The scale of the gains that synchronise these networks, and a floor that a trained feedback
+    policy should beat: every node applies the same gain ``g`` at every step
+    (:class:`train.figures.ConstantGain`), through the direct trainer's rollout, on the first
+    :data:`CONSTANT_ICS` conditions of the table's held-out set (one thread).
+    """
+    import torch
+
+    from kuramoto_env.physics import order_parameter
+
+    from .direct import build_problem, rollout
+    from .figures import ConstantGain
+    from .rl_config import train_config
+
+    lines = [
+        "| topology | constant gain | r(T) held-out mean | r(T) held-out min | r(5T) held-out mean |",
+        "|---|---|---|---|---|",
+    ]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for topo in RL_TOPOLOGIES:
+            tcfg = train_config(rl_config(topo, "mappo", "ph"))
+            problem = build_problem(tcfg)
+            th, x0 = problem.test_theta0[:CONSTANT_ICS], problem.test_x0[:CONSTANT_ICS]
+            n = tcfg.n_steps
+            for gain in CONSTANT_GAINS:
+                with torch.no_grad():
+                    ro = rollout(
+                        tcfg, problem, ConstantGain(tcfg.n_agents, gain), th, x0,
+                        n * tcfg.hold_factor, record=True,
+                    )  # fmt: skip
+                r = order_parameter(ro.x if tcfg.cost_on == "frequencies" else ro.theta)
+                lines.append(
+                    f"| {topo} | {gain:g} | {float(r[n].mean()):.5f} | {float(r[n].min()):.5f} | "
+                    f"{float(r[-1].mean()):.5f} |"
+                )
+    finally:
+        torch.set_num_threads(threads)
+    return "\n".join(lines)
+
+
 def fig_learning_curves(runs: Path, direct_runs: Path, path: Path) -> Path:
     """Held-out r(T) of the deterministic policy against frames, one panel per graph.
 
@@ -220,6 +272,7 @@ def write_rl_results(
                 ensure_rl_run(runs, topo, algo, policy, frames, progress=progress)
     text = out.read_text() if out.exists() else "# RL baselines\n"
     text = _replace_block(text, "rl table", rl_table(runs, direct_runs))
+    text = _replace_block(text, "constant gains", constant_gain_table())
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     fig = fig_learning_curves(runs, direct_runs, figures / "rl_learning_curves.png")
