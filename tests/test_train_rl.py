@@ -237,6 +237,13 @@ def test_resume_gives_the_same_parameters(tmp_path, monkeypatch):
     for a, b in zip(ref.state_dict().values(), resumed.state_dict().values(), strict=True):
         assert torch.equal(a, b)
     assert m["curve"]["frames"] == [0, 480, 960, 1440]
+    # a finished run can be extended (batch k does not depend on the budget), not shortened
+    longer, _ = train_rl(
+        dataclasses.replace(cfg, frames=4 * 480), out=tmp_path / "ref", resume=True, progress=False
+    )
+    assert not torch.equal(next(longer.parameters()), next(ref.parameters()))
+    with pytest.raises(ValueError, match="cannot be shortened"):
+        train_rl(dataclasses.replace(cfg, frames=480), out=tmp_path / "ref", resume=True)
 
 
 def test_out_folder_is_protected(tmp_path):

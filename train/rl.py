@@ -579,6 +579,11 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
         ppo.optimizer.load_state_dict(ckpt["optimizer"])
         start, seconds = ckpt["batch"], ckpt["train_seconds"]
         history, curve = ckpt["history"], ckpt["curve"]
+        if start > total:
+            raise ValueError(
+                f"--resume: the checkpoint is at {start * fpb} frames, past --frames "
+                f"{cfg.frames} ({total} batches); a run cannot be shortened"
+            )
 
     def curve_point(batch: int) -> None:
         k = min(cfg.curve_ics, problem.test_theta0.shape[0])
