@@ -21,9 +21,9 @@ trainer a fixed set of ``n_train``; both are evaluated on the same held-out set.
 default) gives agent ``i`` minus its share of the stage cost of eq. (opt_prob),
 ``-(sum_j P_ij sin^2(z_j - z_i) + beta u_i^2)``; ``"global"`` gives every agent ``-l`` with
 ``l = (1/N) [sum_ij P_ij sin^2(z_j - z_i) + beta |u|^2]``. Summed over the agents both are
-``-N l``, the direct trainer's objective; local rewards are the default because with the global
-one the effect of one agent's exploration on the team's return is lost among the other 63 agents'
-(measured on one batch: a policy-gradient signal about four times weaker). Rewards are scaled by
+``-N l``, ``N`` times the direct trainer's stage cost; local rewards are the default because with
+the global one the effect of one agent's exploration on the team's return is lost among the other
+agents' (``docs/rl.md``). Rewards are scaled by
 ``reward_scale`` (default ``dt / T``, so a return is a time average like the cost ``J``). Done flags
 are at the env's root with shape ``(B, 1)`` (one network, one episode); they are expanded to the
 agents' ``(B, N, 1)`` for GAE.
