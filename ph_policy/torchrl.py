@@ -23,7 +23,8 @@ The state is reset on env reset by the primer of :meth:`PHPolicy.make_tensordict
 :class:`torchrl.envs.TensorDictPrimer` that registers ``("agents", "ph_state")`` in the env's
 specs and fills it with zeros, the initial state of every policy here). Append it to the env::
 
-    env = TransformedEnv(KuramotoTorchEnv(...), policy.make_tensordict_primer())
+    base = KuramotoTorchEnv(...)
+    env = TransformedEnv(base, policy.make_tensordict_primer(base))
     td = env.rollout(100, policy)  # deterministic; differentiable end to end
 
 For RL, :func:`make_probabilistic_actor` puts the same module inside a
@@ -118,14 +119,49 @@ class PHPolicy(TensorDictModuleBase):
             )
         return obs[..., self.y_index : self.y_index + m]
 
-    def make_tensordict_primer(self):
-        """A :class:`~torchrl.envs.TensorDictPrimer` for ``state_key`` (zeros on every reset)."""
+    def make_tensordict_primer(self, env=None):
+        """A :class:`~torchrl.envs.TensorDictPrimer` of ``state_key`` for ``env`` (zeros on reset).
+
+        With ``env``, the spec nests the state in the groups of ``state_key`` with the groups' own
+        shapes in ``env`` (``(*B, N)`` for ``"agents"``), so a
+        :class:`~torchrl.collectors.Collector` can preallocate its batches from the env's specs;
+        the state is ``(*B, N, state_dim)`` and is zeroed wherever the root ``"_reset"`` flag is
+        set (an env that also carries per-group reset flags, such as ``PettingZooWrapper``'s,
+        resets the same networks). Without ``env`` (the no-argument call TorchRL makes when it
+        wires primers itself), a flat ``(N, state_dim)`` spec expanded to the env's batch shape:
+        enough for ``env.rollout``, not for a ``Collector``.
+
+        Args:
+            env: the env (before or after transforms) the primer will be appended to; its
+                ``full_observation_spec`` must hold the groups of ``state_key``.
+        """
+        from torchrl.data import Composite
         from torchrl.envs.transforms import TensorDictPrimer
 
-        shape = (self.policy.n_agents, self.policy.state_dim)
         p = next(self.policy.parameters())
-        spec = Unbounded(shape=shape, dtype=p.dtype, device=p.device)
-        return TensorDictPrimer({self.state_key: spec}, expand_specs=True)
+        if env is None:
+            flat = Unbounded(
+                shape=(self.policy.n_agents, self.policy.state_dim), dtype=p.dtype, device=p.device
+            )
+            return TensorDictPrimer({self.state_key: flat}, expand_specs=True)
+        *groups, name = self.state_key
+        spec_of = env.full_observation_spec
+        for depth in range(1, len(groups) + 1):
+            if tuple(groups[:depth]) not in spec_of.keys(include_nested=True):
+                raise ValueError(
+                    f"state_key {self.state_key!r}: the env has no group {tuple(groups[:depth])!r}"
+                )
+        shape = spec_of[tuple(groups)].shape if groups else env.batch_size
+        spec = Unbounded(shape=(*shape, self.policy.state_dim), dtype=p.dtype, device=env.device)
+        for depth in range(len(groups), 0, -1):
+            inner = spec_of[tuple(groups[:depth])].shape
+            spec = Composite({name: spec}, shape=inner, device=env.device)
+            name = groups[depth - 1]
+        return TensorDictPrimer(
+            Composite({name: spec}, shape=env.batch_size, device=env.device),
+            expand_specs=False,
+            reset_key="_reset",
+        )
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Read the observation and state, step the policy, write action, output and next state."""
@@ -182,7 +218,7 @@ def make_probabilistic_actor(
     ``module`` (a :class:`PHPolicy`) is re-pointed to write its deterministic gain to
     ``("agents", "loc")``; a :class:`LearnedScale` adds ``("agents", "scale")``; the actor samples
     ``("agents", "action")`` (and its log-probability, under ``log_prob_key``). The controller
-    state still goes to ``("next", *state_key)``: use ``module.make_tensordict_primer()`` on the env.
+    state still goes to ``("next", *state_key)``: use ``module.make_tensordict_primer(env)`` on the env.
 
     Args:
         module: the deterministic policy module.

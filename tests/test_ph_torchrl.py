@@ -101,7 +101,7 @@ def test_rollout_stand_in(kind):
     pol = make_policy(kind)
     module = PHPolicy(pol, dt=0.1, method="discrete_gradient" if kind == "ph_dg" else "euler")
     env = TransformedEnv(StandIn(), InitTracker())
-    env.append_transform(module.make_tensordict_primer())
+    env.append_transform(module.make_tensordict_primer(env))
     td = env.rollout(6, module)
     assert td["agents", "action"].shape == (B, 6, N, 1)
     assert td["agents", "ph_state"].shape == (B, 6, N, pol.state_dim)
@@ -146,7 +146,8 @@ def test_is_init_resets_state(kind):
 def test_gradients_through_rollout(kind):
     pol = make_policy(kind)
     module = PHPolicy(pol, dt=0.1, method="discrete_gradient" if kind == "ph_dg" else "euler")
-    env = TransformedEnv(StandIn(), module.make_tensordict_primer())
+    base = StandIn()
+    env = TransformedEnv(base, module.make_tensordict_primer(base))
     td = env.rollout(5, module)
     td["next", "agents", "reward"].sum().backward()
     for name, p in pol.named_parameters():
@@ -158,7 +159,8 @@ def test_probabilistic_actor():
     pol = make_policy("ph")
     module = PHPolicy(pol, dt=0.1)
     actor = make_probabilistic_actor(module, init_log_std=-2.0)
-    env = TransformedEnv(StandIn(), module.make_tensordict_primer())
+    base = StandIn()
+    env = TransformedEnv(base, module.make_tensordict_primer(base))
     from tensordict.nn import InteractionType, set_interaction_type
 
     with set_interaction_type(InteractionType.RANDOM):
@@ -174,6 +176,21 @@ def test_probabilistic_actor():
     with set_interaction_type(InteractionType.DETERMINISTIC):
         td_det = env.rollout(4, actor)
     torch.testing.assert_close(td_det["agents", "action"], td_det["agents", "loc"])
+
+
+def test_primer_keeps_the_group_shape_in_the_env_specs():
+    module = PHPolicy(make_policy("ph"), dt=0.1)
+    base = StandIn()
+    env = TransformedEnv(base, module.make_tensordict_primer(base))
+    spec = env.full_observation_spec
+    assert spec["agents"].shape == (B, N)  # what a Collector preallocates from
+    assert spec["agents", "ph_state"].shape == (B, N, module.policy.state_dim)
+    assert torch.equal(
+        env.reset()["agents", "ph_state"], torch.zeros(B, N, module.policy.state_dim)
+    )
+    other = PHPolicy(make_policy("ph"), dt=0.1, state_key=("team", "ph_state"))
+    with pytest.raises(ValueError, match="no group"):
+        other.make_tensordict_primer(base)
 
 
 def test_bad_arguments():
@@ -195,7 +212,7 @@ def test_rollout_kuramoto_torch_env(kind):
         pol, dt=env.config.dt, method="discrete_gradient" if kind == "ph_dg" else "euler"
     )
     tenv = TransformedEnv(env, InitTracker())
-    tenv.append_transform(module.make_tensordict_primer())
+    tenv.append_transform(module.make_tensordict_primer(env))
     td = tenv.rollout(8, module)
     assert td["agents", "action"].shape == (2, 8, N, 1)
     assert torch.isfinite(td["next", "agents", "reward"]).all()

@@ -29,7 +29,6 @@ from train.rl import (
     make_critic,
     make_env,
     rl_config_from_dict,
-    state_primer,
     train_config,
     train_rl,
     validate_rl,
@@ -314,7 +313,7 @@ def test_same_ppo_on_the_pettingzoo_wrapper():
     policy = PortHamiltonianController(graph, seed=0)
     module, actor = make_actor(policy, par.config.dt, group="oscillator")
     env = TransformedEnv(base, InitTracker())
-    env.append_transform(state_primer(env, module))
+    env.append_transform(module.make_tensordict_primer(env))
     obs_dim = env.full_observation_spec["oscillator", "observation"].shape[-1]
     critic = make_critic(obs_dim, n, centralised=True, group="oscillator")
     ppo = PPO(module, actor, critic, tiny(num_envs=1, minibatch_envs=1), group="oscillator")

@@ -120,7 +120,6 @@ __all__ = [
     "train_config",
     "PresetKuramotoEnv",
     "make_env",
-    "state_primer",
     "make_actor",
     "make_critic",
     "CentralisedValue",
@@ -215,32 +214,6 @@ class PresetKuramotoEnv(KuramotoTorchEnv):
         return out
 
 
-def state_primer(env, module):
-    """A :class:`~torchrl.envs.TensorDictPrimer` of the policy's state ``module.state_key``.
-
-    The state is zero after every reset (the initial state of every policy here). Unlike
-    :meth:`PHPolicy.make_tensordict_primer`, the spec of the agents' group keeps the group's
-    shape ``(*B, N)`` in the env's state spec, which the :class:`~torchrl.collectors.Collector`
-    needs to preallocate its batches (the other primer gives the group the env's shape ``B``).
-    """
-    from torchrl.data import Composite, Unbounded
-    from torchrl.envs import TensorDictPrimer
-
-    *groups, name = module.state_key
-    p = next(module.policy.parameters())
-    shape = env.full_observation_spec[tuple(groups)].shape
-    spec = Unbounded(shape=(*shape, module.policy.state_dim), dtype=p.dtype, device=env.device)
-    for depth in range(len(groups), 0, -1):
-        inner = env.full_observation_spec[tuple(groups[:depth])].shape
-        spec = Composite({name: spec}, shape=inner, device=env.device)
-        name = groups[depth - 1]
-    return TensorDictPrimer(
-        Composite({name: spec}, shape=env.batch_size, device=env.device),
-        expand_specs=False,
-        reset_key="_reset",  # the root flag (a PettingZoo env has one per group too)
-    )
-
-
 def make_env(cfg: RLConfig, tcfg: TrainConfig, problem: Problem, module=None, num_envs=None):
     """The training env: :class:`PresetKuramotoEnv` + ``InitTracker`` (+ ``module``'s state)."""
     from torchrl.envs import InitTracker, TransformedEnv
@@ -255,7 +228,7 @@ def make_env(cfg: RLConfig, tcfg: TrainConfig, problem: Problem, module=None, nu
     )
     env = TransformedEnv(base, InitTracker())
     if module is not None:
-        env.append_transform(state_primer(base, module))
+        env.append_transform(module.make_tensordict_primer(base))
     return env
 
 
