@@ -32,18 +32,17 @@ import typing
 from dataclasses import fields
 from pathlib import Path
 
-from .config import FIELD_DOCS, PRESETS, TrainConfig, apply_overrides, get_preset, validate
+from .config import (
+    FIELD_DOCS,
+    PRESETS,
+    TrainConfig,
+    apply_overrides,
+    get_preset,
+    parse_bool,
+    validate,
+)
 
 __all__ = ["main", "build_parser"]
-
-
-def _parse_bool(text: str) -> bool:
-    low = text.lower()
-    if low in ("1", "true", "yes", "on"):
-        return True
-    if low in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected a boolean (true/false), got {text!r}")
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
@@ -53,7 +52,7 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         if f.name == "preset":
             continue
         kind = hints[f.name]
-        conv = _parse_bool if kind is bool else kind
+        conv = parse_bool if kind is bool else kind
         group.add_argument(
             "--" + f.name.replace("_", "-"),
             dest=f.name,

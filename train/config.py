@@ -144,12 +144,12 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
-def _field_docs() -> dict[str, str]:
-    """Field docstrings, read from the source (for the CLI help)."""
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstrings of a dataclass's fields, read from its source (for the CLI help)."""
     import ast
     import inspect
 
-    tree = ast.parse(inspect.getsource(TrainConfig))
+    tree = ast.parse(inspect.getsource(cls))
     docs: dict[str, str] = {}
     body = tree.body[0].body
     for a, b in zip(body, body[1:], strict=False):
@@ -158,11 +158,23 @@ def _field_docs() -> dict[str, str]:
             and isinstance(b, ast.Expr)
             and isinstance(b.value, ast.Constant)
         ):
-            docs[a.target.id] = b.value.value
+            docs[a.target.id] = " ".join(b.value.value.split())
     return docs
 
 
-FIELD_DOCS = _field_docs()
+def parse_bool(text: str) -> bool:
+    """A command-line boolean: ``true/false``, ``yes/no``, ``on/off`` or ``1/0``."""
+    import argparse
+
+    low = text.lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected a boolean (true/false), got {text!r}")
+
+
+FIELD_DOCS = field_docs(TrainConfig)
 
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
@@ -204,7 +216,8 @@ def _hints() -> dict[str, type]:
     return typing.get_type_hints(TrainConfig)
 
 
-def _check_type(name: str, value, kind) -> None:
+def check_type(name: str, value, kind: type, what: str = "config field") -> None:
+    """Raise ``ValueError`` unless ``value`` has the field type ``kind`` (no bools for numbers)."""
     if kind is bool:
         ok = isinstance(value, bool)
     elif kind is int:
@@ -215,7 +228,7 @@ def _check_type(name: str, value, kind) -> None:
         ok = isinstance(value, kind)
     if not ok:
         raise ValueError(
-            f"config field {name!r} must be of type {kind.__name__}, got {value!r} "
+            f"{what} {name!r} must be of type {kind.__name__}, got {value!r} "
             f"({type(value).__name__})"
         )
 
@@ -225,7 +238,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     if not isinstance(cfg, TrainConfig):
         raise ValueError(f"expected a TrainConfig, got {type(cfg).__name__}")
     for name, kind in _hints().items():
-        _check_type(name, getattr(cfg, name), kind)
+        check_type(name, getattr(cfg, name), kind)
     choices = {
         "topology": TOPOLOGIES,
         "plant": PLANTS,

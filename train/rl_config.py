@@ -8,9 +8,7 @@ trainer's :class:`~train.config.TrainConfig` of the same problem and policy.
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import inspect
 import math
 import typing
 from dataclasses import dataclass, fields
@@ -18,7 +16,15 @@ from pathlib import Path
 
 from kuramoto_env.graphs import TOPOLOGIES
 
-from .config import PRESETS, TrainConfig, get_preset, validate
+from .config import (
+    PRESETS,
+    TrainConfig,
+    check_type,
+    field_docs,
+    get_preset,
+    parse_bool,
+    validate,
+)
 
 __all__ = [
     "ALGOS",
@@ -134,37 +140,7 @@ class RLConfig:
         return dataclasses.asdict(self)
 
 
-def _field_docs() -> dict[str, str]:
-    tree = ast.parse(inspect.getsource(RLConfig))
-    body = tree.body[0].body
-    docs = {}
-    for a, b in zip(body, body[1:], strict=False):
-        if (
-            isinstance(a, ast.AnnAssign)
-            and isinstance(b, ast.Expr)
-            and isinstance(b.value, ast.Constant)
-        ):
-            docs[a.target.id] = " ".join(b.value.value.split())
-    return docs
-
-
-RL_FIELD_DOCS = _field_docs()
-
-
-def _check_type(name: str, value, kind) -> None:
-    if kind is bool:
-        ok = isinstance(value, bool)
-    elif kind is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif kind is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    else:
-        ok = isinstance(value, kind)
-    if not ok:
-        raise ValueError(
-            f"RL config field {name!r} must be of type {kind.__name__}, got {value!r} "
-            f"({type(value).__name__})"
-        )
+RL_FIELD_DOCS = field_docs(RLConfig)
 
 
 def validate_rl(cfg: RLConfig) -> RLConfig:
@@ -172,7 +148,7 @@ def validate_rl(cfg: RLConfig) -> RLConfig:
     if not isinstance(cfg, RLConfig):
         raise ValueError(f"expected an RLConfig, got {type(cfg).__name__}")
     for name, kind in typing.get_type_hints(RLConfig).items():
-        _check_type(name, getattr(cfg, name), kind)
+        check_type(name, getattr(cfg, name), kind, what="RL config field")
     choices = {
         "algo": ALGOS,
         "policy": tuple(RL_POLICIES),
@@ -260,15 +236,6 @@ def train_config(cfg: RLConfig, check: bool = True) -> TrainConfig:
 
 
 # --------------------------------------------------------------------------- command line
-def _parse_bool(text: str) -> bool:
-    low = text.lower()
-    if low in ("1", "true", "yes", "on"):
-        return True
-    if low in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected a boolean (true/false), got {text!r}")
-
-
 def add_rl_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``python -m train rl``: ``--out``, ``--resume`` and one per :class:`RLConfig` field."""
     parser.add_argument("--out", type=Path, default=None, help="output folder")
@@ -281,7 +248,7 @@ def add_rl_arguments(parser: argparse.ArgumentParser) -> None:
         group.add_argument(
             "--" + f.name.replace("_", "-"),
             dest=f.name,
-            type=_parse_bool if kind is bool else kind,
+            type=parse_bool if kind is bool else kind,
             default=None,
             metavar=kind.__name__.upper(),
             help=f"{RL_FIELD_DOCS.get(f.name, '')} (default: {f.default!r})",
