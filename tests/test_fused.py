@@ -138,3 +138,29 @@ def test_fused_rollout_matches_generic_rollout(hamiltonian):
     for a, b in zip(fp, gp, strict=True):
         assert torch.count_nonzero(b) > 0
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_fused_rollout_without_gradients_keeps_no_per_step_terms(monkeypatch):
+    # Evaluation runs under no_grad: the same numbers, but no edge terms kept for a backward.
+    from train import fused_rollout
+    from train.rollout import closed_loop_rollout
+
+    g = _graph()
+    edges = edge_list(g, dtype=F64)
+    c = PortHamiltonianController(g, hamiltonian_kwargs={"bias": True}, seed=7, dtype=F64)
+    theta0 = 0.3 * torch.randn(4, 10, generator=torch.Generator().manual_seed(3), dtype=F64)
+    kept = []
+    real_forward = fused_rollout._Rollout.forward
+
+    def spy(ctx, *args):
+        out = real_forward(ctx, *args)
+        kept.append(len(ctx.p_saved))
+        return out
+
+    monkeypatch.setattr(fused_rollout._Rollout, "forward", staticmethod(spy))
+    args = (c, "second_order", theta0, theta0.clone(), None, edges, 0.4, 0.1, 12)
+    with torch.no_grad():
+        quiet = closed_loop_rollout(*args, record=True)
+    loud = closed_loop_rollout(*args, record=True)
+    assert kept == [0, 12]
+    assert torch.equal(quiet.x, loud.x.detach()) and torch.equal(quiet.u, loud.u.detach())

@@ -85,6 +85,11 @@ def ph_euler_rollout(
         float(dt),
         int(n_steps),
         policy_fused.fused_kind(policy),
+        # Keep each step's edge terms for the backward pass only if there will be one: without
+        # gradients (evaluation over long horizons, many conditions, dense graphs) memory stays
+        # O(one step), with the same arithmetic.
+        torch.is_grad_enabled()
+        and any(t is not None and t.requires_grad for t in (theta0, x0, s.jr, s.g, h.K, h.b)),
     )
     batch = theta0.shape[:-1]
     n = theta0.shape[-1]
@@ -103,7 +108,7 @@ class _Rollout(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, theta0, x0, xi0, jr, g, k, b, consts):
-        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind = consts
+        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, keep = consts
         theta, x = theta0, x0
         xi = policy_fused.to_agent_major(xi0)
         thetas, xs, gains, c_saved, p_saved = [theta0], [x0], [], [], []
@@ -114,8 +119,9 @@ class _Rollout(torch.autograd.Function):
             thetas.append(theta)
             xs.append(x)
             gains.append(q)
-            c_saved.append(cs)
-            p_saved.append(ps)
+            if keep:
+                c_saved.append(cs)
+                p_saved.append(ps)
         ctx.c_saved, ctx.p_saved = c_saved, p_saved
         ctx.save_for_backward(jr, g, k)
         ctx.consts = consts
@@ -127,7 +133,7 @@ class _Rollout(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, g_thetas, g_xs, g_gains):
         jr, g, k = ctx.saved_tensors
-        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind = ctx.consts
+        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, _ = ctx.consts
         like = ctx.p_saved[0][4]  # pull: (M, N)
         zeros = torch.zeros((n_steps + 1, *like.shape), dtype=like.dtype, device=like.device)
         g_thetas = zeros if g_thetas is None else g_thetas
