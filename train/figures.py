@@ -35,7 +35,7 @@ from .direct import (
     rollout,
     train,
 )
-from .runio import CONFIG_FILE, METRICS_FILE
+from .runio import CONFIG_FILE, METRICS_FILE, config_diff
 
 __all__ = [
     "ConstantGain",
@@ -154,8 +154,7 @@ def ensure_run(
     )
     if (out / CONFIG_FILE).exists():
         old = config_from_dict(json.loads((out / CONFIG_FILE).read_text())).to_dict()
-        new = cfg.to_dict()
-        if any(old[k] != new[k] for k in new if k not in RESUMABLE_FIELDS):
+        if config_diff(old, cfg.to_dict(), RESUMABLE_FIELDS):
             k = 0
             while out.with_name(f"{out.name}.stale-{k}").exists():
                 k += 1

@@ -24,6 +24,7 @@ __all__ = [
     "write_json",
     "save_checkpoint",
     "prepare_out",
+    "config_diff",
 ]
 
 CONFIG_FILE = "config.json"
@@ -57,6 +58,12 @@ def save_checkpoint(path: Path, state: dict) -> None:
     atomic_write_bytes(path, lambda f: torch.save(state, f))
 
 
+def config_diff(old: dict, new: dict, skip: Iterable[str] = ()) -> list[str]:
+    """The sorted names of the fields whose values differ between two configs, ``skip`` aside."""
+    skip = set(skip)
+    return sorted(k for k in set(old) | set(new) if k not in skip and old.get(k) != new.get(k))
+
+
 def prepare_out(
     out: Path,
     cfg_dict: dict,
@@ -83,11 +90,7 @@ def prepare_out(
     if not holds_run:
         return None
     if cfg_path.exists():
-        skip = set(resumable)
-        old = normalise(json.loads(cfg_path.read_text()))
-        diff = sorted(
-            k for k in set(old) | set(cfg_dict) if k not in skip and old.get(k) != cfg_dict.get(k)
-        )
+        diff = config_diff(normalise(json.loads(cfg_path.read_text())), cfg_dict, resumable)
         if diff:
             raise ValueError(
                 f"--resume: {out} holds a run with another configuration (fields differ: {diff})"
