@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from train.figures import ConstantGain, ensure_run, fig_uncontrolled, run_dir
 from train.results import PLAN, write_results
 
@@ -57,6 +59,45 @@ def test_a_run_made_with_other_settings_is_kept_aside_and_retrained(tmp_path):
     assert json.loads((out / "metrics.json").read_text())["epochs"] == 3
     stale = out.with_name(out.name + ".stale-0")
     assert json.loads((stale / "metrics.json").read_text()) == first
+
+
+@pytest.mark.parametrize("policy", ["ph", "distributed_mlp"])
+def test_fields_a_policy_does_not_read_do_not_change_its_run(tmp_path, policy):
+    import dataclasses
+
+    from train.config import PH_FIELDS, get_preset, unused_fields
+    from train.direct import train
+
+    tiny = dict(n_agents=8, n_train=2, n_test=4, fine_check=False, hold_factor=1, epochs=2)
+    base = dataclasses.replace(get_preset("paper"), policy=policy, **tiny)
+    other = {
+        "epsilon": 0.3,
+        "state_dim": 3,
+        "init_scale": 0.5,
+        "hamiltonian": "quadratic",
+        "bias": False,
+        "alpha_bound": "collatz",
+        "hidden": 7,
+    }
+    changed = dataclasses.replace(base, **{k: other[k] for k in unused_fields(policy)})
+    _, a = train(base, progress=False)
+    _, b = train(changed, progress=False)
+    assert a["losses"] == b["losses"] and a["r_final_test_mean"] == b["r_final_test_mean"]
+    assert set(unused_fields(policy)) <= set(other) and set(PH_FIELDS) <= set(other)
+    # ...and the staleness check of the results plan ignores them: the run is reused.
+    out = ensure_run(tmp_path, "paper", policy, "watts_strogatz", progress=False, **tiny)
+    first = json.loads((out / "metrics.json").read_text())
+    ensure_run(
+        tmp_path,
+        "paper",
+        policy,
+        "watts_strogatz",
+        progress=False,
+        **tiny,
+        **{k: other[k] for k in unused_fields(policy)},
+    )
+    assert json.loads((out / "metrics.json").read_text()) == first
+    assert not out.with_name(out.name + ".stale-0").exists()
 
 
 def test_uncontrolled_figure_is_written(tmp_path):

@@ -27,6 +27,7 @@ __all__ = [
     "apply_overrides",
     "validate",
     "config_from_dict",
+    "unused_fields",
 ]
 
 POLICIES = ("ph", "centralised_mlp", "distributed_mlp", "gru")
@@ -175,6 +176,17 @@ def parse_bool(text: str) -> bool:
 
 
 FIELD_DOCS = field_docs(TrainConfig)
+
+PH_FIELDS = ("state_dim", "epsilon", "hamiltonian", "bias", "alpha_bound", "init_scale")
+"""Fields read only when ``policy == "ph"``."""
+BASELINE_FIELDS = ("hidden",)
+"""Fields read only by the MLP and GRU baselines."""
+
+
+def unused_fields(policy: str) -> tuple[str, ...]:
+    """The fields that do not enter a run of ``policy`` (changing them cannot change its numbers)."""
+    return BASELINE_FIELDS if policy == "ph" else PH_FIELDS
+
 
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),

@@ -24,7 +24,7 @@ from torch import Tensor, nn
 from kuramoto_env.graphs import TOPOLOGIES
 from kuramoto_env.physics import order_parameter
 
-from .config import TrainConfig, config_from_dict, get_preset
+from .config import TrainConfig, config_from_dict, get_preset, unused_fields
 from .direct import (
     RESUMABLE_FIELDS,
     Problem,
@@ -145,7 +145,8 @@ def ensure_run(
 
     A run made with other settings than the current preset's (the preset changed since) is stale:
     its folder is renamed to ``<folder>.stale-<k>`` (kept, never deleted) and the run is trained
-    anew. A finished run whose metrics predate a metric of :func:`train.direct.evaluate` is
+    anew; fields that the run's policy does not read (:func:`train.config.unused_fields`) are
+    not compared. A finished run whose metrics predate a metric of :func:`train.direct.evaluate` is
     re-evaluated from its checkpoint (its training record is kept).
     """
     out = run_dir(runs, preset, policy, topology, plant)
@@ -154,7 +155,7 @@ def ensure_run(
     )
     if (out / CONFIG_FILE).exists():
         old = config_from_dict(json.loads((out / CONFIG_FILE).read_text())).to_dict()
-        if config_diff(old, cfg.to_dict(), RESUMABLE_FIELDS):
+        if config_diff(old, cfg.to_dict(), (*RESUMABLE_FIELDS, *unused_fields(policy))):
             k = 0
             while out.with_name(f"{out.name}.stale-{k}").exists():
                 k += 1
