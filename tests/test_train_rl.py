@@ -351,3 +351,32 @@ def test_rl_results_table_and_figure(tmp_path):
     assert "| square_lattice | pH (ours) | MAPPO | not run |" in text
     assert "| watts_strogatz | pH (ours) | direct | not run |" in text
     assert fig.exists() and fig.stat().st_size > 0
+
+
+@pytest.mark.parametrize("policy", ["ph", "distributed_mlp"])
+def test_a_run_on_another_preset_is_stale(tmp_path, monkeypatch, policy):
+    """A run is current while the preset's problem and policy settings stay; a run without
+    problem.json (made before it existed) is current only if its checkpoint re-evaluates to
+    its stored numbers bitwise."""
+    from train import config as train_cfg
+    from train.rl import PROBLEM_FILE
+    from train.rl_results import _problem_is_current
+
+    cfg = tiny(policy=policy)
+    train_rl(cfg, out=tmp_path, progress=False)
+    assert _problem_is_current(tmp_path, cfg)
+    (tmp_path / PROBLEM_FILE).unlink()
+    assert _problem_is_current(tmp_path, cfg)  # legacy run: re-evaluated, same numbers
+    assert (tmp_path / PROBLEM_FILE).exists()  # ... and the file written for it
+    # A pH-only setting of the preset changes: stale for pH, current for a baseline.
+    bench = train_cfg.PRESETS["benchmark"]
+    monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, epsilon=0.3))
+    assert _problem_is_current(tmp_path, cfg) == (policy != "ph")
+    (tmp_path / PROBLEM_FILE).unlink()
+    assert _problem_is_current(tmp_path, cfg) == (policy != "ph")
+    # A setting of the problem changes: stale for every policy.
+    monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, x0_std=0.4))
+    assert not _problem_is_current(tmp_path, cfg)
+    # Direct-training settings do not enter an RL run.
+    monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, epochs=3))
+    assert _problem_is_current(tmp_path, cfg)

@@ -212,6 +212,10 @@ PRESETS: dict[str, TrainConfig] = {
         lr_schedule="cosine",
         keep_best=True,
         dt=0.05,
+        # pH only: L2 gain <= 1/0.05 = 20 instead of 1.18. With 0.85 the trained controllers got
+        # their effort from a period-2 forward-Euler oscillation; with 0.05 they control in
+        # continuous time (the dt/10 check agrees) and do better (docs/results.md).
+        epsilon=0.05,
     ),
 }
 """The named presets; see ``docs/results.md`` for why each setting."""

@@ -55,6 +55,7 @@ generator and exploration noise from ``(seed, k)``, so a resumed run ends with t
 as an uninterrupted one (the checkpoint holds the models, the optimizer and ``k``).
 
 Output folder (shared code of :mod:`train.runio`): ``config.json`` (the :class:`RLConfig`),
+``problem.json`` (the direct config of the problem and policy, :func:`train_config`),
 ``checkpoint.pt`` (written atomically every ``checkpoint_every`` batches and at the end; its
 ``"model"`` entry is the policy's ``state_dict``, as in the direct trainer) and ``metrics.json``
 (:func:`train.direct.evaluate`'s fields, ``train_seconds``, ``epochs`` = PPO iterations, ``frames``,
@@ -126,9 +127,14 @@ __all__ = [
     "PPO",
     "train_rl",
     "load_rl_run",
+    "PROBLEM_FILE",
     "add_rl_arguments",
     "rl_config_from_args",
 ]
+
+
+PROBLEM_FILE = "problem.json"
+"""A run's direct-trainer config (:func:`train_config`): the problem and policy it was made on."""
 
 
 # --------------------------------------------------------------------------- env
@@ -522,6 +528,7 @@ def train_rl(
             map_location=cfg.device,
         )
         write_json(out_path / CONFIG_FILE, cfg.to_dict())
+        write_json(out_path / PROBLEM_FILE, train_config(cfg).to_dict())
     old_threads = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)

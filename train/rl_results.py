@@ -15,9 +15,12 @@ import dataclasses
 import json
 from pathlib import Path
 
-from .config import get_preset
+from .config import get_preset, unused_fields
+from .direct import evaluate
 from .results import _replace_block
-from .rl import RL_POLICIES, RLConfig, train_rl
+from .rl import PROBLEM_FILE, RL_POLICIES, RLConfig, load_rl_run, train_rl
+from .rl_config import train_config
+from .runio import METRICS_FILE, config_diff, write_json
 
 __all__ = [
     "RL_PLAN",
@@ -68,13 +71,59 @@ def rl_config(topology: str, algo: str, policy: str, frames: int = RL_FRAMES) ->
     )
 
 
+DIRECT_ONLY_FIELDS = (
+    "epochs",
+    "batch_size",
+    "lr",
+    "lr_schedule",
+    "grad_clip",
+    "keep_best",
+    "checkpoint_every",
+    "log_every",
+    "threads",
+)
+"""Fields of the direct trainer's config that an RL run never reads (its own are in RLConfig)."""
+
+
+def _problem_is_current(out: Path, cfg: RLConfig) -> bool:
+    """Whether the finished run in ``out`` was made on the current preset's problem and policy.
+
+    Runs record the direct config they used (``problem.json``). A run made before that file existed
+    is checked by re-evaluating its checkpoint on the current problem: if the held-out figures are
+    bitwise those it stored, the run is current and the file is written for it.
+    """
+    expected = train_config(cfg).to_dict()
+    skip = (*DIRECT_ONLY_FIELDS, *unused_fields(expected["policy"]))
+    if (out / PROBLEM_FILE).exists():
+        stored = json.loads((out / PROBLEM_FILE).read_text())
+        return not config_diff(stored, expected, skip)
+    _, tcfg, problem, policy, metrics = load_rl_run(out)
+    fresh = evaluate(tcfg, problem, policy)
+    keys = ("r_final_test_mean", "r_final_test_min", "r_hold_test_mean", "control_energy")
+    if all(fresh[k] == metrics[k] for k in keys):
+        write_json(out / PROBLEM_FILE, expected)
+        return True
+    return False
+
+
 def ensure_rl_run(
     runs: Path, topology: str, algo: str, policy: str, frames: int = RL_FRAMES, progress=True
 ) -> Path:
-    """Train the run if its folder has no ``metrics.json`` (resuming a checkpoint if any)."""
+    """Train the run if its folder has no ``metrics.json`` (resuming a checkpoint if any).
+
+    A finished run made on another problem or policy than the current ``benchmark`` preset's (the
+    preset changed since; see :func:`_problem_is_current`) is stale: its folder is renamed to
+    ``<folder>.stale-<k>`` (kept, never deleted) and the run is trained anew.
+    """
     out = rl_run_dir(runs, topology, algo, policy)
-    if not (out / "metrics.json").exists():
-        cfg = rl_config(topology, algo, policy, frames)
+    cfg = rl_config(topology, algo, policy, frames)
+    if (out / METRICS_FILE).exists() and not _problem_is_current(out, cfg):
+        k = 0
+        while out.with_name(f"{out.name}.stale-{k}").exists():
+            k += 1
+        out.rename(out.with_name(f"{out.name}.stale-{k}"))
+        print(f"{out}: made on another problem than the current preset's; kept as .stale-{k}")
+    if not (out / METRICS_FILE).exists():
         train_rl(cfg, out=out, resume=out.exists(), progress=progress)
     return out
 
