@@ -333,7 +333,7 @@ def test_same_ppo_on_the_pettingzoo_wrapper():
 
 
 # --------------------------------------------------------------------------- docs/rl.md
-def test_rl_results_table_and_figure(tmp_path):
+def test_rl_results_table_and_figure(tmp_path, monkeypatch):
     """The table shows a run's own numbers, "not run" for the others; prose is kept."""
     from train.rl_results import rl_run_dir, write_rl_results
 
@@ -351,6 +351,14 @@ def test_rl_results_table_and_figure(tmp_path):
     assert "| square_lattice | pH (ours) | MAPPO | not run |" in text
     assert "| watts_strogatz | pH (ours) | direct | not run |" in text
     assert fig.exists() and fig.stat().st_size > 0
+    # After a change of the preset's pH settings the run's numbers are no longer shown.
+    from train import config as train_cfg
+
+    bench = train_cfg.PRESETS["benchmark"]
+    monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, epsilon=0.3))
+    write_rl_results(runs, tmp_path / "no_direct", doc, tmp_path / "figs", train_missing=False)
+    row = next(line for line in doc.read_text().splitlines() if "| pH (ours) | MAPPO |" in line)
+    assert "stale" in row and f"{m['r_final_test_mean']:.5f}" not in row
 
 
 @pytest.mark.parametrize("policy", ["ph", "distributed_mlp"])
@@ -364,19 +372,19 @@ def test_a_run_on_another_preset_is_stale(tmp_path, monkeypatch, policy):
 
     cfg = tiny(policy=policy)
     train_rl(cfg, out=tmp_path, progress=False)
-    assert _problem_is_current(tmp_path, cfg)
+    assert _problem_is_current(tmp_path)
     (tmp_path / PROBLEM_FILE).unlink()
-    assert _problem_is_current(tmp_path, cfg)  # legacy run: re-evaluated, same numbers
+    assert _problem_is_current(tmp_path)  # legacy run: re-evaluated, same numbers
     assert (tmp_path / PROBLEM_FILE).exists()  # ... and the file written for it
     # A pH-only setting of the preset changes: stale for pH, current for a baseline.
     bench = train_cfg.PRESETS["benchmark"]
     monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, epsilon=0.3))
-    assert _problem_is_current(tmp_path, cfg) == (policy != "ph")
+    assert _problem_is_current(tmp_path) == (policy != "ph")
     (tmp_path / PROBLEM_FILE).unlink()
-    assert _problem_is_current(tmp_path, cfg) == (policy != "ph")
+    assert _problem_is_current(tmp_path) == (policy != "ph")
     # A setting of the problem changes: stale for every policy.
     monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, x0_std=0.4))
-    assert not _problem_is_current(tmp_path, cfg)
+    assert not _problem_is_current(tmp_path)
     # Direct-training settings do not enter an RL run.
     monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, epochs=3))
-    assert _problem_is_current(tmp_path, cfg)
+    assert _problem_is_current(tmp_path)

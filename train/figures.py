@@ -206,14 +206,21 @@ def fig_uncontrolled(path: Path, n_agents: int = 64, seed: int = 0, n_test: int 
     return path
 
 
+def _not_trained(ax, runs: Path, preset: str, topo: str) -> bool:
+    """Mark ``ax`` "not trained" when the preset's pH run on ``topo`` has no metrics yet."""
+    if (run_dir(runs, preset, "ph", topo) / METRICS_FILE).exists():
+        return False
+    ax.text(0.5, 0.5, "not trained", ha="center", va="center", transform=ax.transAxes)
+    ax.set_title(_TITLES[topo], fontsize=10)
+    return True
+
+
 def fig_closed_loop(runs: Path, path: Path, preset: str = "paper") -> Path:
     """Paper Fig. 2: closed-loop ``r(t)``, four topologies in 2 x 2, held-out set as a band."""
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.5))
     for ax, topo in zip(axes.flat, TOPOLOGIES, strict=True):
-        if not (run_dir(runs, preset, "ph", topo) / "metrics.json").exists():
-            ax.text(0.5, 0.5, "not trained", ha="center", va="center", transform=ax.transAxes)
-            ax.set_title(_TITLES[topo], fontsize=10)
+        if _not_trained(ax, runs, preset, topo):
             continue
         cfg, problem, policy, _ = load_run(run_dir(runs, preset, "ph", topo))
         te = trajectories(cfg, problem, policy, "test")
@@ -243,6 +250,8 @@ def fig_control(runs: Path, path: Path, preset: str = "paper") -> Path:
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
     for ax, topo in zip(axes.flat, TOPOLOGIES, strict=True):
+        if _not_trained(ax, runs, preset, topo):
+            continue
         cfg, problem, policy, _ = load_run(run_dir(runs, preset, "ph", topo))
         tr = trajectories(cfg, problem, policy, "train")
         u = tr["u"][:, 0, :]  # (n, N): first training IC, all agents
@@ -264,7 +273,11 @@ def fig_control(runs: Path, path: Path, preset: str = "paper") -> Path:
 
 
 def make_figures(runs: Path, out: Path, progress: bool = True) -> list[Path]:
-    """All figures of ``docs/results.md``; trains the missing ``paper`` pH runs first."""
+    """All figures of ``docs/results.md``; trains the missing ``paper`` pH runs first.
+
+    The ``paper_multi`` and ``benchmark`` figures are drawn from whichever of their pH runs exist
+    (``make results`` trains them); a graph without a run is marked "not trained".
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for topo in TOPOLOGIES:
@@ -274,8 +287,11 @@ def make_figures(runs: Path, out: Path, progress: bool = True) -> list[Path]:
         fig_closed_loop(runs, out / "closed_loop_paper.png", "paper"),
         fig_control(runs, out / "control_paper.png", "paper"),
     ]
-    if any((run_dir(runs, "paper_multi", "ph", t) / "metrics.json").exists() for t in TOPOLOGIES):
+    if any((run_dir(runs, "paper_multi", "ph", t) / METRICS_FILE).exists() for t in TOPOLOGIES):
         paths.append(fig_closed_loop(runs, out / "closed_loop_paper_multi.png", "paper_multi"))
+    if any((run_dir(runs, "benchmark", "ph", t) / METRICS_FILE).exists() for t in TOPOLOGIES):
+        paths.append(fig_closed_loop(runs, out / "closed_loop_benchmark.png", "benchmark"))
+        paths.append(fig_control(runs, out / "control_benchmark.png", "benchmark"))
     return paths
 
 

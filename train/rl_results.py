@@ -19,8 +19,8 @@ from .config import get_preset, unused_fields
 from .direct import evaluate
 from .results import _replace_block
 from .rl import PROBLEM_FILE, RL_POLICIES, RLConfig, load_rl_run, train_rl
-from .rl_config import train_config
-from .runio import METRICS_FILE, config_diff, write_json
+from .rl_config import rl_config_from_dict, train_config
+from .runio import CONFIG_FILE, METRICS_FILE, config_diff, write_json
 
 __all__ = [
     "RL_PLAN",
@@ -85,13 +85,16 @@ DIRECT_ONLY_FIELDS = (
 """Fields of the direct trainer's config that an RL run never reads (its own are in RLConfig)."""
 
 
-def _problem_is_current(out: Path, cfg: RLConfig) -> bool:
-    """Whether the finished run in ``out`` was made on the current preset's problem and policy.
+def _problem_is_current(out: Path) -> bool:
+    """Whether the finished run in ``out`` is on its config's problem under the current preset.
+
+    The problem and policy that the run's RL config gives now: :func:`train.rl_config.train_config`.
 
     Runs record the direct config they used (``problem.json``). A run made before that file existed
     is checked by re-evaluating its checkpoint on the current problem: if the held-out figures are
     bitwise those it stored, the run is current and the file is written for it.
     """
+    cfg = rl_config_from_dict(json.loads((out / CONFIG_FILE).read_text()))
     expected = train_config(cfg).to_dict()
     skip = (*DIRECT_ONLY_FIELDS, *unused_fields(expected["policy"]))
     if (out / PROBLEM_FILE).exists():
@@ -117,7 +120,7 @@ def ensure_rl_run(
     """
     out = rl_run_dir(runs, topology, algo, policy)
     cfg = rl_config(topology, algo, policy, frames)
-    if (out / METRICS_FILE).exists() and not _problem_is_current(out, cfg):
+    if (out / METRICS_FILE).exists() and not _problem_is_current(out):
         k = 0
         while out.with_name(f"{out.name}.stale-{k}").exists():
             k += 1
@@ -170,7 +173,15 @@ def rl_table(runs: Path, direct_runs: Path) -> str:
             for algo in ("mappo", "ippo"):
                 if (algo, policy) not in RL_ALGO_POLICIES:
                     continue
-                m = _load(rl_run_dir(runs, topo, algo, policy))
+                run = rl_run_dir(runs, topo, algo, policy)
+                m = _load(run)
+                if m is not None and not _problem_is_current(run):
+                    name = POLICY_NAMES[policy]
+                    rows.append(
+                        f"| {topo} | {name} | {algo.upper()} | stale: made on an earlier preset "
+                        "(`make rl-results` retrains it) | | | | | |"
+                    )
+                    continue
                 rows.append(_row(topo, policy, algo.upper(), m, m and m["frames"]))
             run = _direct_dir(direct_runs, topo, policy)
             d = _load(run)
@@ -257,8 +268,9 @@ def fig_learning_curves(runs: Path, direct_runs: Path, path: Path) -> Path:
     fig, axes = plt.subplots(1, len(RL_TOPOLOGIES), figsize=(11, 4), sharey=True)
     for ax, topo in zip(axes, RL_TOPOLOGIES, strict=True):
         for algo, policy in RL_ALGO_POLICIES:
-            m = _load(rl_run_dir(runs, topo, algo, policy))
-            if m is None:
+            run = rl_run_dir(runs, topo, algo, policy)
+            m = _load(run)
+            if m is None or not _problem_is_current(run):  # missing, or made on another preset
                 continue
             c = m["curve"]
             style = "-" if algo == "mappo" else ":"
