@@ -15,6 +15,8 @@ import dataclasses
 import json
 from pathlib import Path
 
+import torch
+
 from .config import get_preset, unused_fields
 from .direct import evaluate
 from .results import _replace_block
@@ -101,7 +103,13 @@ def _problem_is_current(out: Path) -> bool:
         stored = json.loads((out / PROBLEM_FILE).read_text())
         return not config_diff(stored, expected, skip)
     _, tcfg, problem, policy, metrics = load_rl_run(out)
-    fresh = evaluate(tcfg, problem, policy)
+    threads = torch.get_num_threads()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)  # as the run evaluated itself: same reduction order
+    try:
+        fresh = evaluate(tcfg, problem, policy)
+    finally:
+        torch.set_num_threads(threads)
     keys = ("r_final_test_mean", "r_final_test_min", "r_hold_test_mean", "control_energy")
     if all(fresh[k] == metrics[k] for k in keys):
         write_json(out / PROBLEM_FILE, expected)
