@@ -171,3 +171,24 @@ def test_discretisation_check_reports_a_finer_step():
     assert metrics["fine_step_dt"] == pytest.approx(cfg.dt / 10)
     assert 0.0 <= metrics["u_sign_flip_rate"] <= 1.0
     assert metrics["euler_stiffness"] > 0 and metrics["bias_max_abs"] >= 0
+
+
+@pytest.mark.parametrize("policy", ["distributed_mlp", "gru"])
+def test_rollout_without_autograd_and_in_chunks_gives_the_same_numbers(policy, monkeypatch):
+    """The no-grad rollout (preallocated buffers) and the time-chunked disagreement cost are
+    memory measures only: bitwise the numbers of the autograd path and of one big sum."""
+    from train import rollout as ro
+
+    cfg = TrainConfig(n_agents=8, n_train=3, n_test=4, policy=policy, fine_check=False)
+    problem = build_problem(cfg)
+    pol = make_policy(cfg, problem.graph)
+    args = (cfg, problem, pol, problem.test_theta0, problem.test_x0, 2 * cfg.n_steps)
+    with_grad = direct.rollout(*args, record=True)
+    with torch.no_grad():
+        without = direct.rollout(*args, record=True)
+    monkeypatch.setattr(ro, "STAGE_CHUNK", 1)  # one step per chunk
+    with torch.no_grad():
+        chunked = direct.rollout(*args, record=True)
+    for other in (without, chunked):
+        for name in ("theta", "x", "u", "cost_per_ic", "energy", "r_final"):
+            assert torch.equal(getattr(with_grad, name).detach(), getattr(other, name)), name

@@ -169,18 +169,33 @@ def closed_loop_rollout(
         )
     else:
         theta, x = theta0, x0
-        thetas, xs, us = [theta0], [x0], []
-        for _ in range(n_steps):
+        if torch.is_grad_enabled():
+            thetas, xs, us = [theta0], [x0], []
+        else:
+            # Without autograd the trajectory goes into buffers allocated once: a list of small
+            # per-step tensors between the large edge-sized temporaries fragments the heap, and
+            # the process grew past 24 GB on the complete graph's held-out set. Same numbers.
+            thetas = theta0.new_empty((n_steps + 1, *theta0.shape))
+            xs = x0.new_empty((n_steps + 1, *x0.shape))
+            us = theta0.new_empty((n_steps, *theta0.shape))
+            thetas[0], xs[0] = theta0, x0
+        for k in range(n_steps):
             state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
             gain = plant_gain(u)
             theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, dt, method)
-            thetas.append(theta)
-            xs.append(x)
-            us.append(gain)
-        theta_all, x_all, u_all = torch.stack(thetas), torch.stack(xs), torch.stack(us)
+            if isinstance(thetas, list):
+                thetas.append(theta)
+                xs.append(x)
+                us.append(gain)
+            else:
+                thetas[k + 1], xs[k + 1], us[k] = theta, x, gain
+        if isinstance(thetas, list):
+            theta_all, x_all, u_all = torch.stack(thetas), torch.stack(xs), torch.stack(us)
+        else:
+            theta_all, x_all, u_all = thetas, xs, us
     z = x_all[1:] if cost_on == "frequencies" else theta_all[1:]  # (n_steps, *B, N)
     u_sq = (u_all * u_all).sum(-1)  # (n_steps, *B)
-    stage = edge_sin2(z, edges).sum(-1)
+    stage = _disagreement(z, edges)
     if beta:
         stage = stage + beta * u_sq
     cost_per_ic = stage.mean(0) / edges.n_nodes
@@ -195,6 +210,24 @@ def closed_loop_rollout(
         energy=energy,
         r_final=order_parameter(z_final),
     )
+
+
+STAGE_CHUNK = 1 << 24
+"""Edge terms per chunk of :func:`_disagreement` (64 MiB in float32)."""
+
+
+def _disagreement(z: Tensor, edges: EdgeList) -> Tensor:
+    """``sum_ij P_ij sin^2(z_j - z_i)`` of every step, ``(n_steps, *B)``, a chunk of steps at a time.
+
+    All steps at once would hold ``n_steps x B x |E|`` edge terms: 5 GB per intermediate for the
+    complete graph's 1,024 held-out conditions over 5 T. Chunking over time leaves every sum as it
+    was (each step's sum is over its own edges), so the numbers are bitwise the same.
+    """
+    per_step = max(1, z[0].numel() // max(1, z.shape[-1]) * edges.n_edges)
+    chunk = max(1, STAGE_CHUNK // per_step)
+    if chunk >= len(z):
+        return edge_sin2(z, edges).sum(-1)
+    return torch.cat([edge_sin2(part, edges).sum(-1) for part in z.split(chunk)])
 
 
 class _ClosedLoopODE(nn.Module):
