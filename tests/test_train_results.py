@@ -83,6 +83,10 @@ def test_fields_a_policy_does_not_read_do_not_change_its_run(tmp_path, policy):
     _, a = train(base, progress=False)
     _, b = train(changed, progress=False)
     assert a["losses"] == b["losses"] and a["r_final_test_mean"] == b["r_final_test_mean"]
+    # A run started before such a change resumes after it.
+    train(base, out=tmp_path / "r", progress=False)
+    _, resumed = train(changed, out=tmp_path / "r", resume=True, progress=False)
+    assert resumed["losses"] == a["losses"]
     assert set(unused_fields(policy)) <= set(other) and set(PH_FIELDS) <= set(other)
     # ...and the staleness check of the results plan ignores them: the run is reused.
     out = ensure_run(tmp_path, "paper", policy, "watts_strogatz", progress=False, **tiny)

@@ -32,7 +32,7 @@ from torch import Tensor, nn
 from kuramoto_env.graphs import EdgeList, edge_list, make_graph
 from kuramoto_env.physics import critical_coupling, order_parameter
 
-from .config import TrainConfig, config_from_dict, validate
+from .config import TrainConfig, config_from_dict, unused_fields, validate
 from .rollout import Rollout, adjoint_rollout, closed_loop_rollout
 from .runio import (
     CHECKPOINT_FILE,
@@ -234,7 +234,8 @@ def _prepare_out(out: Path, cfg: TrainConfig, resume: bool) -> dict | None:
         cfg.to_dict(),
         resume,
         normalise=lambda d: config_from_dict(d).to_dict(),
-        resumable=RESUMABLE_FIELDS,
+        # fields that the policy never reads cannot change the run either
+        resumable=(*RESUMABLE_FIELDS, *unused_fields(cfg.policy)),
         map_location=cfg.device,
     )
 
