@@ -35,7 +35,7 @@ from .direct import (
     rollout,
     train,
 )
-from .runio import CONFIG_FILE, METRICS_FILE, config_diff
+from .runio import CONFIG_FILE, METRICS_FILE, config_diff, set_aside
 
 __all__ = [
     "ConstantGain",
@@ -156,11 +156,7 @@ def ensure_run(
     if (out / CONFIG_FILE).exists():
         old = config_from_dict(json.loads((out / CONFIG_FILE).read_text())).to_dict()
         if config_diff(old, cfg.to_dict(), (*RESUMABLE_FIELDS, *unused_fields(policy))):
-            k = 0
-            while out.with_name(f"{out.name}.stale-{k}").exists():
-                k += 1
-            out.rename(out.with_name(f"{out.name}.stale-{k}"))
-            print(f"{out}: made with other settings than the current preset; kept as .stale-{k}")
+            set_aside(out, "made with other settings than the current preset")
     metrics = out / METRICS_FILE
     if metrics.exists():
         known = json.loads(metrics.read_text())

@@ -22,7 +22,7 @@ from .direct import evaluate
 from .results import _replace_block
 from .rl import PROBLEM_FILE, RL_POLICIES, RLConfig, load_rl_run, train_rl
 from .rl_config import rl_config_from_dict, train_config
-from .runio import CONFIG_FILE, METRICS_FILE, config_diff, write_json
+from .runio import CONFIG_FILE, METRICS_FILE, config_diff, set_aside, write_json
 
 __all__ = [
     "RL_PLAN",
@@ -129,11 +129,7 @@ def ensure_rl_run(
     out = rl_run_dir(runs, topology, algo, policy)
     cfg = rl_config(topology, algo, policy, frames)
     if (out / METRICS_FILE).exists() and not _problem_is_current(out):
-        k = 0
-        while out.with_name(f"{out.name}.stale-{k}").exists():
-            k += 1
-        out.rename(out.with_name(f"{out.name}.stale-{k}"))
-        print(f"{out}: made on another problem than the current preset's; kept as .stale-{k}")
+        set_aside(out, "made on another problem than the current preset's")
     if not (out / METRICS_FILE).exists():
         train_rl(cfg, out=out, resume=out.exists(), progress=progress)
     return out

@@ -169,7 +169,8 @@ def closed_loop_rollout(
         )
     else:
         theta, x = theta0, x0
-        if torch.is_grad_enabled():
+        stacked = torch.is_grad_enabled()
+        if stacked:
             thetas, xs, us = [theta0], [x0], []
         else:
             # Without autograd the trajectory goes into buffers allocated once: a list of small
@@ -183,13 +184,13 @@ def closed_loop_rollout(
             state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
             gain = plant_gain(u)
             theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, dt, method)
-            if isinstance(thetas, list):
+            if stacked:
                 thetas.append(theta)
                 xs.append(x)
                 us.append(gain)
             else:
                 thetas[k + 1], xs[k + 1], us[k] = theta, x, gain
-        if isinstance(thetas, list):
+        if stacked:
             theta_all, x_all, u_all = torch.stack(thetas), torch.stack(xs), torch.stack(us)
         else:
             theta_all, x_all, u_all = thetas, xs, us
@@ -223,8 +224,8 @@ def _disagreement(z: Tensor, edges: EdgeList) -> Tensor:
     complete graph's 1,024 held-out conditions over 5 T. Chunking over time leaves every sum as it
     was (each step's sum is over its own edges), so the numbers are bitwise the same.
     """
-    per_step = max(1, z[0].numel() // max(1, z.shape[-1]) * edges.n_edges)
-    chunk = max(1, STAGE_CHUNK // per_step)
+    per_step = z[0].numel() // z.shape[-1] * edges.n_edges  # B x |E| edge terms
+    chunk = max(1, STAGE_CHUNK // max(1, per_step))
     if chunk >= len(z):
         return edge_sin2(z, edges).sum(-1)
     return torch.cat([edge_sin2(part, edges).sum(-1) for part in z.split(chunk)])

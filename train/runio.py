@@ -25,6 +25,7 @@ __all__ = [
     "save_checkpoint",
     "prepare_out",
     "config_diff",
+    "set_aside",
 ]
 
 CONFIG_FILE = "config.json"
@@ -62,6 +63,17 @@ def config_diff(old: dict, new: dict, skip: Iterable[str] = ()) -> list[str]:
     """The sorted names of the fields whose values differ between two configs, ``skip`` aside."""
     skip = set(skip)
     return sorted(k for k in set(old) | set(new) if k not in skip and old.get(k) != new.get(k))
+
+
+def set_aside(out: Path, why: str) -> Path:
+    """Rename the run folder ``out`` to ``<out>.stale-<k>`` (first free ``k``; nothing is deleted)."""
+    k = 0
+    while out.with_name(f"{out.name}.stale-{k}").exists():
+        k += 1
+    aside = out.with_name(f"{out.name}.stale-{k}")
+    out.rename(aside)
+    print(f"{out}: {why}; kept as .stale-{k}")
+    return aside
 
 
 def prepare_out(
