@@ -2,7 +2,7 @@ r"""Forward-Euler step of the pH controller with a hand-written backward pass.
 
 Training a controller by backpropagation through a rollout replays every tensor operation of every
 step; for ``N = 64`` agents the cost is per-operation overhead, not arithmetic. For the Hamiltonians
-of the form ``H_i = sum_r phi(z_r)``, ``z = K_i xi_i + b_i`` (``"logcosh"``: ``phi' = tanh``;
+of the form ``H_i = c_i sum_r phi(z_r)``, ``z = K_i xi_i + b_i`` (``"logcosh"``: ``phi' = tanh``;
 ``"quadratic"``: ``phi' = z``) and a scalar input per agent (``m = 1``), :class:`AffineEulerStep` is
 the Euler step of eq. (Controller) as ONE autograd node with a closed-form vector-Jacobian product.
 It computes the same numbers as ``PortHamiltonianController.step(..., method="euler")`` through the
@@ -11,17 +11,19 @@ meaning, so every structural guarantee is unchanged.
 
 Forward (per agent ``i``; ``E_c`` communication blocks ``g_e = G_{row(e), col(e)}``, each ``n x 1``)::
 
-    z = K xi + b,   t = phi'(z),   grad = K^T t                          (dH/dxi, closed form)
+    z = K xi + b,   t = phi'(z),   grad = c K^T t,  c = exp(s)          (dH/dxi, closed form)
     u_j   = sum_{e : col(e) = j} g_e . grad_row(e)                       (u = G^T dH/dxi)
     inj_i = sum_{e : row(e) = i} g_e y_col(e)                            (G y)
     xi'   = xi + dt (JR grad + inj)                                      (JR = J - alpha I - Lambda)
 
-Backward, for cotangents ``(g_xi', g_u)``, ``s = dt g_xi'``::
+The amplitude ``c_i = exp(s_i)`` is 1 (``s = None``) unless the Hamiltonian learns it.
+Backward, for cotangents ``(g_xi', g_u)``, ``sx = dt g_xi'``::
 
-    g_JR   = sum_B s grad^T,            g_grad = JR^T s + sum_{e : row(e) = i} g_e g_u,col(e)
-    g_g_e  = sum_B (s_row(e) y_col(e) + grad_row(e) g_u,col(e)),
-    g_y_j  = sum_{e : col(e) = j} g_e . s_row(e)
-    g_K    = sum_B (t g_grad^T + g_z xi^T),   g_z = phi''(z) * (K g_grad),   g_b = sum_B g_z
+    g_JR   = sum_B sx grad^T,           g_grad = JR^T sx + sum_{e : row(e) = i} g_e g_u,col(e)
+    g_g_e  = sum_B (sx_row(e) y_col(e) + grad_row(e) g_u,col(e)),
+    g_y_j  = sum_{e : col(e) = j} g_e . sx_row(e)
+    g_K    = sum_B (c t g_grad^T + g_z xi^T),   g_z = c phi''(z) * (K g_grad),   g_b = sum_B g_z
+    g_s    = sum_B grad . g_grad
     g_xi   = g_xi' + K^T g_z
 
 Not differentiable twice (``once_differentiable``); the ``"mlp"`` Hamiltonian, ``m > 1`` and the
@@ -80,9 +82,15 @@ def _sum_into(values: Tensor, index: Tensor, n_agents: int) -> Tensor:
     return out.index_add_(0, index, values)
 
 
-def euler_forward(xi, y, jr, g, k, b, row, col, dt, kind):
+def _amplitude(s: Tensor | None) -> Tensor | None:
+    """``c = exp(s)`` shaped ``(N, 1, 1)`` for the agent-major layout, or ``None``."""
+    return None if s is None else torch.exp(s)[:, None, None]
+
+
+def euler_forward(xi, y, jr, g, k, b, s, row, col, dt, kind):
     """Forward of the fused step in the agent-major layout: ``(xi_next, u, saved)``.
 
+    ``s``: the log-amplitudes ``(N,)`` of the Hamiltonian, or ``None`` (amplitude 1).
     ``xi``: ``(N, M, n)``; ``y``: ``(N, M)`` (``M`` batch entries); returns ``xi_next`` ``(N, M, n)``,
     ``u`` ``(N, M)`` and ``saved`` for :func:`euler_vjp` / :func:`parameter_grads`. Every per-agent
     product is one batched matrix multiplication over the agents.
@@ -92,6 +100,9 @@ def euler_forward(xi, y, jr, g, k, b, row, col, dt, kind):
     z = torch.bmm(xi, k_t) if b is None else torch.baddbmm(b.unsqueeze(1), xi, k_t)
     t = torch.tanh(z) if kind == "logcosh" else z
     grad = torch.bmm(t, k)  # K^T t
+    amp = _amplitude(s)
+    if amp is not None:
+        grad = grad * amp
     u = _sum_into(torch.bmm(grad.index_select(0, row), g)[..., 0], col, n_agents)
     y_col = y.index_select(0, col).unsqueeze(-1)  # (E_c, M, 1)
     inj = _sum_into(torch.bmm(y_col, g.transpose(-1, -2)), row, n_agents)
@@ -99,7 +110,7 @@ def euler_forward(xi, y, jr, g, k, b, row, col, dt, kind):
     return xi_next, u, (xi, t, grad, y_col)
 
 
-def euler_vjp(saved, g_xi_next, g_u, jr, g, k, row, col, dt, kind):
+def euler_vjp(saved, g_xi_next, g_u, jr, g, k, s, row, col, dt, kind):
     """State part of the vector-Jacobian product of :func:`euler_forward` (module docstring).
 
     Agent-major like the forward: ``g_xi_next`` ``(N, M, n)`` (or ``None``), ``g_u`` ``(N, M)`` (or
@@ -110,51 +121,55 @@ def euler_vjp(saved, g_xi_next, g_u, jr, g, k, row, col, dt, kind):
     n_agents = xi.shape[0]
     if g_xi_next is None:
         g_xi_next = torch.zeros_like(grad)
-    s = dt * g_xi_next
-    g_grad = torch.bmm(s, jr)  # JR^T s
-    s_row = s.index_select(0, row)  # (E_c, M, n)
+    sx = dt * g_xi_next
+    g_grad = torch.bmm(sx, jr)  # JR^T sx
+    sx_row = sx.index_select(0, row)  # (E_c, M, n)
     gu_col = None
     if g_u is not None:
         gu_col = g_u.index_select(0, col).unsqueeze(-1)  # (E_c, M, 1)
         g_grad = g_grad + _sum_into(torch.bmm(gu_col, g.transpose(-1, -2)), row, n_agents)
-    g_y = _sum_into(torch.bmm(s_row, g)[..., 0], col, n_agents)
-    g_z = torch.bmm(g_grad, k.transpose(-1, -2))  # K g_grad
+    g_y = _sum_into(torch.bmm(sx_row, g)[..., 0], col, n_agents)
+    amp = _amplitude(s)
+    g_grad_k = g_grad if amp is None else g_grad * amp  # cotangent of K^T t
+    g_z = torch.bmm(g_grad_k, k.transpose(-1, -2))  # c K g_grad
     if kind == "logcosh":
         g_z = g_z * (1 - t * t)
     g_xi = torch.baddbmm(g_xi_next, g_z, k)  # + K^T g_z
-    return g_xi, g_y, (s, s_row, gu_col, g_grad, g_z)
+    return g_xi, g_y, (sx, sx_row, gu_col, g_grad, g_grad_k, g_z)
 
 
-def parameter_grads(saved, factors, has_bias, row):
-    """Cotangents ``(g_jr, g_g, g_k, g_b)`` of the parameters, summed over the batch dimension.
+def parameter_grads(saved, factors, has_bias, has_amplitude, row):
+    """Cotangents ``(g_jr, g_g, g_k, g_b, g_s)`` of the parameters, summed over the batch dimension.
 
     ``saved`` and ``factors`` come from :func:`euler_forward` / :func:`euler_vjp`, for one step or
     concatenated along the batch dimension (``dim=1``) over the steps of a rollout.
     """
     xi, t, grad, y_col = saved
-    s, s_row, gu_col, g_grad, g_z = factors
-    g_jr = torch.bmm(s.transpose(1, 2), grad)
-    g_g = torch.bmm(s_row.transpose(1, 2), y_col)
+    sx, sx_row, gu_col, g_grad, g_grad_k, g_z = factors
+    g_jr = torch.bmm(sx.transpose(1, 2), grad)
+    g_g = torch.bmm(sx_row.transpose(1, 2), y_col)
     if gu_col is not None:
         g_g = torch.baddbmm(g_g, grad.index_select(0, row).transpose(1, 2), gu_col)
-    g_k = torch.baddbmm(torch.bmm(t.transpose(1, 2), g_grad), g_z.transpose(1, 2), xi)
+    g_k = torch.baddbmm(torch.bmm(t.transpose(1, 2), g_grad_k), g_z.transpose(1, 2), xi)
     g_b = g_z.sum(1) if has_bias else None
-    return g_jr, g_g, g_k, g_b
+    g_s = (grad * g_grad).sum((1, 2)) if has_amplitude else None  # d grad / d s = grad
+    return g_jr, g_g, g_k, g_b, g_s
 
 
 class AffineEulerStep(torch.autograd.Function):
     """One Euler step ``(xi, y) -> (xi', u)`` of eq. (Controller); see the module docstring."""
 
     @staticmethod
-    def forward(ctx, xi, y, jr, g, k, b, row, col, dt, kind):
+    def forward(ctx, xi, y, jr, g, k, b, s, row, col, dt, kind):
         """``xi``: (*B, N, n), ``y``: (*B, N, 1) -> ``xi'`` (*B, N, n), ``u`` (*B, N, 1)."""
         batch = xi.shape[:-2]
         xi_am = to_agent_major(xi)
         y_am = to_agent_major(y)[..., 0]
-        xi_next, u, saved = euler_forward(xi_am, y_am, jr, g, k, b, row, col, dt, kind)
-        ctx.save_for_backward(*saved, jr, g, k, row, col)
+        xi_next, u, saved = euler_forward(xi_am, y_am, jr, g, k, b, s, row, col, dt, kind)
+        ctx.save_for_backward(*saved, jr, g, k, s, row, col)
         ctx.consts = (dt, kind)
         ctx.has_bias = b is not None
+        ctx.has_amplitude = s is not None
         ctx.batch = batch
         return from_agent_major(xi_next, batch), from_agent_major(u.unsqueeze(-1), batch)
 
@@ -162,10 +177,13 @@ class AffineEulerStep(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, g_xi_next, g_u):
         """:func:`euler_vjp` and :func:`parameter_grads` for one step."""
-        *saved, jr, g, k, row, col = ctx.saved_tensors
+        *saved, jr, g, k, s, row, col = ctx.saved_tensors
         g_xi_am = None if g_xi_next is None else to_agent_major(g_xi_next)
         g_u_am = None if g_u is None else to_agent_major(g_u)[..., 0]
-        g_xi, g_y, factors = euler_vjp(saved, g_xi_am, g_u_am, jr, g, k, row, col, *ctx.consts)
-        g_jr, g_g, g_k, g_b = parameter_grads(saved, factors, ctx.has_bias, row)
+        g_xi, g_y, factors = euler_vjp(saved, g_xi_am, g_u_am, jr, g, k, s, row, col, *ctx.consts)
+        g_jr, g_g, g_k, g_b, g_s = parameter_grads(
+            saved, factors, ctx.has_bias, ctx.has_amplitude, row
+        )
         g_y = from_agent_major(g_y.unsqueeze(-1), ctx.batch) if ctx.needs_input_grad[1] else None
-        return from_agent_major(g_xi, ctx.batch), g_y, g_jr, g_g, g_k, g_b, None, None, None, None
+        g_xi = from_agent_major(g_xi, ctx.batch)
+        return g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None, None, None

@@ -5,7 +5,9 @@ and to ``dH/dxi`` of shape ``(*B, N, n)`` (``grad``). Every ``H_i`` is ``>= 0``,
 differentiable and radially unbounded (Remark "Selection of Hamiltonian"), with per-agent parameters.
 
 * ``"logcosh"``: paper eq. (hamiltonian_example), ``H_i = 1^T log cosh(K_i xi_i + b_i)`` with
-  ``dH_i/dxi_i = K_i^T tanh(K_i xi_i + b_i)``; the bias ``b_i`` is optional (``bias=True``).
+  ``dH_i/dxi_i = K_i^T tanh(K_i xi_i + b_i)``; the bias ``b_i`` is optional (``bias=True``), and so
+  is a learned amplitude (``amplitude=c0``): ``H_i = exp(s_i) 1^T log cosh(K_i xi_i + b_i)``,
+  ``s_i`` a scalar per agent, ``log c0`` at initialisation (see :class:`LogCoshHamiltonian`).
 * ``"quadratic"``: ``H_i = 1/2 |K_i xi_i + b_i|^2``, ``dH_i/dxi_i = K_i^T (K_i xi_i + b_i)``.
 * ``"mlp"``: a neural Hamiltonian ``H_i = 1/2 exp(s_i) |xi_i|^2 + softplus(MLP_i(xi_i))`` with
   per-agent weights (Remark "Selection of Hamiltonian" allows MLPs); ``>= 0`` and radially unbounded
@@ -84,19 +86,55 @@ class _AffineHamiltonian(nn.Module):
 
 
 class LogCoshHamiltonian(_AffineHamiltonian):
-    """``H_i(xi_i) = 1^T log cosh(K_i xi_i + b_i)``, paper eq. (hamiltonian_example)."""
+    r"""``H_i(xi_i) = c_i 1^T log cosh(K_i xi_i + b_i)``, paper eq. (hamiltonian_example).
+
+    ``c_i = 1`` unless ``amplitude`` is a number ``c0 > 0``, which learns ``c_i = exp(s_i)`` (``s``
+    of shape ``(N,)``, initialised at ``log c0``). Any ``c_i > 0`` keeps ``H_i >= 0``,
+    smooth and radially unbounded, so Theorem 2 holds unchanged. Why it is worth a parameter: the
+    storage inequality gives ``int |u|^2 dt <= (H(xi(0)) - min H) / epsilon`` with ``y = 0``, so a
+    controller whose output must stay large over the horizon with small inputs (the second-order
+    Kuramoto plant, ``y = x`` small) needs a large energy ``H(0) - min H ~ c_i |b_i|_1``. Without
+    ``c_i`` only ``|b_i|`` can supply it, and ``K_i``, ``G`` cannot: for an output of size ``U``
+    (one state, ``y = 0``) ``|z_i|`` falls towards the minimum at the rate ``epsilon U^2 / c_i``,
+    so ``c_i = 1`` needs ``|b_i| ~ epsilon U^2 T``, hundreds for ``U = 10``, ``T = 3``, far beyond
+    where Adam's bounded steps take ``b`` in a few thousand updates. ``c_i`` is not absorbed by rescaling
+    ``xi``: ``alpha = epsilon lambda_max(G G^T)`` ties the damping to ``G``.
+    """
+
+    def __init__(
+        self,
+        n_agents,
+        state_dim,
+        bias=False,
+        amplitude=None,
+        generator=None,
+        device=None,
+        dtype=None,
+    ):
+        super().__init__(n_agents, state_dim, bias, generator, device, dtype)
+        self.log_amplitude = None
+        if amplitude is not None:
+            if isinstance(amplitude, bool) or not float(amplitude) > 0 or math.isinf(amplitude):
+                raise ValueError(f"amplitude must be a finite number > 0, got {amplitude!r}")
+            s0 = torch.full((n_agents,), math.log(amplitude), dtype=dtype, device=device)
+            self.log_amplitude = nn.Parameter(s0)
+
+    def _scaled(self, v: Tensor) -> Tensor:
+        return v if self.log_amplitude is None else torch.exp(self.log_amplitude)[:, None] * v
 
     def forward(self, xi: Tensor) -> Tensor:
         """Per-agent energies ``(*B, N)``."""
-        return log_cosh(self.affine(xi)).sum(-1)
+        h = log_cosh(self.affine(xi)).sum(-1)
+        return h if self.log_amplitude is None else torch.exp(self.log_amplitude) * h
 
     def grad(self, xi: Tensor) -> Tensor:
-        """Closed-form ``dH_i/dxi_i = K_i^T tanh(K_i xi_i + b_i)``, shape ``(*B, N, n)``."""
-        return self.pullback(torch.tanh(self.affine(xi)))
+        """Closed-form ``dH_i/dxi_i = c_i K_i^T tanh(K_i xi_i + b_i)``, shape ``(*B, N, n)``."""
+        return self._scaled(self.pullback(torch.tanh(self.affine(xi))))
 
     def discrete_grad(self, xi: Tensor, xi_next: Tensor) -> Tensor:
-        """Exact discrete gradient ``K_i^T q`` (coordinate-wise divided difference, eq. (DG))."""
-        return self.pullback(log_cosh_divided_difference(self.affine(xi), self.affine(xi_next)))
+        """Exact discrete gradient ``c_i K_i^T q`` (coordinate-wise divided difference, eq. (DG))."""
+        q = log_cosh_divided_difference(self.affine(xi), self.affine(xi_next))
+        return self._scaled(self.pullback(q))
 
 
 class QuadraticHamiltonian(_AffineHamiltonian):

@@ -12,7 +12,17 @@ GRAPHS = {
     "er8": nx.erdos_renyi_graph(8, 0.4, seed=3),
     "complete4": nx.complete_graph(4),
 }
-HAMS = ("logcosh", "quadratic", "mlp")
+HAMS = ("logcosh", "logcosh_amplitude", "quadratic", "mlp")
+"""Hamiltonian cases; ``logcosh_amplitude`` is logcosh with a learned amplitude ``exp(s_i)``."""
+
+
+def hamiltonian_args(name: str) -> tuple[str, dict]:
+    """``(hamiltonian, hamiltonian_kwargs)`` of the constructor for a case of :data:`HAMS`."""
+    if name == "mlp":
+        return "mlp", {"hidden": 8}
+    if name == "logcosh_amplitude":
+        return "logcosh", {"bias": True, "amplitude": 1.0}
+    return name, {"bias": True}
 
 
 def random_controller(
@@ -23,7 +33,7 @@ def random_controller(
     With ``scale=None`` the constructor's (seeded) initialisation is kept.
     """
     g = GRAPHS[graph] if isinstance(graph, str) else graph
-    hk = {"bias": True} if hamiltonian != "mlp" else {"hidden": 8}
+    hamiltonian, hk = hamiltonian_args(hamiltonian)
     ctrl = PortHamiltonianController(
         g,
         state_dim=state_dim,
@@ -38,8 +48,10 @@ def random_controller(
         return ctrl
     gen = torch.Generator().manual_seed(1000 + seed)
     with torch.no_grad():
-        for p in ctrl.parameters():
-            p.copy_(scale * torch.randn(p.shape, generator=gen, dtype=p.dtype))
+        for name, p in ctrl.named_parameters():
+            # log-amplitudes N(0, 1) whatever the scale: amplitudes exp(+-2), not exp(+-20)
+            k = 1.0 if name.endswith("log_amplitude") else scale
+            p.copy_(k * torch.randn(p.shape, generator=gen, dtype=p.dtype))
     return ctrl
 
 

@@ -60,54 +60,67 @@ def test_reverse_edges_twins():
     assert torch.equal(edges.src[rev], edges.dst) and torch.equal(edges.dst[rev], edges.src)
 
 
-@pytest.mark.parametrize(
-    "hamiltonian,bias", [("logcosh", True), ("logcosh", False), ("quadratic", True)]
-)
+HAMILTONIAN_CASES = [
+    ("logcosh", {"bias": True}),
+    ("logcosh", {"bias": False}),
+    ("logcosh", {"bias": True, "amplitude": 1.0}),
+    ("quadratic", {"bias": True}),
+]
+
+
+def _random_amplitude(c, gen):
+    # a learned amplitude away from its initial value 1, so the tests see it
+    if getattr(c.H, "log_amplitude", None) is not None:
+        with torch.no_grad():
+            c.H.log_amplitude.copy_(torch.randn(c.n_agents, generator=gen, dtype=F64))
+
+
+@pytest.mark.parametrize("hamiltonian,kwargs", HAMILTONIAN_CASES)
 @pytest.mark.parametrize("scale", [1.0, 10.0])
-def test_controller_values_and_gradients(hamiltonian, bias, scale):
+def test_controller_values_and_gradients(hamiltonian, kwargs, scale):
     c = PortHamiltonianController(
-        _graph(), hamiltonian=hamiltonian, hamiltonian_kwargs={"bias": bias}, seed=5, dtype=F64
+        _graph(), hamiltonian=hamiltonian, hamiltonian_kwargs=kwargs, seed=5, dtype=F64
     )
+    gen = torch.Generator().manual_seed(2)
     with torch.no_grad():
         for p in c.parameters():
             p.mul_(scale)
-    gen = torch.Generator().manual_seed(2)
+    _random_amplitude(c, gen)
     xi = torch.randn(2, 10, 2, generator=gen, dtype=F64, requires_grad=True)
     y = torch.randn(2, 10, 1, generator=gen, dtype=F64, requires_grad=True)
     s = c.structure()
-    leaves = [
-        s.jr.detach().requires_grad_(),
-        c.G.detach().requires_grad_(),
-        c.H.K.detach().requires_grad_(),
-    ]
-    b = c.H.b.detach().requires_grad_() if bias else None
+    optional = [c.H.b, getattr(c.H, "log_amplitude", None)]
+    present = [t is not None for t in optional]
+    leaves = [t.detach().requires_grad_() for t in [s.jr, c.G, c.H.K, *optional] if t is not None]
 
-    def fused(xi, y, jr, g, k, *bb):
-        return AffineEulerStep.apply(
-            xi, y, jr, g, k, bb[0] if bb else None, c.row, c.col, 0.1, hamiltonian
-        )
+    def fused(xi, y, jr, g, k, *rest):
+        it = iter(rest)
+        b, log_amp = (next(it) if p else None for p in present)
+        return AffineEulerStep.apply(xi, y, jr, g, k, b, log_amp, c.row, c.col, 0.1, hamiltonian)
 
     xi_dot, u_ref = c.dynamics(xi, y, s)
-    xi_next, u = fused(xi, y, s.jr, c.G, c.H.K, *([c.H.b] if bias else []))
-    torch.testing.assert_close(xi_next, xi + 0.1 * xi_dot, rtol=1e-13, atol=1e-12 * scale**3)
-    torch.testing.assert_close(u, u_ref, rtol=1e-13, atol=1e-12 * scale**3)
-    inputs = (xi, y, *leaves, *([b] if bias else []))
-    assert torch.autograd.gradcheck(fused, inputs)
+    xi_next, u = fused(xi, y, *leaves)
+    amp = 1.0 if optional[1] is None else float(optional[1].detach().exp().max())
+    tol = 1e-12 * scale**3 * amp
+    torch.testing.assert_close(xi_next, xi + 0.1 * xi_dot, rtol=1e-13, atol=tol)
+    torch.testing.assert_close(u, u_ref, rtol=1e-13, atol=tol)
+    assert torch.autograd.gradcheck(fused, (xi, y, *leaves))
 
 
-@pytest.mark.parametrize("hamiltonian", ["logcosh", "quadratic"])
-def test_fused_rollout_matches_generic_rollout(hamiltonian):
+@pytest.mark.parametrize("hamiltonian,kwargs", [c for c in HAMILTONIAN_CASES if c[1]["bias"]])
+def test_fused_rollout_matches_generic_rollout(hamiltonian, kwargs):
     from train.fused_rollout import can_fuse
     from train.rollout import closed_loop_rollout
 
     g = _graph()
     edges = edge_list(g, dtype=F64)
     c = PortHamiltonianController(
-        g, hamiltonian=hamiltonian, hamiltonian_kwargs={"bias": True}, seed=7, dtype=F64
+        g, hamiltonian=hamiltonian, hamiltonian_kwargs=kwargs, seed=7, dtype=F64
     )
     assert can_fuse(c, "second_order", "euler", "euler", 0.4)
     assert not can_fuse(c, "second_order", "rk4", "euler", 0.4)
     gen = torch.Generator().manual_seed(3)
+    _random_amplitude(c, gen)
     theta0 = 0.3 * torch.randn(4, 10, generator=gen, dtype=F64)
     x0 = (0.3 * torch.randn(4, 10, generator=gen, dtype=F64)).requires_grad_()
     results = []

@@ -18,7 +18,8 @@ def _discrete_balance(ctrl, xi, y, dt, method):
     return xi1, u, lhs, rhs
 
 
-CASES = [("logcosh", 1.0), ("logcosh", 10.0), ("quadratic", 1.0), ("quadratic", 10.0)]
+CASES = [("logcosh", 1.0), ("logcosh", 10.0), ("logcosh_amplitude", 1.0)]
+CASES += [("quadratic", 1.0), ("quadratic", 10.0)]
 CASES += [("mlp", None)]  # non-convex H: its default initialisation (see the docs on folds)
 
 

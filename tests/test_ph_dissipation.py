@@ -8,7 +8,7 @@ to u); the loop is closed in negative feedback, the plant receives plant_gain(u)
 
 import pytest
 import torch
-from ph_helpers import HAMS, random_controller, random_signals
+from ph_helpers import HAMS, hamiltonian_args, random_controller, random_signals
 
 from kuramoto_env.graphs import edge_list, make_graph
 from kuramoto_env.physics import plant_step, stage_cost
@@ -117,9 +117,9 @@ def test_integrated_l2_bound_adversarial_inputs(ham):
 def test_gradients_reach_every_parameter_through_closed_loop(ham, method):
     graph = make_graph("watts_strogatz", 8, seed=1, k=4, p=0.3)
     edges = edge_list(graph, dtype=torch.float64)
-    hk = {"bias": True} if ham != "mlp" else {}
+    name, hk = hamiltonian_args(ham)
     ctrl = PortHamiltonianController(
-        graph, hamiltonian=ham, hamiltonian_kwargs=hk, seed=0, dtype=torch.float64
+        graph, hamiltonian=name, hamiltonian_kwargs=hk, seed=0, dtype=torch.float64
     )
     gen = torch.Generator().manual_seed(0)
     theta = 0.5 * torch.randn(2, 8, generator=gen, dtype=torch.float64)

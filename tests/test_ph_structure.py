@@ -1,6 +1,8 @@
 """Theorem 2's structure, for arbitrary parameters: skew J, R >= eps lambda_max(G G^T) I, the
 communication pattern of G, certified alpha bounds, locality by Jacobian, and input validation."""
 
+import math
+
 import networkx as nx
 import numpy as np
 import pytest
@@ -11,6 +13,7 @@ from ph_policy import ALPHA_BOUNDS, PortHamiltonianController
 from ph_policy.hamiltonians import log_cosh, log_cosh_divided_difference
 
 SEEDS = range(6)
+F64 = torch.float64
 
 
 @pytest.mark.parametrize("graph", list(GRAPHS))
@@ -174,8 +177,27 @@ def test_bad_constructor_input():
         PortHamiltonianController(ok, state_dim=0)
     with pytest.raises(ValueError, match="hidden"):
         PortHamiltonianController(ok, hamiltonian="mlp", hamiltonian_kwargs={"hidden": 0})
+    for amp in (0.0, -2.0, float("nan"), float("inf"), True):
+        with pytest.raises(ValueError, match="amplitude"):
+            PortHamiltonianController(ok, hamiltonian_kwargs={"amplitude": amp})
     with pytest.raises(ValueError, match="at least 2"):
         PortHamiltonianController(np.ones((1, 1)))
+
+
+def test_amplitude_starts_at_its_initial_value_and_scales_h():
+    # c0 = 1 gives the same controller as no amplitude; c0 = 4 multiplies H and dH by 4
+    base = random_controller("cycle6", "logcosh", seed=4, scale=None)
+    xi, _ = random_signals(base, seed=4)
+    for c0 in (1.0, 4.0):
+        amp = PortHamiltonianController(
+            GRAPHS["cycle6"],
+            hamiltonian_kwargs={"bias": True, "amplitude": c0},
+            seed=4,
+            dtype=torch.float64,
+        )
+        assert torch.allclose(amp.H.log_amplitude, torch.full((6,), math.log(c0), dtype=F64))
+        torch.testing.assert_close(amp.H(xi), c0 * base.H(xi))
+        torch.testing.assert_close(amp.grad_hamiltonian(xi), c0 * base.grad_hamiltonian(xi))
 
 
 def test_bad_call_input():

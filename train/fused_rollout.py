@@ -67,11 +67,12 @@ def ph_euler_rollout(
     """Closed-loop Euler rollout: ``(thetas, xs, gains)`` of shapes ``(T+1, *B, N)``, same, ``(T, *B, N)``.
 
     ``gains`` are the plant's inputs ``-u_k``. Differentiable w.r.t. ``theta0``, ``x0`` and the
-    controller's parameters (through ``structure``: ``J - R`` and ``G``, and ``K``, ``b``).
+    controller's parameters (through ``structure``: ``J - R`` and ``G``, and ``K``, ``b``, ``log_amplitude``).
     """
     theta0, x0 = torch.broadcast_tensors(theta0, x0)
     s = policy.structure() if structure is None else structure
     h = policy.H
+    log_amp = getattr(h, "log_amplitude", None)
     xi0 = policy.initial_state(theta0.shape[:-1], device=theta0.device, dtype=theta0.dtype)
     weight = None if edges.unit_weights else edges.weight
     consts = (
@@ -89,12 +90,14 @@ def ph_euler_rollout(
         # gradients (evaluation over long horizons, many conditions, dense graphs) memory stays
         # O(one step), with the same arithmetic.
         torch.is_grad_enabled()
-        and any(t is not None and t.requires_grad for t in (theta0, x0, s.jr, s.g, h.K, h.b)),
+        and any(
+            t is not None and t.requires_grad for t in (theta0, x0, s.jr, s.g, h.K, h.b, log_amp)
+        ),
     )
     batch = theta0.shape[:-1]
     n = theta0.shape[-1]
     thetas, xs, gains = _Rollout.apply(
-        theta0.reshape(-1, n), x0.reshape(-1, n), xi0, s.jr, s.g, h.K, h.b, consts
+        theta0.reshape(-1, n), x0.reshape(-1, n), xi0, s.jr, s.g, h.K, h.b, log_amp, consts
     )
     return (
         thetas.reshape(n_steps + 1, *batch, n),
@@ -107,13 +110,15 @@ class _Rollout(torch.autograd.Function):
     """Plant signals ``(M, N)`` (batch-major, as the physics); controller state agent-major."""
 
     @staticmethod
-    def forward(ctx, theta0, x0, xi0, jr, g, k, b, consts):
+    def forward(ctx, theta0, x0, xi0, jr, g, k, b, log_amp, consts):
         src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, keep = consts
         theta, x = theta0, x0
         xi = policy_fused.to_agent_major(xi0)
         thetas, xs, gains, c_saved, p_saved = [theta0], [x0], [], [], []
         for _ in range(n_steps):
-            xi, u, cs = policy_fused.euler_forward(xi, x.T, jr, g, k, b, row, col, dt, kind)
+            xi, u, cs = policy_fused.euler_forward(
+                xi, x.T, jr, g, k, b, log_amp, row, col, dt, kind
+            )
             q = -u.T
             theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
             thetas.append(theta)
@@ -123,16 +128,17 @@ class _Rollout(torch.autograd.Function):
                 c_saved.append(cs)
                 p_saved.append(ps)
         ctx.c_saved, ctx.p_saved = c_saved, p_saved
-        ctx.save_for_backward(jr, g, k)
+        ctx.save_for_backward(jr, g, k, log_amp)
         ctx.consts = consts
         ctx.has_bias = b is not None
+        ctx.has_amplitude = log_amp is not None
         ctx.xi_shape = xi0.shape
         return torch.stack(thetas), torch.stack(xs), torch.stack(gains)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_thetas, g_xs, g_gains):
-        jr, g, k = ctx.saved_tensors
+        jr, g, k, log_amp = ctx.saved_tensors
         src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, _ = ctx.consts
         like = ctx.p_saved[0][4]  # pull: (M, N)
         zeros = torch.zeros((n_steps + 1, *like.shape), dtype=like.dtype, device=like.device)
@@ -147,14 +153,16 @@ class _Rollout(torch.autograd.Function):
             )
             g_u = -(g_q + g_gains[step]).T
             l_xi, g_y, factors[step] = policy_fused.euler_vjp(
-                ctx.c_saved[step], l_xi, g_u, jr, g, k, row, col, dt, kind
+                ctx.c_saved[step], l_xi, g_u, jr, g, k, log_amp, row, col, dt, kind
             )
             l_theta = g_th + g_thetas[step]
             l_x = g_x + g_y.T + g_xs[step]
         saved = [torch.cat(parts, dim=1) for parts in zip(*ctx.c_saved, strict=True)]
         stacked = [torch.cat(parts, dim=1) for parts in zip(*factors, strict=True)]
-        g_jr, g_g, g_k, g_b = policy_fused.parameter_grads(saved, stacked, ctx.has_bias, row)
+        g_jr, g_g, g_k, g_b, g_s = policy_fused.parameter_grads(
+            saved, stacked, ctx.has_bias, ctx.has_amplitude, row
+        )
         g_xi0 = None
         if ctx.needs_input_grad[2]:
             g_xi0 = policy_fused.from_agent_major(l_xi, ctx.xi_shape[:-2])
-        return l_theta, l_x, g_xi0, g_jr, g_g, g_k, g_b, None
+        return l_theta, l_x, g_xi0, g_jr, g_g, g_k, g_b, g_s, None
