@@ -10,6 +10,15 @@ Usage::
     .venv/bin/python benchmarks/constant_gain.py --topology watts_strogatz --gains 20 50 100 150
     .venv/bin/python benchmarks/constant_gain.py --topology square_lattice --gains 10 20 30 50
     .venv/bin/python benchmarks/constant_gain.py --plant first_order --gains 0
+    .venv/bin/python benchmarks/constant_gain.py --preset paper_multi --topology square_lattice \
+        --gains 10 --ph-bias 50 300
+
+``--ph-bias B ...`` also realises each gain with the preset's pH controller itself (epsilon and
+alpha bound of the preset, no learned amplitude): decoupled agents (``G`` nonzero only on the
+self-blocks, ``-1`` on the first state), ``K_i = gain * I``, ``b_i = (B, 0)``, ``A = 0``,
+``Lambda ~ 0``. Its output is ``-gain tanh(z)`` with ``z = K xi + b`` falling at about ``alpha
+gain^2`` per time unit, so it holds the gain for about ``B / (alpha gain^2)`` time units: a
+parameter point of the pH class that does what the constant gain does, if the bias is large.
 """
 
 from __future__ import annotations
@@ -21,8 +30,22 @@ import torch
 
 from kuramoto_env.physics import order_parameter
 from train.config import get_preset
-from train.direct import build_problem, rollout
+from train.direct import build_problem, make_policy, rollout
 from train.figures import ConstantGain
+
+
+def ph_constant_gain(cfg, problem, gain: float, bias: float):
+    """The preset's pH controller with parameters set to hold the plant gain ``gain`` (docstring)."""
+    policy = make_policy(dataclasses.replace(cfg, amplitude=0.0), problem.graph)
+    with torch.no_grad():
+        policy.G.zero_()
+        policy.G[policy.row == policy.col, 0, 0] = -1.0  # plant gain = -u = gain * tanh(z)
+        policy.A.zero_()
+        policy.d.fill_(-30.0)  # Lambda = exp(d) ~ 0
+        policy.H.K.copy_(gain * torch.eye(cfg.state_dim).expand_as(policy.H.K))
+        policy.H.b.zero_()
+        policy.H.b[:, 0] = bias
+    return policy
 
 
 def main() -> None:
@@ -31,13 +54,19 @@ def main() -> None:
     p.add_argument("--topology", default="watts_strogatz")
     p.add_argument("--plant", default="second_order")
     p.add_argument("--gains", type=float, nargs="+", default=[20.0, 50.0, 100.0])
+    p.add_argument("--ph-bias", type=float, nargs="*", default=[], metavar="B")
     a = p.parse_args()
     torch.set_num_threads(1)
     cfg = dataclasses.replace(get_preset(a.preset), topology=a.topology, plant=a.plant)
     problem = build_problem(cfg)
     n = cfg.n_steps
+    policies = [(f"u = {g:g}", ConstantGain(cfg.n_agents, gain=g)) for g in a.gains]
     for gain in a.gains:
-        policy = ConstantGain(cfg.n_agents, gain=gain)
+        for bias in a.ph_bias:
+            policies.append(
+                (f"pH, gain {gain:g}, bias {bias:g}", ph_constant_gain(cfg, problem, gain, bias))
+            )
+    for name, policy in policies:
         with torch.no_grad():
             train = rollout(cfg, problem, policy, problem.train_theta0, problem.train_x0)
             test = rollout(
@@ -51,7 +80,7 @@ def main() -> None:
             )
         r = order_parameter(test.x if cfg.cost_on == "frequencies" else test.theta)
         print(
-            f"{a.topology} {a.plant} u = {gain:g}: training cost {float(train.cost):.4g}, "
+            f"{a.topology} {a.plant} {name}: training cost {float(train.cost):.4g}, "
             f"held-out r(T) mean {float(r[n].mean()):.5f} min {float(r[n].min()):.5f}, "
             f"r({cfg.hold_factor}T) mean {float(r[-1].mean()):.5f}"
         )

@@ -57,6 +57,8 @@ def test_get_preset_returns_a_copy():
         ("policy", "transformer", "unknown policy"),
         ("batch_size", 7, "batch_size"),
         ("test_seed", 0, "test_seed"),
+        ("amplitude", -1.0, "amplitude must be"),
+        ("amplitude", float("nan"), "amplitude must be"),
     ],
 )
 def test_bad_config_fails_with_a_clear_message(field, value, words):
@@ -65,6 +67,12 @@ def test_bad_config_fails_with_a_clear_message(field, value, words):
         cfg.topology = "square_lattice"
     with pytest.raises(ValueError, match=words):
         validate(cfg)
+
+
+def test_amplitude_needs_the_logcosh_hamiltonian():
+    with pytest.raises(ValueError, match="amplitude > 0 exists for hamiltonian='logcosh'"):
+        validate(TrainConfig(amplitude=1.0, hamiltonian="quadratic"))
+    validate(TrainConfig(amplitude=1.0))
 
 
 def test_adjoint_rejects_the_discrete_time_gru():

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -129,6 +130,41 @@ def test_keep_best_ends_with_the_parameters_of_the_lowest_loss_epoch():
     assert last_metrics["losses"] == losses  # same training, only the returned parameters differ
     if best != len(losses) - 1:
         assert last_metrics["final_loss"] != pytest.approx(losses[best], rel=1e-9)
+
+
+def _diverge_at(monkeypatch, epoch: int, steps_per_epoch: int) -> None:
+    """Make the training cost NaN from ``epoch`` on (as a diverged Adam run does)."""
+    import train.direct as direct
+
+    real, calls = direct.rollout, []
+
+    def rollout(*args, **kw):
+        ro = real(*args, **kw)
+        calls.append(1)
+        if len(calls) > epoch * steps_per_epoch:
+            ro.cost = ro.cost * float("nan")
+        return ro
+
+    monkeypatch.setattr(direct, "rollout", rollout)
+
+
+def test_divergence_stops_training_with_a_clear_error(monkeypatch):
+    cfg = tiny_config(epochs=10, batch_size=0)
+    _diverge_at(monkeypatch, 3, 1)
+    with pytest.raises(FloatingPointError, match="diverged.*epoch 3"):
+        train(cfg, progress=False)
+
+
+def test_divergence_with_keep_best_stops_and_keeps_the_best(monkeypatch):
+    cfg = tiny_config(epochs=10, batch_size=0, dtype="float64", keep_best=True)
+    reference, ref_metrics = train(dataclasses.replace(cfg, epochs=3), progress=False)
+    _diverge_at(monkeypatch, 3, 1)
+    policy, metrics = train(cfg, progress=False)
+    assert metrics["diverged_epoch"] == 3
+    assert len(metrics["losses"]) == 4 and not math.isfinite(metrics["losses"][-1])
+    assert metrics["best_epoch"] == ref_metrics["best_epoch"]
+    for a, b in zip(policy.parameters(), reference.parameters(), strict=True):
+        assert torch.equal(a, b)
 
 
 def test_trained_ph_controller_keeps_its_structural_guarantees():

@@ -76,6 +76,7 @@ def test_fields_a_policy_does_not_read_do_not_change_its_run(tmp_path, policy):
         "init_scale": 0.5,
         "hamiltonian": "quadratic",
         "bias": False,
+        "amplitude": 2.0,
         "alpha_bound": "collatz",
         "hidden": 7,
     }

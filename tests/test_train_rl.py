@@ -376,6 +376,11 @@ def test_a_run_on_another_preset_is_stale(tmp_path, monkeypatch, policy):
     (tmp_path / PROBLEM_FILE).unlink()
     assert _problem_is_current(tmp_path)  # legacy run: re-evaluated, same numbers
     assert (tmp_path / PROBLEM_FILE).exists()  # ... and the file written for it
+    # A field added after the run (so missing from its file) reads as its default, as it was then.
+    stored = json.loads((tmp_path / PROBLEM_FILE).read_text())
+    del stored["amplitude"]
+    (tmp_path / PROBLEM_FILE).write_text(json.dumps(stored))
+    assert _problem_is_current(tmp_path)
     # A pH-only setting of the preset changes: stale for pH, current for a baseline.
     bench = train_cfg.PRESETS["benchmark"]
     monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, epsilon=0.3))

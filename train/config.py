@@ -113,6 +113,10 @@ class TrainConfig:
     """pH bound of ``lambda_max(G G^T)`` in ``alpha``: ``schur`` (used here), ``collatz``, ``exact``."""
     bias: bool = True
     """Learn the log-cosh bias ``b`` (the authors' choice: the stored energy behind the large u)."""
+    amplitude: float = 0.0
+    """``> 0``: learn a per-agent amplitude ``c_i`` of the log-cosh Hamiltonian, starting from this
+    value (``ph_policy.hamiltonians.LogCoshHamiltonian``): the stored energy ``H(0) - min H`` that a
+    large output with small inputs needs, without a bias of hundreds. ``0``: none (``c_i = 1``)."""
     init_scale: float = 1.0
     """Std of the initial entries of ``G`` and ``A`` (pH): 1.0 reaches the paper's r(T) in 500 epochs."""
     hidden: int = 32
@@ -177,7 +181,15 @@ def parse_bool(text: str) -> bool:
 
 FIELD_DOCS = field_docs(TrainConfig)
 
-PH_FIELDS = ("state_dim", "epsilon", "hamiltonian", "bias", "alpha_bound", "init_scale")
+PH_FIELDS = (
+    "state_dim",
+    "epsilon",
+    "hamiltonian",
+    "bias",
+    "amplitude",
+    "alpha_bound",
+    "init_scale",
+)
 """Fields read only when ``policy == "ph"``."""
 BASELINE_FIELDS = ("hidden",)
 """Fields read only by the MLP and GRU baselines."""
@@ -198,6 +210,12 @@ PRESETS: dict[str, TrainConfig] = {
         lr=1e-2,
         lr_schedule="cosine",
         keep_best=True,
+        # pH only (docs/results.md): a learned Hamiltonian amplitude (the stored energy a large
+        # output needs), smaller initial G and A, and the tighter certified Collatz bound in alpha
+        # (same guarantee, less surplus damping). Without them the sparse graphs stay below 0.9999.
+        amplitude=1.0,
+        init_scale=0.3,
+        alpha_bound="collatz",
     ),
     "benchmark": TrainConfig(
         preset="benchmark",
@@ -280,7 +298,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         value = getattr(cfg, name)
         if not math.isfinite(value) or value <= 0:
             raise ValueError(f"{name} must be a finite number > 0, got {value}")
-    for name in ("coupling_ratio", "omega_std", "theta0_scale", "x0_std", "beta", "grad_clip"):
+    nonnegative = ("coupling_ratio", "omega_std", "theta0_scale", "x0_std", "beta", "grad_clip")
+    for name in (*nonnegative, "amplitude"):
         value = getattr(cfg, name)
         if not math.isfinite(value) or value < 0:
             raise ValueError(f"{name} must be a finite number >= 0, got {value}")
@@ -303,6 +322,11 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ValueError(f"threads must be >= 0, got {cfg.threads}")
     if cfg.test_seed == cfg.seed:
         raise ValueError("test_seed must differ from seed: the held-out set needs another seed")
+    if cfg.policy == "ph" and cfg.amplitude and cfg.hamiltonian != "logcosh":
+        raise ValueError(
+            "amplitude > 0 exists for hamiltonian='logcosh' only (a quadratic's amplitude is "
+            "already K and b)"
+        )
     if cfg.controller_step == "discrete_gradient" and cfg.policy != "ph":
         raise ValueError("controller_step='discrete_gradient' exists for policy='ph' only")
     if cfg.gradient == "adjoint":

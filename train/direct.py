@@ -172,7 +172,8 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
             state_dim=cfg.state_dim,
             epsilon=cfg.epsilon,
             hamiltonian=cfg.hamiltonian,
-            hamiltonian_kwargs={"bias": cfg.bias},
+            hamiltonian_kwargs={"bias": cfg.bias}
+            | ({"amplitude": cfg.amplitude} if cfg.amplitude else {}),
             alpha_bound=cfg.alpha_bound,
             init_scale=cfg.init_scale,
             **kw,
@@ -326,6 +327,7 @@ def _train(cfg, out_path, ckpt, progress):
         dynamic_ncols=True,
     )
     t0 = time.perf_counter()
+    diverged = None
     for epoch in bar:
         if cfg.keep_best:
             at_start = {k: v.detach().clone() for k, v in policy.state_dict().items()}
@@ -347,6 +349,16 @@ def _train(cfg, out_path, ckpt, progress):
         losses.append(epoch_loss)
         if cfg.keep_best and float(epoch_loss) < best["loss"]:  # NaN is never best
             best = {"loss": float(epoch_loss), "epoch": epoch, "model": at_start}
+        if not math.isfinite(float(epoch_loss)):
+            # the parameters are no longer finite: no later epoch can recover, so stop here
+            if not (cfg.keep_best and best["model"] is not None):
+                raise FloatingPointError(
+                    f"training diverged: the loss is {float(epoch_loss)} at epoch {epoch} "
+                    f"({cfg.policy} on {cfg.topology}); try a smaller lr or --grad-clip"
+                    + ("" if cfg.keep_best else ", or --keep-best true")
+                )
+            diverged = epoch
+            break
         if progress and (epoch % cfg.log_every == 0 or epoch == cfg.epochs - 1):
             bar.set_postfix(loss=f"{float(epoch_loss):.3e}", r_min=f"{float(r_min):.6f}")
         if (epoch + 1) % cfg.checkpoint_every == 0 and epoch + 1 < cfg.epochs:
@@ -369,6 +381,8 @@ def _train(cfg, out_path, ckpt, progress):
     )
     if cfg.keep_best:
         metrics.update(best_epoch=best["epoch"], best_epoch_loss=best["loss"])
+    if diverged is not None:
+        metrics.update(diverged_epoch=diverged)
     if out_path is not None:
         write_json(out_path / METRICS_FILE, metrics)
     return policy, metrics
@@ -420,14 +434,18 @@ def diagnostics(cfg: TrainConfig, policy: nn.Module, u: Tensor) -> dict:
     """Where the control effort comes from, from the held-out gains ``u`` ``(n_steps, S, N)``.
 
     ``u_sign_flip_rate``: the fraction of steps at which a node's gain changes sign (about 1 for a
-    period-2 oscillation). For the pH controller, ``euler_stiffness = dt alpha max_i |K_i|_2^2``
-    (forward Euler on its damped part is stable only below about 2) and ``bias_max_abs = max |b|``.
+    period-2 oscillation). For the pH controller, ``euler_stiffness = dt alpha max_i c_i |K_i|_2^2``
+    (``c_i`` the Hamiltonian's amplitude, 1 without one; forward Euler on the damped part is stable
+    only below about 2) and ``bias_max_abs = max |b|``.
     """
     flips = (u[1:] * u[:-1] < 0).double().mean() if u.shape[0] > 1 else torch.tensor(math.nan)
     out = {"u_sign_flip_rate": float(flips), "euler_stiffness": math.nan, "bias_max_abs": math.nan}
     if hasattr(policy, "alpha") and hasattr(getattr(policy, "H", None), "K"):
-        k2 = torch.linalg.matrix_norm(policy.H.K, ord=2).max() ** 2
-        out["euler_stiffness"] = float(cfg.dt * policy.alpha() * k2)
+        k2 = torch.linalg.matrix_norm(policy.H.K, ord=2) ** 2
+        log_amp = getattr(policy.H, "log_amplitude", None)
+        if log_amp is not None:
+            k2 = torch.exp(log_amp) * k2
+        out["euler_stiffness"] = float(cfg.dt * policy.alpha() * k2.max())
         b = getattr(policy.H, "b", None)
         out["bias_max_abs"] = 0.0 if b is None else float(b.abs().max())
     return out

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from .config import get_preset, unused_fields
+from .config import config_from_dict, get_preset, unused_fields
 from .direct import evaluate
 from .results import _replace_block
 from .rl import PROBLEM_FILE, RL_POLICIES, RLConfig, load_rl_run, train_rl
@@ -100,7 +100,8 @@ def _problem_is_current(out: Path) -> bool:
     expected = train_config(cfg).to_dict()
     skip = (*DIRECT_ONLY_FIELDS, *unused_fields(expected["policy"]))
     if (out / PROBLEM_FILE).exists():
-        stored = json.loads((out / PROBLEM_FILE).read_text())
+        # through config_from_dict: a field added since the run has its default, as it did then
+        stored = config_from_dict(json.loads((out / PROBLEM_FILE).read_text())).to_dict()
         return not config_diff(stored, expected, skip)
     _, tcfg, problem, policy, metrics = load_rl_run(out)
     threads = torch.get_num_threads()
