@@ -78,6 +78,7 @@ def test_fields_a_policy_does_not_read_do_not_change_its_run(tmp_path, policy):
         "bias": False,
         "amplitude": 2.0,
         "alpha_bound": "collatz",
+        "controller_step": "discrete_gradient",
         "hidden": 7,
     }
     changed = dataclasses.replace(base, **{k: other[k] for k in unused_fields(policy)})

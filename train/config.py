@@ -76,7 +76,8 @@ class TrainConfig:
     integrator: str = "euler"
     """``euler`` (the authors') or ``rk4``, for the plant and the controller within a period."""
     controller_step: str = "euler"
-    """Policy step within a period: ``euler`` (the authors'), ``rk4`` or ``discrete_gradient`` (pH)."""
+    """pH controller's step within a period: ``euler`` (the authors'), ``rk4`` or
+    ``discrete_gradient`` (dissipative at every step size; ``ph_policy.discrete``)."""
     gradient: str = "bptt"
     """``bptt`` (backpropagation through the rollout) or ``adjoint`` (torchdiffeq, continuous time)."""
     coupling_ratio: float = 0.1
@@ -189,8 +190,10 @@ PH_FIELDS = (
     "amplitude",
     "alpha_bound",
     "init_scale",
+    "controller_step",
 )
-"""Fields read only when ``policy == "ph"``."""
+"""Fields read only when ``policy == "ph"`` (the baselines are static maps or the discrete-time GRU,
+which every controller step leaves the same)."""
 BASELINE_FIELDS = ("hidden",)
 """Fields read only by the MLP and GRU baselines."""
 
@@ -211,11 +214,14 @@ PRESETS: dict[str, TrainConfig] = {
         lr_schedule="cosine",
         keep_best=True,
         # pH only (docs/results.md): a learned Hamiltonian amplitude (the stored energy a large
-        # output needs), smaller initial G and A, and the tighter certified Collatz bound in alpha
-        # (same guarantee, less surplus damping). Without them the sparse graphs stay below 0.9999.
+        # output needs), smaller initial G and A, the tighter certified Collatz bound in alpha
+        # (same guarantee, less surplus damping), and the controller advanced by the
+        # discrete-gradient step (dissipative at every step: no forward-Euler oscillation to
+        # exploit). Without them the sparse graphs stay below 0.9999 or lose consensus after T.
         amplitude=1.0,
         init_scale=0.3,
         alpha_bound="collatz",
+        controller_step="discrete_gradient",
     ),
     "benchmark": TrainConfig(
         preset="benchmark",
@@ -327,8 +333,6 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             "amplitude > 0 exists for hamiltonian='logcosh' only (a quadratic's amplitude is "
             "already K and b)"
         )
-    if cfg.controller_step == "discrete_gradient" and cfg.policy != "ph":
-        raise ValueError("controller_step='discrete_gradient' exists for policy='ph' only")
     if cfg.gradient == "adjoint":
         if cfg.policy == "gru":
             raise ValueError(
