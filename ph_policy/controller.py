@@ -425,9 +425,8 @@ class PortHamiltonianController(nn.Module):
                 self._check_y(y, xi)
                 s = self.structure() if structure is None else structure
                 h = self.H
-                log_amp = getattr(h, "log_amplitude", None)
                 return AffineEulerStep.apply(
-                    xi, y, s.jr, s.g, h.K, h.b, log_amp, self.row, self.col, float(dt), kind
+                    xi, y, s.jr, s.g, h.K, h.b, h.log_amplitude, self.row, self.col, float(dt), kind
                 )
             xi_dot, u = self.dynamics(xi, y, structure)
             return xi + dt * xi_dot, u

@@ -135,24 +135,26 @@ def euler_vjp(saved, g_xi_next, g_u, jr, g, k, s, row, col, dt, kind):
     if kind == "logcosh":
         g_z = g_z * (1 - t * t)
     g_xi = torch.baddbmm(g_xi_next, g_z, k)  # + K^T g_z
-    return g_xi, g_y, (sx, sx_row, gu_col, g_grad, g_grad_k, g_z)
+    g_grad_s = None if amp is None else g_grad  # only the amplitude's cotangent needs it
+    return g_xi, g_y, (sx, sx_row, gu_col, g_grad_k, g_z, g_grad_s)
 
 
-def parameter_grads(saved, factors, has_bias, has_amplitude, row):
+def parameter_grads(saved, factors, has_bias, row):
     """Cotangents ``(g_jr, g_g, g_k, g_b, g_s)`` of the parameters, summed over the batch dimension.
 
     ``saved`` and ``factors`` come from :func:`euler_forward` / :func:`euler_vjp`, for one step or
-    concatenated along the batch dimension (``dim=1``) over the steps of a rollout.
+    concatenated along the batch dimension (``dim=1``) over the steps of a rollout. ``g_s`` is
+    ``None`` without a learned amplitude.
     """
     xi, t, grad, y_col = saved
-    sx, sx_row, gu_col, g_grad, g_grad_k, g_z = factors
+    sx, sx_row, gu_col, g_grad_k, g_z, g_grad_s = factors
     g_jr = torch.bmm(sx.transpose(1, 2), grad)
     g_g = torch.bmm(sx_row.transpose(1, 2), y_col)
     if gu_col is not None:
         g_g = torch.baddbmm(g_g, grad.index_select(0, row).transpose(1, 2), gu_col)
     g_k = torch.baddbmm(torch.bmm(t.transpose(1, 2), g_grad_k), g_z.transpose(1, 2), xi)
     g_b = g_z.sum(1) if has_bias else None
-    g_s = (grad * g_grad).sum((1, 2)) if has_amplitude else None  # d grad / d s = grad
+    g_s = None if g_grad_s is None else (grad * g_grad_s).sum((1, 2))  # d grad / d s = grad
     return g_jr, g_g, g_k, g_b, g_s
 
 
@@ -169,7 +171,6 @@ class AffineEulerStep(torch.autograd.Function):
         ctx.save_for_backward(*saved, jr, g, k, s, row, col)
         ctx.consts = (dt, kind)
         ctx.has_bias = b is not None
-        ctx.has_amplitude = s is not None
         ctx.batch = batch
         return from_agent_major(xi_next, batch), from_agent_major(u.unsqueeze(-1), batch)
 
@@ -181,9 +182,7 @@ class AffineEulerStep(torch.autograd.Function):
         g_xi_am = None if g_xi_next is None else to_agent_major(g_xi_next)
         g_u_am = None if g_u is None else to_agent_major(g_u)[..., 0]
         g_xi, g_y, factors = euler_vjp(saved, g_xi_am, g_u_am, jr, g, k, s, row, col, *ctx.consts)
-        g_jr, g_g, g_k, g_b, g_s = parameter_grads(
-            saved, factors, ctx.has_bias, ctx.has_amplitude, row
-        )
+        g_jr, g_g, g_k, g_b, g_s = parameter_grads(saved, factors, ctx.has_bias, row)
         g_y = from_agent_major(g_y.unsqueeze(-1), ctx.batch) if ctx.needs_input_grad[1] else None
         g_xi = from_agent_major(g_xi, ctx.batch)
         return g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None, None, None

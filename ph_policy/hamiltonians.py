@@ -63,10 +63,15 @@ def log_cosh(z: Tensor) -> Tensor:
 
 
 class _AffineHamiltonian(nn.Module):
-    """Shared parameters ``K_i`` (``(N, n, n)``) and optional ``b_i`` (``(N, n)``)."""
+    """Shared parameters ``K_i`` (``(N, n, n)``) and optional ``b_i`` (``(N, n)``).
+
+    ``log_amplitude`` (``(N,)`` or ``None``) is the log of a learned factor on ``H``; only
+    :class:`LogCoshHamiltonian` can have one (a quadratic's amplitude is already ``K`` and ``b``).
+    """
 
     def __init__(self, n_agents, state_dim, bias=False, generator=None, device=None, dtype=None):
         super().__init__()
+        self.log_amplitude: Tensor | None = None
         noise = 0.1 * torch.randn(n_agents, state_dim, state_dim, generator=generator, dtype=dtype)
         eye = torch.eye(state_dim, dtype=dtype)
         self.K = nn.Parameter((eye + noise).to(device))
@@ -97,8 +102,8 @@ class LogCoshHamiltonian(_AffineHamiltonian):
     ``c_i`` only ``|b_i|`` can supply it, and ``K_i``, ``G`` cannot: for an output of size ``U``
     (one state, ``y = 0``) ``|z_i|`` falls towards the minimum at the rate ``epsilon U^2 / c_i``,
     so ``c_i = 1`` needs ``|b_i| ~ epsilon U^2 T``, hundreds for ``U = 10``, ``T = 3``, far beyond
-    where Adam's bounded steps take ``b`` in a few thousand updates. ``c_i`` is not absorbed by rescaling
-    ``xi``: ``alpha = epsilon lambda_max(G G^T)`` ties the damping to ``G``.
+    where Adam's bounded steps take ``b`` in a few thousand updates. ``c_i`` is not absorbed by
+    rescaling ``xi``: ``alpha = epsilon lambda_max(G G^T)`` ties the damping to ``G``.
     """
 
     def __init__(
@@ -112,7 +117,6 @@ class LogCoshHamiltonian(_AffineHamiltonian):
         dtype=None,
     ):
         super().__init__(n_agents, state_dim, bias, generator, device, dtype)
-        self.log_amplitude = None
         if amplitude is not None:
             if isinstance(amplitude, bool) or not float(amplitude) > 0 or math.isinf(amplitude):
                 raise ValueError(f"amplitude must be a finite number > 0, got {amplitude!r}")

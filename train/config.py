@@ -304,8 +304,16 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         value = getattr(cfg, name)
         if not math.isfinite(value) or value <= 0:
             raise ValueError(f"{name} must be a finite number > 0, got {value}")
-    nonnegative = ("coupling_ratio", "omega_std", "theta0_scale", "x0_std", "beta", "grad_clip")
-    for name in (*nonnegative, "amplitude"):
+    nonnegative = (
+        "coupling_ratio",
+        "omega_std",
+        "theta0_scale",
+        "x0_std",
+        "beta",
+        "grad_clip",
+        "amplitude",
+    )
+    for name in nonnegative:
         value = getattr(cfg, name)
         if not math.isfinite(value) or value < 0:
             raise ValueError(f"{name} must be a finite number >= 0, got {value}")

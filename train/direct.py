@@ -347,20 +347,21 @@ def _train(cfg, out_path, ckpt, progress):
             epoch_loss += ro.cost.detach() * th.shape[0] / s
             r_min = torch.minimum(torch.as_tensor(r_min), ro.r_final.detach().min())
         losses.append(epoch_loss)
-        if cfg.keep_best and float(epoch_loss) < best["loss"]:  # NaN is never best
-            best = {"loss": float(epoch_loss), "epoch": epoch, "model": at_start}
-        if not math.isfinite(float(epoch_loss)):
+        loss = float(epoch_loss)
+        if cfg.keep_best and loss < best["loss"]:  # NaN is never best
+            best = {"loss": loss, "epoch": epoch, "model": at_start}
+        if not math.isfinite(loss):
             # the parameters are no longer finite: no later epoch can recover, so stop here
             if not (cfg.keep_best and best["model"] is not None):
                 raise FloatingPointError(
-                    f"training diverged: the loss is {float(epoch_loss)} at epoch {epoch} "
+                    f"training diverged: the loss is {loss} at epoch {epoch} "
                     f"({cfg.policy} on {cfg.topology}); try a smaller lr or --grad-clip"
                     + ("" if cfg.keep_best else ", or --keep-best true")
                 )
             diverged = epoch
             break
         if progress and (epoch % cfg.log_every == 0 or epoch == cfg.epochs - 1):
-            bar.set_postfix(loss=f"{float(epoch_loss):.3e}", r_min=f"{float(r_min):.6f}")
+            bar.set_postfix(loss=f"{loss:.3e}", r_min=f"{float(r_min):.6f}")
         if (epoch + 1) % cfg.checkpoint_every == 0 and epoch + 1 < cfg.epochs:
             losses[:] = [float(v) for v in losses]
             checkpoint(epoch + 1)
@@ -442,9 +443,8 @@ def diagnostics(cfg: TrainConfig, policy: nn.Module, u: Tensor) -> dict:
     out = {"u_sign_flip_rate": float(flips), "euler_stiffness": math.nan, "bias_max_abs": math.nan}
     if hasattr(policy, "alpha") and hasattr(getattr(policy, "H", None), "K"):
         k2 = torch.linalg.matrix_norm(policy.H.K, ord=2) ** 2
-        log_amp = getattr(policy.H, "log_amplitude", None)
-        if log_amp is not None:
-            k2 = torch.exp(log_amp) * k2
+        if policy.H.log_amplitude is not None:
+            k2 = torch.exp(policy.H.log_amplitude) * k2
         out["euler_stiffness"] = float(cfg.dt * policy.alpha() * k2.max())
         b = getattr(policy.H, "b", None)
         out["bias_max_abs"] = 0.0 if b is None else float(b.abs().max())

@@ -67,12 +67,13 @@ def ph_euler_rollout(
     """Closed-loop Euler rollout: ``(thetas, xs, gains)`` of shapes ``(T+1, *B, N)``, same, ``(T, *B, N)``.
 
     ``gains`` are the plant's inputs ``-u_k``. Differentiable w.r.t. ``theta0``, ``x0`` and the
-    controller's parameters (through ``structure``: ``J - R`` and ``G``, and ``K``, ``b``, ``log_amplitude``).
+    controller's parameters (through ``structure``: ``J - R`` and ``G``; and ``K``, ``b`` and
+    ``log_amplitude`` of the Hamiltonian).
     """
     theta0, x0 = torch.broadcast_tensors(theta0, x0)
     s = policy.structure() if structure is None else structure
     h = policy.H
-    log_amp = getattr(h, "log_amplitude", None)
+    log_amp = h.log_amplitude
     xi0 = policy.initial_state(theta0.shape[:-1], device=theta0.device, dtype=theta0.dtype)
     weight = None if edges.unit_weights else edges.weight
     consts = (
@@ -131,7 +132,6 @@ class _Rollout(torch.autograd.Function):
         ctx.save_for_backward(jr, g, k, log_amp)
         ctx.consts = consts
         ctx.has_bias = b is not None
-        ctx.has_amplitude = log_amp is not None
         ctx.xi_shape = xi0.shape
         return torch.stack(thetas), torch.stack(xs), torch.stack(gains)
 
@@ -158,10 +158,11 @@ class _Rollout(torch.autograd.Function):
             l_theta = g_th + g_thetas[step]
             l_x = g_x + g_y.T + g_xs[step]
         saved = [torch.cat(parts, dim=1) for parts in zip(*ctx.c_saved, strict=True)]
-        stacked = [torch.cat(parts, dim=1) for parts in zip(*factors, strict=True)]
-        g_jr, g_g, g_k, g_b, g_s = policy_fused.parameter_grads(
-            saved, stacked, ctx.has_bias, ctx.has_amplitude, row
-        )
+        stacked = [
+            None if parts[0] is None else torch.cat(parts, dim=1)
+            for parts in zip(*factors, strict=True)
+        ]
+        g_jr, g_g, g_k, g_b, g_s = policy_fused.parameter_grads(saved, stacked, ctx.has_bias, row)
         g_xi0 = None
         if ctx.needs_input_grad[2]:
             g_xi0 = policy_fused.from_agent_major(l_xi, ctx.xi_shape[:-2])
