@@ -1,10 +1,12 @@
-"""Typed configuration shared by the PettingZoo, Gymnasium and TorchRL front-ends.
+"""The one problem definition: typed configuration of a Kuramoto network task.
 
-Every front-end takes the same keyword arguments; they are parsed into one :class:`KuramotoConfig`
-(see :meth:`KuramotoConfig.from_kwargs`), which validates every field and rejects unknown keys with
-an error that lists the valid ones. Defaults follow the paper's experiment (second-order plant,
-eq. (passive_kuramoto); ``K = 0.1 K_c``; ``T = 3`` on 30 grid points, forward Euler) as recorded in
-``REFERENCE.md``.
+Every front-end (PettingZoo, Gymnasium, TorchRL) and every trainer takes the same
+:class:`KuramotoConfig`: the envs as keyword arguments (parsed by :meth:`KuramotoConfig.from_kwargs`,
+which rejects unknown keys with an error that lists the valid ones), the trainers as the ``env``
+field of their own configuration. Defaults follow the paper's experiment (second-order plant,
+eq. (passive_kuramoto); ``K = 0.1 K_c``; ``T = 3`` on 30 grid points, forward Euler; see
+``docs/env.md``). :meth:`KuramotoConfig.to_json` / :meth:`KuramotoConfig.from_json` store a
+configuration exactly (custom graphs as edge lists), so a saved run rebuilds its env.
 """
 
 from __future__ import annotations
@@ -13,18 +15,39 @@ import dataclasses
 import math
 import numbers
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import networkx as nx
 import torch
 
-from .graphs import TOPOLOGIES
 from .physics import INTEGRATORS, PLANTS
 
-__all__ = ["KuramotoConfig", "ConfigError", "REWARD_MODES", "COST_SIGNALS"]
+__all__ = [
+    "KuramotoConfig",
+    "ConfigError",
+    "REWARD_MODES",
+    "COST_SIGNALS",
+    "THETA_DISTRIBUTIONS",
+    "Topology",
+    "Plant",
+    "Integrator",
+    "RewardMode",
+    "CostOn",
+    "ThetaDist",
+    "DType",
+]
 
-REWARD_MODES = ("local", "global")
-COST_SIGNALS = ("phase", "frequency")
+Topology = Literal["complete", "erdos_renyi", "square_lattice", "watts_strogatz"]
+Plant = Literal["second_order", "first_order"]
+Integrator = Literal["euler", "rk4"]
+RewardMode = Literal["local", "global"]
+CostOn = Literal["phase", "frequency"]
+ThetaDist = Literal["normal", "uniform"]
+DType = Literal["float32", "float64"]
+
+REWARD_MODES = get_args(RewardMode)
+COST_SIGNALS = get_args(CostOn)
+THETA_DISTRIBUTIONS = get_args(ThetaDist)
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -46,9 +69,10 @@ class KuramotoConfig:
     n_agents: int = 64
     """Number of oscillators (agents) ``N >= 2``; a perfect square for ``"square_lattice"``."""
 
-    topology: str | nx.Graph = "complete"
-    """Coupling graph ``P``: one of ``"complete"``, ``"erdos_renyi"``, ``"square_lattice"``,
-    ``"watts_strogatz"``, or a ``networkx.Graph`` with ``n_agents`` nodes. Must be connected."""
+    topology: Topology = "complete"
+    """Coupling graph ``P``: one of ``complete``, ``erdos_renyi``, ``square_lattice``,
+    ``watts_strogatz`` (from Python also a ``networkx.Graph`` with ``n_agents`` nodes). Must be
+    connected."""
 
     graph_params: dict[str, Any] = field(default_factory=dict)
     """Parameters of the coupling topology: ``p`` (Erdos-Renyi, default 0.3); ``k``, ``p``
@@ -57,17 +81,18 @@ class KuramotoConfig:
     graph_seed: int | None = 1
     """Seed of the random topologies (the paper's preset uses 1). Independent of ``seed``."""
 
-    comm_topology: str | nx.Graph | None = None
-    """Communication graph (who observes whom); ``None`` means the coupling graph."""
+    comm_topology: Topology | None = None
+    """Communication graph (who observes whom), as ``topology``; ``None`` means the coupling
+    graph."""
 
     comm_graph_params: dict[str, Any] = field(default_factory=dict)
     """Parameters of ``comm_topology`` (as ``graph_params``)."""
 
-    plant: str = "second_order"
+    plant: Plant = "second_order"
     """``"second_order"`` (eq. (passive_kuramoto), the paper's plant) or ``"first_order"``
     (eq. (kuramoto))."""
 
-    integrator: str = "euler"
+    integrator: Integrator = "euler"
     """``"euler"`` (what the paper trained with) or ``"rk4"``; the gain is held over a step."""
 
     dt: float = 3.0 / 29.0
@@ -83,14 +108,24 @@ class KuramotoConfig:
     """A fixed coupling strength ``K > 0`` instead of ``coupling_scale * K_c``."""
 
     omega_std: float = 0.2
-    """Natural frequencies ``omega_i ~ N(0, omega_std^2)``, drawn once per network from the env's
-    seed (used for ``K_c``; in the dynamics of the first-order plant only)."""
+    """Natural frequencies ``omega_i ~ N(0, omega_std^2)``, drawn once per network (used for
+    ``K_c``; in the dynamics of the first-order plant only)."""
+
+    omega_seed: int | None = None
+    """``None``: each network's ``omega`` is drawn from the env's generator when it is seeded;
+    an integer: one ``omega`` for every network and episode, the first draw of a generator seeded
+    ``omega_seed``, whatever ``seed`` (the trainers' setting: a fixed network, random initial
+    conditions)."""
 
     resample_omega: bool = False
     """Draw a new ``omega`` (and so ``K``) at every reset instead of once per seed."""
 
-    theta_std: float = 0.1
-    """Initial phases ``theta_i(0) ~ N(0, theta_std^2)``."""
+    theta_dist: ThetaDist = "normal"
+    """Law of the initial phases: ``normal``, ``theta_i(0) ~ N(0, theta_scale^2)``; ``uniform``,
+    ``theta_i(0) ~ U(-theta_scale, theta_scale)``."""
+
+    theta_scale: float = 0.1
+    """Spread of the initial phases (standard deviation or half-width, see ``theta_dist``)."""
 
     x_std: float = 0.1
     """Initial frequencies ``x_i(0) ~ N(0, x_std^2)`` (second-order plant). The first-order plant's
@@ -105,11 +140,11 @@ class KuramotoConfig:
     action_high: float = 100.0
     """Upper bound of every gain ``u_i`` (a positive gain is attractive)."""
 
-    reward_mode: str = "local"
+    reward_mode: RewardMode = "local"
     """``"local"``: agent ``i`` gets ``-(sum_j P_ij sin^2(z_j - z_i) + beta u_i^2)``;
     ``"global"``: every agent gets ``-stage_cost / N``. Summed over agents both give ``-stage_cost``."""
 
-    cost_on: str = "phase"
+    cost_on: CostOn = "phase"
     """Signal ``z`` of the cost: ``"phase"`` (the paper's text) or ``"frequency"`` (authors' code)."""
 
     beta: float = 0.0
@@ -126,7 +161,7 @@ class KuramotoConfig:
     seed: int | None = None
     """Seed of the env's own generator (``omega`` and initial conditions); ``None``: from entropy."""
 
-    dtype: str = "float32"
+    dtype: DType = "float32"
     """Floating-point type of the physics: ``"float32"`` or ``"float64"``."""
 
     device: str = "cpu"
@@ -157,6 +192,55 @@ class KuramotoConfig:
         """Fields as a shallow dict (graphs are not copied)."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
+    def to_json(self) -> dict[str, Any]:
+        """Fields as plain JSON types; a ``networkx.Graph`` becomes ``{"nodes", "edges"}``.
+
+        :meth:`from_json` of the result equals this configuration.
+        """
+        out = self.as_dict()
+        for name in ("topology", "comm_topology"):
+            graph = out[name]
+            if isinstance(graph, nx.Graph):
+                out[name] = {
+                    "nodes": graph.number_of_nodes(),
+                    "edges": [
+                        [int(i), int(j), float(w)]
+                        for i, j, w in sorted(graph.edges(data="weight", default=1.0))
+                    ],
+                }
+        out["graph_params"] = dict(out["graph_params"])
+        out["comm_graph_params"] = dict(out["comm_graph_params"])
+        return out
+
+    @classmethod
+    def from_json(cls, data: Any) -> KuramotoConfig:
+        """Rebuild a configuration from :meth:`to_json`'s output (validated; unknown keys raise)."""
+        if not isinstance(data, dict):
+            raise ConfigError(
+                f"an env configuration must be a JSON object, got {type(data).__name__}"
+            )
+        data = dict(data)
+        for name in ("topology", "comm_topology"):
+            value = data.get(name)
+            if isinstance(value, dict):
+                try:
+                    graph = nx.Graph()
+                    graph.add_nodes_from(range(int(value["nodes"])))
+                    graph.add_weighted_edges_from(
+                        (int(i), int(j), float(w)) for i, j, w in value["edges"]
+                    )
+                except (KeyError, TypeError, ValueError):
+                    raise ConfigError(
+                        f"{name}: a stored graph needs 'nodes' and 'edges' [i, j, w]"
+                    ) from None
+                data[name] = graph
+        return cls.from_kwargs(**data)
+
+    @property
+    def horizon(self) -> float | None:
+        """Episode length ``T = max_steps * dt`` (``None`` without a step limit)."""
+        return None if self.max_steps is None else self.max_steps * self.dt
+
     @property
     def torch_dtype(self) -> torch.dtype:
         """``dtype`` as a ``torch.dtype``."""
@@ -180,9 +264,9 @@ class KuramotoConfig:
             value = getattr(self, name)
             if value is None and name == "comm_topology":
                 continue
-            if not isinstance(value, nx.Graph) and value not in TOPOLOGIES:
+            if not isinstance(value, nx.Graph) and value not in get_args(Topology):
                 raise ConfigError(
-                    f"{name} must be one of {TOPOLOGIES} or a networkx.Graph, got {value!r}"
+                    f"{name} must be one of {get_args(Topology)} or a networkx.Graph, got {value!r}"
                 )
         for name in ("graph_params", "comm_graph_params"):
             if not isinstance(getattr(self, name), dict):
@@ -197,6 +281,18 @@ class KuramotoConfig:
             )
         if self.cost_on not in COST_SIGNALS:
             raise ConfigError(f"cost_on must be one of {COST_SIGNALS}, got {self.cost_on!r}")
+        if self.theta_dist not in THETA_DISTRIBUTIONS:
+            raise ConfigError(
+                f"theta_dist must be one of {THETA_DISTRIBUTIONS}, got {self.theta_dist!r}"
+            )
+        if self.omega_seed is not None and self.resample_omega:
+            raise ConfigError("omega_seed fixes omega: it cannot be combined with resample_omega")
+        if (
+            self.topology == "square_lattice"
+            and isinstance(self.n_agents, int)
+            and math.isqrt(self.n_agents) ** 2 != self.n_agents
+        ):
+            raise ConfigError(f"square_lattice needs a square n_agents, got {self.n_agents}")
         positive = {"dt": self.dt, "divergence_threshold": self.divergence_threshold}
         if self.coupling is not None:
             positive["coupling"] = self.coupling
@@ -206,7 +302,7 @@ class KuramotoConfig:
         non_negative = {
             "coupling_scale": self.coupling_scale,
             "omega_std": self.omega_std,
-            "theta_std": self.theta_std,
+            "theta_scale": self.theta_scale,
             "x_std": self.x_std,
             "noise_std": self.noise_std,
             "beta": self.beta,
@@ -224,9 +320,11 @@ class KuramotoConfig:
             )
         if self.max_steps is not None and (not _is_int(self.max_steps) or self.max_steps < 1):
             raise ConfigError(f"max_steps must be None or an integer >= 1, got {self.max_steps!r}")
-        if self.seed is not None and not _is_int(self.seed):
-            raise ConfigError(f"seed must be None or an integer, got {self.seed!r}")
-        for name in ("n_agents", "max_steps", "seed", "graph_seed"):
+        for name in ("seed", "omega_seed", "graph_seed"):
+            value = getattr(self, name)
+            if value is not None and not _is_int(value):
+                raise ConfigError(f"{name} must be None or an integer, got {value!r}")
+        for name in ("n_agents", "max_steps", "seed", "graph_seed", "omega_seed"):
             value = getattr(self, name)
             if value is not None:
                 if not _is_int(value):
@@ -236,7 +334,7 @@ class KuramotoConfig:
             "dt",
             "coupling_scale",
             "omega_std",
-            "theta_std",
+            "theta_scale",
             "x_std",
             "noise_std",
             "action_low",

@@ -59,12 +59,12 @@ class NetworkEpisode:
 
     def seed(self, seed: int | None) -> None:
         """New generator from ``seed``; ``omega`` drawn from it, ``K`` recomputed."""
-        self.generator = new_generator(seed, self.net.device)
+        self.generator = new_generator(seed)
         self.set_omega(self.net.sample_omega((), self.generator))
 
     def set_omega(self, omega: Tensor) -> None:
         """Use ``omega (N,)`` as the network's natural frequencies (and recompute ``K``)."""
-        self.omega = omega
+        self.omega = self.net.to_physics(omega)
         self.coupling = self.net.coupling_over_n(omega)
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Tensor:
@@ -96,8 +96,8 @@ class NetworkEpisode:
         if "omega" in given:
             self.set_omega(given["omega"])
         theta, x = net.sample_initial_state((), self.generator, self.omega)
-        self.theta = given.get("theta", theta)
-        self.x = given.get("x", x)
+        self.theta = net.to_physics(given["theta"]) if "theta" in given else theta
+        self.x = net.to_physics(given["x"]) if "x" in given else x
         self.t = 0
         self.r_phase, self.r_freq = [], []
         self._track()
@@ -146,4 +146,4 @@ class NetworkEpisode:
             raise ValueError(f"reset option {key!r} must have shape ({n},), got {arr.shape}")
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"reset option {key!r} contains NaN or inf")
-        return torch.as_tensor(arr, dtype=self.net.dtype, device=self.net.device)
+        return torch.as_tensor(arr, dtype=torch.float64)

@@ -190,16 +190,17 @@ class KuramotoVectorEnv(VectorEnv):
         self._seed(cfg.seed)
 
     def _seed(self, seed: int | None) -> None:
-        self.generator = new_generator(seed, self.network.device)
-        self.omega = self.network.sample_omega((self.num_envs,), self.generator)
-        self.coupling = self.network.coupling_over_n(self.omega)
+        self.generator = new_generator(seed)
+        omega = self.network.sample_omega((self.num_envs,), self.generator)
+        self.omega = self.network.to_physics(omega)
+        self.coupling = self.network.coupling_over_n(omega)
 
     def _fresh(self, mask: torch.Tensor) -> None:
         """Sample new initial conditions for the networks in ``mask (B,)``."""
         net = self.network
         if net.config.resample_omega:
             omega = net.sample_omega((self.num_envs,), self.generator)
-            self.omega = torch.where(mask[:, None], omega, self.omega)
+            self.omega = torch.where(mask[:, None], net.to_physics(omega), self.omega)
             self.coupling = torch.where(mask[:, None], net.coupling_over_n(omega), self.coupling)
         theta, x = net.sample_initial_state((self.num_envs,), self.generator, self.omega)
         self.theta = torch.where(mask[:, None], theta, self.theta)

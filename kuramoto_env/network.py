@@ -25,12 +25,14 @@ from .physics import edge_sin2, order_parameter, plant_step, plant_step_and_cost
 __all__ = ["KuramotoNetwork", "new_generator"]
 
 
-def new_generator(seed: int | None, device: torch.device | str = "cpu") -> torch.Generator:
-    """A fresh ``torch.Generator`` on ``device``, seeded with ``seed`` (or OS entropy if ``None``).
+def new_generator(seed: int | None) -> torch.Generator:
+    """A fresh CPU ``torch.Generator`` seeded with ``seed`` (or OS entropy if ``None``).
 
-    Never touches the global RNG.
+    Every random draw of the package (``omega``, initial conditions, disturbances) is made on the
+    CPU in float64 from such a generator and then cast and moved: the same seed gives the same
+    numbers on every device and in every dtype. Never touches the global RNG.
     """
-    gen = torch.Generator(device=device)
+    gen = torch.Generator()
     if seed is None:
         seed = int(np.random.SeedSequence().generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
     gen.manual_seed(int(seed))
@@ -64,6 +66,7 @@ class KuramotoNetwork:
         elif overrides:
             config = config.replace(**overrides)
         self.config = cfg = config
+        self._fixed_omega: Tensor | None = None
         self.device = torch.device(cfg.device)
         self.dtype = cfg.torch_dtype
         self.graph = make_graph(cfg.topology, cfg.n_agents, seed=cfg.graph_seed, **cfg.graph_params)
@@ -93,10 +96,8 @@ class KuramotoNetwork:
             nx.laplacian_matrix(self.graph, nodelist=range(n)).toarray(),
             dtype=np.float64,
         )
-        # L^+ for K_c (set-up and reset only, never in a step).
-        self._lap_pinv = torch.as_tensor(
-            np.linalg.pinv(lap, hermitian=True), dtype=torch.float64, device=self.device
-        )
+        # L^+ for K_c (set-up and reset only, never in a step), on the CPU in float64.
+        self._lap_pinv = torch.as_tensor(np.linalg.pinv(lap, hermitian=True), dtype=torch.float64)
         degree = self.edges.degree()
         u_max = max(abs(cfg.action_low), abs(cfg.action_high))
         if cfg.reward_mode == "local":
@@ -115,28 +116,47 @@ class KuramotoNetwork:
 
         The same quantity as :func:`kuramoto_env.critical_coupling`, in float64.
         """
-        a = omega.to(torch.float64) @ self._lap_pinv
+        a = omega.detach().cpu().to(torch.float64) @ self._lap_pinv
         return self.n_agents * (a.amax(-1) - a.amin(-1))
 
-    def coupling_over_n(self, omega: Tensor) -> Tensor:
-        """The factor ``K / N`` of the physics for each network, shape ``(*B, 1)``.
+    def coupling(self, omega: Tensor) -> Tensor:
+        """The coupling ``K`` of each network in float64 on the CPU, shape ``(*B,)``.
 
         ``K = coupling_scale * K_c(omega)`` (paper: ``K = 0.1 K_c``) unless ``config.coupling`` fixes
-        ``K``.
+        ``K``; ``K_c`` is computed from ``omega`` in float64 (pass the float64 draw for the exact
+        value).
         """
         cfg = self.config
         if cfg.coupling is not None:
-            k = torch.full(omega.shape[:-1], float(cfg.coupling), dtype=torch.float64)
-        else:
-            k = cfg.coupling_scale * self.critical_coupling(omega)
+            return torch.full(omega.shape[:-1], float(cfg.coupling), dtype=torch.float64)
+        return cfg.coupling_scale * self.critical_coupling(omega.detach().cpu())
+
+    def coupling_over_n(self, omega: Tensor) -> Tensor:
+        """The factor ``K / N`` of the physics for each network, shape ``(*B, 1)``, in ``dtype``."""
+        k = self.coupling(omega)
         return (k / self.n_agents).to(device=self.device, dtype=self.dtype).unsqueeze(-1)
 
     def sample_omega(self, batch_shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
-        """Natural frequencies ``omega ~ N(0, omega_std^2)``, shape ``(*batch_shape, N)``."""
+        """Natural frequencies ``omega ~ N(0, omega_std^2)``, float64 on the CPU, ``(*batch_shape, N)``.
+
+        Drawn from ``generator``; with ``config.omega_seed`` set, the fixed ``omega`` of that seed
+        (expanded, ``generator`` untouched). Cast with :meth:`to_physics` for the dynamics; compute
+        ``K`` from this float64 value (:meth:`coupling_over_n`).
+        """
         shape = (*batch_shape, self.n_agents)
-        return self.config.omega_std * torch.randn(
-            shape, generator=generator, device=self.device, dtype=self.dtype
-        )
+        seed = self.config.omega_seed
+        if seed is not None:
+            if self._fixed_omega is None:
+                gen = new_generator(seed)
+                self._fixed_omega = self.config.omega_std * torch.randn(
+                    self.n_agents, generator=gen, dtype=torch.float64
+                )
+            return self._fixed_omega.expand(shape).clone()
+        return self.config.omega_std * torch.randn(shape, generator=generator, dtype=torch.float64)
+
+    def to_physics(self, value: Tensor) -> Tensor:
+        """``value`` on the network's device in its dtype."""
+        return value.to(device=self.device, dtype=self.dtype)
 
     def sample_initial_state(
         self,
@@ -146,27 +166,31 @@ class KuramotoNetwork:
     ) -> tuple[Tensor, Tensor]:
         """Sample initial conditions ``(theta(0), x(0))``, each ``(*batch_shape, N)``.
 
-        ``theta_i(0) ~ N(0, theta_std^2)``; for the second-order plant ``x_i(0) ~ N(0, x_std^2)``
-        (the paper's ``(theta, x) ~ N(0, 0.1^2)``); for the first-order plant ``x(0)`` is the
-        frequency before any gain is applied, ``omega`` (which must then be given). The draws use
-        only ``generator`` (theta first, then x), never the global RNG.
+        ``theta_i(0) ~ N(0, theta_scale^2)`` (``theta_dist="normal"``, the paper's) or
+        ``U(-theta_scale, theta_scale)`` (``"uniform"``); ``x_i(0) ~ N(0, x_std^2)`` (the paper's
+        ``(theta, x) ~ N(0, 0.1^2)``). For the first-order plant ``x(0)`` is the frequency before
+        any gain is applied, ``omega`` (which must then be given); ``x`` is still drawn, so both
+        plants consume the generator alike. The draws use only ``generator`` (all ``theta`` first,
+        then all ``x``), on the CPU in float64, then cast to the network's device and dtype.
 
         Args:
             batch_shape: leading shape ``B`` (``()`` for one network).
-            generator: a ``torch.Generator`` on the network's device.
+            generator: a CPU ``torch.Generator`` (:func:`new_generator`).
             omega: natural frequencies ``(*batch_shape, N)`` (first-order plant only).
         """
         cfg = self.config
         shape = (*batch_shape, self.n_agents)
-        kw = {"generator": generator, "device": self.device, "dtype": self.dtype}
-        theta = cfg.theta_std * torch.randn(shape, **kw)
-        if cfg.plant == "second_order":
-            x = cfg.x_std * torch.randn(shape, **kw)
+        if cfg.theta_dist == "normal":
+            theta = cfg.theta_scale * torch.randn(shape, generator=generator, dtype=torch.float64)
         else:
+            draw = torch.rand(shape, generator=generator, dtype=torch.float64)
+            theta = cfg.theta_scale * (2.0 * draw - 1.0)
+        x = cfg.x_std * torch.randn(shape, generator=generator, dtype=torch.float64)
+        if cfg.plant == "first_order":
             if omega is None:
                 raise ValueError("the first-order plant needs omega to set x(0) = omega")
-            x = omega.to(device=self.device, dtype=self.dtype).expand(shape).clone()
-        return theta, x
+            x = omega.detach().to(device="cpu", dtype=torch.float64).expand(shape).clone()
+        return self.to_physics(theta), self.to_physics(x)
 
     # ------------------------------------------------------------------ the step
     def step(
@@ -247,8 +271,9 @@ class KuramotoNetwork:
             if generator is None:
                 raise ValueError("noise_std > 0 needs a generator for the disturbance")
             w = self.config.noise_std * torch.randn(
-                theta.shape, generator=generator, device=theta.device, dtype=theta.dtype
+                theta.shape, generator=generator, dtype=torch.float64
             )
+            w = w.to(device=theta.device, dtype=theta.dtype)
         return w
 
     # ------------------------------------------------------------------ outputs of a state

@@ -342,5 +342,7 @@ def critical_coupling(graph: nx.Graph, omega: Sequence[float] | np.ndarray | Ten
     lap = (
         nx.laplacian_matrix(graph, nodelist=range(n), weight="weight").toarray().astype(np.float64)
     )
-    a = np.linalg.pinv(lap, hermitian=True) @ om
-    return float(n * (a.max() - a.min()))
+    # the same operation as KuramotoNetwork.critical_coupling (bitwise the same K_c)
+    pinv = torch.as_tensor(np.linalg.pinv(lap, hermitian=True), dtype=torch.float64)
+    a = torch.as_tensor(om) @ pinv
+    return float(n * (a.amax() - a.amin()))

@@ -130,9 +130,10 @@ class KuramotoTorchEnv(EnvBase):
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
         """New generator from ``seed``; every network's ``omega`` (and ``K``) is redrawn."""
-        self.generator = new_generator(seed, self.network.device)
-        self.omega = self.network.sample_omega((self.num_envs,), self.generator)
-        self.coupling = self.network.coupling_over_n(self.omega)
+        self.generator = new_generator(seed)
+        omega = self.network.sample_omega((self.num_envs,), self.generator)
+        self.omega = self.network.to_physics(omega)
+        self.coupling = self.network.coupling_over_n(omega)
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None, **kwargs: Any) -> TensorDictBase:
@@ -147,12 +148,12 @@ class KuramotoTorchEnv(EnvBase):
 
         omega_in = None if tensordict is None else tensordict.get("omega", None)
         if omega_in is not None or cfg.resample_omega:
-            new_omega = (
-                omega_in.to(device=net.device, dtype=net.dtype)
+            omega64 = (
+                omega_in.detach().to(device="cpu", dtype=torch.float64)
                 if omega_in is not None
                 else net.sample_omega((b,), self.generator)
             )
-            new_coupling = net.coupling_over_n(new_omega)
+            new_omega, new_coupling = net.to_physics(omega64), net.coupling_over_n(omega64)
             if mask is None:
                 self.omega, self.coupling = new_omega, new_coupling
             else:
