@@ -27,13 +27,27 @@ specs and fills it with zeros, the initial state of every policy here). Append i
     env = TransformedEnv(base, policy.make_tensordict_primer(base))
     td = env.rollout(100, policy)  # deterministic; differentiable end to end
 
-For RL, :func:`make_probabilistic_actor` puts the same module inside a
-:class:`torchrl.modules.ProbabilisticActor`: the Normal mean is the (deterministic) gain above and
-the scale ``exp(log_std)`` is a learned per-agent parameter.
+**Recurrent mode** (TorchRL's convention for ``GRUModule`` / ``LSTMModule``). The module reads
+:func:`torchrl.modules.recurrent_mode` (set by :class:`torchrl.modules.set_recurrent_mode`; every
+TorchRL loss, e.g. :class:`~torchrl.objectives.ClipPPOLoss`, runs its forward inside
+``set_recurrent_mode(True)``), falling back to ``default_recurrent_mode``. In sequential mode
+(collectors, ``env.rollout``) it makes one step per call, as above. In recurrent mode the input has
+batch dims ``[*B, T]`` (time last, as a collector's batch): the module takes the stored state at
+``t = 0``, resets it to the initial state wherever ``is_init`` is set, and recomputes the states
+over the ``T`` steps with the current parameters, writing the action, output and next state of
+every step. The pH controller's ``J`` (``A``) and ``Lambda`` (``d``) act on the output only through
+the state, so without this replay a loss on stored states gives them no gradient; the same holds
+for the part of a GRU's gradient that flows through its hidden state. A stateless policy
+(``state_dim = 0``) is evaluated in one call in both modes.
+
+For RL, :func:`make_probabilistic_actor` puts a copy of the module (same policy, writing the mean
+key) inside a :class:`torchrl.modules.ProbabilisticActor`: the Normal mean is the (deterministic)
+gain above and the scale ``exp(log_std)`` is a learned per-agent parameter.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 
 import torch
@@ -44,8 +58,9 @@ from tensordict.nn import (
     TensorDictSequential,
 )
 from torch import Tensor, nn
-from torchrl.data import Unbounded
-from torchrl.modules import ProbabilisticActor
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.modules import ProbabilisticActor, TanhNormal
+from torchrl.modules import recurrent_mode as _torchrl_recurrent_mode
 
 __all__ = ["PHPolicy", "LearnedScale", "make_probabilistic_actor"]
 
@@ -70,6 +85,13 @@ class PHPolicy(TensorDictModuleBase):
         action_sign: the action is ``action_sign * u``; ``-1`` (default) is the paper's negative
             feedback, :func:`~ph_policy.plant_gain`.
         reset_key: the optional "is_init" flag (``None`` to ignore it).
+        default_recurrent_mode: the mode used when no :class:`torchrl.modules.set_recurrent_mode`
+            context is active (``None`` or ``False``: sequential), as in TorchRL's
+            ``GRUModule``.
+
+    Raises:
+        ValueError: ``dt <= 0`` or a negative ``y_index``; at call time, an observation whose
+            agent dimension is not ``policy.n_agents`` (the message names both numbers).
     """
 
     def __init__(
@@ -85,6 +107,7 @@ class PHPolicy(TensorDictModuleBase):
         output_key: NestedKey | None = ("agents", "ph_output"),
         action_sign: float = -1.0,
         reset_key: NestedKey | None = "is_init",
+        default_recurrent_mode: bool | None = None,
     ):
         super().__init__()
         if not float(dt) > 0:
@@ -102,10 +125,52 @@ class PHPolicy(TensorDictModuleBase):
         self.output_key = output_key
         self.action_sign = float(action_sign)
         self.reset_key = reset_key
+        self._recurrent_mode = default_recurrent_mode
+        self._init_kwargs = {
+            "dt": dt,
+            "method": method,
+            "observation_key": observation_key,
+            "y_index": y_index,
+            "y_fn": y_fn,
+            "state_key": state_key,
+            "action_key": action_key,
+            "output_key": output_key,
+            "action_sign": action_sign,
+            "reset_key": reset_key,
+            "default_recurrent_mode": default_recurrent_mode,
+        }
         self.in_keys = [observation_key, self.state_key] + ([reset_key] if reset_key else [])
         self.out_keys = [action_key, ("next", *self.state_key)] + (
             [output_key] if output_key is not None else []
         )
+
+    @property
+    def recurrent_mode(self) -> bool:
+        """Whether calls replay whole ``[*B, T]`` trajectories (see the module docstring).
+
+        The mode of the active :class:`torchrl.modules.set_recurrent_mode` context if any, else
+        ``default_recurrent_mode``.
+        """
+        mode = _torchrl_recurrent_mode()
+        return bool(self._recurrent_mode) if mode is None else bool(mode)
+
+    @recurrent_mode.setter
+    def recurrent_mode(self, value) -> None:
+        raise RuntimeError(
+            "recurrent_mode cannot be changed in place; use torchrl.modules.set_recurrent_mode "
+            "or the default_recurrent_mode argument"
+        )
+
+    def replace(self, **changes) -> PHPolicy:
+        """A new module wrapping the same ``policy`` with some constructor arguments changed.
+
+        Args:
+            **changes: constructor arguments other than ``policy`` (e.g. ``action_key=...``).
+        """
+        unknown = sorted(set(changes) - set(self._init_kwargs))
+        if unknown:
+            raise TypeError(f"PHPolicy has no argument(s) {unknown}")
+        return type(self)(self.policy, **{**self._init_kwargs, **changes})
 
     def observation_to_y(self, obs: Tensor) -> Tensor:
         """The controller input ``y`` of shape ``(*B, N, m)`` from the observations."""
@@ -119,6 +184,15 @@ class PHPolicy(TensorDictModuleBase):
             )
         return obs[..., self.y_index : self.y_index + m]
 
+    def _check_agents(self, shape, what: str) -> None:
+        n = self.policy.n_agents
+        if len(shape) < 2 or shape[-2] != n:
+            got = shape[-2] if len(shape) >= 2 else "no"
+            raise ValueError(
+                f"{what} {self.observation_key!r} of shape {tuple(shape)} has {got} agents, but "
+                f"the policy was built for n_agents = {n}"
+            )
+
     def make_tensordict_primer(self, env=None):
         """A :class:`~torchrl.envs.TensorDictPrimer` of ``state_key`` for ``env`` (zeros on reset).
 
@@ -129,30 +203,46 @@ class PHPolicy(TensorDictModuleBase):
         set (an env that also carries per-group reset flags, such as ``PettingZooWrapper``'s,
         resets the same networks). Without ``env`` (the no-argument call TorchRL makes when it
         wires primers itself), a flat ``(N, state_dim)`` spec expanded to the env's batch shape:
-        enough for ``env.rollout``, not for a ``Collector``.
+        enough for ``env.rollout``, not for a ``Collector``. The state's dtype is the policy's
+        (its first floating parameter or buffer), or the env's observation dtype for a policy
+        without any (the default dtype without ``env``).
 
         Args:
             env: the env (before or after transforms) the primer will be appended to; its
-                ``full_observation_spec`` must hold the groups of ``state_key``.
+                ``full_observation_spec`` must hold ``observation_key`` and the groups of
+                ``state_key``.
+
+        Raises:
+            ValueError: the env lacks the observation or a group of ``state_key``, or its
+                observation's agent dimension is not ``policy.n_agents``.
         """
-        from torchrl.data import Composite
         from torchrl.envs.transforms import TensorDictPrimer
 
-        p = next(self.policy.parameters())
+        ref = _floating_tensor(self.policy)
         if env is None:
             flat = Unbounded(
-                shape=(self.policy.n_agents, self.policy.state_dim), dtype=p.dtype, device=p.device
+                shape=(self.policy.n_agents, self.policy.state_dim),
+                dtype=torch.get_default_dtype() if ref is None else ref.dtype,
+                device=None if ref is None else ref.device,
             )
             return TensorDictPrimer({self.state_key: flat}, expand_specs=True)
-        *groups, name = self.state_key
         spec_of = env.full_observation_spec
+        try:
+            obs_spec = spec_of[self.observation_key]
+        except KeyError:
+            raise ValueError(
+                f"observation_key {self.observation_key!r}: the env has no such observation"
+            ) from None
+        self._check_agents(obs_spec.shape, "the env's observation")
+        *groups, name = self.state_key
         for depth in range(1, len(groups) + 1):
             if tuple(groups[:depth]) not in spec_of.keys(include_nested=True):
                 raise ValueError(
                     f"state_key {self.state_key!r}: the env has no group {tuple(groups[:depth])!r}"
                 )
+        dtype = obs_spec.dtype if ref is None else ref.dtype
         shape = spec_of[tuple(groups)].shape if groups else env.batch_size
-        spec = Unbounded(shape=(*shape, self.policy.state_dim), dtype=p.dtype, device=env.device)
+        spec = Unbounded(shape=(*shape, self.policy.state_dim), dtype=dtype, device=env.device)
         for depth in range(len(groups), 0, -1):
             inner = spec_of[tuple(groups[:depth])].shape
             spec = Composite({name: spec}, shape=inner, device=env.device)
@@ -164,25 +254,66 @@ class PHPolicy(TensorDictModuleBase):
         )
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Read the observation and state, step the policy, write action, output and next state."""
+        """Read the observation and state, step the policy, write action, output and next state.
+
+        One step per call in sequential mode; the whole ``[*B, T]`` trajectory, recomputed from
+        its state at ``t = 0``, in recurrent mode (:attr:`recurrent_mode`).
+        """
         obs = tensordict.get(self.observation_key)
+        self._check_agents(obs.shape, "the observation")
         y = self.observation_to_y(obs)
-        batch = y.shape[:-2]
-        init = self.policy.initial_state(batch, device=y.device, dtype=y.dtype)
-        state = tensordict.get(self.state_key, None)
-        if state is None:
-            state = init
-        elif self.reset_key is not None:
-            is_init = tensordict.get(self.reset_key, None)
-            if is_init is not None:
-                flag = is_init.reshape(*batch, *([1] * (state.dim() - len(batch))))
-                state = torch.where(flag, init, state)
-        next_state, u = self.policy.step(state, y, self.dt, method=self.method)
+        if self.recurrent_mode and self.policy.state_dim > 0:
+            next_state, u = self._replay(tensordict, y)
+        else:
+            next_state, u = self._step(tensordict, y)
         tensordict.set(self.action_key, self.action_sign * u)
         if self.output_key is not None:
             tensordict.set(self.output_key, u)
         tensordict.set(("next", *self.state_key), next_state)
         return tensordict
+
+    def _is_init(self, tensordict: TensorDictBase) -> Tensor | None:
+        return None if self.reset_key is None else tensordict.get(self.reset_key, None)
+
+    def _step(self, tensordict: TensorDictBase, y: Tensor) -> tuple[Tensor, Tensor]:
+        """One step from the stored state (reset where ``is_init``), every batch entry at once."""
+        batch = y.shape[:-2]
+        init = self.policy.initial_state(batch, device=y.device, dtype=y.dtype)
+        state = tensordict.get(self.state_key, None)
+        if state is None:
+            state = init
+        else:
+            is_init = self._is_init(tensordict)
+            if is_init is not None:
+                flag = is_init.reshape(*batch, *([1] * (state.dim() - len(batch))))
+                state = torch.where(flag, init, state)
+        return self.policy.step(state, y, self.dt, method=self.method)
+
+    def _replay(self, tensordict: TensorDictBase, y: Tensor) -> tuple[Tensor, Tensor]:
+        """Recompute the states of ``[*B, T]`` trajectories from ``t = 0`` (recurrent mode)."""
+        batch = y.shape[:-2]
+        if len(batch) == 0:
+            raise ValueError(
+                "recurrent mode needs a time dimension: the input must have batch dims [*B, T], "
+                "got a tensordict without batch dims"
+            )
+        lead, steps = batch[:-1], batch[-1]
+        init = self.policy.initial_state(lead, device=y.device, dtype=y.dtype)
+        stored = tensordict.get(self.state_key, None)
+        state = init if stored is None else stored[..., 0, :, :]
+        is_init = self._is_init(tensordict)
+        flags = None if is_init is None else is_init.reshape(*batch, 1, 1)
+        structure = self.policy.structure()  # the parameters are fixed within the replay
+        states, outputs = [], []
+        for t in range(steps):
+            if flags is not None:
+                state = torch.where(flags[..., t, :, :], init, state)
+            state, u = self.policy.step(
+                state, y[..., t, :, :], self.dt, method=self.method, structure=structure
+            )
+            states.append(state)
+            outputs.append(u)
+        return torch.stack(states, dim=len(lead)), torch.stack(outputs, dim=len(lead))
 
 
 class LearnedScale(nn.Module):
@@ -212,44 +343,110 @@ def make_probabilistic_actor(
     distribution_class=torch.distributions.Normal,
     return_log_prob: bool = True,
     log_prob_key: NestedKey = ("agents", "action_log_prob"),
+    distribution_kwargs: dict | None = None,
 ) -> ProbabilisticActor:
-    """A :class:`~torchrl.modules.ProbabilisticActor` whose Normal mean is ``module``'s action.
+    """A :class:`~torchrl.modules.ProbabilisticActor` whose distribution's ``loc`` is ``module``'s action.
 
-    ``module`` (a :class:`PHPolicy`) is re-pointed to write its deterministic gain to
-    ``("agents", "loc")``; a :class:`LearnedScale` adds ``("agents", "scale")``; the actor samples
-    ``("agents", "action")`` (and its log-probability, under ``log_prob_key``). The controller
-    state still goes to ``("next", *state_key)``: use ``module.make_tensordict_primer(env)`` on the env.
+    ``module`` is left unchanged: the actor holds a new :class:`PHPolicy` (:meth:`PHPolicy.replace`)
+    sharing ``module.policy`` that writes the deterministic gain to ``(*group, "loc")`` (``group``
+    the groups of ``module.action_key``); a :class:`LearnedScale` adds ``(*group, "scale")``; the
+    actor samples ``module.action_key`` (and its log-probability, under ``log_prob_key``). The
+    controller state still goes to ``("next", *state_key)``: use
+    ``module.make_tensordict_primer(env)`` on the env. Each call builds a new actor (and a new
+    scale); actors built from one module share the policy's parameters.
 
     Args:
         module: the deterministic policy module.
         init_log_std: initial ``log_std`` of the learned scale.
-        spec: optional action spec (e.g. ``env.action_spec``) for the actor.
+        spec: optional action spec (``env.action_spec`` or the leaf spec of the action).
         distribution_class: the distribution (elementwise ``Normal`` by default).
         return_log_prob: whether the log-probability is written.
         log_prob_key: where it is written.
+        distribution_kwargs: extra arguments of ``distribution_class`` (e.g. ``{"upscale": 1.0}``
+            for :class:`~torchrl.modules.TanhNormal`). For ``TanhNormal`` with ``spec``, a missing
+            ``low`` / ``high`` is taken from the spec's bounds (reduced to one value, or one per
+            agent and feature, when they are equal over the env's batch).
+
+    Raises:
+        TypeError: ``module`` is not a :class:`PHPolicy`.
+        ValueError: ``TanhNormal`` bounds requested from a spec without bounds on the action, or
+            bounds that differ between the env's batch entries.
     """
+    if not isinstance(module, PHPolicy):
+        raise TypeError(f"module must be a PHPolicy, got {type(module).__name__}")
     group = _as_tuple(module.action_key)[:-1]
     loc_key, scale_key = (*group, "loc"), (*group, "scale")
     action_key = module.action_key
-    module.action_key = loc_key
-    module.out_keys = [loc_key] + list(module.out_keys[1:])
-    p = next(module.policy.parameters())
+    mean = module.replace(action_key=loc_key)
+    kwargs = dict(distribution_kwargs or {})
+    leaf = None if spec is None else _action_leaf(spec, action_key)
+    if leaf is not None and distribution_class is TanhNormal and not {"low", "high"} <= set(kwargs):
+        if not isinstance(leaf, Bounded):
+            raise ValueError(
+                f"TanhNormal needs low/high: the action spec of {action_key!r} is "
+                f"{type(leaf).__name__}, not bounded; pass them in distribution_kwargs"
+            )
+        policy = module.policy
+        kwargs.setdefault("low", _reduce_bound(leaf.space.low, policy.n_agents, policy.input_dim))
+        kwargs.setdefault("high", _reduce_bound(leaf.space.high, policy.n_agents, policy.input_dim))
+    ref = _floating_tensor(module.policy)
+    if ref is not None:
+        dtype, device = ref.dtype, ref.device
+    elif leaf is not None:
+        dtype, device = leaf.dtype, leaf.device
+    else:
+        dtype, device = torch.get_default_dtype(), None
     scale = TensorDictModule(
-        LearnedScale(
-            module.policy.n_agents, module.policy.input_dim, init_log_std, dtype=p.dtype
-        ).to(p.device),
+        LearnedScale(module.policy.n_agents, module.policy.input_dim, init_log_std, dtype=dtype).to(
+            device
+        ),
         in_keys=[loc_key],
         out_keys=[loc_key, scale_key],
     )
     return ProbabilisticActor(
-        TensorDictSequential(module, scale),
+        TensorDictSequential(mean, scale),
         in_keys={"loc": loc_key, "scale": scale_key},
         out_keys=[action_key],
         spec=spec,
         distribution_class=distribution_class,
+        distribution_kwargs=kwargs,
         return_log_prob=return_log_prob,
         log_prob_key=log_prob_key,
     )
+
+
+def _action_leaf(spec, action_key: NestedKey):
+    """The spec of ``action_key`` in ``spec`` (a Composite), or ``spec`` itself (a leaf)."""
+    if not isinstance(spec, Composite):
+        return spec
+    try:
+        return spec[action_key]
+    except KeyError:
+        raise ValueError(f"the action spec has no entry {action_key!r}") from None
+
+
+def _reduce_bound(bound: Tensor, n_agents: int, n_features: int) -> Tensor:
+    """A spec bound ``(*B, N, m)`` as one 0-d value, or ``(N, m)``, if equal over ``*B``."""
+    bound = bound.detach()
+    flat = bound.reshape(-1)
+    if bool((flat == flat[0]).all()):
+        return flat[0].clone()
+    if bound.dim() >= 2 and tuple(bound.shape[-2:]) == (n_agents, n_features):
+        rows = bound.reshape(-1, n_agents, n_features)
+        if bool((rows == rows[:1]).all()):
+            return rows[0].clone()
+    raise ValueError(
+        "the action spec's bounds differ between the env's batch entries; pass low and high in "
+        "distribution_kwargs"
+    )
+
+
+def _floating_tensor(module: nn.Module) -> Tensor | None:
+    """The first floating-point parameter or buffer of ``module`` (``None`` if it has none)."""
+    for t in itertools.chain(module.parameters(), module.buffers()):
+        if t.is_floating_point():
+            return t
+    return None
 
 
 def _as_tuple(key: NestedKey | Sequence[str]) -> tuple[str, ...]:

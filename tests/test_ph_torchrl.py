@@ -219,3 +219,115 @@ def test_rollout_kuramoto_torch_env(kind):
     torch.testing.assert_close(
         td["agents", "ph_state"][:, 1:], td["next", "agents", "ph_state"][:, :-1]
     )
+
+
+def test_make_probabilistic_actor_leaves_its_module_unchanged():
+    pol = make_policy("ph")
+    module = PHPolicy(pol, dt=0.1)
+    keys = list(module.out_keys)
+    first = make_probabilistic_actor(module, init_log_std=-2.0)
+    second = make_probabilistic_actor(module, init_log_std=-1.0)
+    assert module.action_key == ("agents", "action") and module.out_keys == keys
+    td = TensorDict({"agents": {"observation": torch.randn(B, N, OBS)}}, [B])
+    out = module(td.clone())
+    assert ("agents", "action") in out.keys(True) and ("agents", "loc") not in out.keys(True)
+    base = StandIn()
+    env = TransformedEnv(base, module.make_tensordict_primer(base))
+    from tensordict.nn import InteractionType, set_interaction_type
+
+    with set_interaction_type(InteractionType.DETERMINISTIC):
+        ref = env.rollout(4, module)
+        for actor in (first, second):
+            td = env.rollout(4, actor)
+            torch.testing.assert_close(td["agents", "loc"], ref["agents", "action"])
+            torch.testing.assert_close(td["agents", "action"], ref["agents", "action"])
+    # both actors drive the same policy; each has its own scale
+    for actor in (first, second):
+        inner = [m for m in actor.modules() if isinstance(m, PHPolicy)]
+        assert len(inner) == 1 and inner[0] is not module and inner[0].policy is pol
+    scales = [[m for m in a.modules() if hasattr(m, "log_std")][0] for a in (first, second)]
+    assert scales[0] is not scales[1]
+    assert torch.all(scales[0].log_std == -2.0) and torch.all(scales[1].log_std == -1.0)
+    with pytest.raises(TypeError, match="PHPolicy"):
+        make_probabilistic_actor(pol)
+
+
+def test_bad_replace_argument():
+    with pytest.raises(TypeError, match="no argument"):
+        PHPolicy(make_policy("ph"), dt=0.1).replace(action="x")
+
+
+def _kuramoto(n_agents, low=-5.0, high=5.0):
+    return kt.KuramotoTorchEnv(
+        num_envs=4,
+        n_agents=n_agents,
+        topology="complete",
+        seed=0,
+        max_steps=6,
+        action_low=low,
+        action_high=high,
+    )
+
+
+@pytest.mark.parametrize("leaf", [False, True])
+def test_tanh_normal_takes_the_bounds_of_the_action_spec(leaf):
+    from tensordict.nn import InteractionType, set_interaction_type
+    from torchrl.modules import TanhNormal
+
+    base = _kuramoto(4)
+    module = PHPolicy(PortHamiltonianController(nx.complete_graph(4), seed=0), dt=base.config.dt)
+    env = TransformedEnv(base, InitTracker())
+    env.append_transform(module.make_tensordict_primer(base))
+    spec = env.action_spec[("agents", "action")] if leaf else env.action_spec
+    actor = make_probabilistic_actor(
+        module, init_log_std=0.5, spec=spec, distribution_class=TanhNormal
+    )
+    with torch.random.fork_rng(), set_interaction_type(InteractionType.RANDOM):
+        torch.manual_seed(0)
+        td = env.rollout(6, actor)
+    a = td["agents", "action"]
+    assert torch.isfinite(a).all() and a.abs().max() <= 5.0
+    assert a.abs().max() > 1.0  # not squashed to [-1, 1]
+    # explicit bounds (and other distribution arguments) are passed through and win over the spec
+    actor = make_probabilistic_actor(
+        module,
+        init_log_std=0.5,
+        spec=spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": -2.0, "high": 2.0, "upscale": 3.0},
+    )
+    with torch.random.fork_rng(), set_interaction_type(InteractionType.RANDOM):
+        torch.manual_seed(0)
+        td = env.rollout(6, actor)
+        dist = actor.get_dist(td[:, 0].clone())
+    a = td["agents", "action"]
+    assert a.abs().max() <= 2.0 and a.abs().max() > 1.0
+    assert float(dist.upscale) == 3.0
+
+
+def test_tanh_normal_needs_bounds():
+    from torchrl.modules import TanhNormal
+
+    module = PHPolicy(make_policy("ph"), dt=0.1)
+    with pytest.raises(ValueError, match="bounded"):
+        make_probabilistic_actor(
+            module, spec=Unbounded(shape=(B, N, 1)), distribution_class=TanhNormal
+        )
+    low = -torch.ones(B, N, 1)
+    low[0] = -2.0  # the networks of the batch have different bounds
+    spec = Bounded(low=low, high=torch.ones(B, N, 1), shape=(B, N, 1))
+    with pytest.raises(ValueError, match="differ"):
+        make_probabilistic_actor(module, spec=spec, distribution_class=TanhNormal)
+
+
+def test_controller_for_another_n_fails_clearly():
+    env = _kuramoto(4)
+    module = PHPolicy(PortHamiltonianController(nx.complete_graph(9), seed=0), dt=env.config.dt)
+    with pytest.raises(ValueError, match=r"has 4 agents.*n_agents = 9"):
+        module.make_tensordict_primer(env)
+    td = env.reset()
+    with pytest.raises(ValueError, match=r"has 4 agents.*n_agents = 9"):
+        module(td)
+    other = PHPolicy(make_policy("ph"), dt=0.1, observation_key=("agents", "obs"))
+    with pytest.raises(ValueError, match="no such observation"):
+        other.make_tensordict_primer(env)
