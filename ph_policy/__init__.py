@@ -1,6 +1,6 @@
-"""Distributed port-Hamiltonian controllers with an L2-gain guarantee, and MLP baselines."""
+"""Distributed port-Hamiltonian controllers with an L2-gain guarantee, baselines, and their files."""
 
-from .baselines import CentralisedMLP, DistributedGRU, DistributedMLP
+from .baselines import CentralisedMLP, ConstantGain, DistributedGRU, DistributedMLP, ZeroGain
 from .controller import (
     ALPHA_BOUNDS,
     STEP_METHODS,
@@ -11,17 +11,23 @@ from .controller import (
     plant_gain,
 )
 from .hamiltonians import HAMILTONIANS
+from .storage import PolicyFileError, load_policy, save_policy
 
 __all__ = [
     "ALPHA_BOUNDS",
     "HAMILTONIANS",
     "STEP_METHODS",
     "CentralisedMLP",
+    "ConstantGain",
     "DistributedGRU",
     "DistributedMLP",
     "PHStructure",
+    "PolicyFileError",
     "PortHamiltonianController",
+    "ZeroGain",
     "communication_edges",
     "communication_pattern",
+    "load_policy",
     "plant_gain",
+    "save_policy",
 ]

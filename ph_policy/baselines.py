@@ -20,6 +20,13 @@ neighbourhood ``N_c(i)`` (itself first, then its neighbours in ascending order),
 maximum degree with zeros, followed by the 0/1 mask of real entries (so a shared network can tell a
 padded slot from a zero output): ``(1 + d_max) * (m + 1)`` features per agent.
 
+Reference policies without parameters: :class:`ConstantGain` (every agent applies the same plant
+gain, the uncontrolled network for gain 1) and :class:`ZeroGain` (gain 0).
+
+Every class records its constructor arguments as plain data (:meth:`constructor_args`: the graph as
+``n`` and an edge list, the dtype and activation as names), which :func:`ph_policy.save_policy`
+stores next to the ``state_dict``.
+
 Seeding: parameters are drawn from each module's own ``torch.Generator`` (``seed``) with PyTorch's
 default ``nn.Linear`` law ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``; the global RNG is not touched
 (torchrl's constructors draw from it, so the draws are replaced in place).
@@ -34,9 +41,16 @@ import torch
 from torch import Tensor, nn
 from torchrl.modules import MLP, MultiAgentMLP
 
-from .controller import communication_pattern
+from .controller import communication_pattern, dtype_name, graph_record
 
-__all__ = ["CentralisedMLP", "DistributedMLP", "DistributedGRU", "neighbourhood_table"]
+__all__ = [
+    "CentralisedMLP",
+    "ConstantGain",
+    "DistributedGRU",
+    "DistributedMLP",
+    "ZeroGain",
+    "neighbourhood_table",
+]
 
 
 def neighbourhood_table(adjacency) -> tuple[np.ndarray, np.ndarray]:
@@ -93,16 +107,34 @@ class _Policy(nn.Module):
         """Nothing to cache per rollout: returns ``None``."""
         return None
 
-    def _param(self) -> Tensor:
-        return next(self.parameters())
+    _init_kwargs: dict
+
+    def constructor_args(self) -> dict:
+        """The constructor arguments as plain data (graph as ``n`` + edges, dtype as a name).
+
+        ``type(self)(**rebuilt)`` with the graph, dtype and activation turned back into objects
+        rebuilds the same architecture (see :func:`ph_policy.load_policy`).
+
+        Raises:
+            ValueError: an activation that is not a class of ``torch.nn``.
+        """
+        out = dict(self._init_kwargs)
+        if "activation" in out:
+            out["activation"] = _activation_name(out["activation"])
+        return out
 
     def initial_state(self, batch_shape=(), device=None, dtype=None) -> Tensor:
-        """Zero state of shape ``(*batch_shape, N, state_dim)``."""
-        p = self._param()
+        """Zero state of shape ``(*batch_shape, N, state_dim)``.
+
+        ``device`` / ``dtype`` default to the parameters' (the default dtype for a policy without
+        parameters).
+        """
+        p = next(self.parameters(), None)
+        if p is not None:
+            device = p.device if device is None else device
+            dtype = p.dtype if dtype is None else dtype
         return torch.zeros(
-            (*tuple(batch_shape), self.n_agents, self.state_dim),
-            device=p.device if device is None else device,
-            dtype=p.dtype if dtype is None else dtype,
+            (*tuple(batch_shape), self.n_agents, self.state_dim), device=device, dtype=dtype
         )
 
     def _check(self, state: Tensor, y: Tensor) -> None:
@@ -186,6 +218,15 @@ class CentralisedMLP(_StaticPolicy):
         _check_int("input_dim", input_dim)
         _check_int("hidden", hidden)
         self.n_agents, self.input_dim = n_agents, input_dim
+        self._init_kwargs = {
+            "n_agents": n_agents,
+            "input_dim": input_dim,
+            "hidden": hidden,
+            "depth": depth,
+            "activation": activation,
+            "seed": int(seed),
+            "dtype": dtype_name(dtype),
+        }
         self.net = MLP(
             in_features=n_agents * input_dim,
             out_features=n_agents * input_dim,
@@ -208,6 +249,8 @@ class _Neighbourhood(nn.Module):
     def __init__(self, adjacency, device=None):
         super().__init__()
         index, mask = neighbourhood_table(adjacency)
+        rows = np.repeat(np.arange(index.shape[0]), index.shape[1])
+        self.graph = graph_record(index.shape[0], rows[mask.reshape(-1)], index[mask])
         self.register_buffer("index", torch.as_tensor(index, device=device), persistent=False)
         self.register_buffer("mask", torch.as_tensor(mask, device=device), persistent=False)
         self.width = index.shape[1]
@@ -254,6 +297,16 @@ class DistributedMLP(_StaticPolicy):
         self.neigh = _Neighbourhood(adjacency, device=device)
         self.n_agents, self.input_dim = self.neigh.index.shape[0], input_dim
         self.share_params = bool(share_params)
+        self._init_kwargs = {
+            "adjacency": self.neigh.graph,
+            "share_params": self.share_params,
+            "input_dim": input_dim,
+            "hidden": hidden,
+            "depth": depth,
+            "activation": activation,
+            "seed": int(seed),
+            "dtype": dtype_name(dtype),
+        }
         self.net = MultiAgentMLP(
             n_agent_inputs=self.neigh.width * (input_dim + 1),
             n_agent_outputs=input_dim,
@@ -304,6 +357,13 @@ class DistributedGRU(_Policy):
         _check_int("hidden", hidden)
         self.neigh = _Neighbourhood(adjacency, device=device)
         self.n_agents, self.input_dim, self.state_dim = self.neigh.index.shape[0], input_dim, hidden
+        self._init_kwargs = {
+            "adjacency": self.neigh.graph,
+            "hidden": hidden,
+            "input_dim": input_dim,
+            "seed": int(seed),
+            "dtype": dtype_name(dtype),
+        }
         self.cell = nn.GRUCell(
             self.neigh.width * (input_dim + 1), hidden, device=device, dtype=dtype
         )
@@ -333,6 +393,69 @@ class DistributedGRU(_Policy):
             *batch, self.state_dim
         )
         return h, self.head(h)
+
+
+class ConstantGain(_StaticPolicy):
+    """Reference policy without parameters: every agent applies the plant gain ``gain``.
+
+    ``gain = 1`` is the uncontrolled network (the plant's own coupling). With the sign convention of
+    the closed loop (the plant receives ``plant_gain(u) = -u``) the output is ``u = -gain`` for every
+    agent and step, whatever ``y``; ``state_dim = 0``, ``input_dim = 1``, continuous or discrete
+    time (``dynamics`` and ``step``). Outputs take ``y``'s dtype and device.
+
+    Args:
+        n_agents: ``N``.
+        gain: the plant gain of every agent (a finite number).
+    """
+
+    input_dim = 1
+
+    def __init__(self, n_agents: int, gain: float = 1.0):
+        super().__init__()
+        if not isinstance(n_agents, int) or isinstance(n_agents, bool) or n_agents < 1:
+            raise ValueError(f"n_agents must be a positive integer, got {n_agents!r}")
+        if (
+            isinstance(gain, bool)
+            or not isinstance(gain, (int, float))
+            or not math.isfinite(float(gain))
+        ):
+            raise ValueError(f"gain must be a finite number, got {gain!r}")
+        self.n_agents, self.gain = n_agents, float(gain)
+        self._init_kwargs = {"n_agents": n_agents, "gain": self.gain}
+
+    def policy(self, y: Tensor) -> Tensor:
+        """``u = -gain`` with ``y``'s shape ``(*B, N, 1)``."""
+        return torch.full_like(y, -self.gain)
+
+    def extra_repr(self) -> str:
+        """``n_agents`` and ``gain`` in the module's repr."""
+        return f"n_agents={self.n_agents}, gain={self.gain:g}"
+
+
+class ZeroGain(ConstantGain):
+    """Reference policy: plant gain 0 for every agent (the network without coupling).
+
+    Args:
+        n_agents: ``N``.
+    """
+
+    def __init__(self, n_agents: int):
+        super().__init__(n_agents, 0.0)
+        self._init_kwargs = {"n_agents": n_agents}
+
+    def extra_repr(self) -> str:
+        """``n_agents`` in the module's repr."""
+        return f"n_agents={self.n_agents}"
+
+
+def _activation_name(activation) -> str:
+    """The name of an activation class of ``torch.nn`` (what a policy file stores)."""
+    name = getattr(activation, "__name__", None)
+    if not isinstance(activation, type) or getattr(nn, str(name), None) is not activation:
+        raise ValueError(
+            f"cannot record activation {activation!r}: only classes of torch.nn can be saved"
+        )
+    return name
 
 
 def _check_int(name: str, val) -> None:

@@ -53,6 +53,9 @@ __all__ = [
     "plant_gain",
     "communication_pattern",
     "communication_edges",
+    "dtype_name",
+    "graph_from_record",
+    "graph_record",
 ]
 
 STEP_METHODS = ("euler", "discrete_gradient")
@@ -133,6 +136,56 @@ def communication_edges(adjacency) -> tuple[int, np.ndarray, np.ndarray]:
     return n, key // n, key % n
 
 
+def graph_record(n: int, row, col) -> dict:
+    """A communication graph as plain data: ``{"n": N, "edges": (E, 2) int64 tensor}``.
+
+    The edges are the pairs ``i < j`` among ``(row[e], col[e])`` (self-loops and the mirrored
+    pairs dropped, sorted); :func:`graph_from_record` turns the record back into a graph with the
+    same :func:`communication_pattern`.
+
+    Args:
+        n: number of nodes ``N``.
+        row: first endpoints of the links (any order, either direction).
+        col: second endpoints.
+    """
+    row, col = np.asarray(row, dtype=np.int64), np.asarray(col, dtype=np.int64)
+    lo, hi = np.minimum(row, col), np.maximum(row, col)
+    keep = lo != hi
+    key = np.unique(lo[keep] * n + hi[keep])
+    edges = np.stack([key // n, key % n], axis=1)
+    return {"n": int(n), "edges": torch.as_tensor(edges, dtype=torch.int64).reshape(-1, 2)}
+
+
+def graph_from_record(record: dict) -> nx.Graph:
+    """The undirected graph on nodes ``0..N-1`` of a :func:`graph_record`.
+
+    Raises:
+        ValueError: not a record (``n`` a positive integer, ``edges`` an ``(E, 2)`` integer array
+            of nodes below ``n``).
+    """
+    if not isinstance(record, dict) or set(record) != {"n", "edges"}:
+        raise ValueError(f"a graph record has the keys 'n' and 'edges', got {record!r:.80}")
+    n, edges = record["n"], torch.as_tensor(record["edges"])
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"graph record: n must be a positive integer, got {n!r}")
+    if edges.dtype.is_floating_point or edges.dim() != 2 or edges.shape[1] != 2:
+        raise ValueError(f"graph record: edges must be an (E, 2) integer array, got {edges.shape}")
+    if edges.numel() and (int(edges.min()) < 0 or int(edges.max()) >= n):
+        raise ValueError(f"graph record: edges name nodes outside 0..{n - 1}")
+    graph = nx.Graph()
+    graph.add_nodes_from(range(n))
+    graph.add_edges_from(edges.tolist())
+    return graph
+
+
+def dtype_name(dtype) -> str:
+    """``torch.float32 -> "float32"`` (``None``: the default dtype's name)."""
+    dtype = torch.get_default_dtype() if dtype is None else dtype
+    if not isinstance(dtype, torch.dtype):
+        raise ValueError(f"dtype must be a torch.dtype, got {dtype!r}")
+    return str(dtype).removeprefix("torch.")
+
+
 @dataclass(frozen=True)
 class PHStructure:
     """The controller's structured matrices, materialised once per parameter value.
@@ -206,6 +259,20 @@ class PortHamiltonianController(nn.Module):
             raise ValueError(f"collatz_iters must be an integer >= 0, got {collatz_iters!r}")
         self.collatz_iters = collatz_iters
         n_agents, row, col = communication_edges(adjacency)
+        self._graph_edges = (n_agents, row, col)  # the record is built on demand (O(|E|))
+        self._init_kwargs = {
+            "state_dim": state_dim,
+            "input_dim": input_dim,
+            "epsilon": float(epsilon),
+            "hamiltonian": hamiltonian,
+            "hamiltonian_kwargs": dict(hamiltonian_kwargs or {}),
+            "decentralised": bool(decentralised),
+            "alpha_bound": alpha_bound,
+            "init_scale": float(init_scale),
+            "seed": int(seed),
+            "dtype": dtype_name(dtype),
+            "collatz_iters": collatz_iters,
+        }
         if decentralised:
             row = col = np.arange(n_agents)
         self.n_agents = n_agents
@@ -237,6 +304,15 @@ class PortHamiltonianController(nn.Module):
             dtype=dtype,
             **(hamiltonian_kwargs or {}),
         )
+
+    def constructor_args(self) -> dict:
+        """The constructor arguments as plain data (graph as ``n`` + edges, dtype as a name).
+
+        ``PortHamiltonianController(**args)`` with ``args["adjacency"]`` turned back into a graph
+        (:func:`graph_from_record`) and the dtype into a ``torch.dtype`` rebuilds the same
+        architecture; :func:`ph_policy.save_policy` stores it with the ``state_dict``.
+        """
+        return {"adjacency": graph_record(*self._graph_edges), **self._init_kwargs}
 
     # ------------------------------------------------------------------ structure
     @property

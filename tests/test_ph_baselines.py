@@ -7,9 +7,11 @@ import torch
 
 from ph_policy import (
     CentralisedMLP,
+    ConstantGain,
     DistributedGRU,
     DistributedMLP,
     PortHamiltonianController,
+    ZeroGain,
     plant_gain,
 )
 from ph_policy.baselines import neighbourhood_table
@@ -123,3 +125,61 @@ def test_bad_constructor_args():
         DistributedGRU(GRAPH, hidden=0)
     with pytest.raises(ValueError, match="n_agents"):
         CentralisedMLP(0)
+
+
+@pytest.mark.parametrize(
+    "pol, gain", [(ConstantGain(N, gain=2.5), 2.5), (ZeroGain(N), 0.0)], ids=["const", "zero"]
+)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_reference_policies_interface(pol, gain, dtype):
+    assert pol.gain == gain and pol.state_dim == 0 and pol.input_dim == 1
+    assert pol.structure() is None and list(pol.parameters()) == []
+    assert pol.initial_state((3,)).shape == (3, N, 0)
+    s = pol.initial_state((3,), dtype=dtype)
+    assert s.dtype == dtype
+    y = torch.randn(3, N, 1, dtype=dtype)
+    s1, u = pol.step(s, y, 0.1)
+    assert s1.shape == s.shape and u.dtype == dtype
+    assert torch.all(u == -gain)
+    assert torch.all(plant_gain(u) == gain)  # the plant receives the gain
+    sd, u2 = pol.dynamics(s, y, pol.structure())  # continuous-time rollouts work too
+    assert sd.shape == s.shape and torch.equal(u2, u)
+
+
+def test_reference_policies_bad_input():
+    for bad in (0, -1, 2.0, True):
+        with pytest.raises(ValueError, match="n_agents"):
+            ConstantGain(bad)
+    for bad in (float("nan"), float("inf"), "1", None):
+        with pytest.raises(ValueError, match="gain"):
+            ConstantGain(N, gain=bad)
+    with pytest.raises(ValueError, match="shape"):
+        ConstantGain(N).step(torch.zeros(N + 1, 0), torch.zeros(N + 1, 1), 0.1)
+    with pytest.raises(ValueError, match="dt"):
+        ZeroGain(N).step(torch.zeros(N, 0), torch.zeros(N, 1), 0.0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_reference_policies_inside_phpolicy(dtype):
+    from tensordict.nn import InteractionType, set_interaction_type
+    from torchrl.envs import InitTracker, TransformedEnv
+
+    from kuramoto_env.torchrl import KuramotoTorchEnv
+    from ph_policy.torchrl import PHPolicy, make_probabilistic_actor
+
+    base = KuramotoTorchEnv(
+        num_envs=2, n_agents=4, topology="complete", seed=0, max_steps=5, dtype=dtype
+    )
+    for pol, gain in ((ConstantGain(4, gain=1.5), 1.5), (ZeroGain(4), 0.0)):
+        module = PHPolicy(pol, dt=base.config.dt)
+        env = TransformedEnv(base, InitTracker())
+        env.append_transform(module.make_tensordict_primer(base))
+        td = env.rollout(5, module)
+        assert td["agents", "action"].dtype == dtype
+        assert torch.all(td["agents", "action"] == gain)
+        assert td["agents", "ph_state"].shape == (2, 5, 4, 0)
+        actor = make_probabilistic_actor(module, spec=env.action_spec)
+        with set_interaction_type(InteractionType.RANDOM):
+            noisy = env.rollout(5, actor)
+        assert torch.all(noisy["agents", "loc"] == gain)
+        assert noisy["agents", "action"].dtype == dtype
