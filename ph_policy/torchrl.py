@@ -36,8 +36,9 @@ batch dims ``[*B, T]`` (time last, as a collector's batch): the module takes the
 ``t = 0``, resets it to the initial state wherever ``is_init`` is set, and recomputes the states
 over the ``T`` steps with the current parameters, writing the action, output and next state of
 every step. The pH controller's ``J`` (``A``) and ``Lambda`` (``d``) act on the output only through
-the state, so without this replay a loss on stored states gives them no gradient; the same holds
-for the part of a GRU's gradient that flows through its hidden state. A stateless policy
+the state (with the Euler step, ``u_k = G^T dH(xi_k)``), so without this replay a loss on stored
+states gives them no gradient; the same holds for the part of a GRU's gradient that flows through
+its hidden state. A stateless policy
 (``state_dim = 0``) is evaluated in one call in both modes.
 
 For RL, :func:`make_probabilistic_actor` puts a copy of the module (same policy, writing the mean
