@@ -1,19 +1,23 @@
-"""Trainers: direct differentiable training of closed-loop policies on Kuramoto networks.
+"""Trainers of closed-loop policies on Kuramoto networks: direct differentiable training and RL.
 
 Public API:
 
-* :class:`TrainConfig`, :data:`PRESETS`, :func:`get_preset` (``train.config``): typed settings.
-* :func:`train` and :func:`evaluate` (``train.direct``): Adam on the cost of eq. (opt_prob).
-* :func:`closed_loop_rollout` and :func:`adjoint_rollout` (``train.rollout``): the closed loop.
-* :class:`RLConfig` (``train.rl_config``) and ``train.rl.train_rl``: MAPPO / IPPO through TorchRL
-  on the same problem (``train.rl`` imports TorchRL; it is not imported here).
+* configuration (:mod:`train.config`): :class:`TrainConfig` (direct), :class:`RLConfig` (MAPPO /
+  IPPO), both holding the problem as a :class:`kuramoto_env.KuramotoConfig` (``cfg.env``);
+  :data:`PRESETS`, :func:`get_preset`, :func:`get_rl_preset`, :func:`run_env_config`;
+* direct training (:mod:`train.direct`): :func:`train`, :func:`resume`, :func:`evaluate`,
+  :func:`load_run`; the closed loop (:mod:`train.rollout`): :func:`closed_loop_rollout` and
+  :func:`adjoint_rollout`;
+* RL (:mod:`train.rl`, which imports TorchRL and is not imported here): ``train_rl``;
+* re-simulation of a saved run (:mod:`train.evaluation`): :func:`evaluate_run`.
 
-Command line: ``python -m train {direct,rl,demo,figures,results,rl-results}`` (:mod:`train.cli`).
+Command line: ``python -m train {direct,rl,eval,demo,figures,results,rl-results}`` (:mod:`train.cli`);
+the paper pipeline (run plans, tables, figures) lives in :mod:`train.paper`.
 """
 
-from .config import PRESETS, TrainConfig, get_preset
-from .direct import evaluate, train
-from .rl_config import RLConfig
+from .config import PRESETS, RLConfig, TrainConfig, get_preset, get_rl_preset, run_env_config
+from .direct import evaluate, load_run, resume, train
+from .evaluation import evaluate_run
 from .rollout import adjoint_rollout, closed_loop_rollout
 
 __all__ = [
@@ -23,6 +27,11 @@ __all__ = [
     "adjoint_rollout",
     "closed_loop_rollout",
     "evaluate",
+    "evaluate_run",
     "get_preset",
+    "get_rl_preset",
+    "load_run",
+    "resume",
+    "run_env_config",
     "train",
 ]

@@ -1,26 +1,28 @@
-"""Command line of the trainers: ``python -m train {direct,demo,figures,results} ...`` / ``ph-train``.
+"""Command line of the trainers: ``python -m train COMMAND ...`` (also the ``ph-train`` script).
 
-``direct``
-    Train one policy. ``--preset`` picks the starting :class:`~train.config.TrainConfig`; every field
-    is a flag (``--topology``, ``--n-agents``, ``--plant``, ``--epochs``, ``--seed``, ``--device``,
-    ``--lr``, ...) that overrides it. ``--out DIR`` receives ``config.json``, ``checkpoint.pt`` and
-    ``metrics.json``; ``--resume`` continues the run in ``DIR``.
-``rl``
-    Train one policy by multi-agent PPO through TorchRL (``--algo mappo|ippo``, ``--policy
-    ph|mlp|distributed_mlp|gru``, ``--topology``, ``--frames``, ``--seed``, ``--device``, every
-    :class:`~train.rl.RLConfig` field as a flag); ``--out`` and ``--resume`` as for ``direct``.
+``direct [--preset NAME] [--out DIR] [FLAGS]``
+    Train one policy by direct differentiable training. ``--preset`` (``paper``, ``paper_multi``,
+    ``benchmark``, ``demo``) picks the starting :class:`~train.config.TrainConfig`; every field is a
+    flag that overrides it (``--topology``, ``--n-agents``, ``--policy``, ``--epochs``, ``--seed``,
+    ``--device``, ...; ``--help`` lists them with their choices). The run folder defaults to
+    ``runs/<preset>-<policy>-<topology>-seed<seed>``.
+``direct --resume DIR [--epochs N]``
+    Continue the run in ``DIR`` from its own ``config.json``: no other flag is needed; ``--epochs``
+    (constant learning rate only), ``--threads``, ``--log-every`` and ``--checkpoint-every`` may
+    change.
+``rl [--preset NAME] [--out DIR] [FLAGS]`` / ``rl --resume DIR [--frames N]``
+    The same for multi-agent PPO through TorchRL (:class:`~train.config.RLConfig`: ``--algo
+    mappo|ippo``, ``--frames``, ...).
+``eval --run DIR``
+    Re-simulate a saved run (direct or RL) on chosen initial conditions (``--n-test``,
+    ``--test-seed``, ``--hold-factor``); writes ``eval.json`` and ``eval.png`` (``--out``).
 ``demo``
-    A small run (N = 16, Watts-Strogatz, second-order plant; well under a minute on 2 cores) and its
-    figure ``demo.png`` in ``--out``.
-``figures``
-    The figures of ``docs/results.md`` from the runs in ``--runs`` (missing ``paper`` runs of the pH
-    controller are trained first).
-``results``
-    Train every run of the results plan that ``--runs`` lacks (``--only`` restricts the presets),
-    then write the markdown tables to ``--out``.
-``rl-results``
-    Train every run of the RL plan (:mod:`train.rl_results`) that ``--runs`` lacks, then write the
-    table of ``docs/rl.md`` and its learning-curve figure.
+    A small run (N = 16, Watts-Strogatz; about half a minute on 2 cores) and its figure.
+``figures``, ``results``, ``rl-results``
+    The paper pipeline (:mod:`train.paper`): figures and tables of ``docs/``.
+
+Errors (a bad flag, a missing device, an unwritable folder, a corrupt file) are one line on stderr
+and exit status 2, before anything is written; Ctrl-C writes a checkpoint and exits with status 130.
 """
 
 from __future__ import annotations
@@ -28,130 +30,192 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import typing
-from dataclasses import fields
 from pathlib import Path
 
-from .config import (
-    FIELD_DOCS,
-    PRESETS,
-    TrainConfig,
-    apply_overrides,
-    get_preset,
-    parse_bool,
-    validate,
-)
+from .config import PRESETS, RL_PRESETS, ConfigError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "default_out"]
 
+RUNS = Path("runs")
 
-def _add_config_flags(parser: argparse.ArgumentParser) -> None:
-    hints = typing.get_type_hints(TrainConfig)
-    group = parser.add_argument_group("configuration (override the preset's fields)")
-    for f in fields(TrainConfig):
-        if f.name == "preset":
-            continue
-        kind = hints[f.name]
-        conv = parse_bool if kind is bool else kind
-        group.add_argument(
-            "--" + f.name.replace("_", "-"),
-            dest=f.name,
-            type=conv,
-            default=None,
-            metavar=kind.__name__.upper(),
-            help=f"{FIELD_DOCS.get(f.name, '')} (preset {PRESETS['paper'].preset}: {f.default!r})",
-        )
+_RUN_HELP = """Run options (besides the configuration flags below):
+  --preset NAME   starting configuration: {presets} (default {default})
+  --out DIR       run folder (default runs/<preset>-<policy>-<topology>-seed<seed>)
+  --resume DIR    continue the run in DIR; only {resumable} may be given
+  --no-progress   hide the progress bar"""
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with its sub-commands."""
-    parser = argparse.ArgumentParser(
-        prog="ph-train", description="Train closed-loop policies on Kuramoto networks."
+def default_out(cfg, kind: str = "direct") -> Path:
+    """``runs/<preset>-<policy>-<topology>-seed<seed>`` (``rl-<algo>-...`` for RL runs)."""
+    parts = [cfg.preset, cfg.policy, cfg.env.topology, f"seed{cfg.seed}"]
+    if kind == "rl":
+        parts = ["rl", cfg.algo, *parts]
+    return RUNS / "-".join(str(p) for p in parts)
+
+
+def _parse_config(kind: str, argv: list[str], prog: str):
+    """``(cfg, out, resume, progress)`` from the flags of ``direct`` or ``rl`` (tyro)."""
+    import tyro
+
+    from . import direct
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default=None)
+    pre.add_argument("--out", type=Path, default=None)
+    pre.add_argument("--resume", type=Path, default=None)
+    pre.add_argument("--no-progress", action="store_true")
+    known, rest = pre.parse_known_args(argv)
+    presets = PRESETS if kind == "direct" else RL_PRESETS
+    default = "paper" if kind == "direct" else "benchmark"
+    if kind == "direct":
+        from .config import TrainConfig as cls
+
+        trainer = direct
+    else:
+        from . import rl as trainer
+        from .config import RLConfig as cls
+    resumable = trainer.RESUMABLE_FIELDS
+    if known.resume is not None:
+        if known.preset is not None or known.out is not None:
+            raise ValueError("--resume DIR continues the run in DIR: give no --preset or --out")
+        base = trainer.load_config(known.resume)
+    else:
+        name = known.preset or default
+        if name not in presets:
+            raise ValueError(f"unknown --preset {name!r}; choose one of {tuple(presets)}")
+        base = presets[name]
+    description = _RUN_HELP.format(
+        presets=", ".join(presets), default=default, resumable=", ".join(resumable)
     )
+    cfg = tyro.cli(
+        cls,
+        default=base,
+        args=rest,
+        prog=prog,
+        description=f"{(cls.__doc__ or '').splitlines()[0]}\n\n{description}",
+        config=(tyro.conf.OmitArgPrefixes,),
+    )
+    if known.resume is not None:
+        changed = [
+            name
+            for name in cls.__dataclass_fields__
+            if getattr(cfg, name) != getattr(base, name) and name not in resumable
+        ]
+        if changed:
+            raise ValueError(
+                f"--resume keeps the run's configuration; only {', '.join(resumable)} may be "
+                f"given, not {', '.join(changed)}"
+            )
+        return cfg, known.resume, True, not known.no_progress
+    out = known.out if known.out is not None else default_out(cfg, kind)
+    return cfg, out, False, not known.no_progress
+
+
+def _pipeline_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ph-train", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-
-    direct = sub.add_parser("direct", help="direct differentiable training of one policy")
-    direct.add_argument("--preset", default="paper", choices=tuple(PRESETS))
-    direct.add_argument("--out", type=Path, default=None, help="output folder")
-    direct.add_argument("--resume", action="store_true", help="continue the run found in --out")
-    direct.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    _add_config_flags(direct)
-
-    from .rl_config import add_rl_arguments
-
-    rl = sub.add_parser("rl", help="multi-agent PPO (MAPPO / IPPO) through TorchRL")
-    add_rl_arguments(rl)
-
+    for name, what in (
+        ("direct", "direct differentiable training of one policy (see direct --help)"),
+        ("rl", "multi-agent PPO (MAPPO / IPPO) through TorchRL (see rl --help)"),
+    ):
+        sub.add_parser(name, help=what, add_help=False)
+    ev = sub.add_parser("eval", help="re-simulate a saved run: eval.json and eval.png")
+    ev.add_argument("--run", type=Path, required=True, help="the run folder")
+    ev.add_argument("--out", type=Path, default=None, help="output folder (default: the run's)")
+    ev.add_argument("--n-test", type=int, default=None, help="initial conditions (default: run's)")
+    ev.add_argument("--test-seed", type=int, default=None, help="their seed (default: run's)")
+    ev.add_argument("--hold-factor", type=int, default=None, help="simulate up to this many T")
+    demo = sub.add_parser("demo", help="a small training run and its figure (about 30 s)")
+    demo.add_argument("--out", type=Path, default=RUNS / "demo")
+    demo.add_argument("--no-progress", action="store_true")
+    figs = sub.add_parser("figures", help="the figures of docs/ (train.paper.figures)")
+    figs.add_argument("--runs", type=Path, default=RUNS / "results")
+    figs.add_argument("--out", type=Path, default=Path("docs/figures"))
+    figs.add_argument("--no-progress", action="store_true")
+    res = sub.add_parser("results", help="train the results plan and write its tables")
+    res.add_argument("--runs", type=Path, default=RUNS / "results")
+    res.add_argument("--out", type=Path, default=Path("docs/results.md"))
+    res.add_argument("--only", nargs="*", default=None, help="presets to train (default all)")
+    res.add_argument("--policies", nargs="*", default=None, help="policies (default all)")
+    res.add_argument("--plants", nargs="*", default=None, help="plants (default all)")
+    res.add_argument("--topologies", nargs="*", default=None, help="topologies (default all)")
+    res.add_argument("--no-train", action="store_true", help="only read existing runs")
+    res.add_argument("--no-progress", action="store_true")
     rlres = sub.add_parser("rl-results", help="train the RL plan, write docs/rl.md's table")
-    rlres.add_argument("--runs", type=Path, default=Path("runs/rl"))
-    rlres.add_argument("--direct-runs", type=Path, default=Path("runs/results"))
+    rlres.add_argument("--runs", type=Path, default=RUNS / "rl")
+    rlres.add_argument("--direct-runs", type=Path, default=RUNS / "results")
     rlres.add_argument("--out", type=Path, default=Path("docs/rl.md"))
     rlres.add_argument("--figures", type=Path, default=Path("docs/figures"))
     rlres.add_argument("--topologies", nargs="*", default=None, help="graphs to train")
     rlres.add_argument("--frames", type=int, default=None, help="frame budget of each run")
     rlres.add_argument("--no-train", action="store_true", help="only read existing runs")
     rlres.add_argument("--no-progress", action="store_true")
-
-    demo = sub.add_parser("demo", help="a small training run and its figure (under a minute)")
-    demo.add_argument("--out", type=Path, default=Path("runs/demo"))
-    demo.add_argument("--no-progress", action="store_true")
-
-    figs = sub.add_parser("figures", help="the figures of docs/results.md")
-    figs.add_argument("--runs", type=Path, default=Path("runs/results"))
-    figs.add_argument("--out", type=Path, default=Path("docs/figures"))
-    figs.add_argument("--no-progress", action="store_true")
-
-    res = sub.add_parser("results", help="train the results plan and write the markdown tables")
-    res.add_argument("--runs", type=Path, default=Path("runs/results"))
-    res.add_argument("--out", type=Path, default=Path("docs/results.md"))
-    res.add_argument(
-        "--only", nargs="*", default=None, help="presets to train (default: all in the plan)"
-    )
-    res.add_argument("--policies", nargs="*", default=None, help="policies to train (default all)")
-    res.add_argument("--plants", nargs="*", default=None, help="plants to train (default all)")
-    res.add_argument(
-        "--topologies", nargs="*", default=None, help="topologies to train (default all)"
-    )
-    res.add_argument("--no-train", action="store_true", help="only read existing runs")
-    res.add_argument("--no-progress", action="store_true")
     return parser
 
 
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """The preset named by ``--preset`` with the given flags applied, validated."""
-    cfg = get_preset(args.preset)
-    overrides = {
-        f.name: getattr(args, f.name)
-        for f in fields(TrainConfig)
-        if f.name != "preset" and getattr(args, f.name, None) is not None
-    }
-    return validate(apply_overrides(cfg, overrides))
+def _print_metrics(metrics: dict) -> None:
+    from .runio import strict_json
+
+    skip = ("losses", "curve", "history")
+    shown = {k: v for k, v in metrics.items() if k not in skip}
+    print(json.dumps(strict_json(shown), indent=2, sort_keys=True))
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m train`` and of the ``ph-train`` console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        if args.command == "direct":
-            from .direct import train
+        if argv and argv[0] in ("direct", "rl"):
+            kind, rest = argv[0], argv[1:]
+            cfg, out, resume, progress = _parse_config(kind, rest, f"ph-train {kind}")
+            print(f"run folder: {out}", file=sys.stderr)
+            if kind == "direct":
+                from .direct import train
 
-            cfg = config_from_args(args)
-            _, metrics = train(cfg, out=args.out, resume=args.resume, progress=not args.no_progress)
-            shown = {k: v for k, v in metrics.items() if k != "losses"}
-            print(json.dumps(shown, indent=2, sort_keys=True))
-        elif args.command == "rl":
-            from .rl import train_rl
-            from .rl_config import rl_config_from_args
+                _, metrics = train(cfg, out=out, resume=resume, progress=progress)
+            else:
+                from .rl import train_rl
 
-            cfg = rl_config_from_args(args)
-            _, metrics = train_rl(
-                cfg, out=args.out, resume=args.resume, progress=not args.no_progress
+                _, metrics = train_rl(cfg, out=out, resume=resume, progress=progress)
+            _print_metrics(metrics)
+            return 0
+        args = _pipeline_parser().parse_args(argv)
+        if args.command == "eval":
+            from .evaluation import evaluate_run
+
+            for path in evaluate_run(
+                args.run,
+                out=args.out,
+                n_test=args.n_test,
+                test_seed=args.test_seed,
+                hold_factor=args.hold_factor,
+            ):
+                print(f"wrote {path}")
+        elif args.command == "demo":
+            from .paper.figures import demo
+
+            print(f"wrote {demo(args.out, progress=not args.no_progress)}")
+        elif args.command == "figures":
+            from .paper.figures import make_figures
+
+            for path in make_figures(args.runs, args.out, progress=not args.no_progress):
+                print(f"wrote {path}")
+        elif args.command == "results":
+            from .paper.results import write_results
+
+            path = write_results(
+                args.runs,
+                args.out,
+                presets=args.only,
+                train_missing=not args.no_train,
+                progress=not args.no_progress,
+                policies=args.policies,
+                plants=args.plants,
+                topologies=args.topologies,
             )
-            skip = ("losses", "curve", "history")
-            print(json.dumps({k: v for k, v in metrics.items() if k not in skip}, indent=2))
+            print(f"wrote {path}")
         elif args.command == "rl-results":
-            from .rl_results import RL_FRAMES, write_rl_results
+            from .paper.rl_results import RL_FRAMES, write_rl_results
 
             paths = write_rl_results(
                 args.runs,
@@ -165,31 +229,11 @@ def main(argv: list[str] | None = None) -> int:
             )
             for path in paths:
                 print(f"wrote {path}")
-        elif args.command == "demo":
-            from .figures import demo
-
-            path = demo(args.out, progress=not args.no_progress)
-            print(f"wrote {path}")
-        elif args.command == "figures":
-            from .figures import make_figures
-
-            for path in make_figures(args.runs, args.out, progress=not args.no_progress):
-                print(f"wrote {path}")
-        elif args.command == "results":
-            from .results import write_results
-
-            path = write_results(
-                args.runs,
-                args.out,
-                presets=args.only,
-                train_missing=not args.no_train,
-                progress=not args.no_progress,
-                policies=args.policies,
-                plants=args.plants,
-                topologies=args.topologies,
-            )
-            print(f"wrote {path}")
-    except ValueError as err:
+    except KeyboardInterrupt as err:
+        message = str(err) or "interrupted"
+        print(f"{message}; continue with --resume", file=sys.stderr)
+        return 130
+    except (ValueError, ConfigError, FloatingPointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0

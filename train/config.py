@@ -1,207 +1,430 @@
-"""Typed configuration of the direct trainer, its presets, and validation.
+"""Typed configuration of the trainers and their presets: one vocabulary from the env to the trainers.
 
-A :class:`TrainConfig` holds every setting of one run; the presets (:data:`PRESETS`) are instances of
-it, and command-line flags override single fields (:func:`apply_overrides`). :func:`validate` checks
-types and values at start, so a bad configuration fails before any work with a message that names
-the field.
+A run's problem is a :class:`kuramoto_env.KuramotoConfig`, the same object the PettingZoo, Gymnasium
+and TorchRL envs take: every trainer configuration holds it as its ``env`` field. Around it, the
+trainers share the policy's settings (:class:`PolicyConfig`) and the held-out evaluation
+(:class:`EvalConfig`); :class:`TrainConfig` (direct training) and :class:`RLConfig` (MAPPO / IPPO)
+add their own. All are frozen dataclasses validated at construction (a bad value raises
+:class:`~kuramoto_env.ConfigError` naming the field), with a docstring per field, from which
+:mod:`train.cli` builds the command line (tyro): every field is a flag, ``--topology``, ``--epochs``,
+``--policy``, ... (nested fields without a prefix).
+
+Seeds: ``env.seed`` is the run's seed. It draws ``omega`` (unless ``env.omega_seed`` fixes it), then
+the training initial conditions, and initialises the parameters; the held-out set is drawn with
+``test_seed`` (default ``seed + 10_000``). The env a run saves (:func:`run_env_config`) has
+``omega_seed`` set, so every env built from it has the run's network whatever its own seed.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import numbers
 import typing
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field
+from typing import Any, Literal, get_args
 
-from kuramoto_env.graphs import TOPOLOGIES
-from kuramoto_env.physics import INTEGRATORS, PLANTS
-
-from .rollout import COST_ON
+from kuramoto_env import ConfigError, KuramotoConfig
 
 __all__ = [
+    "ConfigError",
+    "EvalConfig",
+    "PolicyConfig",
     "TrainConfig",
+    "RLConfig",
     "PRESETS",
+    "RL_PRESETS",
     "POLICIES",
-    "GRADIENTS",
     "get_preset",
-    "apply_overrides",
-    "validate",
-    "config_from_dict",
-    "unused_fields",
+    "get_rl_preset",
+    "run_env_config",
+    "config_from_json",
+    "config_to_json",
 ]
 
-POLICIES = ("ph", "centralised_mlp", "distributed_mlp", "gru")
-GRADIENTS = ("bptt", "adjoint")
-THETA0_DISTRIBUTIONS = ("normal", "uniform")
-DTYPES = ("float32", "float64")
-CONTROLLER_STEPS = ("euler", "rk4", "discrete_gradient")
+PolicyName = Literal["ph", "centralised_mlp", "distributed_mlp", "gru"]
+Hamiltonian = Literal["logcosh", "quadratic"]
+AlphaBound = Literal["schur", "collatz", "exact"]
+ControllerStep = Literal["euler", "rk4", "discrete_gradient"]
+Gradient = Literal["bptt", "adjoint"]
+LrSchedule = Literal["constant", "cosine"]
+Algo = Literal["mappo", "ippo"]
+
+POLICIES = get_args(PolicyName)
+"""Policy names, the same for every trainer."""
 
 
-@dataclass
-class TrainConfig:
+def _check_fields(cfg: Any) -> None:
+    """Type-check every non-nested field of the dataclass ``cfg`` against its annotation."""
+    hints = typing.get_type_hints(type(cfg))
+    for f in dataclasses.fields(cfg):
+        value, kind = getattr(cfg, f.name), hints[f.name]
+        if dataclasses.is_dataclass(kind):
+            if not isinstance(value, kind):
+                raise ConfigError(f"{f.name} must be a {kind.__name__}, got {type(value).__name__}")
+            continue
+        if not _matches(value, kind):
+            raise ConfigError(f"{f.name} must be {_describe(kind)}, got {value!r}")
+        if kind is float or float in get_args(kind):
+            if value is not None:
+                if not math.isfinite(value):
+                    raise ConfigError(f"{f.name} must be finite, got {value!r}")
+                object.__setattr__(cfg, f.name, float(value))
+
+
+def _matches(value: Any, kind: Any) -> bool:
+    origin = typing.get_origin(kind)
+    if origin is Literal:
+        return value in get_args(kind)
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        return any(_matches(value, k) for k in get_args(kind))
+    if kind is type(None):
+        return value is None
+    if kind is bool:
+        return isinstance(value, bool)
+    if kind is int:
+        return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if kind is float:
+        return isinstance(value, numbers.Real) and not isinstance(value, bool)
+    return isinstance(value, kind)
+
+
+def _describe(kind: Any) -> str:
+    if typing.get_origin(kind) is Literal:
+        return f"one of {get_args(kind)}"
+    if typing.get_origin(kind) is not None:
+        return " or ".join(_describe(k) for k in get_args(kind))
+    return "None" if kind is type(None) else f"a {kind.__name__}"
+
+
+def _positive(cfg: Any, *names: str) -> None:
+    for name in names:
+        if not getattr(cfg, name) > 0:
+            raise ConfigError(f"{name} must be > 0, got {getattr(cfg, name)!r}")
+
+
+def _non_negative(cfg: Any, *names: str) -> None:
+    for name in names:
+        if not getattr(cfg, name) >= 0:
+            raise ConfigError(f"{name} must be >= 0, got {getattr(cfg, name)!r}")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """The policy of a run and its architecture (shared by every trainer)."""
+
+    policy: PolicyName = "ph"
+    """``ph`` (the pH controller, eq. Controller), ``centralised_mlp``, ``distributed_mlp`` (shared
+    weights over neighbourhoods) or ``gru`` (distributed, discrete-time)."""
+    epsilon: float = 0.85
+    """pH controller's output strict passivity index: L2 gain <= 1/epsilon (the paper: 0.85)."""
+    state_dim: int = 2
+    """State size per sub-controller (the paper: 2)."""
+    hamiltonian: Hamiltonian = "logcosh"
+    """pH Hamiltonian: ``logcosh`` (eq. hamiltonian_example) or ``quadratic``."""
+    alpha_bound: AlphaBound = "schur"
+    """pH bound of ``lambda_max(G G^T)`` in ``alpha``: ``schur``, ``collatz`` (tighter) or ``exact``."""
+    bias: bool = True
+    """Learn the log-cosh bias ``b`` (the stored energy behind a large initial output)."""
+    amplitude: float = 0.0
+    """``> 0``: learn a per-agent amplitude ``c_i`` of the log-cosh Hamiltonian, starting from this
+    value (the stored energy a large output with small inputs needs); ``0``: none (``c_i = 1``)."""
+    init_scale: float = 1.0
+    """Std of the initial entries of the pH controller's ``G`` and ``A``."""
+    controller_step: ControllerStep = "euler"
+    """pH controller's step within a sampling period: ``euler`` (the authors'), ``rk4`` or
+    ``discrete_gradient`` (dissipative at every step size, ``ph_policy.discrete``)."""
+    hidden: int = 32
+    """Hidden width of the MLP and GRU baselines."""
+
+    def _check_policy(self) -> None:
+        _positive(self, "epsilon", "state_dim", "init_scale", "hidden")
+        _non_negative(self, "amplitude")
+        if self.policy == "ph" and self.amplitude and self.hamiltonian != "logcosh":
+            raise ConfigError("amplitude > 0 exists for hamiltonian='logcosh' only")
+
+    @property
+    def unused_fields(self) -> tuple[str, ...]:
+        """Fields that the run's policy never reads (changing them cannot change its numbers)."""
+        ph = ("epsilon", "state_dim", "hamiltonian", "alpha_bound", "bias", "amplitude")
+        ph += ("init_scale", "controller_step")
+        return ("hidden",) if self.policy == "ph" else ph
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """The held-out evaluation of a run (shared by every trainer)."""
+
+    n_test: int = 256
+    """Number of held-out initial conditions (drawn with ``test_seed``)."""
+    test_seed: int | None = None
+    """Seed of the held-out set; ``None``: ``seed + 10_000`` (always another seed than training)."""
+    hold_factor: int = 5
+    """The held-out closed loop is simulated up to ``hold_factor * T`` (does consensus hold?)."""
+    fine_check: bool = True
+    """Also evaluate with a 10x finer step (does the result survive a finer discretisation?)."""
+
+    def _check_eval(self, env: KuramotoConfig) -> None:
+        _positive(self, "n_test", "hold_factor")
+        if env.seed is None:
+            raise ConfigError("a training run needs an integer seed (--seed)")
+        if self.test_seed is not None and self.test_seed == env.seed:
+            raise ConfigError(
+                "test_seed must differ from seed: the held-out set needs another seed"
+            )
+
+    def resolved_test_seed(self, env: KuramotoConfig) -> int:
+        """The held-out seed actually used."""
+        return env.seed + 10_000 if self.test_seed is None else self.test_seed
+
+
+def _check_problem(env: KuramotoConfig) -> None:
+    if env.max_steps is None:
+        raise ConfigError("a training run needs a horizon: max_steps must be an integer")
+    if env.resample_omega:
+        raise ConfigError("the trainers use one network: resample_omega must be false")
+
+
+PAPER_ENV = KuramotoConfig(
+    n_agents=64,
+    topology="watts_strogatz",
+    graph_seed=1,
+    plant="second_order",
+    integrator="euler",
+    dt=3.0 / 29.0,
+    max_steps=29,
+    coupling_scale=0.1,
+    omega_std=0.2,
+    theta_dist="normal",
+    theta_scale=0.1,
+    x_std=0.1,
+    cost_on="frequency",
+    beta=5e-8,
+    action_low=-1000.0,
+    action_high=1000.0,
+    seed=0,
+)
+"""The problem of the authors' experiment: ``K = 0.1 K_c``, ``(theta, x)(0) ~ N(0, 0.1^2)``, ``T = 3``
+on 30 grid points, cost and ``r`` on the frequencies, ``beta = 5e-8``. The gain bound ``+-1000`` is
+far above the gains any trained policy reaches; the envs clip to it, the direct trainer does not."""
+
+
+@dataclass(frozen=True)
+class TrainConfig(PolicyConfig, EvalConfig):
     """Settings of one direct-training run (defaults: the authors' experiment, the ``paper`` preset).
 
-    Every field has a docstring below; the CLI exposes each as ``--field-name``.
+    Direct training: Adam on the cost of eq. (opt_prob), gradients by backpropagation through the
+    simulated closed loop (or the adjoint method), on ``n_train`` fixed initial conditions of the
+    network ``env``.
     """
 
+    env: KuramotoConfig = field(default_factory=lambda: PAPER_ENV)
+    """The problem: the network, its initial-condition law, the step, the horizon and the cost."""
     preset: str = "paper"
     """Name of the preset these settings started from (informational)."""
-    topology: str = "watts_strogatz"
-    """Coupling = communication graph: one of ``kuramoto_env.TOPOLOGIES``."""
-    n_agents: int = 64
-    """Number of oscillators ``N`` (a perfect square for ``square_lattice``)."""
-    graph_seed: int = 1
-    """Seed of the random graphs (Erdos-Renyi, Watts-Strogatz); the authors use 1."""
-    plant: str = "second_order"
-    """``second_order`` (eq. passive_kuramoto, the authors' plant) or ``first_order`` (eq. kuramoto)."""
-    policy: str = "ph"
-    """``ph`` (eq. Controller), ``centralised_mlp``, ``distributed_mlp`` or ``gru``."""
     epochs: int = 500
     """Number of passes over the training initial conditions."""
     batch_size: int = 0
     """Initial conditions per Adam step; ``0`` = all of them (one step per epoch)."""
     lr: float = 5e-3
-    """Adam learning rate (the authors' 5e-3)."""
-    lr_schedule: str = "constant"
+    """Adam learning rate (the authors': 5e-3)."""
+    lr_schedule: LrSchedule = "constant"
     """``constant`` (the authors') or ``cosine`` (decay to 0 over all Adam steps of the run)."""
     grad_clip: float = 0.0
     """Clip the gradient's global norm to this value before each Adam step; 0 = no clipping."""
     keep_best: bool = False
-    """End with the parameters that the epoch of lowest training loss started from (its loss: the
-    mean over its mini-batches), not the last ones: a guard against a late divergence."""
-    horizon: float = 3.0
-    """Training horizon ``T``."""
-    dt: float = 3.0 / 29.0
-    """Sampling period; ``horizon / dt`` must be an integer (the authors: 30 grid points on [0, 3])."""
-    integrator: str = "euler"
-    """``euler`` (the authors') or ``rk4``, for the plant and the controller within a period."""
-    controller_step: str = "euler"
-    """pH controller's step within a period: ``euler`` (the authors'), ``rk4`` or
-    ``discrete_gradient`` (dissipative at every step size; ``ph_policy.discrete``)."""
-    gradient: str = "bptt"
+    """End with the parameters that the epoch of lowest training loss started from, not the last
+    ones (a guard against a late divergence)."""
+    gradient: Gradient = "bptt"
     """``bptt`` (backpropagation through the rollout) or ``adjoint`` (torchdiffeq, continuous time)."""
-    coupling_ratio: float = 0.1
-    """``K / K_c``; ``K_c`` from the graph and ``omega`` (REFERENCE.md)."""
-    omega_std: float = 0.2
-    """Standard deviation of the natural frequencies ``omega ~ N(0, omega_std^2)``."""
-    theta0_dist: str = "normal"
-    """``normal``: ``theta(0) ~ N(0, theta0_scale^2)``; ``uniform``: ``U(-theta0_scale, theta0_scale)``."""
-    theta0_scale: float = 0.1
-    """Spread of the initial phases (see ``theta0_dist``)."""
-    x0_std: float = 0.1
-    """Initial frequencies ``x(0) ~ N(0, x0_std^2)`` (second-order plant)."""
     n_train: int = 1
-    """Number ``S`` of training initial conditions (the authors: one)."""
-    n_test: int = 256
-    """Number of held-out initial conditions (drawn with ``test_seed``)."""
-    test_seed: int = -1
-    """Seed of the held-out set; ``-1`` = ``seed + 10_000`` (always different from the training seed)."""
-    hold_factor: int = 5
-    """Consensus is checked on the held-out set up to ``hold_factor * horizon``."""
-    fine_check: bool = True
-    """Also evaluate the held-out set with a 10x finer step (the discretisation check)."""
-    cost_on: str = "frequencies"
-    """Variable of the disagreement cost and of ``r``: ``frequencies`` (authors) or ``phases``."""
-    beta: float = 5e-8
-    """Weight of ``|u|^2`` in the stage cost (the authors' 0.5e-7, here on the squared norm)."""
-    epsilon: float = 0.85
-    """pH controller's output strict passivity index (L2 gain <= 1/epsilon), the paper's 0.85."""
-    state_dim: int = 2
-    """State size per sub-controller (the paper: 2)."""
-    hamiltonian: str = "logcosh"
-    """pH Hamiltonian: ``logcosh`` (eq. hamiltonian_example) or ``quadratic``."""
-    alpha_bound: str = "schur"
-    """pH bound of ``lambda_max(G G^T)`` in ``alpha``: ``schur`` (used here), ``collatz``, ``exact``."""
-    bias: bool = True
-    """Learn the log-cosh bias ``b`` (the authors' choice: the stored energy behind the large u)."""
-    amplitude: float = 0.0
-    """``> 0``: learn a per-agent amplitude ``c_i`` of the log-cosh Hamiltonian, starting from this
-    value (``ph_policy.hamiltonians.LogCoshHamiltonian``): the stored energy ``H(0) - min H`` that a
-    large output with small inputs needs, without a bias of hundreds. ``0``: none (``c_i = 1``)."""
-    init_scale: float = 1.0
-    """Std of the initial entries of ``G`` and ``A`` (pH): 1.0 reaches the paper's r(T) in 500 epochs."""
-    hidden: int = 32
-    """Hidden width of the MLP / GRU baselines."""
-    seed: int = 0
-    """Seed of everything else: omega, training initial conditions, parameters, shuffling."""
-    device: str = "cpu"
-    """Torch device."""
-    dtype: str = "float32"
-    """``float32`` or ``float64``."""
+    """Number of training initial conditions (the authors: one)."""
     threads: int = 1
     """``torch.set_num_threads`` for the run (1 is fastest for these small tensors); 0 = leave."""
     checkpoint_every: int = 50
     """Write a checkpoint (atomically) every this many epochs, and at the end."""
     log_every: int = 10
-    """Refresh the progress bar's loss and r every this many epochs."""
+    """Refresh the progress bar every this many epochs."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self)
+        self._check_policy()
+        self._check_eval(self.env)
+        _check_problem(self.env)
+        _positive(self, "epochs", "n_train", "lr", "checkpoint_every", "log_every")
+        _non_negative(self, "grad_clip", "threads")
+        if not 0 <= self.batch_size <= self.n_train:
+            raise ConfigError(
+                f"batch_size must be 0 (full batch) or in 1..n_train={self.n_train}, "
+                f"got {self.batch_size}"
+            )
+        if self.env.noise_std:
+            raise ConfigError("the direct trainer simulates no disturbance: noise_std must be 0")
+        if self.gradient == "adjoint":
+            if self.policy == "gru":
+                raise ConfigError(
+                    "gradient='adjoint' needs a continuous-time policy; the GRU is discrete-time"
+                )
+            if self.env.plant != "second_order":
+                raise ConfigError("gradient='adjoint' supports plant='second_order' only")
+
+    @property
+    def seed(self) -> int:
+        """The run's seed (``env.seed``)."""
+        return self.env.seed
 
     @property
     def n_steps(self) -> int:
-        """Number of sampling periods over the horizon."""
-        return round(self.horizon / self.dt)
+        """Sampling periods over the horizon (``env.max_steps``)."""
+        return self.env.max_steps
 
     @property
-    def resolved_test_seed(self) -> int:
-        """The held-out seed actually used."""
-        return self.seed + 10_000 if self.test_seed == -1 else self.test_seed
+    def horizon(self) -> float:
+        """The horizon ``T = n_steps * dt``."""
+        return self.env.max_steps * self.env.dt
 
-    def to_dict(self) -> dict:
-        """Plain dict of all fields (for ``config.json``)."""
-        return dataclasses.asdict(self)
-
-
-def field_docs(cls: type) -> dict[str, str]:
-    """The docstrings of a dataclass's fields, read from its source (for the CLI help)."""
-    import ast
-    import inspect
-
-    tree = ast.parse(inspect.getsource(cls))
-    docs: dict[str, str] = {}
-    body = tree.body[0].body
-    for a, b in zip(body, body[1:], strict=False):
-        if (
-            isinstance(a, ast.AnnAssign)
-            and isinstance(b, ast.Expr)
-            and isinstance(b.value, ast.Constant)
-        ):
-            docs[a.target.id] = " ".join(b.value.value.split())
-    return docs
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A validated copy with ``changes``; names of ``env`` fields go to ``env``."""
+        return _replace(self, changes)
 
 
-def parse_bool(text: str) -> bool:
-    """A command-line boolean: ``true/false``, ``yes/no``, ``on/off`` or ``1/0``."""
-    import argparse
+@dataclass(frozen=True)
+class RLConfig(PolicyConfig, EvalConfig):
+    """Settings of one RL run (MAPPO / IPPO through TorchRL); defaults: the ``benchmark`` problem.
 
-    low = text.lower()
-    if low in ("1", "true", "yes", "on"):
-        return True
-    if low in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected a boolean (true/false), got {text!r}")
+    The policy and its problem use the same fields as the direct trainer's; the rest are PPO's.
+    Rewards: the env's per-agent rewards (``env.reward_mode``); gains are clipped to
+    ``[env.action_low, env.action_high]``.
+    """
+
+    env: KuramotoConfig = field(default_factory=lambda: BENCHMARK_ENV)
+    """The problem (see :class:`TrainConfig`)."""
+    preset: str = "benchmark"
+    """Name of the direct preset the problem and policy came from (informational)."""
+    algo: Algo = "mappo"
+    """``mappo`` (centralised critic) or ``ippo`` (per-agent critics)."""
+    frames: int = 245_760
+    """Frames to collect (one frame = one step of one network); rounded up to whole batches."""
+    num_envs: int = 32
+    """Networks simulated in parallel; one batch = ``num_envs`` whole episodes."""
+    minibatch_envs: int = 8
+    """Trajectories (episodes) per PPO minibatch; must divide ``num_envs``."""
+    ppo_epochs: int = 4
+    """Passes of PPO over each collected batch."""
+    lr: float = 1e-2
+    """Adam learning rate (actor, its log-std and critic)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    lmbda: float = 0.95
+    """GAE's lambda."""
+    clip_epsilon: float = 0.2
+    """PPO's ratio clipping."""
+    entropy_coef: float = 1e-4
+    """Weight of the entropy bonus."""
+    critic_coef: float = 1.0
+    """Weight of the critic's loss."""
+    max_grad_norm: float = 1.0
+    """Clip the gradient's global norm to this value before each Adam step."""
+    init_log_std: float = 3.0
+    """Initial log standard deviation of the Gaussian exploration (per agent, learned); 3 gives a
+    std of 20, the scale of the gains that synchronise the benchmark networks."""
+    critic_hidden: int = 64
+    """Hidden width of the critic's MultiAgentMLP."""
+    critic_depth: int = 2
+    """Hidden layers of the critic."""
+    share_critic: bool = True
+    """IPPO: one critic network shared by all agents (false: one per agent)."""
+    reward_scale: float = 0.0
+    """Rewards are multiplied by this before GAE; 0 = ``1 / max_steps``, so that an episode's return
+    is minus the direct trainer's cost ``J`` (times ``N`` for the local reward)."""
+    eval_every: int = 10
+    """A learning-curve point (held-out r(T) of the deterministic policy) every this many batches."""
+    curve_ics: int = 256
+    """Held-out initial conditions per learning-curve point (the first of the held-out set)."""
+    threads: int = 1
+    """``torch.set_num_threads`` for the run; 0 = leave it."""
+    checkpoint_every: int = 20
+    """Write a checkpoint (atomically) every this many batches, and at the end."""
+    log_every: int = 1
+    """Refresh the progress bar every this many batches."""
+
+    def __post_init__(self) -> None:
+        _check_fields(self)
+        self._check_policy()
+        self._check_eval(self.env)
+        _check_problem(self.env)
+        _positive(self, "frames", "num_envs", "minibatch_envs", "ppo_epochs", "lr")
+        _positive(self, "clip_epsilon", "max_grad_norm", "critic_hidden", "critic_depth")
+        _positive(self, "eval_every", "curve_ics", "checkpoint_every", "log_every")
+        _non_negative(self, "entropy_coef", "critic_coef", "reward_scale", "threads")
+        for name in ("gamma", "lmbda"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.num_envs % self.minibatch_envs:
+            raise ConfigError(
+                f"minibatch_envs={self.minibatch_envs} must divide num_envs={self.num_envs} "
+                "(minibatches are whole episodes)"
+            )
+
+    @property
+    def seed(self) -> int:
+        """The run's seed (``env.seed``)."""
+        return self.env.seed
+
+    @property
+    def n_steps(self) -> int:
+        """Steps per episode (``env.max_steps``)."""
+        return self.env.max_steps
+
+    @property
+    def horizon(self) -> float:
+        """The horizon ``T = n_steps * dt``."""
+        return self.env.max_steps * self.env.dt
+
+    def replace(self, **changes: Any) -> RLConfig:
+        """A validated copy with ``changes``; names of ``env`` fields go to ``env``."""
+        return _replace(self, changes)
+
+    def direct_config(self) -> TrainConfig:
+        """The direct trainer's view of the same problem, policy and evaluation.
+
+        The RL trainer evaluates with the direct trainer's :func:`train.direct.evaluate`, on the
+        same held-out set as a direct run of the same preset and seed.
+        """
+        shared = {f.name: getattr(self, f.name) for f in dataclasses.fields(PolicyConfig)}
+        shared |= {f.name: getattr(self, f.name) for f in dataclasses.fields(EvalConfig)}
+        return TrainConfig(env=self.env, preset=self.preset, threads=self.threads, **shared)
 
 
-FIELD_DOCS = field_docs(TrainConfig)
+def _replace(cfg: Any, changes: dict[str, Any]) -> Any:
+    own = {f.name for f in dataclasses.fields(cfg)}
+    env_names = {f.name for f in dataclasses.fields(KuramotoConfig)}
+    unknown = sorted(set(changes) - own - env_names)
+    if unknown:
+        raise ConfigError(f"unknown configuration field(s) {unknown}")
+    env_changes = {k: v for k, v in changes.items() if k not in own}
+    mine = {k: v for k, v in changes.items() if k in own}
+    if env_changes:
+        mine["env"] = mine.get("env", cfg.env).replace(**env_changes)
+    return dataclasses.replace(cfg, **mine)
 
-PH_FIELDS = (
-    "state_dim",
-    "epsilon",
-    "hamiltonian",
-    "bias",
-    "amplitude",
-    "alpha_bound",
-    "init_scale",
-    "controller_step",
+
+def run_env_config(cfg: TrainConfig | RLConfig) -> KuramotoConfig:
+    """The env of a run: ``cfg.env`` with ``omega_seed`` fixed to the run's ``omega``.
+
+    Every env built from it (any front-end, any seed) has the network the run trained on: the same
+    graph, ``omega`` and ``K``; its seed then only draws initial conditions.
+    """
+    env = cfg.env
+    return env if env.omega_seed is not None else env.replace(omega_seed=env.seed)
+
+
+BENCHMARK_ENV = PAPER_ENV.replace(
+    theta_dist="uniform", theta_scale=math.pi / 4, x_std=0.5, dt=0.05, max_steps=60
 )
-"""Fields read only when ``policy == "ph"`` (the baselines are static maps or the discrete-time GRU,
-which every controller step leaves the same)."""
-BASELINE_FIELDS = ("hidden",)
-"""Fields read only by the MLP and GRU baselines."""
-
-
-def unused_fields(policy: str) -> tuple[str, ...]:
-    """The fields that do not enter a run of ``policy`` (changing them cannot change its numbers)."""
-    return BASELINE_FIELDS if policy == "ph" else PH_FIELDS
-
+"""The harder benchmark problem: ``theta(0) ~ U(-pi/4, pi/4)``, ``x(0) ~ N(0, 0.5^2)``, ``dt = 0.05``
+over ``T = 3``; otherwise the paper's."""
 
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
@@ -217,152 +440,89 @@ PRESETS: dict[str, TrainConfig] = {
         # output needs), smaller initial G and A, the tighter certified Collatz bound in alpha
         # (same guarantee, less surplus damping), and the controller advanced by the
         # discrete-gradient step (dissipative at every step: no forward-Euler oscillation to
-        # exploit). Without them the sparse graphs stay below 0.9999 or lose consensus after T.
+        # exploit).
         amplitude=1.0,
         init_scale=0.3,
         alpha_bound="collatz",
         controller_step="discrete_gradient",
     ),
     "benchmark": TrainConfig(
+        env=BENCHMARK_ENV,
         preset="benchmark",
         n_train=256,
         batch_size=64,
         n_test=1024,
-        theta0_dist="uniform",
-        theta0_scale=math.pi / 4,
-        x0_std=0.5,
         epochs=100,
         lr=2e-2,
         lr_schedule="cosine",
         keep_best=True,
-        dt=0.05,
-        # pH only: L2 gain <= 1/0.05 = 20 instead of 1.18. With 0.85 the trained controllers got
-        # their effort from a period-2 forward-Euler oscillation; with 0.05 they control in
-        # continuous time (the dt/10 check agrees) and do better (docs/results.md).
+        # pH only: L2 gain <= 1/0.05 = 20 instead of 1.18 (docs/results.md).
         epsilon=0.05,
     ),
+    "demo": TrainConfig(
+        env=PAPER_ENV.replace(n_agents=16),
+        preset="demo",
+        n_train=8,
+        n_test=128,
+        epochs=300,
+        lr=2e-2,  # 4x the paper's: 300 epochs instead of 500, on 8 conditions
+        checkpoint_every=100,
+        fine_check=False,
+    ),
 }
-"""The named presets; see ``docs/results.md`` for why each setting."""
+"""The named presets of the direct trainer; ``docs/results.md`` says why each setting."""
 
 
 def get_preset(name: str) -> TrainConfig:
-    """A fresh copy of the preset called ``name``."""
+    """The direct preset called ``name``."""
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose one of {tuple(PRESETS)}")
-    return dataclasses.replace(PRESETS[name])
+        raise ConfigError(f"unknown preset {name!r}; choose one of {tuple(PRESETS)}")
+    return PRESETS[name]
 
 
-def _hints() -> dict[str, type]:
-    return typing.get_type_hints(TrainConfig)
+def get_rl_preset(name: str = "benchmark") -> RLConfig:
+    """An :class:`RLConfig` on the problem, policy and evaluation of the direct preset ``name``."""
+    base = get_preset(name)
+    shared = {f.name: getattr(base, f.name) for f in dataclasses.fields(PolicyConfig)}
+    shared |= {f.name: getattr(base, f.name) for f in dataclasses.fields(EvalConfig)}
+    return RLConfig(env=base.env, preset=name, **shared)
 
 
-def check_type(name: str, value, kind: type, what: str = "config field") -> None:
-    """Raise ``ValueError`` unless ``value`` has the field type ``kind`` (no bools for numbers)."""
-    if kind is bool:
-        ok = isinstance(value, bool)
-    elif kind is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif kind is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    else:
-        ok = isinstance(value, kind)
-    if not ok:
-        raise ValueError(
-            f"{what} {name!r} must be of type {kind.__name__}, got {value!r} "
-            f"({type(value).__name__})"
-        )
+RL_PRESETS = {name: get_rl_preset(name) for name in ("benchmark", "paper", "paper_multi")}
+"""RL configurations on the problems of the direct presets."""
 
 
-def validate(cfg: TrainConfig) -> TrainConfig:
-    """Check every field's type and value; raise ``ValueError`` naming the first bad field."""
-    if not isinstance(cfg, TrainConfig):
-        raise ValueError(f"expected a TrainConfig, got {type(cfg).__name__}")
-    for name, kind in _hints().items():
-        check_type(name, getattr(cfg, name), kind)
-    choices = {
-        "topology": TOPOLOGIES,
-        "plant": PLANTS,
-        "policy": POLICIES,
-        "integrator": INTEGRATORS,
-        "gradient": GRADIENTS,
-        "controller_step": CONTROLLER_STEPS,
-        "theta0_dist": THETA0_DISTRIBUTIONS,
-        "cost_on": COST_ON,
-        "hamiltonian": ("logcosh", "quadratic"),
-        "dtype": DTYPES,
-        "lr_schedule": ("constant", "cosine"),
-        "alpha_bound": ("schur", "collatz", "exact"),
-    }
-    for name, allowed in choices.items():
-        if getattr(cfg, name) not in allowed:
-            raise ValueError(f"unknown {name} {getattr(cfg, name)!r}; choose one of {allowed}")
-    positive = ("epochs", "n_agents", "n_train", "n_test", "state_dim", "hidden")
-    for name in positive:
-        if getattr(cfg, name) <= 0:
-            raise ValueError(f"{name} must be positive, got {getattr(cfg, name)}")
-    for name in ("lr", "horizon", "dt", "epsilon", "init_scale", "checkpoint_every", "log_every"):
-        value = getattr(cfg, name)
-        if not math.isfinite(value) or value <= 0:
-            raise ValueError(f"{name} must be a finite number > 0, got {value}")
-    nonnegative = (
-        "coupling_ratio",
-        "omega_std",
-        "theta0_scale",
-        "x0_std",
-        "beta",
-        "grad_clip",
-        "amplitude",
-    )
-    for name in nonnegative:
-        value = getattr(cfg, name)
-        if not math.isfinite(value) or value < 0:
-            raise ValueError(f"{name} must be a finite number >= 0, got {value}")
-    if cfg.n_agents < 2:
-        raise ValueError(f"n_agents must be >= 2, got {cfg.n_agents}")
-    if cfg.topology == "square_lattice" and math.isqrt(cfg.n_agents) ** 2 != cfg.n_agents:
-        raise ValueError(f"square_lattice needs a square n_agents, got {cfg.n_agents}")
-    steps = cfg.horizon / cfg.dt
-    if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 1:
-        raise ValueError(
-            f"horizon / dt must be a positive integer, got {cfg.horizon} / {cfg.dt} = {steps}"
-        )
-    if cfg.batch_size < 0 or cfg.batch_size > cfg.n_train:
-        raise ValueError(
-            f"batch_size must be 0 (full batch) or in 1..n_train={cfg.n_train}, got {cfg.batch_size}"
-        )
-    if cfg.hold_factor < 1:
-        raise ValueError(f"hold_factor must be >= 1, got {cfg.hold_factor}")
-    if cfg.threads < 0:
-        raise ValueError(f"threads must be >= 0, got {cfg.threads}")
-    if cfg.test_seed == cfg.seed:
-        raise ValueError("test_seed must differ from seed: the held-out set needs another seed")
-    if cfg.policy == "ph" and cfg.amplitude and cfg.hamiltonian != "logcosh":
-        raise ValueError(
-            "amplitude > 0 exists for hamiltonian='logcosh' only (a quadratic's amplitude is "
-            "already K and b)"
-        )
-    if cfg.gradient == "adjoint":
-        if cfg.policy == "gru":
-            raise ValueError(
-                "gradient='adjoint' needs a continuous-time policy; the GRU is discrete-time "
-                "(use gradient='bptt')"
-            )
-        if cfg.plant != "second_order":
-            raise ValueError("gradient='adjoint' supports plant='second_order' only")
-    return cfg
+def config_to_json(cfg: TrainConfig | RLConfig) -> dict[str, Any]:
+    """A configuration as plain JSON types (``env`` through :meth:`KuramotoConfig.to_json`)."""
+    out = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "env"}
+    return {"kind": type(cfg).__name__, "env": cfg.env.to_json(), **out}
 
 
-def apply_overrides(cfg: TrainConfig, overrides: dict) -> TrainConfig:
-    """Return a copy of ``cfg`` with the given fields replaced; unknown fields raise ``ValueError``."""
-    known = {f.name for f in fields(TrainConfig)}
-    unknown = set(overrides) - known
-    if unknown:
-        raise ValueError(f"unknown config fields {sorted(unknown)}; known: {sorted(known)}")
-    return dataclasses.replace(cfg, **overrides)
+def config_from_json(data: Any, source: str = "config") -> TrainConfig | RLConfig:
+    """Rebuild and validate a configuration written by :func:`config_to_json`.
 
-
-def config_from_dict(data: dict) -> TrainConfig:
-    """Rebuild (and validate) a config from ``config.json``'s content."""
+    Raises:
+        ConfigError: not a JSON object of a known kind, an unknown field or a bad value; the
+            message starts with ``source`` (e.g. the file's path).
+    """
+    if isinstance(data, str | bytes):
+        try:
+            data = json.loads(data)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{source}: not valid JSON ({err})") from None
     if not isinstance(data, dict):
-        raise ValueError(f"a config must be a JSON object, got {type(data).__name__}")
-    return validate(apply_overrides(TrainConfig(), data))
+        raise ConfigError(f"{source}: a configuration must be a JSON object")
+    kinds = {"TrainConfig": TrainConfig, "RLConfig": RLConfig}
+    data = dict(data)
+    kind = kinds.get(data.pop("kind", None))
+    if kind is None:
+        raise ConfigError(f"{source}: 'kind' must be one of {tuple(kinds)}")
+    try:
+        env = KuramotoConfig.from_json(data.pop("env", {}))
+        names = {f.name for f in dataclasses.fields(kind)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(f"unknown field(s) {unknown}")
+        return kind(env=env, **data)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None

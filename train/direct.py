@@ -1,26 +1,29 @@
 r"""Direct differentiable training of a closed-loop policy on a Kuramoto network.
 
-Reads top to bottom: :func:`build_problem` (graph, ``omega``, ``K``, initial conditions) ->
-:func:`make_policy` -> :func:`train` (Adam on the cost of eq. (opt_prob), gradients by
-backpropagation through :func:`train.rollout.closed_loop_rollout` or by the adjoint method) ->
-:func:`evaluate` (the numbers of ``metrics.json``).
+Reads top to bottom: :func:`build_problem` (the network of ``cfg.env`` and both sets of initial
+conditions, through :class:`kuramoto_env.KuramotoNetwork`) -> :func:`make_policy` -> :func:`train`
+(Adam on the cost of eq. (opt_prob), gradients by backpropagation through
+:func:`train.rollout.closed_loop_rollout` or by the adjoint method) -> :func:`evaluate` (the numbers
+of ``metrics.json``).
 
-Randomness: one ``torch.Generator`` per purpose, never the global RNG. ``seed`` draws ``omega`` and
-the training initial conditions (in that order) and initialises the parameters; ``seed + 1`` drives
-the mini-batch shuffling (its state is checkpointed); the held-out set is drawn with
-``test_seed`` (default ``seed + 10_000``). The graphs use ``graph_seed`` (1, as the authors).
+Randomness: one ``torch.Generator`` per purpose, never the global RNG. ``env.seed`` draws ``omega``
+(unless ``env.omega_seed`` fixes it) and then the training initial conditions, and initialises the
+parameters; ``seed + 1`` drives the mini-batch shuffling (its state is checkpointed); the held-out
+set is drawn with ``test_seed`` (default ``seed + 10_000``). The graphs use ``env.graph_seed``.
 
-Output folder: ``config.json`` (the full :class:`~train.config.TrainConfig`), ``checkpoint.pt``
-(model, optimizer, generator state, epoch, loss history, written atomically every
-``checkpoint_every`` epochs) and ``metrics.json`` at the end.
+Output folder (:mod:`train.runio`): ``config.json``, ``env.json``, ``policy.pt``, ``checkpoint.pt``
+(model, optimizer, generator state, epoch, loss history; written atomically every
+``checkpoint_every`` epochs, on Ctrl-C and at the end, the previous one kept) and ``metrics.json``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import json
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,30 +32,40 @@ import networkx as nx
 import torch
 from torch import Tensor, nn
 
-from kuramoto_env.graphs import EdgeList, edge_list, make_graph
-from kuramoto_env.physics import critical_coupling, order_parameter
+import ph_policy
+from kuramoto_env import KuramotoConfig, KuramotoNetwork, new_generator
+from kuramoto_env.graphs import EdgeList
+from kuramoto_env.physics import order_parameter
 
-from .config import TrainConfig, config_from_dict, unused_fields, validate
-from .rollout import Rollout, adjoint_rollout, closed_loop_rollout
+from .config import TrainConfig, config_from_json, config_to_json, run_env_config
+from .rollout import Rollout, adjoint_rollout, closed_loop_rollout, is_discrete_time
 from .runio import (
-    CHECKPOINT_FILE,
     CONFIG_FILE,
+    ENV_FILE,
     METRICS_FILE,
-    prepare_out,
+    POLICY_FILE,
+    RunFileError,
+    check_device,
+    check_out,
+    load_checkpoint,
+    read_json,
     save_checkpoint,
     write_json,
 )
 
 __all__ = [
     "Problem",
+    "Run",
+    "Interrupted",
     "build_problem",
-    "sample_initial_conditions",
     "make_policy",
     "rollout",
     "train",
+    "resume",
     "evaluate",
     "load_run",
     "METRIC_FIELDS",
+    "RESUMABLE_FIELDS",
 ]
 
 METRIC_FIELDS = (
@@ -67,26 +80,31 @@ METRIC_FIELDS = (
 )
 """The fields ``metrics.json`` always holds (more are added, see :func:`evaluate`)."""
 
-# Settings that may change between an interrupted run and its resumption (they do not change the
-# numbers: device placement is checked elsewhere, threads and logging do not enter the arithmetic).
-RESUMABLE_FIELDS = ("threads", "log_every", "checkpoint_every")
+RESUMABLE_FIELDS = ("epochs", "threads", "log_every", "checkpoint_every")
+"""Settings that ``--resume`` may change: the run's length and what does not enter the arithmetic."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Training was interrupted (Ctrl-C) after a checkpoint was written; ``str()`` says where."""
 
 
 @dataclass
 class Problem:
-    """Everything fixed by the configuration: graph, physics constants, initial conditions.
+    """Everything fixed by the configuration: the network and both sets of initial conditions.
 
     Attributes:
-        graph: the coupling (= communication) graph.
-        edges: its :class:`EdgeList` on the run's device and dtype.
-        omega: ``(N,)`` natural frequencies.
-        k_c: critical coupling ``K_c``; ``coupling = coupling_ratio * K_c / N`` is ``K / N``.
-        coupling: ``K / N``.
+        network: the :class:`~kuramoto_env.KuramotoNetwork` of :func:`train.config.run_env_config`.
+        graph: the coupling graph; ``comm_graph`` the communication graph (the policy's pattern).
+        edges: the coupling graph's :class:`EdgeList` on the run's device and dtype.
+        omega: ``(N,)`` natural frequencies (device and dtype of the run).
+        k_c: critical coupling ``K_c``; ``coupling = K / N`` with ``K = coupling_scale K_c``.
         train_theta0, train_x0: ``(S, N)`` training initial conditions.
         test_theta0, test_x0: ``(n_test, N)`` held-out initial conditions (another seed).
     """
 
+    network: KuramotoNetwork
     graph: nx.Graph
+    comm_graph: nx.Graph
     edges: EdgeList
     omega: Tensor
     k_c: float
@@ -97,54 +115,36 @@ class Problem:
     test_x0: Tensor
 
 
-def _dtype(cfg: TrainConfig) -> torch.dtype:
-    return getattr(torch, cfg.dtype)
+def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | None = None):
+    """The network of ``run_env_config(cfg)``, ``omega``, ``K`` and both sets of initial conditions.
 
-
-def sample_initial_conditions(
-    cfg: TrainConfig, n: int, generator: torch.Generator, omega: Tensor
-) -> tuple[Tensor, Tensor]:
-    """Draw ``n`` initial conditions ``(theta(0), x(0))``, each ``(n, N)``, from ``cfg``'s law.
-
-    ``theta(0) ~ N(0, theta0_scale^2)`` or ``U(-theta0_scale, theta0_scale)``; for the second-order
-    plant ``x(0) ~ N(0, x0_std^2)``; for the first-order plant ``x(0) = omega`` (its frequency before
-    the controller acts, ``theta' = omega`` at zero gain). Drawn in float64 on the CPU with
-    ``generator``, then cast: the same seed gives the same set on every device and dtype.
+    The initial conditions come from :meth:`kuramoto_env.KuramotoNetwork.sample_initial_state`,
+    the law every env of this configuration draws from: the training set continues the generator
+    of ``seed`` after ``omega``, the held-out set is the first draw of ``test_seed``'s generator.
+    ``n_test`` and ``test_seed`` override the configuration's (for :func:`train.evaluation`).
     """
-    shape = (n, cfg.n_agents)
-    if cfg.theta0_dist == "normal":
-        theta = cfg.theta0_scale * torch.randn(shape, generator=generator, dtype=torch.float64)
-    else:
-        draw = torch.rand(shape, generator=generator, dtype=torch.float64)
-        theta = cfg.theta0_scale * (2.0 * draw - 1.0)
-    x = cfg.x0_std * torch.randn(shape, generator=generator, dtype=torch.float64)
-    if cfg.plant == "first_order":
-        x = omega.detach().cpu().to(torch.float64).expand(shape).clone()
-    kw = {"device": cfg.device, "dtype": _dtype(cfg)}
-    return theta.to(**kw), x.to(**kw)
-
-
-def build_problem(cfg: TrainConfig) -> Problem:
-    """Graph, ``omega``, ``K = coupling_ratio K_c`` and both sets of initial conditions."""
-    validate(cfg)
-    graph = make_graph(cfg.topology, cfg.n_agents, seed=cfg.graph_seed)
-    if not nx.is_connected(graph):
-        raise ValueError(
-            f"the {cfg.topology} graph with N={cfg.n_agents}, graph_seed={cfg.graph_seed} is "
-            "disconnected: the network cannot synchronise; pick another graph_seed"
+    env = run_env_config(cfg)
+    network = KuramotoNetwork(env)
+    gen = new_generator(cfg.seed)
+    if cfg.env.omega_seed is None:
+        # omega_seed = seed: omega is the first draw of the run's generator
+        omega64 = network.config.omega_std * torch.randn(
+            env.n_agents, generator=gen, dtype=torch.float64
         )
-    dtype = _dtype(cfg)
-    gen = torch.Generator().manual_seed(cfg.seed)
-    omega64 = cfg.omega_std * torch.randn(cfg.n_agents, generator=gen, dtype=torch.float64)
-    k_c = critical_coupling(graph, omega64.numpy())
-    coupling = cfg.coupling_ratio * k_c / cfg.n_agents
-    omega = omega64.to(device=cfg.device, dtype=dtype)
-    train_theta0, train_x0 = sample_initial_conditions(cfg, cfg.n_train, gen, omega)
-    test_gen = torch.Generator().manual_seed(cfg.resolved_test_seed)
-    test_theta0, test_x0 = sample_initial_conditions(cfg, cfg.n_test, test_gen, omega)
+    else:
+        omega64 = network.sample_omega((), gen)
+    k_c = float(network.critical_coupling(omega64))
+    coupling = float(network.coupling(omega64)) / env.n_agents
+    omega = network.to_physics(omega64)
+    train_theta0, train_x0 = network.sample_initial_state((cfg.n_train,), gen, omega64)
+    seed = cfg.resolved_test_seed(cfg.env) if test_seed is None else test_seed
+    n = cfg.n_test if n_test is None else n_test
+    test_theta0, test_x0 = network.sample_initial_state((n,), new_generator(seed), omega64)
     return Problem(
-        graph=graph,
-        edges=edge_list(graph, device=cfg.device, dtype=dtype),
+        network=network,
+        graph=network.graph,
+        comm_graph=network.comm_graph,
+        edges=network.edges,
         omega=omega,
         k_c=k_c,
         coupling=coupling,
@@ -156,16 +156,15 @@ def build_problem(cfg: TrainConfig) -> Problem:
 
 
 def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
-    """The policy named by ``cfg.policy``, built from :mod:`ph_policy` on ``graph``.
+    """The policy named by ``cfg.policy``, built from :mod:`ph_policy` on the communication ``graph``.
 
     ``ph``: :class:`ph_policy.PortHamiltonianController` (eq. Controller; learned ``J``, ``Lambda``,
     block-sparse ``G`` on the graph's pattern, log-cosh Hamiltonian, ``epsilon``). Baselines:
     :class:`ph_policy.CentralisedMLP`, :class:`ph_policy.DistributedMLP` (shared weights) and
-    :class:`ph_policy.DistributedGRU`, with ``cfg.hidden`` units. All take ``cfg.seed``.
+    :class:`ph_policy.DistributedGRU`, with ``cfg.hidden`` units. All are seeded with ``seed``.
     """
-    import ph_policy
-
-    kw = {"seed": cfg.seed, "device": cfg.device, "dtype": _dtype(cfg)}
+    env = cfg.env
+    kw = {"seed": cfg.seed, "device": env.device, "dtype": env.torch_dtype}
     if cfg.policy == "ph":
         return ph_policy.PortHamiltonianController(
             graph,
@@ -179,12 +178,10 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
             **kw,
         )
     if cfg.policy == "centralised_mlp":
-        return ph_policy.CentralisedMLP(cfg.n_agents, hidden=cfg.hidden, **kw)
+        return ph_policy.CentralisedMLP(env.n_agents, hidden=cfg.hidden, **kw)
     if cfg.policy == "distributed_mlp":
         return ph_policy.DistributedMLP(graph, hidden=cfg.hidden, **kw)
-    if cfg.policy == "gru":
-        return ph_policy.DistributedGRU(graph, hidden=cfg.hidden, **kw)
-    raise ValueError(f"unknown policy {cfg.policy!r}")
+    return ph_policy.DistributedGRU(graph, hidden=cfg.hidden, **kw)
 
 
 def rollout(
@@ -198,46 +195,35 @@ def rollout(
     gradient: str = "bptt",
 ) -> Rollout:
     """Closed-loop rollout of ``policy`` from ``(theta0, x0)`` with ``cfg``'s settings."""
+    env = cfg.env
     if gradient == "adjoint":
         return adjoint_rollout(
             policy,
-            cfg.plant,
+            env.plant,
             theta0,
             x0,
             problem.omega,
             problem.edges,
             problem.coupling,
             cfg.horizon,
-            beta=cfg.beta,
-            cost_on=cfg.cost_on,
+            beta=env.beta,
+            cost_on=env.cost_on,
         )
     return closed_loop_rollout(
         policy,
-        cfg.plant,
+        env.plant,
         theta0,
         x0,
         problem.omega,
         problem.edges,
         problem.coupling,
-        cfg.dt,
+        env.dt,
         cfg.n_steps if n_steps is None else n_steps,
-        method=cfg.integrator,
-        beta=cfg.beta,
-        cost_on=cfg.cost_on,
+        method=env.integrator,
+        beta=env.beta,
+        cost_on=env.cost_on,
         record=record,
         policy_method=cfg.controller_step,
-    )
-
-
-def _prepare_out(out: Path, cfg: TrainConfig, resume: bool) -> dict | None:
-    return prepare_out(
-        out,
-        cfg.to_dict(),
-        resume,
-        normalise=lambda d: config_from_dict(d).to_dict(),
-        # fields that the policy never reads cannot change the run either
-        resumable=(*RESUMABLE_FIELDS, *unused_fields(cfg.policy)),
-        map_location=cfg.device,
     )
 
 
@@ -252,17 +238,25 @@ def train(
 
     Each epoch is one pass over the ``S`` training initial conditions in mini-batches of
     ``batch_size`` (all at once when 0), one Adam step per mini-batch, on the cost of eq. (opt_prob).
-    With ``out``, writes ``config.json``, checkpoints and ``metrics.json`` there (see the module
-    docstring); ``resume`` continues the run found in ``out`` and ends with the same parameters as an
-    uninterrupted run (the checkpoint holds everything that the remaining epochs depend on).
-    With ``cfg.keep_best`` the run ends with the parameters of its epoch of lowest training loss
-    (a guard against a late divergence of Adam; ``best_epoch`` in the metrics says which).
+    With ``out``, writes the run folder (module docstring); every check (device, folder) happens
+    before anything is written. ``resume`` continues the run found in ``out`` (use :func:`resume`
+    to continue from the folder alone); it ends with the same parameters as an uninterrupted run.
+    Ctrl-C writes a checkpoint at the end of the current epoch and raises :class:`Interrupted`.
+    With ``cfg.keep_best`` the run ends with the parameters of its epoch of lowest training loss.
     """
-    validate(cfg)
+    if not isinstance(cfg, TrainConfig):
+        raise TypeError(f"expected a TrainConfig, got {type(cfg).__name__}")
+    check_device(cfg.env.device)
     out_path = Path(out) if out is not None else None
-    ckpt = _prepare_out(out_path, cfg, resume) if out_path is not None else None
+    ckpt = None
     if out_path is not None:
-        write_json(out_path / CONFIG_FILE, cfg.to_dict())
+        check_out(out_path, resume)
+        if resume:
+            _check_resumable(out_path, cfg)
+            ckpt = load_checkpoint(out_path, map_location=cfg.env.device)
+        out_path.mkdir(parents=True, exist_ok=True)
+        write_json(out_path / CONFIG_FILE, config_to_json(cfg))
+        write_json(out_path / ENV_FILE, run_env_config(cfg).to_json())
     old_threads = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -272,11 +266,70 @@ def train(
         torch.set_num_threads(old_threads)
 
 
-def _train(cfg, out_path, ckpt, progress):
+def resume(out: str | os.PathLike, progress: bool = True, **changes) -> tuple[nn.Module, dict]:
+    """Continue the run in ``out`` from its own ``config.json``; ``changes`` may set
+    :data:`RESUMABLE_FIELDS` (e.g. ``epochs=800`` to extend a run with a constant learning rate).
+    """
+    cfg = load_config(out)
+    bad = sorted(set(changes) - set(RESUMABLE_FIELDS))
+    if bad:
+        raise ValueError(
+            f"--resume keeps the run's configuration; only {RESUMABLE_FIELDS} may change, not {bad}"
+        )
+    return train(cfg.replace(**changes), out=out, resume=True, progress=progress)
+
+
+def load_config(out: str | os.PathLike) -> TrainConfig:
+    """The :class:`TrainConfig` of the run in ``out`` (a clear error naming a bad file)."""
+    path = Path(out) / CONFIG_FILE
+    cfg = config_from_json(read_json(path), source=str(path))
+    if not isinstance(cfg, TrainConfig):
+        raise RunFileError(f"{path}: holds an {type(cfg).__name__}, not a direct-training run")
+    return cfg
+
+
+def _check_resumable(out: Path, cfg: TrainConfig) -> None:
+    old = load_config(out)
+    diff = [
+        f.name
+        for f in dataclasses.fields(cfg)
+        if f.name not in (*RESUMABLE_FIELDS, *cfg.unused_fields)
+        and getattr(old, f.name) != getattr(cfg, f.name)
+    ]
+    if diff:
+        raise ValueError(f"--resume: {out} holds a run with another configuration ({diff} differ)")
+    if cfg.epochs != old.epochs and cfg.lr_schedule != "constant":
+        raise ValueError(
+            f"--resume: a {cfg.lr_schedule} schedule is fixed by the run's epochs ({old.epochs}); "
+            "only a run with a constant learning rate can be extended"
+        )
+
+
+@contextlib.contextmanager
+def _deferred_interrupt():
+    """Turn Ctrl-C into a flag that the loop reads at the end of an epoch (a second one raises)."""
+    flag = {"stop": False}
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum, frame):
+        if flag["stop"]:
+            raise KeyboardInterrupt
+        flag["stop"] = True
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress: bool):
     from tqdm.auto import tqdm
 
     problem = build_problem(cfg)
-    policy = make_policy(cfg, problem.graph)
+    policy = make_policy(cfg, problem.comm_graph)
     optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
     s = cfg.n_train
     batch = s if cfg.batch_size == 0 else cfg.batch_size
@@ -300,6 +353,8 @@ def _train(cfg, out_path, ckpt, progress):
         shuffle.set_state(ckpt["shuffle_generator"])
         start, losses, seconds = ckpt["epoch"], list(ckpt["losses"]), ckpt["train_seconds"]
         best = ckpt.get("best", best)
+        if start > cfg.epochs:
+            raise ValueError(f"--resume: the run is at epoch {start}, past --epochs {cfg.epochs}")
 
     def checkpoint(epoch: int) -> None:
         if out_path is None:
@@ -310,12 +365,12 @@ def _train(cfg, out_path, ckpt, progress):
             "scheduler": None if scheduler is None else scheduler.state_dict(),
             "shuffle_generator": shuffle.get_state(),
             "epoch": epoch,
-            "losses": losses,
+            "losses": [float(v) for v in losses],
             "train_seconds": seconds + time.perf_counter() - t0,
-            "config": cfg.to_dict(),
             "best": best,
         }
-        save_checkpoint(out_path / CHECKPOINT_FILE, state)
+        save_checkpoint(out_path, state)
+        ph_policy.save_policy(policy, out_path / POLICY_FILE)
 
     theta0, x0 = problem.train_theta0, problem.train_x0
     bar = tqdm(
@@ -323,48 +378,54 @@ def _train(cfg, out_path, ckpt, progress):
         initial=start,
         total=cfg.epochs,
         disable=not progress,
-        desc=f"{cfg.policy} {cfg.topology}",
+        desc=f"{cfg.policy} {cfg.env.topology}",
         dynamic_ncols=True,
     )
     t0 = time.perf_counter()
     diverged = None
-    for epoch in bar:
-        if cfg.keep_best:
-            at_start = {k: v.detach().clone() for k, v in policy.state_dict().items()}
-        order = torch.randperm(s, generator=shuffle) if batch < s else None
-        epoch_loss, r_min = 0.0, 1.0
-        for b in range(0, s, batch):
-            idx = None if order is None else order[b : b + batch].to(cfg.device)
-            th, xx = (theta0, x0) if idx is None else (theta0[idx], x0[idx])
-            ro = rollout(cfg, problem, policy, th, xx, gradient=cfg.gradient)
-            optimizer.zero_grad(set_to_none=True)
-            ro.cost.backward()
-            if cfg.grad_clip:
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-            optimizer.step()
-            if scheduler is not None:
-                scheduler.step()
-            epoch_loss += ro.cost.detach() * th.shape[0] / s
-            r_min = torch.minimum(torch.as_tensor(r_min), ro.r_final.detach().min())
-        losses.append(epoch_loss)
-        loss = float(epoch_loss)
-        if cfg.keep_best and loss < best["loss"]:  # NaN is never best
-            best = {"loss": loss, "epoch": epoch, "model": at_start}
-        if not math.isfinite(loss):
-            # the parameters are no longer finite: no later epoch can recover, so stop here
-            if not (cfg.keep_best and best["model"] is not None):
-                raise FloatingPointError(
-                    f"training diverged: the loss is {loss} at epoch {epoch} "
-                    f"({cfg.policy} on {cfg.topology}); try a smaller lr or --grad-clip"
-                    + ("" if cfg.keep_best else ", or --keep-best true")
-                )
-            diverged = epoch
-            break
-        if progress and (epoch % cfg.log_every == 0 or epoch == cfg.epochs - 1):
-            bar.set_postfix(loss=f"{loss:.3e}", r_min=f"{float(r_min):.6f}")
-        if (epoch + 1) % cfg.checkpoint_every == 0 and epoch + 1 < cfg.epochs:
-            losses[:] = [float(v) for v in losses]
-            checkpoint(epoch + 1)
+    device = cfg.env.device
+    with _deferred_interrupt() as interrupt:
+        for epoch in bar:
+            if cfg.keep_best:
+                at_start = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+            order = torch.randperm(s, generator=shuffle) if batch < s else None
+            epoch_loss, r_min = 0.0, 1.0
+            for b in range(0, s, batch):
+                idx = None if order is None else order[b : b + batch].to(device)
+                th, xx = (theta0, x0) if idx is None else (theta0[idx], x0[idx])
+                ro = rollout(cfg, problem, policy, th, xx, gradient=cfg.gradient)
+                optimizer.zero_grad(set_to_none=True)
+                ro.cost.backward()
+                if cfg.grad_clip:
+                    torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+                optimizer.step()
+                if scheduler is not None:
+                    scheduler.step()
+                epoch_loss += ro.cost.detach() * th.shape[0] / s
+                r_min = torch.minimum(torch.as_tensor(r_min), ro.r_final.detach().min())
+            losses.append(epoch_loss)
+            loss = float(epoch_loss)
+            if cfg.keep_best and loss < best["loss"]:  # NaN is never best
+                best = {"loss": loss, "epoch": epoch, "model": at_start}
+            if not math.isfinite(loss):
+                # the parameters are no longer finite: no later epoch can recover, so stop here
+                if not (cfg.keep_best and best["model"] is not None):
+                    raise FloatingPointError(
+                        f"training diverged: the loss is {loss} at epoch {epoch} "
+                        f"({cfg.policy} on {cfg.env.topology}); try a smaller lr or --grad-clip"
+                        + ("" if cfg.keep_best else ", or --keep-best True")
+                    )
+                diverged = epoch
+                break
+            if progress and (epoch % cfg.log_every == 0 or epoch == cfg.epochs - 1):
+                bar.set_postfix(loss=f"{loss:.3e}", r_min=f"{float(r_min):.6f}")
+            if interrupt["stop"] and epoch + 1 < cfg.epochs:
+                bar.close()
+                checkpoint(epoch + 1)
+                where = f"; checkpoint in {out_path}" if out_path is not None else ""
+                raise Interrupted(f"interrupted after epoch {epoch + 1} of {cfg.epochs}{where}")
+            if (epoch + 1) % cfg.checkpoint_every == 0 and epoch + 1 < cfg.epochs:
+                checkpoint(epoch + 1)
     bar.close()
     losses[:] = [float(v) for v in losses]
     if cfg.keep_best and best["model"] is not None:
@@ -389,6 +450,7 @@ def _train(cfg, out_path, ckpt, progress):
     return policy, metrics
 
 
+# --------------------------------------------------------------------------- evaluation
 @torch.no_grad()
 def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
     """The numbers of ``metrics.json`` for the current parameters.
@@ -397,17 +459,19 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
     training initial conditions of ``r(T)``; on the held-out set, ``r(T)`` mean and min and the mean
     ``r(hold_factor T)`` (the closed loop simulated past the horizon); ``control_energy``: the mean
     over the held-out set of ``int_0^T |u|^2 dt`` (``u`` the plant's gain). Also: the same on the
-    training set, ``r(0)``, the uncontrolled held-out ``r(T)``, ``max |u|`` and ``K_c``.
+    training set, ``r(0)``, ``max |u|``, ``K_c``, and the 10x finer-step check. ``r`` is on the
+    cost's signal (``env.cost_on``); ``r_phase_*`` and ``r_frequency_*`` give both.
     """
     tr = rollout(cfg, problem, policy, problem.train_theta0, problem.train_x0)
     n_hold = cfg.n_steps * cfg.hold_factor
     te = rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0, n_hold, record=True)
-    z = te.x if cfg.cost_on == "frequencies" else te.theta  # (n_hold + 1, n_test, N)
-    r = order_parameter(z)
+    on_freq = cfg.env.cost_on == "frequency"
+    r_phase, r_freq = order_parameter(te.theta), order_parameter(te.x)
+    r = r_freq if on_freq else r_phase  # (n_hold + 1, n_test)
     r_T, r_hold = r[cfg.n_steps], r[-1]
     u_T = te.u[: cfg.n_steps]
-    energy = cfg.dt * (u_T * u_T).sum(-1).sum(0)
-    z0 = problem.test_x0 if cfg.cost_on == "frequencies" else problem.test_theta0
+    energy = cfg.env.dt * (u_T * u_T).sum(-1).sum(0)
+    z0 = problem.test_x0 if on_freq else problem.test_theta0
     fine = _fine_step_check(cfg, problem, policy)
     return {
         **fine,
@@ -420,12 +484,14 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
         "r_hold_test_mean": float(r_hold.mean()),
         "r_hold_test_min": float(r_hold.min()),
         "r_initial_test_mean": float(order_parameter(z0).mean()),
+        "r_phase_final_test_mean": float(r_phase[cfg.n_steps].mean()),
+        "r_frequency_final_test_mean": float(r_freq[cfg.n_steps].mean()),
         "control_energy": float(energy.mean()),
         "control_energy_train": float(tr.energy.mean()),
         "u_max_abs_test": float(u_T.abs().max()),
         "hold_time": cfg.horizon * cfg.hold_factor,
         "k_c": problem.k_c,
-        "coupling_K": problem.coupling * cfg.n_agents,
+        "coupling_K": problem.coupling * cfg.env.n_agents,
         "n_parameters": sum(p.numel() for p in policy.parameters()),
     }
 
@@ -445,20 +511,10 @@ def diagnostics(cfg: TrainConfig, policy: nn.Module, u: Tensor) -> dict:
         k2 = torch.linalg.matrix_norm(policy.H.K, ord=2) ** 2
         if policy.H.log_amplitude is not None:
             k2 = torch.exp(policy.H.log_amplitude) * k2
-        out["euler_stiffness"] = float(cfg.dt * policy.alpha() * k2.max())
+        out["euler_stiffness"] = float(cfg.env.dt * policy.alpha() * k2.max())
         b = getattr(policy.H, "b", None)
         out["bias_max_abs"] = 0.0 if b is None else float(b.abs().max())
     return out
-
-
-def add_diagnostics(out: str | os.PathLike) -> dict:
-    """Add :func:`diagnostics` to a finished run's ``metrics.json`` (one held-out rollout)."""
-    cfg, problem, policy, metrics = load_run(out)
-    with torch.no_grad():
-        te = rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0, record=True)
-    metrics = {**(metrics or {}), **diagnostics(cfg, policy, te.u)}
-    write_json(Path(out) / METRICS_FILE, metrics)
-    return metrics
 
 
 FINE_FACTOR = 10
@@ -476,44 +532,62 @@ def _fine_step_check(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> d
     at ``dt / 10`` (forward Euler for the plant and the controller, the first ``FINE_ICS``
     held-out conditions). The GRU is discrete-time: it is not checked (NaN).
     """
-    from .rollout import is_discrete_time
-
     if is_discrete_time(policy) or not cfg.fine_check:
         return {"r_final_test_mean_fine": math.nan, "r_hold_test_mean_fine": math.nan}
-    fine = dataclasses.replace(cfg, dt=cfg.dt / FINE_FACTOR, integrator="euler")
-    fine.controller_step = "euler" if cfg.controller_step == "rk4" else cfg.controller_step
+    step = "euler" if cfg.controller_step == "rk4" else cfg.controller_step
+    fine = cfg.replace(
+        dt=cfg.env.dt / FINE_FACTOR,
+        max_steps=cfg.n_steps * FINE_FACTOR,
+        integrator="euler",
+        controller_step=step,
+    )
     n = cfg.n_steps * FINE_FACTOR
     theta0, x0 = problem.test_theta0[:FINE_ICS], problem.test_x0[:FINE_ICS]
     ro = rollout(fine, problem, policy, theta0, x0, n_steps=n * cfg.hold_factor, record=True)
-    z = ro.x if cfg.cost_on == "frequencies" else ro.theta
+    z = ro.x if cfg.env.cost_on == "frequency" else ro.theta
     return {
         "r_final_test_mean_fine": float(order_parameter(z[n]).mean()),
         "r_hold_test_mean_fine": float(order_parameter(z[-1]).mean()),
-        "fine_step_dt": fine.dt,
+        "fine_step_dt": fine.env.dt,
     }
 
 
-def reevaluate(out: str | os.PathLike) -> dict:
-    """Recompute the evaluation of a finished run (keeping its training record) and rewrite it."""
-    cfg, problem, policy, metrics = load_run(out)
-    keep = {
-        k: metrics[k]
-        for k in ("train_seconds", "epochs", "initial_loss", "last_epoch_loss", "losses")
-        if metrics and k in metrics
-    }
-    new = {**(metrics or {}), **evaluate(cfg, problem, policy), **keep}
-    write_json(Path(out) / METRICS_FILE, new)
-    return new
+# --------------------------------------------------------------------------- loading
+@dataclass
+class Run:
+    """A saved run, loaded by :func:`load_run`.
+
+    Attributes:
+        config: its :class:`TrainConfig`.
+        env_config: the env it trained on (``env.json``): pass it to any front-end.
+        problem: :func:`build_problem` of ``config`` (the training and held-out conditions).
+        policy: the trained policy (``policy.pt``).
+        metrics: ``metrics.json`` (``None`` while the run is unfinished).
+    """
+
+    config: TrainConfig
+    env_config: KuramotoConfig
+    problem: Problem
+    policy: nn.Module
+    metrics: dict | None
 
 
-def load_run(out: str | os.PathLike) -> tuple[TrainConfig, Problem, nn.Module, dict | None]:
-    """Load a finished (or checkpointed) run: its config, problem, policy and metrics."""
+def load_run(out: str | os.PathLike, map_location: str | None = None) -> Run:
+    """Load a finished (or checkpointed) run folder; a missing or corrupt file raises a one-line
+    :class:`~train.runio.RunFileError` that names it.
+    """
     out = Path(out)
-    cfg = config_from_dict(json.loads((out / CONFIG_FILE).read_text()))
-    problem = build_problem(cfg)
-    policy = make_policy(cfg, problem.graph)
-    ckpt = torch.load(out / CHECKPOINT_FILE, map_location=cfg.device, weights_only=False)
-    policy.load_state_dict(ckpt["model"])
+    if not out.is_dir():
+        raise RunFileError(f"{out}: no such run folder")
+    cfg = load_config(out)
+    if map_location is not None:
+        cfg = cfg.replace(device=str(map_location))
+    env_path = out / ENV_FILE
+    try:
+        env_config = KuramotoConfig.from_json(read_json(env_path))
+    except ValueError as err:
+        raise RunFileError(f"{env_path}: {err}") from None
+    policy = ph_policy.load_policy(out / POLICY_FILE, map_location=cfg.env.device)
     metrics_path = out / METRICS_FILE
-    metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
-    return cfg, problem, policy, metrics
+    metrics = read_json(metrics_path) if metrics_path.exists() else None
+    return Run(cfg, env_config, build_problem(cfg), policy, metrics)

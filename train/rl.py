@@ -1,63 +1,47 @@
 r"""Multi-agent PPO (MAPPO and IPPO) through TorchRL, on the same problem as the direct trainer.
 
-Reads top to bottom: :class:`RLConfig` (typed settings) -> :func:`make_env` (the batched
-:class:`~kuramoto_env.torchrl.KuramotoTorchEnv` with the direct trainer's graph, ``omega``, ``K``
-and initial-condition law) -> :func:`make_actor` / :func:`make_critic` -> :class:`PPO` (TorchRL's
-:class:`~torchrl.objectives.ClipPPOLoss` with GAE, a replay buffer over each collected batch) ->
-:func:`train_rl` (the :class:`~torchrl.collectors.Collector` loop, checkpoints, ``--resume``) ->
+Reads top to bottom: :class:`~train.config.RLConfig` (typed settings; ``cfg.env`` is the problem)
+-> :func:`make_env` (the plain :class:`~kuramoto_env.torchrl.KuramotoTorchEnv` of
+:func:`train.config.run_env_config`, with an :class:`~torchrl.envs.InitTracker` and the policy's
+state primer) -> :func:`make_actor` / :func:`make_critic` -> :class:`PPO` (TorchRL's stock
+:class:`~torchrl.objectives.ClipPPOLoss` with GAE over minibatches of whole trajectories) ->
+:func:`train_rl` (the :class:`~torchrl.collectors.Collector` loop, checkpoints, resume) ->
 :func:`train.direct.evaluate` (the direct trainer's held-out evaluation, deterministic policy).
 
-**The problem.** ``preset`` names a :class:`~train.config.TrainConfig` preset of the direct trainer
-(``benchmark`` by default); :func:`train_config` turns the RL settings into that config and
-:func:`train.direct.build_problem` gives the graph, ``omega``, ``K = coupling_ratio K_c`` and the
-held-out set. The env is configured from the same problem: same coupling graph (= communication
-graph), same ``omega`` and ``K / N`` in every one of its ``num_envs`` networks, same plant, step and
-episode length ``T``, and initial conditions drawn at every reset from the direct trainer's law
-(:func:`train.direct.sample_initial_conditions`; e.g. ``theta(0) ~ U(-pi/4, pi/4)``, ``x(0) ~
-N(0, 0.5^2)`` in ``benchmark``). RL sees fresh initial conditions in every episode, the direct
-trainer a fixed set of ``n_train``; both are evaluated on the same held-out set.
+**The problem.** The env is the one every front-end builds from ``cfg.env`` with ``omega_seed``
+fixed to the run's seed: the same graph, ``omega`` and ``K`` as a direct run of the same preset and
+seed, fresh initial conditions from the same law at every reset. Both trainers are evaluated on the
+same held-out set.
 
-**Reward.** The env's per-agent rewards (``KuramotoConfig.reward_mode``): ``"local"`` (the
-default) gives agent ``i`` minus its share of the stage cost of eq. (opt_prob),
-``-(sum_j P_ij sin^2(z_j - z_i) + beta u_i^2)``; ``"global"`` gives every agent ``-l`` with
-``l = (1/N) [sum_ij P_ij sin^2(z_j - z_i) + beta |u|^2]``. Summed over the agents both are
-``-N l``, ``N`` times the direct trainer's stage cost; local rewards are the default because with
-the global one the effect of one agent's exploration on the team's return is lost among the other
-agents' (``docs/rl.md``). Rewards are scaled by
-``reward_scale`` (default ``dt / T``, so a return is a time average like the cost ``J``). Done flags
-are at the env's root with shape ``(B, 1)`` (one network, one episode); they are expanded to the
-agents' ``(B, N, 1)`` for GAE.
+**Reward.** The env's per-agent rewards (``env.reward_mode``): ``"local"`` (the default) gives agent
+``i`` minus its share of the stage cost of eq. (opt_prob), ``-(sum_j P_ij sin^2(z_j - z_i) + beta
+u_i^2)``; ``"global"`` gives every agent ``-l``. Rewards are scaled by ``reward_scale`` (default
+``1 / max_steps``, so a return is a time average like the cost ``J``). Done flags are at the env's
+root with shape ``(B, 1)``; they are expanded to the agents' ``(B, N, 1)`` for GAE.
 
 **Algorithms.** Both share one actor and a critic built on :class:`torchrl.modules.MultiAgentMLP`
-on the agents' observations: ``mappo``, a centralised critic (``centralized=True``: every agent's
-value is a function of the whole network's observation, :class:`CentralisedValue`); ``ippo``,
-per-agent critics on each agent's own observation (``centralized=False``; weights shared unless
-``share_critic=False``).
+on the agents' observations: ``mappo``, a centralised critic (:class:`CentralisedValue`); ``ippo``,
+per-agent critics on each agent's own observation (weights shared unless ``share_critic=False``).
 
-**Actors.** Every policy of :func:`train.direct.make_policy` (``ph`` = eq. Controller, ``mlp`` =
-the centralised MLP, ``distributed_mlp``, ``gru``) is wrapped in :class:`ph_policy.torchrl.PHPolicy`
-and :func:`ph_policy.torchrl.make_probabilistic_actor`: a Normal whose mean is exactly the policy's
-plant gain ``-u`` (the negative feedback of :func:`ph_policy.plant_gain`) and whose scale is a
-learned per-agent ``exp(log_std)``. The controller state ``xi`` (the GRU's hidden state) is carried
-by the env (``("agents", "ph_state")``) and reset to zero by its resets (an
-:class:`~torchrl.envs.InitTracker` and the policy's primer). PPO minibatches are whole trajectories;
-for a stateful policy the states are recomputed with the current parameters from the recorded
-observations before the loss (the controller's dynamics do not depend on the exploration noise), so
-the gradient reaches the parameters that act only through the state (the pH controller's ``J`` and
+**Actors.** Every policy of :func:`train.direct.make_policy` is wrapped in
+:class:`ph_policy.torchrl.PHPolicy` and :func:`ph_policy.torchrl.make_probabilistic_actor`, the
+public path a user takes: a Normal whose mean is the policy's plant gain ``-u`` and whose scale is a
+learned per-agent ``exp(log_std)``. The controller state (the GRU's hidden state) is carried by the
+env and reset by its resets. In the loss, :class:`~ph_policy.torchrl.PHPolicy` runs in TorchRL's
+recurrent mode: it recomputes the states over each trajectory with the current parameters, so the
+gradient reaches the parameters that act only through the state (the pH controller's ``J`` and
 ``Lambda``), as backpropagation through time does in the direct trainer.
 
 **Frames.** A frame is one step of one network (all its ``N`` agents), TorchRL's count. Each
-collected batch is ``num_envs`` whole episodes (``num_envs * T / dt`` frames).
+collected batch is ``num_envs`` whole episodes (``num_envs * max_steps`` frames).
 
 **Randomness.** Nothing reads the caller's global RNG: the trainer runs inside
-:func:`torch.random.fork_rng`. Batch ``k`` seeds its own initial-condition generator, minibatch
-generator and exploration noise from ``(seed, k)``, so a resumed run ends with the same parameters
-as an uninterrupted one (the checkpoint holds the models, the optimizer and ``k``).
+:func:`torch.random.fork_rng`. Batch ``k`` seeds the env's generator (its initial conditions),
+the minibatch sampler and the exploration noise from ``(seed, k)``, so a resumed run ends with the
+same parameters as an uninterrupted one.
 
-Output folder (shared code of :mod:`train.runio`): ``config.json`` (the :class:`RLConfig`),
-``problem.json`` (the direct config of the problem and policy, :func:`train_config`),
-``checkpoint.pt`` (written atomically every ``checkpoint_every`` batches and at the end; its
-``"model"`` entry is the policy's ``state_dict``, as in the direct trainer) and ``metrics.json``
+Output folder (:mod:`train.runio`): ``config.json``, ``env.json``, ``policy.pt``, ``checkpoint.pt``
+(written atomically every ``checkpoint_every`` batches and at the end) and ``metrics.json``
 (:func:`train.direct.evaluate`'s fields, ``train_seconds``, ``epochs`` = PPO iterations, ``frames``,
 the learning curve and the losses).
 """
@@ -65,14 +49,12 @@ the learning curve and the losses).
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import math
 import os
 import time
 import warnings
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -80,158 +62,53 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
 
-from kuramoto_env.config import KuramotoConfig
+import ph_policy
 from kuramoto_env.torchrl import KuramotoTorchEnv
 
-from .config import TrainConfig
-from .direct import (
-    Problem,
-    build_problem,
-    evaluate,
-    make_policy,
-    rollout,
-    sample_initial_conditions,
-)
-from .rl_config import (
-    ALGOS,
-    RESUMABLE_FIELDS,
-    RL_POLICIES,
-    RLConfig,
-    add_rl_arguments,
-    rl_config_from_args,
-    rl_config_from_dict,
-    train_config,
-    validate_rl,
-)
+from .config import RLConfig, config_from_json, config_to_json, run_env_config
+from .direct import build_problem, evaluate, make_policy, rollout
 from .runio import (
-    CHECKPOINT_FILE,
     CONFIG_FILE,
+    ENV_FILE,
     METRICS_FILE,
-    prepare_out,
+    POLICY_FILE,
+    RunFileError,
+    check_device,
+    check_out,
+    load_checkpoint,
+    read_json,
     save_checkpoint,
     write_json,
 )
 
 __all__ = [
-    "ALGOS",
-    "RL_POLICIES",
-    "RLConfig",
-    "validate_rl",
-    "rl_config_from_dict",
-    "train_config",
-    "PresetKuramotoEnv",
+    "RESUMABLE_FIELDS",
     "make_env",
     "make_actor",
     "make_critic",
     "CentralisedValue",
     "PPO",
     "train_rl",
-    "load_rl_run",
-    "PROBLEM_FILE",
-    "add_rl_arguments",
-    "rl_config_from_args",
+    "load_config",
 ]
 
+RESUMABLE_FIELDS = ("frames", "threads", "log_every", "checkpoint_every")
+"""Settings that ``--resume`` may change: batch ``k`` does not depend on them (``frames`` extends
+or shortens the run)."""
 
-PROBLEM_FILE = "problem.json"
-"""A run's direct-trainer config (:func:`train_config`): the problem and policy it was made on."""
 
-
-# --------------------------------------------------------------------------- env
 def _batch_seed(seed: int, batch: int, stream: int) -> int:
     """A 63-bit seed for random stream ``stream`` of batch ``batch`` of a run seeded ``seed``."""
     state = np.random.SeedSequence([seed, batch, stream]).generate_state(2, dtype=np.uint32)
     return int(state[0]) << 31 ^ int(state[1])
 
 
-class PresetKuramotoEnv(KuramotoTorchEnv):
-    """:class:`KuramotoTorchEnv` on a direct-trainer :class:`~train.direct.Problem`.
-
-    Every one of the ``num_envs`` networks has the problem's graph, ``omega`` and ``K / N``; resets
-    (full or partial) draw initial conditions with :func:`train.direct.sample_initial_conditions`
-    (the direct trainer's law, which ``KuramotoConfig`` cannot express: e.g. uniform phases) from
-    :attr:`ic_generator`. Everything else (physics, reward, observation, episode end) is the base
-    class's.
-
-    Args:
-        tcfg: the direct trainer's config of the problem.
-        problem: :func:`train.direct.build_problem` of ``tcfg``.
-        num_envs: ``B``.
-        reward_mode: ``"global"`` or ``"local"`` (see :class:`~kuramoto_env.KuramotoConfig`).
-        action_bound: gains are clipped to ``[-action_bound, action_bound]``.
-        seed: seed of the base env's own generator (unused draws) and of :attr:`ic_generator`.
-    """
-
-    def __init__(
-        self,
-        tcfg: TrainConfig,
-        problem: Problem,
-        num_envs: int,
-        reward_mode: str = "global",
-        action_bound: float = 1000.0,
-        seed: int = 0,
-    ):
-        self._tcfg, self._problem = tcfg, problem
-        config = KuramotoConfig(
-            n_agents=tcfg.n_agents,
-            topology=tcfg.topology,
-            graph_seed=tcfg.graph_seed,
-            plant=tcfg.plant,
-            integrator=tcfg.integrator,
-            dt=tcfg.dt,
-            max_steps=tcfg.n_steps,
-            coupling=problem.coupling * tcfg.n_agents,
-            omega_std=tcfg.omega_std,
-            x_std=tcfg.x0_std,
-            cost_on="frequency" if tcfg.cost_on == "frequencies" else "phase",
-            beta=tcfg.beta,
-            reward_mode=reward_mode,
-            action_low=-action_bound,
-            action_high=action_bound,
-            seed=seed,
-            dtype=tcfg.dtype,
-            device=tcfg.device,
-        )
-        self.ic_generator = torch.Generator().manual_seed(seed)
-        super().__init__(num_envs, config)
-
-    def _set_seed(self, seed: int | None) -> None:
-        super()._set_seed(seed)
-        # the problem's constants, whatever the seed (the base class draws its own omega)
-        b = self.num_envs
-        self.omega = self._problem.omega.to(self.device).expand(b, -1).clone()
-        self.coupling = torch.full(
-            (b, 1), self._problem.coupling, dtype=self.network.dtype, device=self.device
-        )
-
-    def _reset(self, tensordict: TensorDictBase | None, **kwargs: Any) -> TensorDictBase:
-        out = super()._reset(tensordict, **kwargs)
-        if kwargs.get("set_state"):
-            return out
-        n = self.n_agents
-        theta, x = sample_initial_conditions(
-            self._tcfg, self.num_envs, self.ic_generator, self._problem.omega
-        )
-        fresh = torch.cat([theta, x], dim=-1).to(self.device)
-        reset = None if tensordict is None else tensordict.get("_reset", None)
-        state = fresh if reset is None else torch.where(reset.reshape(-1, 1), fresh, out["state"])
-        out.set("state", state)
-        out.set(("agents", "observation"), self.network.observe(state[..., :n], state[..., n:]))
-        return out
-
-
-def make_env(cfg: RLConfig, tcfg: TrainConfig, problem: Problem, module=None, num_envs=None):
-    """The training env: :class:`PresetKuramotoEnv` + ``InitTracker`` (+ ``module``'s state)."""
+# --------------------------------------------------------------------------- env
+def make_env(cfg: RLConfig, module=None, num_envs: int | None = None):
+    """The training env: ``KuramotoTorchEnv(run_env_config(cfg))`` + ``InitTracker`` (+ primer)."""
     from torchrl.envs import InitTracker, TransformedEnv
 
-    base = PresetKuramotoEnv(
-        tcfg,
-        problem,
-        cfg.num_envs if num_envs is None else num_envs,
-        reward_mode=cfg.reward_mode,
-        action_bound=cfg.action_bound,
-        seed=cfg.seed,
-    )
+    base = KuramotoTorchEnv(cfg.num_envs if num_envs is None else num_envs, run_env_config(cfg))
     env = TransformedEnv(base, InitTracker())
     if module is not None:
         env.append_transform(module.make_tensordict_primer(base))
@@ -239,33 +116,16 @@ def make_env(cfg: RLConfig, tcfg: TrainConfig, problem: Problem, module=None, nu
 
 
 # --------------------------------------------------------------------------- models
-def make_actor(
-    policy: nn.Module,
-    dt: float,
-    init_log_std: float = 0.0,
-    group: str = "agents",
-    method: str = "euler",
-):
-    """``(module, actor)``: the :class:`PHPolicy` of ``policy`` and its ProbabilisticActor.
+def make_actor(policy: nn.Module, dt: float, init_log_std: float = 0.0, method: str = "euler"):
+    """``(module, actor)``: the :class:`~ph_policy.torchrl.PHPolicy` of ``policy`` and its actor.
 
-    The actor's Normal mean ``(group, "loc")`` is the deterministic plant gain ``-u`` of
-    ``policy`` (exactly :func:`ph_policy.plant_gain` of its output); its scale is learned.
+    The actor's Normal mean is the deterministic plant gain ``-u`` of ``policy``; its scale is
+    learned (:func:`ph_policy.torchrl.make_probabilistic_actor`).
     """
     from ph_policy.torchrl import PHPolicy, make_probabilistic_actor
 
-    module = PHPolicy(
-        policy,
-        dt=dt,
-        method=method,
-        observation_key=(group, "observation"),
-        state_key=(group, "ph_state"),
-        action_key=(group, "action"),
-        output_key=(group, "ph_output"),
-    )
-    actor = make_probabilistic_actor(
-        module, init_log_std=init_log_std, log_prob_key=(group, "action_log_prob")
-    )
-    return module, actor
+    module = PHPolicy(policy, dt=dt, method=method)
+    return module, make_probabilistic_actor(module, init_log_std=init_log_std)
 
 
 class CentralisedValue(nn.Module):
@@ -331,29 +191,19 @@ def make_critic(
 
 # --------------------------------------------------------------------------- PPO
 class PPO:
-    """Clipped PPO with GAE over multi-agent TorchRL batches (shared by MAPPO and IPPO).
+    """Stock clipped PPO with GAE over multi-agent TorchRL batches (shared by MAPPO and IPPO).
 
     Args:
-        module: the :class:`~ph_policy.torchrl.PHPolicy` inside ``actor`` (its state is recomputed
-            for the loss when the policy has one).
-        actor: its ProbabilisticActor.
-        critic: the value module (``(group, "state_value")``).
+        actor: the ProbabilisticActor of :func:`make_actor`.
+        critic: the value module (``("agents", "state_value")``).
         cfg: the PPO settings of an :class:`RLConfig`.
-        group: the agents' group in the env's tensordicts.
+        reward_scale: rewards are multiplied by this before GAE.
     """
 
-    def __init__(
-        self,
-        module,
-        actor,
-        critic,
-        cfg: RLConfig,
-        group: str = "agents",
-        reward_scale: float = 1.0,
-    ):
+    def __init__(self, actor, critic, cfg: RLConfig, reward_scale: float = 1.0):
         from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
-        self.module, self.group, self.cfg = module, group, cfg
+        self.cfg = cfg
         self.reward_scale = float(reward_scale)
         self.loss = ClipPPOLoss(
             actor_network=actor,
@@ -365,34 +215,26 @@ class PPO:
             normalize_advantage=True,
         )
         self.loss.set_keys(
-            reward=(group, "reward"),
-            action=(group, "action"),
-            sample_log_prob=(group, "action_log_prob"),
-            value=(group, "state_value"),
-            done=(group, "done"),
-            terminated=(group, "terminated"),
+            reward=("agents", "reward"),
+            action=("agents", "action"),
+            sample_log_prob=("agents", "action_log_prob"),
+            value=("agents", "state_value"),
+            done=("agents", "done"),
+            terminated=("agents", "terminated"),
         )
         self.loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.gamma, lmbda=cfg.lmbda)
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr)
-        self.stateful = getattr(module.policy, "state_dim", 0) > 0
 
     def prepare(self, data: TensorDictBase) -> TensorDictBase:
-        """Shape a collected batch ``[B, T]`` (``[T]`` for an unbatched env) for the loss.
-
-        The rewards are multiplied by ``reward_scale``, the root done flags ``(B, T, 1)`` are
-        expanded to the agents' ``(B, T, N, 1)`` (the reward's shape) and GAE writes the advantages
-        and value targets.
-        """
+        """Shape a collected batch ``[B, T]`` for the loss: scaled rewards, agents' done flags, GAE."""
         if data.batch_dims == 1:
             data = data.unsqueeze(0)
-        g = self.group
-        reward = data.get(("next", g, "reward"))
+        reward = data.get(("next", "agents", "reward"))
         if self.reward_scale != 1.0:
-            data.set(("next", g, "reward"), reward * self.reward_scale)
-        shape = reward.shape
+            data.set(("next", "agents", "reward"), reward * self.reward_scale)
         for key in ("done", "terminated"):
             flag = data.get(("next", key))
-            data.set(("next", g, key), flag.unsqueeze(-1).expand(shape))
+            data.set(("next", "agents", key), flag.unsqueeze(-1).expand(reward.shape))
         with torch.no_grad():
             self.loss.value_estimator(
                 data,
@@ -401,38 +243,15 @@ class PPO:
             )
         return data
 
-    def recompute_states(self, sub: TensorDictBase) -> None:
-        """Re-run a stateful policy over each trajectory of ``sub`` ``[b, T]``, current parameters.
-
-        From the recorded state at ``t = 0``, reset to the initial state where ``is_init``; the
-        recomputed states carry the gradient to the parameters of the state's dynamics.
-        """
-        mod, g = self.module, self.group
-        key = mod.state_key
-        obs = sub.get((g, "observation"))
-        is_init = sub.get("is_init", None)
-        state = sub.get(key)[:, 0]
-        batch = state.shape[:-2]
-        init = mod.policy.initial_state(batch, device=state.device, dtype=state.dtype)
-        states = []
-        for t in range(obs.shape[1]):
-            if is_init is not None:
-                flag = is_init[:, t].reshape(*batch, 1, 1)
-                state = torch.where(flag, init, state)
-            states.append(state)
-            state, _ = mod.policy.step(
-                state, mod.observation_to_y(obs[:, t]), mod.dt, method=mod.method
-            )
-        sub.set(key, torch.stack(states, dim=1))
-
     def update(self, data: TensorDictBase, generator: torch.Generator) -> dict:
         """``ppo_epochs`` passes over ``data`` (prepared) in minibatches of whole trajectories.
 
-        A :class:`torchrl.data.ReplayBuffer` holds the batch's trajectories; its sampler (without
-        replacement) draws from ``generator``. Returns the mean losses of the last pass.
+        The loss runs in TorchRL's recurrent mode, in which a stateful policy recomputes its states
+        over each trajectory. Returns the mean losses of the last pass.
         """
         from torchrl.data import LazyTensorStorage, ReplayBuffer
         from torchrl.data.replay_buffers import SamplerWithoutReplacement
+        from torchrl.modules import set_recurrent_mode
 
         n_traj = data.batch_size[0]
         mb = min(self.cfg.minibatch_envs, n_traj)
@@ -450,9 +269,7 @@ class PPO:
             sums = {}
             for _ in range(n_traj // mb):
                 sub = buffer.sample()
-                if self.stateful:
-                    self.recompute_states(sub)
-                with warnings.catch_warnings():
+                with warnings.catch_warnings(), set_recurrent_mode(True):
                     # advantages are normalised over all agents on purpose (one team, one reward)
                     warnings.filterwarnings("ignore", message="You requested advantage normal")
                     out = self.loss(sub)
@@ -469,38 +286,28 @@ class PPO:
 
 
 # --------------------------------------------------------------------------- training
-def _build(cfg: RLConfig, tcfg: TrainConfig, problem: Problem):
-    policy = make_policy(tcfg, problem.graph)
-    module, actor = make_actor(policy, tcfg.dt, cfg.init_log_std, method=tcfg.controller_step)
-    env = make_env(cfg, tcfg, problem, module)
-    obs_dim = env.base_env.network.obs_dim
-    critic = make_critic(
-        obs_dim,
-        tcfg.n_agents,
-        centralised=cfg.algo == "mappo",
-        hidden=cfg.critic_hidden,
-        depth=cfg.critic_depth,
-        share=cfg.share_critic,
-        seed=cfg.seed + 1,
-        device=tcfg.device,
-        dtype=getattr(torch, tcfg.dtype),
-    )
-    return policy, module, actor, critic, env
-
-
 def resolved_reward_scale(cfg: RLConfig) -> float:
-    """``reward_scale``, with 0 resolved to ``1 / (T / dt)``."""
-    return cfg.reward_scale or 1.0 / train_config(cfg).n_steps
+    """``reward_scale``, with 0 resolved to ``1 / max_steps``."""
+    return cfg.reward_scale or 1.0 / cfg.n_steps
 
 
 def frames_per_batch(cfg: RLConfig) -> int:
     """Frames of one collected batch: ``num_envs`` whole episodes."""
-    return cfg.num_envs * train_config(cfg).n_steps
+    return cfg.num_envs * cfg.n_steps
 
 
 def n_batches(cfg: RLConfig) -> int:
     """PPO iterations of the run (``frames`` rounded up to whole batches)."""
     return math.ceil(cfg.frames / frames_per_batch(cfg))
+
+
+def load_config(out: str | os.PathLike) -> RLConfig:
+    """The :class:`RLConfig` of the RL run in ``out`` (a clear error naming a bad file)."""
+    path = Path(out) / CONFIG_FILE
+    cfg = config_from_json(read_json(path), source=str(path))
+    if not isinstance(cfg, RLConfig):
+        raise RunFileError(f"{path}: holds a {type(cfg).__name__}, not an RL run")
+    return cfg
 
 
 def train_rl(
@@ -511,28 +318,35 @@ def train_rl(
 ) -> tuple[nn.Module, dict]:
     """Train ``cfg.policy`` by ``cfg.algo``; return the trained (deterministic) policy and metrics.
 
-    With ``out``, writes ``config.json``, checkpoints and ``metrics.json`` there (module docstring);
-    ``resume`` continues the run found in ``out`` and ends with the same parameters as an
-    uninterrupted run.
+    With ``out``, writes the run folder (module docstring; every check first); ``resume`` continues
+    the run found in ``out`` and ends with the same parameters as an uninterrupted run.
     """
-    validate_rl(cfg)
+    if not isinstance(cfg, RLConfig):
+        raise TypeError(f"expected an RLConfig, got {type(cfg).__name__}")
+    check_device(cfg.env.device)
     out_path = Path(out) if out is not None else None
     ckpt = None
     if out_path is not None:
-        ckpt = prepare_out(
-            out_path,
-            cfg.to_dict(),
-            resume,
-            normalise=lambda d: rl_config_from_dict(d).to_dict(),
-            resumable=RESUMABLE_FIELDS,
-            map_location=cfg.device,
-        )
-        write_json(out_path / CONFIG_FILE, cfg.to_dict())
-        write_json(out_path / PROBLEM_FILE, train_config(cfg).to_dict())
+        check_out(out_path, resume)
+        if resume:
+            old = load_config(out_path)
+            diff = [
+                f
+                for f in cfg.__dataclass_fields__
+                if f not in RESUMABLE_FIELDS and getattr(old, f) != getattr(cfg, f)
+            ]
+            if diff:
+                raise ValueError(
+                    f"--resume: {out_path} holds another configuration ({diff} differ)"
+                )
+            ckpt = load_checkpoint(out_path, map_location=cfg.env.device)
+        out_path.mkdir(parents=True, exist_ok=True)
+        write_json(out_path / CONFIG_FILE, config_to_json(cfg))
+        write_json(out_path / ENV_FILE, run_env_config(cfg).to_json())
     old_threads = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    devices = [cfg.device] if torch.device(cfg.device).type == "cuda" else []
+    devices = [cfg.env.device] if torch.device(cfg.env.device).type == "cuda" else []
     try:
         with torch.random.fork_rng(devices=devices):
             return _train_rl(cfg, out_path, ckpt, progress)
@@ -545,10 +359,23 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
     from torchrl.collectors import Collector
     from tqdm.auto import tqdm
 
-    tcfg = train_config(cfg)
+    tcfg = cfg.direct_config()
     problem = build_problem(tcfg)
-    policy, module, actor, critic, env = _build(cfg, tcfg, problem)
-    ppo = PPO(module, actor, critic, cfg, reward_scale=resolved_reward_scale(cfg))
+    policy = make_policy(tcfg, problem.comm_graph)
+    module, actor = make_actor(policy, cfg.env.dt, cfg.init_log_std, method=cfg.controller_step)
+    env = make_env(cfg, module)
+    critic = make_critic(
+        env.base_env.network.obs_dim,
+        cfg.env.n_agents,
+        centralised=cfg.algo == "mappo",
+        hidden=cfg.critic_hidden,
+        depth=cfg.critic_depth,
+        share=cfg.share_critic,
+        seed=cfg.seed + 1,
+        device=cfg.env.device,
+        dtype=cfg.env.torch_dtype,
+    )
+    ppo = PPO(actor, critic, cfg, reward_scale=resolved_reward_scale(cfg))
     fpb, total = frames_per_batch(cfg), n_batches(cfg)
     start, seconds = 0, 0.0
     history: dict[str, list] = {"loss": [], "loss_objective": [], "loss_critic": []}
@@ -557,7 +384,7 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
     if ckpt is not None:
         ppo.loss.load_state_dict(ckpt["loss_module"])
         ppo.optimizer.load_state_dict(ckpt["optimizer"])
-        start, seconds = ckpt["batch"], ckpt["train_seconds"]
+        start, seconds = ckpt["epoch"], ckpt["train_seconds"]
         history, curve = ckpt["history"], ckpt["curve"]
         if start > total:
             raise ValueError(
@@ -576,20 +403,18 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
     def checkpoint(batch: int) -> None:
         if out_path is None:
             return
-        save_checkpoint(
-            out_path / CHECKPOINT_FILE,
-            {
-                "model": policy.state_dict(),
-                "loss_module": ppo.loss.state_dict(),
-                "optimizer": ppo.optimizer.state_dict(),
-                "batch": batch,
-                "frames": batch * fpb,
-                "history": history,
-                "curve": curve,
-                "train_seconds": seconds + time.perf_counter() - t0,
-                "config": cfg.to_dict(),
-            },
-        )
+        state = {
+            "model": policy.state_dict(),
+            "loss_module": ppo.loss.state_dict(),
+            "optimizer": ppo.optimizer.state_dict(),
+            "epoch": batch,
+            "frames": batch * fpb,
+            "history": history,
+            "curve": curve,
+            "train_seconds": seconds + time.perf_counter() - t0,
+        }
+        save_checkpoint(out_path, state)
+        ph_policy.save_policy(policy, out_path / POLICY_FILE)
 
     if start == 0 and not curve["frames"]:
         curve_point(0)
@@ -602,7 +427,7 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
             frames_per_batch=fpb,
             total_frames=-1,
             reset_at_each_iter=True,
-            device=cfg.device,
+            device=cfg.env.device,
         )
     stream = iter(collector)
     bar = tqdm(
@@ -610,21 +435,21 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
         initial=start,
         total=total,
         disable=not progress,
-        desc=f"{cfg.algo} {cfg.policy} {cfg.topology}",
+        desc=f"{cfg.algo} {cfg.policy} {cfg.env.topology}",
         dynamic_ncols=True,
     )
     t0 = time.perf_counter()
     try:
         for batch in bar:
             # everything random in batch k comes from (seed, k): exact resumption at any batch
-            env.base_env.ic_generator.manual_seed(_batch_seed(cfg.seed, batch, 0))
+            env.base_env.set_seed(_batch_seed(cfg.seed, batch, 0))
             torch.manual_seed(_batch_seed(cfg.seed, batch, 1))
             minibatch_gen = torch.Generator().manual_seed(_batch_seed(cfg.seed, batch, 2))
             with set_interaction_type(InteractionType.RANDOM):
                 data = next(stream)
             # the direct trainer's cost J of the stochastic policy: team reward averaged over time
             reward = data.get(("next", "agents", "reward"))
-            history["train_cost"].append(float(-reward.sum(-2).mean() / cfg.n_agents))
+            history["train_cost"].append(float(-reward.sum(-2).mean() / cfg.env.n_agents))
             data = ppo.prepare(data)
             losses = ppo.update(data, minibatch_gen)
             collector.update_policy_weights_()
@@ -692,17 +517,3 @@ def _r_final(env, data: TensorDictBase) -> Tensor:
 
 def _log_std(actor) -> Tensor:
     return next(m for m in actor.modules() if hasattr(m, "log_std")).log_std.detach()
-
-
-def load_rl_run(out: str | os.PathLike) -> tuple[RLConfig, TrainConfig, Problem, nn.Module, dict]:
-    """Load an RL run: its config, the direct trainer's config and problem, the policy, metrics."""
-    out = Path(out)
-    cfg = rl_config_from_dict(json.loads((out / CONFIG_FILE).read_text()))
-    tcfg = train_config(cfg)
-    problem = build_problem(tcfg)
-    policy = make_policy(tcfg, problem.graph)
-    ckpt = torch.load(out / CHECKPOINT_FILE, map_location=cfg.device, weights_only=False)
-    policy.load_state_dict(ckpt["model"])
-    path = out / METRICS_FILE
-    metrics = json.loads(path.read_text()) if path.exists() else None
-    return cfg, tcfg, problem, policy, metrics

@@ -50,7 +50,8 @@ __all__ = [
     "COST_ON",
 ]
 
-COST_ON = ("frequencies", "phases")
+COST_ON = ("frequency", "phase")
+"""The signal of the cost and of ``r``: the vocabulary of ``kuramoto_env.KuramotoConfig.cost_on``."""
 
 
 @dataclass
@@ -126,7 +127,7 @@ def closed_loop_rollout(
     n_steps: int,
     method: str = "euler",
     beta: float = 0.0,
-    cost_on: str = "frequencies",
+    cost_on: str = "frequency",
     record: bool = False,
     policy_method: str | None = None,
     fused: bool = True,
@@ -149,7 +150,7 @@ def closed_loop_rollout(
         n_steps: number of periods (``T = n_steps dt``).
         method: ``"euler"`` or ``"rk4"``, the plant's integrator within a period.
         beta: weight of ``|u|^2`` in the stage cost.
-        cost_on: ``"frequencies"`` (authors' code) or ``"phases"`` (paper's text).
+        cost_on: ``"frequency"`` (authors' code) or ``"phase"`` (paper's text).
         record: keep the whole trajectory (for evaluation and figures) instead of the last state.
         policy_method: the policy's step method (see :func:`policy_step`); default ``method``.
         fused: run the loop through :func:`train.fused_rollout.ph_euler_rollout` when it applies
@@ -194,14 +195,14 @@ def closed_loop_rollout(
             theta_all, x_all, u_all = torch.stack(thetas), torch.stack(xs), torch.stack(us)
         else:
             theta_all, x_all, u_all = thetas, xs, us
-    z = x_all[1:] if cost_on == "frequencies" else theta_all[1:]  # (n_steps, *B, N)
+    z = x_all[1:] if cost_on == "frequency" else theta_all[1:]  # (n_steps, *B, N)
     u_sq = (u_all * u_all).sum(-1)  # (n_steps, *B)
     stage = _disagreement(z, edges)
     if beta:
         stage = stage + beta * u_sq
     cost_per_ic = stage.mean(0) / edges.n_nodes
     energy = dt * u_sq.sum(0)
-    z_final = z[-1] if n_steps else (x0 if cost_on == "frequencies" else theta0)
+    z_final = z[-1] if n_steps else (x0 if cost_on == "frequency" else theta0)
     return Rollout(
         cost=cost_per_ic.mean(),
         cost_per_ic=cost_per_ic,
@@ -251,7 +252,7 @@ class _ClosedLoopODE(nn.Module):
         xi_dot, u = self.policy.dynamics(xi, x.unsqueeze(-1), _structure(self.policy))
         gain = plant_gain(u)
         theta_dot, x_dot = second_order_rhs(theta, x, gain, self.edges, self.coupling)
-        z = x if self.cost_on == "frequencies" else theta
+        z = x if self.cost_on == "frequency" else theta
         u_sq = (gain * gain).sum(-1)
         stage = edge_sin2(z, self.edges).sum(-1) + self.beta * u_sq
         return theta_dot, x_dot, xi_dot, stage, u_sq
@@ -267,7 +268,7 @@ def adjoint_rollout(
     coupling: float,
     horizon: float,
     beta: float = 0.0,
-    cost_on: str = "frequencies",
+    cost_on: str = "frequency",
     method: str = "dopri5",
     rtol: float = 1e-7,
     atol: float = 1e-9,
@@ -312,7 +313,7 @@ def adjoint_rollout(
         adjoint_params=params,
     )
     cost_per_ic = c[-1] / (horizon * edges.n_nodes)
-    z_final = x[-1] if cost_on == "frequencies" else theta[-1]
+    z_final = x[-1] if cost_on == "frequency" else theta[-1]
     return Rollout(
         cost=cost_per_ic.mean(),
         cost_per_ic=cost_per_ic,

@@ -1,36 +1,61 @@
-"""Run folders shared by the trainers: atomic writes, checkpoints, and the resume check.
+"""Run folders shared by the trainers: atomic writes, strict JSON, checkpoints, and the checks.
 
-A run folder holds ``config.json`` (the full configuration), ``checkpoint.pt`` (everything the
-remaining work depends on, written atomically) and ``metrics.json`` at the end. Every write goes to
-a temporary file in the same folder, is fsynced, then renamed over the old file, so an interrupted
-write never leaves a truncated checkpoint behind: what a user saved is never lost.
+A run folder holds:
+
+- ``config.json``: the full configuration (:func:`train.config.config_to_json`);
+- ``env.json``: the env the run trained on (:func:`train.config.run_env_config`), which
+  :meth:`kuramoto_env.KuramotoConfig.from_json` turns back into the same network in any front-end;
+- ``policy.pt``: the trained policy (:func:`ph_policy.save_policy`; load it with
+  :func:`ph_policy.load_policy`);
+- ``checkpoint.pt``: everything the remaining work depends on, and ``checkpoint.prev.pt``, the one
+  before it;
+- ``metrics.json``: the evaluation at the end.
+
+Every write goes to a temporary file in the same folder, is fsynced, then renamed over the old file,
+so an interrupted write never leaves a truncated file behind; the previous checkpoint is kept, so
+one bad write never loses a run. Files are read with clear one-line errors that name the file.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
 __all__ = [
     "CONFIG_FILE",
+    "ENV_FILE",
+    "POLICY_FILE",
     "METRICS_FILE",
     "CHECKPOINT_FILE",
+    "PREVIOUS_CHECKPOINT_FILE",
+    "RunFileError",
     "atomic_write_bytes",
     "write_json",
+    "read_json",
     "save_checkpoint",
-    "prepare_out",
-    "config_diff",
-    "set_aside",
+    "load_checkpoint",
+    "check_out",
+    "check_device",
+    "strict_json",
 ]
 
 CONFIG_FILE = "config.json"
+ENV_FILE = "env.json"
+POLICY_FILE = "policy.pt"
 METRICS_FILE = "metrics.json"
 CHECKPOINT_FILE = "checkpoint.pt"
+PREVIOUS_CHECKPOINT_FILE = "checkpoint.prev.pt"
+
+
+class RunFileError(ValueError):
+    """A run folder or one of its files is missing, unreadable or corrupt (the message names it)."""
 
 
 def atomic_write_bytes(path: Path, write: Callable) -> None:
@@ -48,65 +73,99 @@ def atomic_write_bytes(path: Path, write: Callable) -> None:
         raise
 
 
+def strict_json(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by ``None`` (JSON has no NaN or infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [strict_json(v) for v in value]
+    return value
+
+
 def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` as indented, key-sorted JSON, atomically."""
-    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
-    atomic_write_bytes(path, lambda f: f.write(text.encode()))
+    """Write ``data`` as indented, key-sorted, strict JSON (``null`` for NaN), atomically."""
+    text = json.dumps(strict_json(data), indent=2, sort_keys=True, allow_nan=False) + "\n"
+    atomic_write_bytes(Path(path), lambda f: f.write(text.encode()))
 
 
-def save_checkpoint(path: Path, state: dict) -> None:
-    """``torch.save(state)`` to ``path``, atomically."""
+def read_json(path: Path) -> Any:
+    """Read a JSON file; a missing or corrupt file raises :class:`RunFileError` naming it."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunFileError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise RunFileError(f"{path}: not a valid JSON file ({err})") from None
+
+
+def save_checkpoint(folder: Path, state: dict) -> None:
+    """``torch.save(state)`` to ``folder/checkpoint.pt`` atomically, keeping the previous one."""
+    path = Path(folder) / CHECKPOINT_FILE
+    if path.exists():
+        os.replace(path, Path(folder) / PREVIOUS_CHECKPOINT_FILE)
     atomic_write_bytes(path, lambda f: torch.save(state, f))
 
 
-def config_diff(old: dict, new: dict, skip: Iterable[str] = ()) -> list[str]:
-    """The sorted names of the fields whose values differ between two configs, ``skip`` aside."""
-    skip = set(skip)
-    return sorted(k for k in set(old) | set(new) if k not in skip and old.get(k) != new.get(k))
+def load_checkpoint(folder: Path, map_location: str | torch.device = "cpu") -> dict | None:
+    """The checkpoint of ``folder`` (``None`` if there is none), read with ``weights_only=True``.
 
-
-def set_aside(out: Path, why: str) -> Path:
-    """Rename the run folder ``out`` to ``<out>.stale-<k>`` (first free ``k``; nothing is deleted)."""
-    k = 0
-    while out.with_name(f"{out.name}.stale-{k}").exists():
-        k += 1
-    aside = out.with_name(f"{out.name}.stale-{k}")
-    out.rename(aside)
-    print(f"{out}: {why}; kept as .stale-{k}")
-    return aside
-
-
-def prepare_out(
-    out: Path,
-    cfg_dict: dict,
-    resume: bool,
-    normalise: Callable[[dict], dict],
-    resumable: Iterable[str] = (),
-    map_location: str | torch.device = "cpu",
-) -> dict | None:
-    """Create ``out``; refuse a folder holding another run; return the checkpoint to resume.
-
-    Without ``resume``, a folder that already holds a run is an error (nothing is overwritten). With
-    it, the stored configuration (read back through ``normalise``, which fills in defaults) must
-    equal ``cfg_dict`` except for the ``resumable`` fields (settings that do not enter the
-    arithmetic, such as the thread count); the checkpoint, if any, is returned.
+    Raises:
+        RunFileError: the file is corrupt or not a checkpoint; the message names it and says how
+            to resume from the previous checkpoint when there is one.
     """
-    out.mkdir(parents=True, exist_ok=True)
-    cfg_path, ckpt_path = out / CONFIG_FILE, out / CHECKPOINT_FILE
-    holds_run = cfg_path.exists() or ckpt_path.exists()
+    path = Path(folder) / CHECKPOINT_FILE
+    if not path.exists():
+        return None
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # noqa: BLE001 - torch raises many kinds for a bad file
+        state, why = None, f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+    else:
+        why = "not a training checkpoint"
+    if isinstance(state, dict) and "epoch" in state and "model" in state:
+        return state
+    prev = Path(folder) / PREVIOUS_CHECKPOINT_FILE
+    hint = (
+        f"; the previous checkpoint is kept: rename {prev} to {CHECKPOINT_FILE} to resume from it"
+        if prev.exists()
+        else ""
+    )
+    raise RunFileError(f"{path}: corrupt checkpoint ({why}){hint}")
+
+
+def check_device(device: str) -> None:
+    """Raise ``ValueError`` unless ``device`` exists on this machine."""
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: CUDA is not available on this machine")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s)")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"device {device!r}: MPS is not available on this machine")
+
+
+def check_out(out: Path, resume: bool) -> None:
+    """Check that ``out`` can hold a run (before anything is written); ``ValueError`` if not.
+
+    Without ``resume`` the folder must not hold a run already (nothing is overwritten); with it, it
+    must hold one. The folder (or the nearest existing parent) must be a writable directory.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    holds_run = (out / CONFIG_FILE).exists()
+    if resume and not holds_run:
+        raise ValueError(f"--resume {out}: no run there ({CONFIG_FILE} missing)")
     if holds_run and not resume:
         raise ValueError(
-            f"{out} already holds a run ({CONFIG_FILE} / {CHECKPOINT_FILE}); pass --resume to "
-            "continue it or choose another --out"
+            f"--out {out}: already holds a run; continue it with --resume {out} or choose "
+            "another --out"
         )
-    if not holds_run:
-        return None
-    if cfg_path.exists():
-        diff = config_diff(normalise(json.loads(cfg_path.read_text())), cfg_dict, resumable)
-        if diff:
-            raise ValueError(
-                f"--resume: {out} holds a run with another configuration (fields differ: {diff})"
-            )
-    if not ckpt_path.exists():
-        return None
-    return torch.load(ckpt_path, map_location=map_location, weights_only=False)
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: {parent} is not a writable folder")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from kuramoto_env.graphs import TOPOLOGIES
 
-from .config import POLICIES, get_preset
+from ..config import POLICIES, get_preset
 from .figures import ensure_run, run_dir
 
 __all__ = ["PLAN", "PRESET_PLANTS", "table", "write_results"]
@@ -70,7 +70,7 @@ def _fmt_r(v: float) -> str:
 
 def _fine(m: dict) -> str:
     v = m.get("r_final_test_mean_fine")
-    return "n/a" if v is None or v != v else _fmt_r(v)  # NaN: discrete-time policy
+    return "n/a" if v is None else _fmt_r(v)  # null: discrete-time policy
 
 
 def table(runs: Path, preset: str, plant: str) -> str:
@@ -98,8 +98,8 @@ def table(runs: Path, preset: str, plant: str) -> str:
             )
     notes = (
         f"\n\n{cfg.n_train} training initial condition(s), {cfg.n_test} held-out ones "
-        f"(seed {cfg.resolved_test_seed}), {cfg.epochs} epochs, T = {cfg.horizon:g}, "
-        f"dt = {cfg.dt:.4g}, plant `{plant}`. r is on the {cfg.cost_on}; r(T) train is the minimum "
+        f"(seed {cfg.resolved_test_seed(cfg.env)}), {cfg.epochs} epochs, T = {cfg.horizon:g}, "
+        f"dt = {cfg.env.dt:.4g}, plant `{plant}`. r is on the {cfg.env.cost_on}; r(T) train is the minimum "
         "over the training initial conditions; control energy is the held-out mean of "
         "int_0^T |u|^2 dt; train s is the training loop's wall time on the shared 2-core machine; "
         "the last column simulates the same trained loop with a 10x smaller step (forward Euler, "
@@ -144,9 +144,9 @@ def _diagnostics(runs: Path) -> str:
                 if m is None or "u_sign_flip_rate" not in m:
                     continue
                 stiff = m["euler_stiffness"]
-                stiff = "n/a" if stiff != stiff else f"{stiff:.3g}"
+                stiff = "n/a" if stiff is None else f"{stiff:.3g}"
                 bias = m["bias_max_abs"]
-                bias = "n/a" if bias != bias else f"{bias:.3g}"
+                bias = "n/a" if bias is None else f"{bias:.3g}"
                 lines.append(
                     f"| {preset} | {topo} | {POLICY_NAMES[pol]} | {m['u_sign_flip_rate']:.3f} | "
                     f"{stiff} | {bias} | {_fmt_r(m['r_final_test_mean'])} | {_fine(m)} |"

@@ -11,18 +11,13 @@ those that are missing are shown as "not run". ``--no-train`` only reads the run
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
-import torch
-
-from .config import config_from_dict, get_preset, unused_fields
-from .direct import evaluate
+from ..config import RLConfig, get_rl_preset
+from ..rl import train_rl
+from ..runio import METRICS_FILE
 from .results import _replace_block
-from .rl import PROBLEM_FILE, RL_POLICIES, RLConfig, load_rl_run, train_rl
-from .rl_config import rl_config_from_dict, train_config
-from .runio import CONFIG_FILE, METRICS_FILE, config_diff, set_aside, write_json
 
 __all__ = [
     "RL_PLAN",
@@ -38,7 +33,7 @@ RL_TOPOLOGIES = ("watts_strogatz", "square_lattice")
 
 RL_ALGO_POLICIES = (
     ("mappo", "ph"),
-    ("mappo", "mlp"),
+    ("mappo", "centralised_mlp"),
     ("mappo", "distributed_mlp"),
     ("mappo", "gru"),
     ("ippo", "ph"),
@@ -55,7 +50,7 @@ RL_FRAMES = 245_760
 
 POLICY_NAMES = {
     "ph": "pH (ours)",
-    "mlp": "centralised MLP",
+    "centralised_mlp": "centralised MLP",
     "distributed_mlp": "distributed MLP",
     "gru": "distributed GRU",
 }
@@ -67,72 +62,20 @@ def rl_run_dir(runs: Path, topology: str, algo: str, policy: str) -> Path:
 
 
 def rl_config(topology: str, algo: str, policy: str, frames: int = RL_FRAMES) -> RLConfig:
-    """The configuration of one run of the plan (defaults of :class:`RLConfig` otherwise)."""
-    return dataclasses.replace(
-        RLConfig(), topology=topology, algo=algo, policy=policy, frames=frames
+    """The configuration of one run of the plan (the ``benchmark`` RL preset otherwise)."""
+    return get_rl_preset("benchmark").replace(
+        topology=topology, algo=algo, policy=policy, frames=frames
     )
-
-
-DIRECT_ONLY_FIELDS = (
-    "epochs",
-    "batch_size",
-    "lr",
-    "lr_schedule",
-    "grad_clip",
-    "keep_best",
-    "checkpoint_every",
-    "log_every",
-    "threads",
-)
-"""Fields of the direct trainer's config that an RL run never reads (its own are in RLConfig)."""
-
-
-def _problem_is_current(out: Path) -> bool:
-    """Whether the finished run in ``out`` is on its config's problem under the current preset.
-
-    The problem and policy that the run's RL config gives now: :func:`train.rl_config.train_config`.
-
-    Runs record the direct config they used (``problem.json``). A run made before that file existed
-    is checked by re-evaluating its checkpoint on the current problem: if the held-out figures are
-    bitwise those it stored, the run is current and the file is written for it.
-    """
-    cfg = rl_config_from_dict(json.loads((out / CONFIG_FILE).read_text()))
-    expected = train_config(cfg).to_dict()
-    skip = (*DIRECT_ONLY_FIELDS, *unused_fields(expected["policy"]))
-    if (out / PROBLEM_FILE).exists():
-        # through config_from_dict: a field added since the run has its default, as it did then
-        stored = config_from_dict(json.loads((out / PROBLEM_FILE).read_text())).to_dict()
-        return not config_diff(stored, expected, skip)
-    _, tcfg, problem, policy, metrics = load_rl_run(out)
-    threads = torch.get_num_threads()
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)  # as the run evaluated itself: same reduction order
-    try:
-        fresh = evaluate(tcfg, problem, policy)
-    finally:
-        torch.set_num_threads(threads)
-    keys = ("r_final_test_mean", "r_final_test_min", "r_hold_test_mean", "control_energy")
-    if all(fresh[k] == metrics[k] for k in keys):
-        write_json(out / PROBLEM_FILE, expected)
-        return True
-    return False
 
 
 def ensure_rl_run(
     runs: Path, topology: str, algo: str, policy: str, frames: int = RL_FRAMES, progress=True
 ) -> Path:
-    """Train the run if its folder has no ``metrics.json`` (resuming a checkpoint if any).
-
-    A finished run made on another problem or policy than the current ``benchmark`` preset's (the
-    preset changed since; see :func:`_problem_is_current`) is stale: its folder is renamed to
-    ``<folder>.stale-<k>`` (kept, never deleted) and the run is trained anew.
-    """
+    """Train the run if its folder has no ``metrics.json`` (resuming its checkpoint if any)."""
     out = rl_run_dir(runs, topology, algo, policy)
     cfg = rl_config(topology, algo, policy, frames)
-    if (out / METRICS_FILE).exists() and not _problem_is_current(out):
-        set_aside(out, "made on another problem than the current preset's")
     if not (out / METRICS_FILE).exists():
-        train_rl(cfg, out=out, resume=out.exists(), progress=progress)
+        train_rl(cfg, out=out, resume=(out / "config.json").exists(), progress=progress)
     return out
 
 
@@ -142,7 +85,7 @@ def _load(path: Path) -> dict | None:
 
 
 def _direct_dir(direct_runs: Path, topology: str, policy: str) -> Path:
-    return Path(direct_runs) / "benchmark" / RL_POLICIES[policy] / topology
+    return Path(direct_runs) / "benchmark" / policy / topology
 
 
 def _direct_frames(run: Path, metrics: dict) -> int:
@@ -151,7 +94,7 @@ def _direct_frames(run: Path, metrics: dict) -> int:
     Read from the run's own ``config.json`` (the preset may have changed since it ran).
     """
     cfg = json.loads((Path(run) / "config.json").read_text())
-    return int(metrics["epochs"]) * int(cfg["n_train"]) * round(cfg["horizon"] / cfg["dt"])
+    return int(metrics["epochs"]) * int(cfg["n_train"]) * int(cfg["env"]["max_steps"])
 
 
 def _row(topology: str, policy: str, method: str, m: dict | None, frames: int | None) -> str:
@@ -180,23 +123,16 @@ def rl_table(runs: Path, direct_runs: Path) -> str:
                     continue
                 run = rl_run_dir(runs, topo, algo, policy)
                 m = _load(run)
-                if m is not None and not _problem_is_current(run):
-                    name = POLICY_NAMES[policy]
-                    rows.append(
-                        f"| {topo} | {name} | {algo.upper()} | stale: made on an earlier preset "
-                        "(`make rl-results` retrains it) | | | | | |"
-                    )
-                    continue
                 rows.append(_row(topo, policy, algo.upper(), m, m and m["frames"]))
             run = _direct_dir(direct_runs, topo, policy)
             d = _load(run)
             rows.append(_row(topo, policy, "direct", d, d and _direct_frames(run, d)))
-    cfg = get_preset("benchmark")
+    cfg = get_rl_preset("benchmark")
     notes = (
-        f"\n\n`benchmark` preset, N = {cfg.n_agents}, T = {cfg.horizon:g}, dt = {cfg.dt:g}; "
-        f"held-out set of {cfg.n_test} initial conditions (seed {cfg.resolved_test_seed}), "
+        f"\n\n`benchmark` preset, N = {cfg.env.n_agents}, T = {cfg.horizon:g}, dt = {cfg.env.dt:g}; "
+        f"held-out set of {cfg.n_test} initial conditions (seed {cfg.resolved_test_seed(cfg.env)}), "
         "deterministic policy, evaluated by `train.direct.evaluate` for every row. r is on the "
-        f"{cfg.cost_on}; control energy is the held-out mean of int_0^T |u|^2 dt. frames: network "
+        f"{cfg.env.cost_on}; control energy is the held-out mean of int_0^T |u|^2 dt. frames: network "
         "steps simulated for training (RL: collected; direct: epochs x training conditions x T/dt, "
         "each through the differentiable rollout); wall s: the training loop's wall seconds on "
         "the shared 2-core machine (evaluation excluded)."
@@ -217,16 +153,15 @@ def constant_gain_table() -> str:
 
     The scale of the gains that synchronise these networks, and a floor that a trained feedback
     policy should beat: every node applies the same gain ``g`` at every step
-    (:class:`train.figures.ConstantGain`), through the direct trainer's rollout, on the first
+    (:class:`ph_policy.ConstantGain`), through the direct trainer's rollout, on the first
     :data:`CONSTANT_ICS` conditions of the table's held-out set (one thread).
     """
     import torch
 
     from kuramoto_env.physics import order_parameter
+    from ph_policy import ConstantGain
 
-    from .direct import build_problem, rollout
-    from .figures import ConstantGain
-    from .rl_config import train_config
+    from ..direct import build_problem, rollout
 
     lines = [
         "| topology | constant gain | r(T) held-out mean | r(T) held-out min | r(5T) held-out mean |",
@@ -236,17 +171,17 @@ def constant_gain_table() -> str:
     torch.set_num_threads(1)
     try:
         for topo in RL_TOPOLOGIES:
-            tcfg = train_config(rl_config(topo, "mappo", "ph"))
+            tcfg = rl_config(topo, "mappo", "ph").direct_config()
             problem = build_problem(tcfg)
             th, x0 = problem.test_theta0[:CONSTANT_ICS], problem.test_x0[:CONSTANT_ICS]
             n = tcfg.n_steps
             for gain in CONSTANT_GAINS:
                 with torch.no_grad():
                     ro = rollout(
-                        tcfg, problem, ConstantGain(tcfg.n_agents, gain), th, x0,
+                        tcfg, problem, ConstantGain(tcfg.env.n_agents, gain), th, x0,
                         n * tcfg.hold_factor, record=True,
                     )  # fmt: skip
-                r = order_parameter(ro.x if tcfg.cost_on == "frequencies" else ro.theta)
+                r = order_parameter(ro.x if tcfg.env.cost_on == "frequency" else ro.theta)
                 lines.append(
                     f"| {topo} | {gain:g} | {float(r[n].mean()):.5f} | {float(r[n].min()):.5f} | "
                     f"{float(r[-1].mean()):.5f} |"
@@ -266,7 +201,7 @@ def fig_learning_curves(runs: Path, direct_runs: Path, path: Path) -> Path:
     plt = _plt()
     colours = {
         "ph": "tab:red",
-        "mlp": "tab:grey",
+        "centralised_mlp": "tab:grey",
         "distributed_mlp": "tab:blue",
         "gru": "tab:green",
     }
@@ -275,7 +210,7 @@ def fig_learning_curves(runs: Path, direct_runs: Path, path: Path) -> Path:
         for algo, policy in RL_ALGO_POLICIES:
             run = rl_run_dir(runs, topo, algo, policy)
             m = _load(run)
-            if m is None or not _problem_is_current(run):  # missing, or made on another preset
+            if m is None:
                 continue
             c = m["curve"]
             style = "-" if algo == "mappo" else ":"

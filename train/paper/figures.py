@@ -1,4 +1,4 @@
-"""Figures of ``docs/results.md`` and of the demo, from trained runs.
+"""Figures of ``docs/results.md`` and of the demo, from trained runs (the paper pipeline).
 
 * :func:`fig_uncontrolled`: the uncontrolled network's ``r(t)`` (the paper's Fig. 1): the nominal
   coupling ``u = 1`` (``K = 0.1 K_c``) on the complete graph, first-order plant (phases) and
@@ -13,8 +13,6 @@ Every figure is recomputed from the checkpoints (``python -m train figures``); n
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import os
 from pathlib import Path
 
@@ -23,22 +21,13 @@ from torch import Tensor, nn
 
 from kuramoto_env.graphs import TOPOLOGIES
 from kuramoto_env.physics import order_parameter
+from ph_policy import ConstantGain
 
-from .config import TrainConfig, config_from_dict, get_preset, unused_fields
-from .direct import (
-    RESUMABLE_FIELDS,
-    Problem,
-    add_diagnostics,
-    build_problem,
-    load_run,
-    reevaluate,
-    rollout,
-    train,
-)
-from .runio import CONFIG_FILE, METRICS_FILE, config_diff, set_aside
+from ..config import TrainConfig, get_preset
+from ..direct import Problem, build_problem, load_run, rollout, train
+from ..runio import METRICS_FILE
 
 __all__ = [
-    "ConstantGain",
     "trajectories",
     "fig_uncontrolled",
     "fig_closed_loop",
@@ -72,32 +61,6 @@ def _plt():
     return plt
 
 
-class ConstantGain(nn.Module):
-    """A stateless "policy" that gives every node the plant gain ``gain`` (the uncontrolled network).
-
-    Follows the closed-loop interface of :mod:`ph_policy` so that it runs through the same rollout;
-    its output is ``u = -gain`` because the plant receives ``plant_gain(u) = -u``.
-    """
-
-    state_dim = 0
-
-    def __init__(self, n_agents: int, gain: float = 1.0):
-        super().__init__()
-        self.n_agents, self.gain = n_agents, float(gain)
-
-    def structure(self) -> None:
-        """Nothing to cache."""
-        return None
-
-    def initial_state(self, batch_shape=(), device=None, dtype=None) -> Tensor:
-        """Empty state ``(*B, N, 0)``."""
-        return torch.zeros((*tuple(batch_shape), self.n_agents, 0), device=device, dtype=dtype)
-
-    def step(self, state, y, dt, method="euler", structure=None):
-        """``(state, u = -gain)``."""
-        return state, torch.full_like(y, -self.gain)
-
-
 @torch.no_grad()
 def trajectories(
     cfg: TrainConfig, problem: Problem, policy: nn.Module, which: str = "test"
@@ -113,8 +76,8 @@ def trajectories(
     )
     n = cfg.n_steps * cfg.hold_factor
     ro = rollout(cfg, problem, policy, theta0, x0, n_steps=n, record=True)
-    z = ro.x if cfg.cost_on == "frequencies" else ro.theta
-    t = cfg.dt * torch.arange(n + 1, dtype=torch.float64)
+    z = ro.x if cfg.env.cost_on == "frequency" else ro.theta
+    t = cfg.env.dt * torch.arange(n + 1, dtype=torch.float64)
     return {"t": t, "r": order_parameter(z).double().cpu(), "u": ro.u.double().cpu()}
 
 
@@ -141,31 +104,11 @@ def ensure_run(
     progress: bool = True,
     **overrides,
 ) -> Path:
-    """Train the run if its folder has no ``metrics.json`` (resuming a checkpoint if any).
-
-    A run made with other settings than the current preset's (the preset changed since) is stale:
-    its folder is renamed to ``<folder>.stale-<k>`` (kept, never deleted) and the run is trained
-    anew; fields that the run's policy does not read (:func:`train.config.unused_fields`) are
-    not compared. A finished run whose metrics predate a metric of :func:`train.direct.evaluate` is
-    re-evaluated from its checkpoint (its training record is kept).
-    """
+    """Train the run if its folder has no ``metrics.json`` (resuming its checkpoint if any)."""
     out = run_dir(runs, preset, policy, topology, plant)
-    cfg = dataclasses.replace(
-        get_preset(preset), topology=topology, policy=policy, plant=plant, **overrides
-    )
-    if (out / CONFIG_FILE).exists():
-        old = config_from_dict(json.loads((out / CONFIG_FILE).read_text())).to_dict()
-        if config_diff(old, cfg.to_dict(), (*RESUMABLE_FIELDS, *unused_fields(policy))):
-            set_aside(out, "made with other settings than the current preset")
-    metrics = out / METRICS_FILE
-    if metrics.exists():
-        known = json.loads(metrics.read_text())
-        if "r_final_test_mean_fine" not in known:
-            reevaluate(out)
-        elif "u_sign_flip_rate" not in known:
-            add_diagnostics(out)
-    else:
-        train(cfg, out=out, resume=out.exists(), progress=progress)
+    cfg = get_preset(preset).replace(topology=topology, policy=policy, plant=plant, **overrides)
+    if not (out / METRICS_FILE).exists():
+        train(cfg, out=out, resume=(out / "config.json").exists(), progress=progress)
     return out
 
 
@@ -174,19 +117,14 @@ def fig_uncontrolled(path: Path, n_agents: int = 64, seed: int = 0, n_test: int 
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), sharex=True)
     for ax, plant, var in zip(
-        axes, ("first_order", "second_order"), ("phases", "frequencies"), strict=True
+        axes, ("first_order", "second_order"), ("phase", "frequency"), strict=True
     ):
-        cfg = dataclasses.replace(
-            get_preset("paper"),
-            topology="complete",
-            n_agents=n_agents,
-            plant=plant,
-            cost_on=var,
-            seed=seed,
-            n_test=n_test,
+        cfg = get_preset("paper").replace(
+            topology="complete", n_agents=n_agents, plant=plant, cost_on=var, seed=seed
         )
+        cfg = cfg.replace(n_test=n_test)
         problem = build_problem(cfg)
-        tr = trajectories(cfg, problem, ConstantGain(n_agents), "test")
+        tr = trajectories(cfg, problem, ConstantGain(n_agents, 1.0), "test")
         _band(ax, tr["t"], tr["r"], "black", "held-out")
         ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
         ax.set_title(f"{plant.replace('_', '-')} plant, r on the {var}")
@@ -218,7 +156,8 @@ def fig_closed_loop(runs: Path, path: Path, preset: str = "paper") -> Path:
     for ax, topo in zip(axes.flat, TOPOLOGIES, strict=True):
         if _not_trained(ax, runs, preset, topo):
             continue
-        cfg, problem, policy, _ = load_run(run_dir(runs, preset, "ph", topo))
+        run = load_run(run_dir(runs, preset, "ph", topo))
+        cfg, problem, policy = run.config, run.problem, run.policy
         te = trajectories(cfg, problem, policy, "test")
         tr = trajectories(cfg, problem, policy, "train")
         c = _COLOURS[topo]
@@ -230,7 +169,7 @@ def fig_closed_loop(runs: Path, path: Path, preset: str = "paper") -> Path:
         ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
         ax.set_title(_TITLES[topo], fontsize=10)
         ax.set_xlabel("t")
-        ax.set_ylabel("r(t) (frequencies)" if cfg.cost_on == "frequencies" else "r(t)")
+        ax.set_ylabel("r(t) (frequencies)" if cfg.env.cost_on == "frequency" else "r(t)")
         lo = float(min(te["r"].min(), tr["r"].min()))
         ax.set_ylim(max(lo - 0.002, 0.0), 1.0005)
         ax.legend(fontsize=7, loc="lower right")
@@ -248,7 +187,8 @@ def fig_control(runs: Path, path: Path, preset: str = "paper") -> Path:
     for ax, topo in zip(axes.flat, TOPOLOGIES, strict=True):
         if _not_trained(ax, runs, preset, topo):
             continue
-        cfg, problem, policy, _ = load_run(run_dir(runs, preset, "ph", topo))
+        run = load_run(run_dir(runs, preset, "ph", topo))
+        cfg, problem, policy = run.config, run.problem, run.policy
         tr = trajectories(cfg, problem, policy, "train")
         u = tr["u"][:, 0, :]  # (n, N): first training IC, all agents
         t = tr["t"][:-1]
@@ -291,32 +231,22 @@ def make_figures(runs: Path, out: Path, progress: bool = True) -> list[Path]:
     return paths
 
 
-DEMO = dataclasses.replace(
-    get_preset("paper"),
-    preset="demo",
-    topology="watts_strogatz",
-    n_agents=16,
-    n_train=8,
-    n_test=128,
-    epochs=300,
-    lr=2e-2,  # 4x the paper's: 300 epochs instead of 500, on 8 conditions
-    checkpoint_every=100,
-    fine_check=False,
-)
-"""The demo: the paper's setting on a 16-node Watts-Strogatz network, 8 training conditions."""
-
-
 def demo(out: str | os.PathLike, progress: bool = True) -> Path:
-    """Train :data:`DEMO` into ``out`` (resuming if interrupted) and write ``out/demo.png``."""
+    """Train the ``demo`` preset into ``out`` (resuming if interrupted) and write ``out/demo.png``.
+
+    The ``demo`` preset: the paper's setting on a 16-node Watts-Strogatz network, 8 training
+    conditions, 300 epochs.
+    """
     out = Path(out)
-    if not (out / "metrics.json").exists():
-        train(DEMO, out=out, resume=out.exists(), progress=progress)
-    cfg, problem, policy, metrics = load_run(out)
+    if not (out / METRICS_FILE).exists():
+        train(get_preset("demo"), out=out, resume=(out / "config.json").exists(), progress=progress)
+    run = load_run(out)
+    cfg, problem, policy, metrics = run.config, run.problem, run.policy, run.metrics
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4))
     te = trajectories(cfg, problem, policy, "test")
     tr = trajectories(cfg, problem, policy, "train")
-    unc = trajectories(cfg, problem, ConstantGain(cfg.n_agents), "test")
+    unc = trajectories(cfg, problem, ConstantGain(cfg.env.n_agents, 1.0), "test")
     _band(ax, unc["t"], unc["r"], "tab:grey", "uncontrolled, u = 1")
     _band(ax, te["t"], te["r"], "tab:red", f"controlled, held-out ({cfg.n_test})")
     ax.plot(tr["t"], tr["r"], color="tab:red", lw=0.8)
@@ -325,7 +255,7 @@ def demo(out: str | os.PathLike, progress: bool = True) -> Path:
     ax.set_xlabel("t")
     ax.set_ylabel("r(t) on the frequencies")
     ax.set_title(
-        f"Demo: pH controller, N = {cfg.n_agents} Watts-Strogatz, {cfg.epochs} epochs "
+        f"Demo: pH controller, N = {cfg.env.n_agents} Watts-Strogatz, {cfg.epochs} epochs "
         f"({metrics['train_seconds']:.0f} s); held-out r(T) = {metrics['r_final_test_mean']:.5f}",
         fontsize=9,
     )

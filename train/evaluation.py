@@ -1,0 +1,114 @@
+"""Re-simulate a saved run on chosen initial conditions: ``python -m train eval --run DIR``.
+
+Works for every run folder of the trainers (direct and RL): the policy comes from ``policy.pt``
+(:func:`ph_policy.load_policy`), the network from ``config.json`` / ``env.json``. The closed loop is
+the direct trainer's rollout (:func:`train.direct.rollout`), the same that every front-end of
+:mod:`kuramoto_env` reproduces step for step; ``r`` is reported on the phases and on the
+frequencies.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+import ph_policy
+from kuramoto_env.physics import order_parameter
+
+from .config import RLConfig, TrainConfig, config_from_json
+from .direct import build_problem, rollout
+from .runio import CONFIG_FILE, POLICY_FILE, read_json, write_json
+
+__all__ = ["load_policy_and_config", "simulate", "evaluate_run"]
+
+
+def load_policy_and_config(run: str | os.PathLike) -> tuple[TrainConfig, torch.nn.Module]:
+    """The direct-trainer view of a run's configuration and its trained policy."""
+    path = Path(run) / CONFIG_FILE
+    cfg = config_from_json(read_json(path), source=str(path))
+    tcfg = cfg.direct_config() if isinstance(cfg, RLConfig) else cfg
+    policy = ph_policy.load_policy(Path(run) / POLICY_FILE, map_location=tcfg.env.device)
+    return tcfg, policy
+
+
+@torch.no_grad()
+def simulate(
+    cfg: TrainConfig,
+    policy: torch.nn.Module,
+    n_test: int | None = None,
+    test_seed: int | None = None,
+    hold_factor: int | None = None,
+) -> dict:
+    """``t (n+1,)``, ``r_phase`` and ``r_frequency`` ``(n+1, S)`` and ``u (n, S, N)`` of the closed
+    loop from the held-out law's conditions (``n = hold_factor * max_steps``)."""
+    hold = cfg.hold_factor if hold_factor is None else hold_factor
+    if hold < 1:
+        raise ValueError(f"--hold-factor must be >= 1, got {hold}")
+    if n_test is not None and n_test < 1:
+        raise ValueError(f"--n-test must be >= 1, got {n_test}")
+    problem = build_problem(cfg, n_test=n_test, test_seed=test_seed)
+    n = cfg.n_steps * hold
+    ro = rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0, n, record=True)
+    return {
+        "t": cfg.env.dt * torch.arange(n + 1, dtype=torch.float64),
+        "r_phase": order_parameter(ro.theta).double().cpu(),
+        "r_frequency": order_parameter(ro.x).double().cpu(),
+        "u": ro.u.double().cpu(),
+    }
+
+
+def evaluate_run(
+    run: str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    n_test: int | None = None,
+    test_seed: int | None = None,
+    hold_factor: int | None = None,
+) -> list[Path]:
+    """Write ``eval.json`` (r on both signals at ``T`` and at the end, control energy) and
+    ``eval.png`` (``r(t)`` bands) for the run in ``run``; returns their paths."""
+    cfg, policy = load_policy_and_config(run)
+    sim = simulate(cfg, policy, n_test, test_seed, hold_factor)
+    out = Path(run) if out is None else Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    k = cfg.n_steps
+    u_T = sim["u"][:k]
+    metrics = {
+        "run": str(run),
+        "n_test": int(sim["r_phase"].shape[1]),
+        "test_seed": cfg.resolved_test_seed(cfg.env) if test_seed is None else test_seed,
+        "horizon": cfg.horizon,
+        "hold_time": float(sim["t"][-1]),
+        "control_energy": float((cfg.env.dt * (u_T * u_T).sum(-1).sum(0)).mean()),
+    }
+    for signal in ("phase", "frequency"):
+        r = sim[f"r_{signal}"]
+        metrics |= {
+            f"r_{signal}_final_mean": float(r[k].mean()),
+            f"r_{signal}_final_min": float(r[k].min()),
+            f"r_{signal}_hold_mean": float(r[-1].mean()),
+            f"r_{signal}_hold_min": float(r[-1].min()),
+        }
+    json_path = out / "eval.json"
+    write_json(json_path, metrics)
+    png_path = out / "eval.png"
+    _figure(sim, cfg, png_path, title=f"{cfg.policy} on {cfg.env.topology}, N = {cfg.env.n_agents}")
+    return [json_path, png_path]
+
+
+def _figure(sim: dict, cfg: TrainConfig, path: Path, title: str) -> None:
+    from .paper.figures import _band, _plt
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharex=True)
+    for ax, signal in zip(axes, ("phase", "frequency"), strict=True):
+        _band(ax, sim["t"], sim[f"r_{signal}"], "tab:red", "held-out")
+        ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
+        ax.set_xlabel("t")
+        ax.set_ylabel(f"r(t) on the {signal}s")
+        ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
