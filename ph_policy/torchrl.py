@@ -333,8 +333,8 @@ class LearnedScale(nn.Module):
         )
 
     def forward(self, loc: Tensor) -> tuple[Tensor, Tensor]:
-        """Return ``(loc, scale)`` with ``scale`` broadcast to ``loc``'s shape."""
-        return loc, torch.exp(self.log_std).expand_as(loc)
+        """Return ``(loc, scale)`` with ``scale`` broadcast to ``loc``'s shape and dtype."""
+        return loc, torch.exp(self.log_std).to(loc.dtype).expand_as(loc)
 
 
 def make_probabilistic_actor(

@@ -178,8 +178,10 @@ def test_reference_policies_inside_phpolicy(dtype):
         assert td["agents", "action"].dtype == dtype
         assert torch.all(td["agents", "action"] == gain)
         assert td["agents", "ph_state"].shape == (2, 5, 4, 0)
-        actor = make_probabilistic_actor(module, spec=env.action_spec)
-        with set_interaction_type(InteractionType.RANDOM):
-            noisy = env.rollout(5, actor)
-        assert torch.all(noisy["agents", "loc"] == gain)
-        assert noisy["agents", "action"].dtype == dtype
+        for spec in (env.action_spec, None):  # no parameters: the dtype from the spec or loc
+            actor = make_probabilistic_actor(module, spec=spec)
+            with set_interaction_type(InteractionType.RANDOM):
+                noisy = env.rollout(5, actor)
+            assert torch.all(noisy["agents", "loc"] == gain)
+            assert noisy["agents", "action"].dtype == dtype
+            assert noisy["agents", "action_log_prob"].dtype == dtype

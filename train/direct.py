@@ -267,8 +267,10 @@ def train(
 
 
 def resume(out: str | os.PathLike, progress: bool = True, **changes) -> tuple[nn.Module, dict]:
-    """Continue the run in ``out`` from its own ``config.json``; ``changes`` may set
-    :data:`RESUMABLE_FIELDS` (e.g. ``epochs=800`` to extend a run with a constant learning rate).
+    """Continue the run in ``out`` from its own ``config.json``.
+
+    ``changes`` may set :data:`RESUMABLE_FIELDS` (e.g. ``epochs=800`` to extend a run with a
+    constant learning rate); anything else raises ``ValueError``.
     """
     cfg = load_config(out)
     bad = sorted(set(changes) - set(RESUMABLE_FIELDS))
@@ -573,8 +575,9 @@ class Run:
 
 
 def load_run(out: str | os.PathLike, map_location: str | None = None) -> Run:
-    """Load a finished (or checkpointed) run folder; a missing or corrupt file raises a one-line
-    :class:`~train.runio.RunFileError` that names it.
+    """Load a finished (or checkpointed) run folder.
+
+    A missing or corrupt file raises a one-line :class:`~train.runio.RunFileError` naming it.
     """
     out = Path(out)
     if not out.is_dir():

@@ -41,8 +41,10 @@ def simulate(
     test_seed: int | None = None,
     hold_factor: int | None = None,
 ) -> dict:
-    """``t (n+1,)``, ``r_phase`` and ``r_frequency`` ``(n+1, S)`` and ``u (n, S, N)`` of the closed
-    loop from the held-out law's conditions (``n = hold_factor * max_steps``)."""
+    """The closed loop from held-out conditions, over ``n = hold_factor * max_steps`` steps.
+
+    Returns ``t (n+1,)``, ``r_phase`` and ``r_frequency`` ``(n+1, S)`` and ``u (n, S, N)``.
+    """
     hold = cfg.hold_factor if hold_factor is None else hold_factor
     if hold < 1:
         raise ValueError(f"--hold-factor must be >= 1, got {hold}")
@@ -66,8 +68,11 @@ def evaluate_run(
     test_seed: int | None = None,
     hold_factor: int | None = None,
 ) -> list[Path]:
-    """Write ``eval.json`` (r on both signals at ``T`` and at the end, control energy) and
-    ``eval.png`` (``r(t)`` bands) for the run in ``run``; returns their paths."""
+    """Re-simulate the run in ``run``; write ``eval.json`` and ``eval.png``, return their paths.
+
+    ``eval.json``: r on both signals at ``T`` and at the end (mean, min), the control energy;
+    ``eval.png``: the ``r(t)`` bands.
+    """
     cfg, policy = load_policy_and_config(run)
     sim = simulate(cfg, policy, n_test, test_seed, hold_factor)
     out = Path(run) if out is None else Path(out)
