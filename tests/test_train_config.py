@@ -1,116 +1,176 @@
-"""Configuration: presets, overrides and start-up errors with clear messages."""
+"""Configuration: one vocabulary from the env to the trainers, presets, and errors at start."""
 
 import dataclasses
 import json
+import subprocess
+import sys
 
 import pytest
 
+from kuramoto_env import ConfigError, KuramotoConfig
 from train.cli import main
-from train.config import PRESETS, TrainConfig, apply_overrides, get_preset, validate
+from train.config import (
+    PRESETS,
+    RL_PRESETS,
+    RLConfig,
+    TrainConfig,
+    config_from_json,
+    config_to_json,
+    get_preset,
+    get_rl_preset,
+    run_env_config,
+)
 
 
-def test_presets_are_valid_and_match_the_issue():
+def test_presets_are_valid_and_hold_the_papers_settings():
     for name, cfg in PRESETS.items():
         assert cfg.preset == name
-        validate(cfg)
+        assert cfg == dataclasses.replace(cfg)  # re-validated without error
     paper = PRESETS["paper"]
-    assert (paper.n_agents, paper.plant, paper.n_train, paper.epochs) == (
-        64,
-        "second_order",
-        1,
-        500,
-    )
-    assert paper.n_steps == 29 and paper.horizon == 3.0 and paper.lr == 5e-3
-    assert (paper.graph_seed, paper.coupling_ratio, paper.omega_std) == (1, 0.1, 0.2)
-    assert paper.n_test == 256 and paper.resolved_test_seed != paper.seed
-    assert PRESETS["paper_multi"].n_train == 32
+    env = paper.env
+    assert isinstance(env, KuramotoConfig)
+    assert (env.n_agents, env.plant, paper.n_train, paper.epochs) == (64, "second_order", 1, 500)
+    assert paper.n_steps == 29 and paper.horizon == pytest.approx(3.0) and paper.lr == 5e-3
+    assert (env.graph_seed, env.coupling_scale, env.omega_std) == (1, 0.1, 0.2)
+    assert (env.theta_dist, env.theta_scale, env.x_std) == ("normal", 0.1, 0.1)
+    assert env.cost_on == "frequency" and env.beta == 5e-8
+    assert paper.n_test == 256 and paper.resolved_test_seed(env) != paper.seed
     bench = PRESETS["benchmark"]
-    assert (bench.n_train, bench.n_test, bench.x0_std, bench.theta0_dist) == (
+    assert (bench.n_train, bench.n_test, bench.env.x_std, bench.env.theta_dist) == (
         256,
         1024,
         0.5,
         "uniform",
     )
-    assert 0 < bench.batch_size < bench.n_train and bench.hold_factor == 5
+    assert bench.n_steps == 60 and bench.horizon == pytest.approx(3.0)
 
 
-def test_get_preset_returns_a_copy():
-    cfg = get_preset("paper")
-    cfg.epochs = 1
-    assert PRESETS["paper"].epochs == 500
+def test_rl_presets_share_the_direct_presets_problem_policy_and_evaluation():
+    for name, rl in RL_PRESETS.items():
+        direct = get_preset(name)
+        assert rl.env == direct.env
+        view = rl.direct_config()
+        for f in dataclasses.fields(view):
+            if f.name not in ("epochs", "batch_size", "lr", "lr_schedule", "keep_best", "n_train"):
+                if f.name not in ("grad_clip", "gradient", "checkpoint_every", "log_every"):
+                    assert getattr(view, f.name) == getattr(direct, f.name), (name, f.name)
+
+
+def test_policy_names_are_the_same_for_every_trainer():
+    for cls in (TrainConfig, RLConfig):
+        with pytest.raises(ConfigError, match="policy must be one of"):
+            cls(policy="mlp")
+    assert RLConfig(policy="centralised_mlp").policy == TrainConfig(policy="centralised_mlp").policy
+
+
+def test_configs_are_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        get_preset("paper").epochs = 1
 
 
 @pytest.mark.parametrize(
-    ("field", "value", "words"),
+    ("changes", "words"),
     [
-        ("topology", "torus", "unknown topology"),
-        ("epochs", 0, "epochs must be positive"),
-        ("epochs", -3, "epochs must be positive"),
-        ("dt", 0.0, "dt must be"),
-        ("dt", -0.1, "dt must be"),
-        ("dt", 0.07, "horizon / dt"),
-        ("epochs", 2.5, "must be of type int"),
-        ("lr", "fast", "must be of type float"),
-        ("bias", 1, "must be of type bool"),
-        ("n_agents", 10, "square"),  # with topology square_lattice below
-        ("plant", "third_order", "unknown plant"),
-        ("policy", "transformer", "unknown policy"),
-        ("batch_size", 7, "batch_size"),
-        ("test_seed", 0, "test_seed"),
-        ("amplitude", -1.0, "amplitude must be"),
-        ("amplitude", float("nan"), "amplitude must be"),
+        ({"topology": "torus"}, "topology must be one of"),
+        ({"epochs": 0}, "epochs must be > 0"),
+        ({"dt": -0.1}, "dt must be"),
+        ({"epochs": 2.5}, "epochs must be a int"),
+        ({"lr": "fast"}, "lr must be a float"),
+        ({"lr": float("nan")}, "lr must be finite"),
+        ({"bias": 1}, "bias must be a bool"),
+        ({"n_agents": 10, "topology": "square_lattice"}, "square"),
+        ({"plant": "third_order"}, "plant must be one of"),
+        ({"policy": "transformer"}, "policy must be one of"),
+        ({"batch_size": 7}, "batch_size"),
+        ({"test_seed": 0}, "test_seed must differ"),
+        ({"amplitude": -1.0}, "amplitude must be >= 0"),
+        ({"max_steps": None}, "horizon"),
+        ({"resample_omega": True}, "resample_omega"),
+        ({"seed": None}, "integer seed"),
+        ({"noise_std": 0.1}, "noise_std"),
+        ({"epoch": 3}, "unknown configuration field"),
+        ({"amplitude": 1.0, "hamiltonian": "quadratic"}, "amplitude > 0 exists"),
+        ({"policy": "gru", "gradient": "adjoint"}, "discrete-time"),
     ],
 )
-def test_bad_config_fails_with_a_clear_message(field, value, words):
-    cfg = dataclasses.replace(PRESETS["paper"], **{field: value})
-    if field == "n_agents":
-        cfg.topology = "square_lattice"
-    with pytest.raises(ValueError, match=words):
-        validate(cfg)
+def test_bad_config_fails_with_a_clear_message(changes, words):
+    with pytest.raises(ConfigError, match=words):
+        get_preset("paper").replace(**changes)
 
 
-def test_amplitude_needs_the_logcosh_hamiltonian():
-    with pytest.raises(ValueError, match="amplitude > 0 exists for hamiltonian='logcosh'"):
-        validate(TrainConfig(amplitude=1.0, hamiltonian="quadratic"))
-    validate(TrainConfig(amplitude=1.0))
+def test_rl_config_checks_its_own_fields():
+    with pytest.raises(ConfigError, match="must divide"):
+        get_rl_preset().replace(minibatch_envs=5)
+    with pytest.raises(ConfigError, match="gamma"):
+        get_rl_preset().replace(gamma=1.5)
 
 
-def test_adjoint_rejects_the_discrete_time_gru():
-    with pytest.raises(ValueError, match="discrete-time"):
-        validate(TrainConfig(policy="gru", gradient="adjoint"))
+def test_config_json_round_trips_for_both_trainers():
+    for cfg in (get_preset("benchmark"), get_rl_preset("paper")):
+        text = json.dumps(config_to_json(cfg), allow_nan=False)
+        assert config_from_json(text) == cfg
 
 
-def test_unknown_override_is_rejected():
-    with pytest.raises(ValueError, match="unknown config fields"):
-        apply_overrides(TrainConfig(), {"epoch": 3})
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("{not json", "not valid JSON"),
+        ('{"kind": "Other"}', "'kind' must be one of"),
+        ({"epoch": 3}, "unknown field"),
+        ('{"kind": "TrainConfig"}', "no 'env'"),
+        ({"lr": -1}, "lr must be > 0"),
+        ({"env": {"n_agents": 1}}, "n_agents must be >= 2"),
+    ],
+)
+def test_bad_config_json_is_named(text, words):
+    if isinstance(text, dict):  # a valid file with one bad field
+        data = config_to_json(get_preset("paper"))
+        for key, value in text.items():
+            if isinstance(value, dict):
+                data[key] = {**data[key], **value}
+            else:
+                data[key] = value
+        text = json.dumps(data)
+    with pytest.raises(ConfigError, match=f"run/config.json: .*{words}"):
+        config_from_json(text, source="run/config.json")
+
+
+def test_run_env_config_fixes_the_runs_omega():
+    cfg = get_preset("paper").replace(seed=3)
+    env = run_env_config(cfg)
+    assert env.omega_seed == 3 and env.seed == 3
+    assert dataclasses.replace(env, omega_seed=None) == cfg.env
 
 
 @pytest.mark.parametrize(
     ("argv", "words"),
     [
-        (["--topology", "torus"], "unknown topology"),
-        (["--epochs", "0"], "epochs must be positive"),
+        (["--topology", "torus"], "--topology"),
+        (["--epochs", "0"], "epochs must be > 0"),
         (["--dt", "-1"], "dt must be"),
         (["--n-agents", "10", "--topology", "square_lattice"], "square"),
+        (["--device", "cuda:7"], "device"),
+        (["--preset", "nope"], "unknown --preset"),
     ],
 )
-def test_cli_bad_config_fails_at_start(tmp_path, capsys, argv, words):
+def test_cli_bad_config_fails_before_writing(tmp_path, capsys, argv, words):
     out = tmp_path / "run"
     assert main(["direct", *argv, "--out", str(out), "--no-progress"]) == 2
     assert words in capsys.readouterr().err
     assert not out.exists(), "a bad configuration must fail before writing anything"
 
 
-def test_cli_wrong_flag_type_is_an_argparse_error(capsys):
-    with pytest.raises(SystemExit) as err:
-        main(["direct", "--epochs", "many"])
-    assert err.value.code == 2
-    assert "--epochs" in capsys.readouterr().err
+def test_cli_help_lists_the_choices(capsys):
+    assert main(["direct", "--help"]) == 0
+    text = capsys.readouterr().out
+    for words in ("complete,erdos_renyi,square_lattice,watts_strogatz", "--resume DIR", "--out"):
+        assert words in text
+    assert "ph,centralised_mlp,distributed_mlp,gru" in text
 
 
-def test_config_json_round_trips(tmp_path):
-    from train.config import config_from_dict
-
-    cfg = get_preset("benchmark")
-    text = json.dumps(cfg.to_dict())
-    assert config_from_dict(json.loads(text)) == cfg
+def test_importing_the_direct_trainer_and_the_cli_does_not_import_torchrl():
+    code = (
+        "import sys, train, train.cli, train.direct, train.evaluation; "
+        "assert 'torchrl' not in sys.modules, 'torchrl imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

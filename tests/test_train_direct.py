@@ -1,8 +1,9 @@
-"""Direct trainer: CLI smoke run, exact resume, structural guarantees after training."""
+"""Direct trainer: CLI smoke run, exact resume, run folders, structural guarantees after training."""
 
-import dataclasses
 import json
 import math
+import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,8 @@ import torch
 from train import direct
 from train.cli import main
 from train.config import TrainConfig
-from train.direct import METRIC_FIELDS, build_problem, load_run, make_policy, train
+from train.direct import METRIC_FIELDS, build_problem, load_run, make_policy, resume, train
+from train.runio import RunFileError
 
 TINY = [
     "--n-agents", "8",
@@ -20,7 +22,7 @@ TINY = [
     "--n-train", "4",
     "--n-test", "16",
     "--lr", "0.05",
-    "--fine-check", "false",
+    "--no-fine-check",
     "--no-progress",
 ]  # fmt: skip
 
@@ -38,14 +40,14 @@ def tiny_config(**kw) -> TrainConfig:
         fine_check=False,
     )
     base.update(kw)
-    return TrainConfig(**base)
+    return TrainConfig().replace(**base)
 
 
 def test_cli_smoke_writes_metrics_and_loss_decreases(tmp_path: Path, capsys):
     out = tmp_path / "run"
     assert main(["direct", *TINY, "--out", str(out)]) == 0
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["n_agents"] == 8 and cfg["epochs"] == 12 and cfg["preset"] == "paper"
+    assert cfg["env"]["n_agents"] == 8 and cfg["epochs"] == 12 and cfg["preset"] == "paper"
     metrics = json.loads((out / "metrics.json").read_text())
     for name in METRIC_FIELDS:
         assert name in metrics, name
@@ -69,11 +71,9 @@ def test_cli_refuses_a_folder_holding_another_run(tmp_path: Path, capsys):
     assert main(["direct", *TINY, "--epochs", "1", "--out", str(out)]) == 0
     assert main(["direct", *TINY, "--epochs", "1", "--out", str(out)]) == 2
     assert "--resume" in capsys.readouterr().err
-    # --resume with another configuration is refused too, naming the field.
-    assert (
-        main(["direct", *TINY, "--epochs", "1", "--seed", "3", "--out", str(out), "--resume"]) == 2
-    )
-    assert "seed" in capsys.readouterr().err
+    # --resume keeps the run's configuration: another seed is refused, naming the field.
+    assert main(["direct", "--resume", str(out), "--seed", "3"]) == 2
+    assert "env" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("schedule", ["constant", "cosine"])
@@ -88,8 +88,8 @@ def test_resume_after_interruption_gives_identical_parameters(
     real_save = direct.save_checkpoint
     calls = {"n": 0}
 
-    def crashing_save(path, state):
-        real_save(path, state)
+    def crashing_save(folder, state):
+        real_save(folder, state)
         calls["n"] += 1
         if calls["n"] == 2:
             raise KeyboardInterrupt
@@ -98,10 +98,11 @@ def test_resume_after_interruption_gives_identical_parameters(
     with pytest.raises(KeyboardInterrupt):
         train(cfg, out=tmp_path / "cut", progress=False)
     monkeypatch.setattr(direct, "save_checkpoint", real_save)
-    assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["epoch"] == 4
+    assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)["epoch"] == 4
+    assert torch.load(tmp_path / "cut" / "checkpoint.prev.pt", weights_only=True)["epoch"] == 2
     assert not (tmp_path / "cut" / "metrics.json").exists()
 
-    resumed, metrics = train(cfg, out=tmp_path / "cut", resume=True, progress=False)
+    resumed, metrics = resume(tmp_path / "cut", progress=False)
     for (name, a), (_, b) in zip(
         ref.state_dict().items(), resumed.state_dict().items(), strict=True
     ):
@@ -109,7 +110,7 @@ def test_resume_after_interruption_gives_identical_parameters(
     ref_metrics = json.loads((tmp_path / "ref" / "metrics.json").read_text())
     assert metrics["losses"] == ref_metrics["losses"]
     # And the run can be reloaded from disk with the same parameters.
-    _, _, loaded, _ = load_run(tmp_path / "cut")
+    loaded = load_run(tmp_path / "cut").policy
     for (name, a), (_, b) in zip(
         ref.state_dict().items(), loaded.state_dict().items(), strict=True
     ):
@@ -126,7 +127,7 @@ def test_keep_best_ends_with_the_parameters_of_the_lowest_loss_epoch():
     assert metrics["best_epoch"] == best
     assert metrics["best_epoch_loss"] == losses[best]
     assert metrics["final_loss"] == pytest.approx(losses[best], rel=1e-9)
-    last, last_metrics = train(dataclasses.replace(cfg, keep_best=False), progress=False)
+    last, last_metrics = train(cfg.replace(keep_best=False), progress=False)
     assert last_metrics["losses"] == losses  # same training, only the returned parameters differ
     if best != len(losses) - 1:
         assert last_metrics["final_loss"] != pytest.approx(losses[best], rel=1e-9)
@@ -157,7 +158,7 @@ def test_divergence_stops_training_with_a_clear_error(monkeypatch):
 
 def test_divergence_with_keep_best_stops_and_keeps_the_best(monkeypatch):
     cfg = tiny_config(epochs=10, batch_size=0, dtype="float64", keep_best=True)
-    reference, ref_metrics = train(dataclasses.replace(cfg, epochs=3), progress=False)
+    reference, ref_metrics = train(cfg.replace(epochs=3), progress=False)
     _diverge_at(monkeypatch, 3, 1)
     policy, metrics = train(cfg, progress=False)
     assert metrics["diverged_epoch"] == 3
@@ -204,7 +205,7 @@ def test_discretisation_check_reports_a_finer_step():
     _, metrics = train(cfg, progress=False)
     assert 0.0 <= metrics["r_final_test_mean_fine"] <= 1.0 + 1e-6
     assert 0.0 <= metrics["r_hold_test_mean_fine"] <= 1.0 + 1e-6
-    assert metrics["fine_step_dt"] == pytest.approx(cfg.dt / 10)
+    assert metrics["fine_step_dt"] == pytest.approx(cfg.env.dt / 10)
     assert 0.0 <= metrics["u_sign_flip_rate"] <= 1.0
     assert metrics["euler_stiffness"] > 0 and metrics["bias_max_abs"] >= 0
 
@@ -215,7 +216,7 @@ def test_rollout_without_autograd_and_in_chunks_gives_the_same_numbers(policy, m
     memory measures only: bitwise the numbers of the autograd path and of one big sum."""
     from train import rollout as ro
 
-    cfg = TrainConfig(n_agents=8, n_train=3, n_test=4, policy=policy, fine_check=False)
+    cfg = TrainConfig().replace(n_agents=8, n_train=3, n_test=4, policy=policy, fine_check=False)
     problem = build_problem(cfg)
     pol = make_policy(cfg, problem.graph)
     args = (cfg, problem, pol, problem.test_theta0, problem.test_x0, 2 * cfg.n_steps)
@@ -228,3 +229,105 @@ def test_rollout_without_autograd_and_in_chunks_gives_the_same_numbers(policy, m
     for other in (without, chunked):
         for name in ("theta", "x", "u", "cost_per_ic", "energy", "r_final"):
             assert torch.equal(getattr(with_grad, name).detach(), getattr(other, name)), name
+
+
+def test_run_folder_holds_a_portable_policy_and_its_env(tmp_path: Path):
+    out = tmp_path / "run"
+    policy, metrics = train(tiny_config(epochs=2), out=out, progress=False)
+    names = {p.name for p in out.iterdir()}
+    assert {"config.json", "env.json", "policy.pt", "checkpoint.pt", "metrics.json"} <= names
+    run = load_run(out)
+    for (name, a), (_, b) in zip(
+        policy.state_dict().items(), run.policy.state_dict().items(), strict=True
+    ):
+        assert torch.equal(a, b), name
+    assert run.env_config.omega_seed == run.config.seed  # the network is fixed by the run
+    assert run.metrics["final_loss"] == metrics["final_loss"]
+
+
+def test_metrics_are_strict_json_with_null_for_nan(tmp_path: Path):
+    out = tmp_path / "run"
+    train(tiny_config(epochs=1, policy="gru", hidden=4, fine_check=True), out=out, progress=False)
+    text = (out / "metrics.json").read_text()
+    metrics = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in metrics.json"))
+    assert metrics["r_final_test_mean_fine"] is None  # the GRU has no finer step
+
+
+def test_resume_extends_a_constant_lr_run_exactly(tmp_path: Path):
+    ref, _ = train(tiny_config(epochs=6), out=tmp_path / "ref", progress=False)
+    train(tiny_config(epochs=4), out=tmp_path / "ext", progress=False)
+    extended, metrics = resume(tmp_path / "ext", progress=False, epochs=6)
+    assert metrics["epochs"] == 6 and len(metrics["losses"]) == 6
+    for a, b in zip(ref.parameters(), extended.parameters(), strict=True):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="only"):
+        resume(tmp_path / "ext", progress=False, lr=1.0)
+
+
+def test_cosine_run_cannot_be_extended(tmp_path: Path):
+    train(tiny_config(epochs=2, lr_schedule="cosine"), out=tmp_path / "run", progress=False)
+    with pytest.raises(ValueError, match="constant learning rate"):
+        resume(tmp_path / "run", progress=False, epochs=4)
+
+
+def test_cli_resume_needs_no_other_flag_and_extends_epochs(tmp_path: Path, capsys):
+    out = tmp_path / "run"
+    assert main(["direct", *TINY, "--epochs", "2", "--out", str(out)]) == 0
+    assert main(["direct", "--resume", str(out), "--epochs", "3", "--no-progress"]) == 0
+    assert json.loads((out / "metrics.json").read_text())["epochs"] == 3
+
+
+def test_cli_default_out_is_named_from_the_run_and_printed(tmp_path: Path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["direct", *TINY, "--epochs", "1", "--seed", "4"]) == 0
+    expected = Path("runs/paper-ph-watts_strogatz-seed4")
+    assert (expected / "metrics.json").exists()
+    assert str(expected) in capsys.readouterr().err
+
+
+def test_cli_out_that_is_a_file_or_unwritable_is_a_one_line_error(tmp_path: Path, capsys):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    assert main(["direct", *TINY, "--out", str(a_file)]) == 2
+    err = capsys.readouterr().err
+    assert "not a folder" in err and len(err.strip().splitlines()) == 1
+    if os.geteuid() != 0:  # root writes anywhere
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        assert main(["direct", *TINY, "--out", str(locked / "run")]) == 2
+        assert "writable" in capsys.readouterr().err
+
+
+def test_corrupt_files_are_named_and_the_previous_checkpoint_is_kept(tmp_path: Path, capsys):
+    out = tmp_path / "run"
+    train(tiny_config(epochs=4, checkpoint_every=2), out=out, progress=False)
+    (out / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    assert main(["direct", "--resume", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "checkpoint.pt" in err and "checkpoint.prev.pt" in err
+    (out / "config.json").write_text('{"kind": "TrainConfig", "env": {"n_agents": 8,')
+    with pytest.raises(RunFileError, match="config.json"):
+        load_run(out)
+    assert main(["direct", "--resume", str(out)]) == 2
+    assert "config.json" in capsys.readouterr().err
+
+
+def test_ctrl_c_writes_a_checkpoint_and_the_run_resumes_exactly(tmp_path: Path, monkeypatch):
+    cfg = tiny_config(epochs=6, checkpoint_every=100)
+    ref, _ = train(cfg, progress=False)
+    real, calls = direct.rollout, []
+
+    def rollout(*args, **kw):  # Ctrl-C in the middle of epoch 3's first step
+        calls.append(1)
+        if len(calls) == 5:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(direct, "rollout", rollout)
+    with pytest.raises(direct.Interrupted, match="after epoch 3"):
+        train(cfg, out=tmp_path / "run", progress=False)
+    monkeypatch.setattr(direct, "rollout", real)
+    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)["epoch"] == 3
+    resumed, _ = resume(tmp_path / "run", progress=False)
+    for a, b in zip(ref.parameters(), resumed.parameters(), strict=True):
+        assert torch.equal(a, b)

@@ -1,7 +1,5 @@
 """Gradients: BPTT through the discretised closed loop agrees with the adjoint method."""
 
-import dataclasses
-
 import pytest
 import torch
 
@@ -10,15 +8,15 @@ from train.config import TrainConfig
 from train.direct import build_problem, make_policy, rollout
 from train.rollout import adjoint_rollout, closed_loop_rollout
 
-SMALL = TrainConfig(
+SMALL = TrainConfig().replace(
     topology="complete",
     n_agents=5,
     n_train=3,
     dtype="float64",
-    horizon=1.0,
     dt=0.05,
-    x0_std=0.3,
-    theta0_scale=0.3,
+    max_steps=20,  # T = 1
+    x_std=0.3,
+    theta_scale=0.3,
     init_scale=0.2,  # moderate damping: the adjoint's backward state reconstruction stays accurate
 )
 
@@ -36,7 +34,7 @@ def test_bptt_and_adjoint_gradients_agree_and_converge():
     cost_adj, g_adj = _grads(policy, SMALL, problem, "adjoint")
     errors = {}
     for dt in (0.05, 0.005):
-        cfg = dataclasses.replace(SMALL, dt=dt, integrator="rk4", controller_step="rk4")
+        cfg = SMALL.replace(dt=dt, max_steps=round(1 / dt), integrator="rk4", controller_step="rk4")
         cost, g = _grads(policy, cfg, problem, "bptt")
         errors[dt] = float((g - g_adj).norm() / g_adj.norm())
         assert torch.isclose(cost, cost_adj, rtol=0.05)
@@ -82,7 +80,7 @@ def test_rollout_shapes_and_cost_definition():
             problem.omega,
             problem.edges,
             problem.coupling,
-            SMALL.dt,
+            SMALL.env.dt,
             n,
             record=True,
         )
@@ -92,4 +90,4 @@ def test_rollout_shapes_and_cost_definition():
     diff = ro.x[1:, :, :, None] - ro.x[1:, :, None, :]
     sin2 = torch.sin(diff).pow(2).sum(dim=(-1, -2)) / 5
     assert torch.allclose(ro.cost_per_ic, sin2.mean(0))
-    assert torch.allclose(ro.energy, SMALL.dt * (ro.u**2).sum(-1).sum(0))
+    assert torch.allclose(ro.energy, SMALL.env.dt * (ro.u**2).sum(-1).sum(0))

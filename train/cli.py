@@ -167,7 +167,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if argv and argv[0] in ("direct", "rl"):
             kind, rest = argv[0], argv[1:]
-            cfg, out, resume, progress = _parse_config(kind, rest, f"ph-train {kind}")
+            try:
+                cfg, out, resume, progress = _parse_config(kind, rest, f"ph-train {kind}")
+            except SystemExit as done:  # --help, or a bad flag (tyro printed why)
+                return 0 if done.code is None else int(done.code)
+            from .runio import check_device, check_out
+
+            check_device(cfg.env.device)  # every check before anything is printed or written
+            check_out(out, resume)
             print(f"run folder: {out}", file=sys.stderr)
             if kind == "direct":
                 from .direct import train

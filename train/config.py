@@ -517,8 +517,10 @@ def config_from_json(data: Any, source: str = "config") -> TrainConfig | RLConfi
     kind = kinds.get(data.pop("kind", None))
     if kind is None:
         raise ConfigError(f"{source}: 'kind' must be one of {tuple(kinds)}")
+    if "env" not in data:
+        raise ConfigError(f"{source}: no 'env' (the problem's configuration)")
     try:
-        env = KuramotoConfig.from_json(data.pop("env", {}))
+        env = KuramotoConfig.from_json(data.pop("env"))
         names = {f.name for f in dataclasses.fields(kind)}
         unknown = sorted(set(data) - names)
         if unknown:
