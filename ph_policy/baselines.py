@@ -39,7 +39,6 @@ import math
 import numpy as np
 import torch
 from torch import Tensor, nn
-from torchrl.modules import MLP, MultiAgentMLP
 
 from .controller import communication_pattern, dtype_name, graph_record
 
@@ -227,6 +226,8 @@ class CentralisedMLP(_StaticPolicy):
             "seed": int(seed),
             "dtype": dtype_name(dtype),
         }
+        from torchrl.modules import MLP  # imported here: ``import ph_policy`` stays light
+
         self.net = MLP(
             in_features=n_agents * input_dim,
             out_features=n_agents * input_dim,
@@ -307,6 +308,8 @@ class DistributedMLP(_StaticPolicy):
             "seed": int(seed),
             "dtype": dtype_name(dtype),
         }
+        from torchrl.modules import MultiAgentMLP
+
         self.net = MultiAgentMLP(
             n_agent_inputs=self.neigh.width * (input_dim + 1),
             n_agent_outputs=input_dim,
