@@ -210,8 +210,33 @@ on 30 grid points, cost and ``r`` on the frequencies, ``beta = 5e-8``. The gain 
 far above the gains any trained policy reaches; the envs clip to it, the direct trainer does not."""
 
 
+class _RunMixin:
+    """What every trainer's configuration derives from its ``env``: seed, horizon, ``replace``."""
+
+    env: KuramotoConfig
+
+    @property
+    def seed(self) -> int:
+        """The run's seed (``env.seed``)."""
+        return self.env.seed
+
+    @property
+    def n_steps(self) -> int:
+        """Sampling periods over the horizon (``env.max_steps``)."""
+        return self.env.max_steps
+
+    @property
+    def horizon(self) -> float:
+        """The horizon ``T = n_steps * dt``."""
+        return self.env.max_steps * self.env.dt
+
+    def replace(self, **changes: Any):
+        """A validated copy with ``changes``; names of ``env`` fields go to ``env``."""
+        return _replace(self, changes)
+
+
 @dataclass(frozen=True)
-class TrainConfig(PolicyConfig, EvalConfig):
+class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
     """Settings of one direct-training run (defaults: the authors' experiment, the ``paper`` preset).
 
     Direct training: Adam on the cost of eq. (opt_prob), gradients by backpropagation through the
@@ -269,28 +294,9 @@ class TrainConfig(PolicyConfig, EvalConfig):
             if self.env.plant != "second_order":
                 raise ConfigError("gradient='adjoint' supports plant='second_order' only")
 
-    @property
-    def seed(self) -> int:
-        """The run's seed (``env.seed``)."""
-        return self.env.seed
-
-    @property
-    def n_steps(self) -> int:
-        """Sampling periods over the horizon (``env.max_steps``)."""
-        return self.env.max_steps
-
-    @property
-    def horizon(self) -> float:
-        """The horizon ``T = n_steps * dt``."""
-        return self.env.max_steps * self.env.dt
-
-    def replace(self, **changes: Any) -> TrainConfig:
-        """A validated copy with ``changes``; names of ``env`` fields go to ``env``."""
-        return _replace(self, changes)
-
 
 @dataclass(frozen=True)
-class RLConfig(PolicyConfig, EvalConfig):
+class RLConfig(_RunMixin, PolicyConfig, EvalConfig):
     """Settings of one RL run (MAPPO / IPPO through TorchRL); defaults: the ``benchmark`` problem.
 
     The policy and its problem use the same fields as the direct trainer's; the rest are PPO's.
@@ -366,25 +372,6 @@ class RLConfig(PolicyConfig, EvalConfig):
                 f"minibatch_envs={self.minibatch_envs} must divide num_envs={self.num_envs} "
                 "(minibatches are whole episodes)"
             )
-
-    @property
-    def seed(self) -> int:
-        """The run's seed (``env.seed``)."""
-        return self.env.seed
-
-    @property
-    def n_steps(self) -> int:
-        """Steps per episode (``env.max_steps``)."""
-        return self.env.max_steps
-
-    @property
-    def horizon(self) -> float:
-        """The horizon ``T = n_steps * dt``."""
-        return self.env.max_steps * self.env.dt
-
-    def replace(self, **changes: Any) -> RLConfig:
-        """A validated copy with ``changes``; names of ``env`` fields go to ``env``."""
-        return _replace(self, changes)
 
     def direct_config(self) -> TrainConfig:
         """The direct trainer's view of the same problem, policy and evaluation.
