@@ -1,4 +1,4 @@
-"""Training speed of the direct trainer (issue 4, acceptance 3).
+"""Training speed of the direct trainer.
 
 Trains the pH controller on Watts-Strogatz with the ``paper``, ``paper_multi`` and ``benchmark``
 presets and prints the training-loop seconds and epochs per second of each (set-up and the final
@@ -10,17 +10,17 @@ whole budget).
     python benchmarks/train_speed.py            # paper (500 epochs) + 50 epochs of the others
     python benchmarks/train_speed.py --full     # every preset's full budget
     python benchmarks/train_speed.py --presets paper --repeat 3
+    python benchmarks/train_speed.py --paper-epochs 5 --epochs 2 --n-agents 16   # a quick check
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 import torch
 
-from train.config import get_preset
+from train.config import POLICIES, get_preset
 from train.direct import train
 
 
@@ -28,11 +28,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="*", default=["paper", "paper_multi", "benchmark"])
     parser.add_argument("--epochs", type=int, default=50, help="epochs of the non-paper presets")
+    parser.add_argument(
+        "--paper-epochs", type=int, default=None, help="epochs of paper (default: its 500)"
+    )
     parser.add_argument("--full", action="store_true", help="run every preset's full budget")
     parser.add_argument("--repeat", type=int, default=1, help="repeat each measurement")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest)")
     parser.add_argument("--topology", default="watts_strogatz")
-    parser.add_argument("--policy", default="ph")
+    parser.add_argument("--policy", default="ph", choices=POLICIES)
+    parser.add_argument("--n-agents", type=int, default=None, help="default: each preset's")
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {args.threads} thread(s), topology {args.topology}")
     print(
@@ -40,14 +44,16 @@ def main() -> None:
     )
     for name in args.presets:
         cfg = get_preset(name)
-        epochs = cfg.epochs if (args.full or name == "paper") else args.epochs
-        cfg = dataclasses.replace(
-            cfg,
-            epochs=epochs,
-            topology=args.topology,
-            policy=args.policy,
-            threads=args.threads,
-        )
+        if args.full:
+            epochs = cfg.epochs
+        elif name == "paper":
+            epochs = cfg.epochs if args.paper_epochs is None else args.paper_epochs
+        else:
+            epochs = args.epochs
+        changes = {"epochs": epochs, "topology": args.topology, "policy": args.policy}
+        if args.n_agents is not None:
+            changes["n_agents"] = args.n_agents
+        cfg = cfg.replace(threads=args.threads, **changes)
         for _ in range(args.repeat):
             t0 = time.perf_counter()
             _, m = train(cfg, progress=False)

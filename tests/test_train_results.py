@@ -1,11 +1,16 @@
-"""Results tables and figures: generated from runs' metrics, markers rewritten in place."""
+"""The paper pipeline (train.paper): tables generated from runs' metrics with the prose kept, the
+results plan, runs trained only when missing (an interrupted one resumed), the figures."""
 
 import json
 
 import pytest
+import torch
 
-from train.figures import ConstantGain, ensure_run, fig_uncontrolled, run_dir
-from train.results import PLAN, write_results
+from ph_policy import ConstantGain, plant_gain
+from train.config import get_preset
+from train.direct import train
+from train.paper.figures import ensure_run, fig_uncontrolled, run_dir
+from train.paper.results import PLAN, PRESET_PLANTS, write_results
 
 FAKE = {
     "r_final_train": 0.99999,
@@ -14,7 +19,18 @@ FAKE = {
     "r_hold_test_mean": 0.9991,
     "control_energy": 1234.5,
     "train_seconds": 3.25,
+    "r_final_test_mean_fine": None,  # strict JSON: a NaN (discrete-time policy) is null
 }
+
+TINY = dict(n_agents=8, n_train=1, n_test=4, fine_check=False, hold_factor=1)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
 
 
 def test_results_tables_come_from_metrics_and_keep_the_prose(tmp_path):
@@ -33,43 +49,47 @@ def test_results_tables_come_from_metrics_and_keep_the_prose(tmp_path):
     assert "Hand-written prose." in text and "More prose." in text and "stale" not in text
     row = next(line for line in text.splitlines() if line.startswith("| watts_strogatz | pH"))
     assert "0.99999" in row and "0.99876" in row and "0.95000" in row and "1.23e+03" in row
+    assert row.endswith("| n/a |")
     assert "| complete | pH (ours) | not run |" in text
+    for preset, plants in PRESET_PLANTS.items():
+        for plant in plants:
+            assert f"<!-- BEGIN table {preset} {plant} -->" in text
     assert "<!-- BEGIN one-ic finding -->" in text
     # Idempotent: a second pass leaves the file unchanged.
     write_results(runs, out, train_missing=False)
     assert out.read_text() == text
+    with pytest.raises(ValueError, match="unknown presets"):
+        write_results(runs, out, presets=["nope"], train_missing=False)
 
 
 def test_plan_covers_every_preset_topology_and_policy():
     assert len(PLAN) == len(set(PLAN)) == 4 * 4 * (1 + 1 + 2)
     assert PLAN[0] == ("paper", "second_order", "complete", "ph")
+    for preset, plant, topology, policy in PLAN:
+        # every entry is a valid configuration of its preset
+        get_preset(preset).replace(topology=topology, policy=policy, plant=plant)
 
 
-def test_a_run_made_with_other_settings_is_kept_aside_and_retrained(tmp_path):
-    tiny = dict(n_agents=8, n_train=1, n_test=4, fine_check=False, hold_factor=1)
-    out = ensure_run(tmp_path, "paper", "ph", "watts_strogatz", progress=False, epochs=2, **tiny)
-    first = json.loads((out / "metrics.json").read_text())
-    # Same settings (a resumable field aside): the finished run is reused as it is.
-    ensure_run(
-        tmp_path, "paper", "ph", "watts_strogatz", progress=False, epochs=2, threads=0, **tiny
-    )
-    assert json.loads((out / "metrics.json").read_text()) == first
-    # Other settings: the old folder is kept under another name and the run is trained anew.
-    ensure_run(tmp_path, "paper", "ph", "watts_strogatz", progress=False, epochs=3, **tiny)
-    assert json.loads((out / "metrics.json").read_text())["epochs"] == 3
-    stale = out.with_name(out.name + ".stale-0")
-    assert json.loads((stale / "metrics.json").read_text()) == first
+def test_a_finished_run_is_reused_and_an_interrupted_one_resumed(tmp_path):
+    out = ensure_run(tmp_path, "paper", "ph", "watts_strogatz", progress=False, epochs=2, **TINY)
+    assert out == run_dir(tmp_path, "paper", "ph", "watts_strogatz")
+    first = (out / "metrics.json").read_bytes()
+    # a finished run is reused as it is
+    ensure_run(tmp_path, "paper", "ph", "watts_strogatz", progress=False, epochs=2, **TINY)
+    assert (out / "metrics.json").read_bytes() == first
+    # a run without metrics.json resumes from its checkpoint: the same as an uninterrupted one
+    (out / "metrics.json").unlink()
+    ensure_run(tmp_path, "paper", "ph", "watts_strogatz", progress=False, epochs=3, **TINY)
+    resumed = json.loads((out / "metrics.json").read_text())
+    cfg = get_preset("paper").replace(topology="watts_strogatz", policy="ph", epochs=3, **TINY)
+    _, ref = train(cfg, progress=False)
+    assert resumed["epochs"] == 3 and resumed["losses"] == ref["losses"]
+    assert resumed["r_final_test_mean"] == ref["r_final_test_mean"]
 
 
 @pytest.mark.parametrize("policy", ["ph", "distributed_mlp"])
 def test_fields_a_policy_does_not_read_do_not_change_its_run(tmp_path, policy):
-    import dataclasses
-
-    from train.config import PH_FIELDS, get_preset, unused_fields
-    from train.direct import train
-
-    tiny = dict(n_agents=8, n_train=2, n_test=4, fine_check=False, hold_factor=1, epochs=2)
-    base = dataclasses.replace(get_preset("paper"), policy=policy, **tiny)
+    base = get_preset("paper").replace(policy=policy, **{**TINY, "n_train": 2}, epochs=2)
     other = {
         "epsilon": 0.3,
         "state_dim": 3,
@@ -81,29 +101,17 @@ def test_fields_a_policy_does_not_read_do_not_change_its_run(tmp_path, policy):
         "controller_step": "discrete_gradient",
         "hidden": 7,
     }
-    changed = dataclasses.replace(base, **{k: other[k] for k in unused_fields(policy)})
+    unused = base.unused_fields
+    assert set(unused) <= set(other) and unused
+    changed = base.replace(**{k: other[k] for k in unused})
     _, a = train(base, progress=False)
     _, b = train(changed, progress=False)
     assert a["losses"] == b["losses"] and a["r_final_test_mean"] == b["r_final_test_mean"]
     # A run started before such a change resumes after it.
     train(base, out=tmp_path / "r", progress=False)
-    _, resumed = train(changed, out=tmp_path / "r", resume=True, progress=False)
-    assert resumed["losses"] == a["losses"]
-    assert set(unused_fields(policy)) <= set(other) and set(PH_FIELDS) <= set(other)
-    # ...and the staleness check of the results plan ignores them: the run is reused.
-    out = ensure_run(tmp_path, "paper", policy, "watts_strogatz", progress=False, **tiny)
-    first = json.loads((out / "metrics.json").read_text())
-    ensure_run(
-        tmp_path,
-        "paper",
-        policy,
-        "watts_strogatz",
-        progress=False,
-        **tiny,
-        **{k: other[k] for k in unused_fields(policy)},
-    )
-    assert json.loads((out / "metrics.json").read_text()) == first
-    assert not out.with_name(out.name + ".stale-0").exists()
+    _, resumed = train(changed.replace(epochs=3), out=tmp_path / "r", resume=True, progress=False)
+    _, ref = train(base.replace(epochs=3), progress=False)
+    assert resumed["losses"] == ref["losses"]
 
 
 def test_uncontrolled_figure_is_written(tmp_path):
@@ -112,10 +120,7 @@ def test_uncontrolled_figure_is_written(tmp_path):
 
 
 def test_constant_gain_gives_the_plant_gain_through_plant_gain():
-    import torch
-
-    from ph_policy import plant_gain
-
+    """The uncontrolled figure's reference policy: every node applies the gain at every step."""
     pol = ConstantGain(4, gain=2.0)
     state = pol.initial_state((3,), dtype=torch.float64)
     _, u = pol.step(state, torch.zeros(3, 4, 1, dtype=torch.float64), 0.1)

@@ -1,9 +1,10 @@
 """RL trainer (train.rl): the env is the direct trainer's problem, the pH actor's mean is the pH
-controller's output, tiny MAPPO / IPPO runs complete with finite losses, resume is exact, bad
-configurations fail clearly, and the same PPO runs on torchrl's PettingZooWrapper."""
+controller's output, the loss's recurrent replay reproduces the collected batch, tiny MAPPO / IPPO
+runs complete with finite losses, resume is exact, run folders are protected, bad configurations
+fail at construction, and the same PPO runs on torchrl's PettingZooWrapper."""
 
-import dataclasses
 import json
+import os
 import warnings
 
 import pytest
@@ -12,34 +13,37 @@ from tensordict import TensorDict
 from tensordict.nn import InteractionType, set_interaction_type
 
 import kuramoto_env
+import ph_policy
+from kuramoto_env import ConfigError, KuramotoConfig
 from ph_policy import plant_gain
 from train.cli import main
-from train.direct import (
-    METRIC_FIELDS,
-    build_problem,
-    evaluate,
-    make_policy,
-    sample_initial_conditions,
+from train.config import (
+    RLConfig,
+    config_from_json,
+    config_to_json,
+    get_preset,
+    get_rl_preset,
+    run_env_config,
 )
+from train.direct import METRIC_FIELDS, build_problem, evaluate, make_policy, rollout
+from train.evaluation import load_policy_and_config
 from train.rl import (
     PPO,
-    RLConfig,
-    load_rl_run,
+    load_config,
     make_actor,
     make_critic,
     make_env,
-    rl_config_from_dict,
-    train_config,
+    resolved_reward_scale,
     train_rl,
-    validate_rl,
 )
-from train.rollout import closed_loop_rollout
+from train.runio import RunFileError
 
-# N = 8, 8 networks x one 60-step episode = 480 frames per batch; a small held-out set.
+# N = 8, 8 networks x one 20-step episode = 160 frames per batch; a small held-out set.
 TINY = dict(
-    n_agents=8, num_envs=8, minibatch_envs=4, ppo_epochs=2, n_test=16, curve_ics=16,
-    fine_check=False, eval_every=1,
+    n_agents=8, max_steps=20, num_envs=8, minibatch_envs=4, ppo_epochs=2, n_test=16,
+    curve_ics=16, fine_check=False, hold_factor=2, eval_every=1,
 )  # fmt: skip
+FPB = 8 * 20
 
 
 @pytest.fixture(autouse=True)
@@ -52,36 +56,48 @@ def _one_thread():
 
 
 def tiny(**kw) -> RLConfig:
-    return RLConfig(**{**TINY, "frames": 480, **kw})
+    return get_rl_preset("benchmark").replace(**{**TINY, "frames": FPB, **kw})
 
 
-def _problem(cfg):
-    tcfg = train_config(cfg)
-    return tcfg, build_problem(tcfg)
+def _setup(cfg):
+    """The direct view of ``cfg``, its problem, policy, PHPolicy module, actor and env."""
+    tcfg = cfg.direct_config()
+    problem = build_problem(tcfg)
+    policy = make_policy(tcfg, problem.comm_graph)
+    module, actor = make_actor(policy, cfg.env.dt, cfg.init_log_std, cfg.controller_step)
+    return tcfg, problem, policy, module, actor, make_env(cfg, module)
+
+
+def _same_parameters(a, b) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
 # --------------------------------------------------------------------------- the problem
 def test_env_is_the_direct_trainers_problem():
-    cfg = tiny(topology="watts_strogatz")
-    tcfg, problem = _problem(cfg)
-    assert tcfg.preset == "benchmark" and tcfg.theta0_dist == "uniform"
-    env = make_env(cfg, tcfg, problem).base_env
+    cfg = tiny(topology="watts_strogatz", n_test=8)  # n_test = num_envs: one reset = held-out set
+    tcfg = cfg.direct_config()
+    problem = build_problem(tcfg)
+    assert tcfg.env == cfg.env and tcfg.preset == "benchmark"
+    env = make_env(cfg).base_env
+    assert env.config == run_env_config(cfg) == problem.network.config
     assert sorted(env.network.graph.edges) == sorted(problem.graph.edges)
     assert torch.equal(env.omega, problem.omega.expand(cfg.num_envs, -1))
     assert torch.equal(env.coupling, torch.full((cfg.num_envs, 1), problem.coupling))
-    assert env.config.dt == tcfg.dt and env.config.max_steps == tcfg.n_steps
-    assert env.config.plant == tcfg.plant and env.config.beta == tcfg.beta
-    # a full reset draws with the direct trainer's law (uniform phases, x ~ N(0, x0_std^2))
-    env.ic_generator.manual_seed(123)
+    # the trainer reseeds the env every batch: fresh initial conditions, the same network
+    env.set_seed(12345)
+    assert torch.equal(env.omega, problem.omega.expand(cfg.num_envs, -1))
+    assert torch.equal(env.coupling, torch.full((cfg.num_envs, 1), problem.coupling))
+    # a reset draws with the direct trainer's law: seeded with the held-out seed, it is the
+    # held-out set itself (uniform phases, x ~ N(0, x_std^2))
+    env.set_seed(cfg.resolved_test_seed(cfg.env))
     td = env.reset()
-    theta, x = sample_initial_conditions(
-        tcfg, cfg.num_envs, torch.Generator().manual_seed(123), problem.omega
-    )
-    torch.testing.assert_close(td["state"], torch.cat([theta, x], -1), rtol=0, atol=0)
-    assert td["state"][:, : cfg.n_agents].abs().max() <= tcfg.theta0_scale
-    torch.testing.assert_close(
-        td["agents", "observation"][..., 0], x, rtol=0, atol=0
-    )  # y_i = x_i first
+    n = cfg.env.n_agents
+    expected = torch.cat([problem.test_theta0, problem.test_x0], -1)
+    torch.testing.assert_close(td["state"], expected, rtol=0, atol=0)
+    assert td["state"][:, :n].abs().max() <= cfg.env.theta_scale
+    obs = td["agents", "observation"]
+    torch.testing.assert_close(obs[..., 0], problem.test_x0, rtol=0, atol=0)  # y_i = x_i first
     # a partial reset redraws only the flagged networks
     flag = torch.zeros(cfg.num_envs, 1, dtype=torch.bool)
     flag[2] = True
@@ -92,19 +108,16 @@ def test_env_is_the_direct_trainers_problem():
 
 def test_ph_actor_mean_is_exactly_the_controller_output():
     cfg = tiny()
-    tcfg, problem = _problem(cfg)
-    policy = make_policy(tcfg, problem.graph)
-    module, actor = make_actor(policy, tcfg.dt)
-    env = make_env(cfg, tcfg, problem, module)
+    _, _, policy, _, actor, env = _setup(cfg)
     gen = torch.Generator().manual_seed(0)
-    state = torch.randn(cfg.num_envs, cfg.n_agents, policy.state_dim, generator=gen)
+    state = torch.randn(cfg.num_envs, cfg.env.n_agents, policy.state_dim, generator=gen)
     td = env.reset()
     td.set(("agents", "ph_state"), state)
     td.set("is_init", torch.zeros(cfg.num_envs, 1, dtype=torch.bool))
     with set_interaction_type(InteractionType.DETERMINISTIC):
         out = actor(td.clone())
     y = td["agents", "observation"][..., :1]
-    next_state, u = policy.step(state, y, tcfg.dt)
+    next_state, u = policy.step(state, y, cfg.env.dt)
     gain = plant_gain(u).unsqueeze(-1)  # the plant's input, (B, N, 1) as the env's action
     assert torch.equal(out["agents", "loc"], gain)
     assert torch.equal(out["agents", "action"], gain)
@@ -117,22 +130,17 @@ def test_ph_actor_mean_is_exactly_the_controller_output():
 
 def test_deterministic_env_rollout_is_the_direct_closed_loop():
     cfg = tiny()
-    tcfg, problem = _problem(cfg)
-    policy = make_policy(tcfg, problem.graph)
-    module, actor = make_actor(policy, tcfg.dt)
-    env = make_env(cfg, tcfg, problem, module)
+    tcfg, problem, policy, _, actor, env = _setup(cfg)
     theta0, x0 = problem.test_theta0[: cfg.num_envs], problem.test_x0[: cfg.num_envs]
     start = env.reset(
         TensorDict({"state": torch.cat([theta0, x0], -1)}, [cfg.num_envs]), set_state=True
     )
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
-        td = env.rollout(tcfg.n_steps, actor, tensordict=start, auto_reset=False)
-        ref = closed_loop_rollout(
-            policy, tcfg.plant, theta0, x0, problem.omega, problem.edges, problem.coupling,
-            tcfg.dt, tcfg.n_steps, record=True, fused=False,
-        )  # fmt: skip
+        td = env.rollout(cfg.n_steps, actor, tensordict=start, auto_reset=False)
+        ref = rollout(tcfg, problem, policy, theta0, x0, record=True)
+    assert td.batch_size == (cfg.num_envs, cfg.n_steps)
     torch.testing.assert_close(td["agents", "action"][..., 0], ref.u.transpose(0, 1))
-    torch.testing.assert_close(td["next", "state"][:, -1, cfg.n_agents :], ref.x[-1])
+    torch.testing.assert_close(td["next", "state"][:, -1, cfg.env.n_agents :], ref.x[-1])
 
 
 @pytest.mark.parametrize("centralised", [True, False])
@@ -153,71 +161,98 @@ def test_critics_see_what_their_algorithm_says(centralised):
         assert not torch.allclose(v[:, 0], v[:, 1])
 
 
+@pytest.mark.parametrize("name", ["ph", "gru"])
+def test_recurrent_replay_reproduces_the_collected_batch(name):
+    """Before any update, PHPolicy in recurrent mode (as in the loss) replays each collected
+    trajectory from its t = 0 state to the collected means, states and log-probabilities."""
+    from torchrl.collectors import Collector
+    from torchrl.modules import set_recurrent_mode
+
+    cfg = tiny(policy=name, num_envs=4, max_steps=10, minibatch_envs=2)
+    _, _, _, _, actor, env = _setup(cfg)
+    with torch.random.fork_rng(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        torch.manual_seed(0)
+        # two episodes per trajectory: the replay must reset the state at the episode boundary
+        collector = Collector(env, actor, frames_per_batch=4 * 20, total_frames=4 * 20)
+        with set_interaction_type(InteractionType.RANDOM):
+            data = next(iter(collector))
+        collector.shutdown()
+    assert data.batch_size == (4, 20) and data["is_init"][:, 10].all()
+    recorded = data.get(("agents", "ph_state"))
+    assert recorded[:, 1:].abs().sum() > 0
+    scrambled = data.clone()  # the stored states after t = 0 are not read
+    scrambled.get(("agents", "ph_state"))[:, 1:] = torch.randn_like(recorded[:, 1:])
+    with torch.no_grad(), set_recurrent_mode(True):
+        replay = actor(scrambled.clone())
+        dist = actor.get_dist(scrambled.clone())
+    torch.testing.assert_close(replay["agents", "loc"], data["agents", "loc"])
+    torch.testing.assert_close(
+        replay["next", "agents", "ph_state"], data["next", "agents", "ph_state"]
+    )
+    log_prob = dist.log_prob(data["agents", "action"])
+    torch.testing.assert_close(log_prob, data["agents", "action_log_prob"].reshape(log_prob.shape))
+
+
 # --------------------------------------------------------------------------- tiny runs
 def _finite_losses(m):
     for k, v in m["final_losses"].items():
-        assert v == v and abs(v) < float("inf"), k
+        assert v is not None and abs(v) < float("inf"), k
     for k in ("loss_objective", "loss_critic", "loss_entropy"):
         assert all(torch.isfinite(torch.tensor(m["history"][k]))), k
 
 
+def _strict(text: str):
+    def bad(token):
+        raise AssertionError(f"not strict JSON: {token}")
+
+    return json.loads(text, parse_constant=bad)
+
+
 @pytest.mark.parametrize("algo", ["mappo", "ippo"])
-def test_tiny_run_writes_metrics(tmp_path, algo):
-    cfg = tiny(algo=algo, frames=960)
+def test_tiny_run_writes_the_run_folder(tmp_path, algo):
+    cfg = tiny(algo=algo, frames=2 * FPB)
+    rng = torch.get_rng_state()
     policy, m = train_rl(cfg, out=tmp_path, progress=False)
-    on_disk = json.loads((tmp_path / "metrics.json").read_text())
-    for k in (*METRIC_FIELDS, "frames", "curve"):
+    assert torch.equal(torch.get_rng_state(), rng)  # the caller's global RNG is left alone
+    on_disk = _strict((tmp_path / "metrics.json").read_text())
+    for k in (*METRIC_FIELDS, "frames", "curve", "history"):
         assert k in on_disk, k
-    assert on_disk["frames"] == 960 and on_disk["epochs"] == 2
-    assert on_disk["curve"]["frames"] == [0, 480, 960]
+    assert on_disk["frames"] == 2 * FPB and on_disk["epochs"] == 2
+    assert on_disk["curve"]["frames"] == [0, FPB, 2 * FPB]
+    assert on_disk["r_final_test_mean_fine"] is None  # NaN (no fine check) is null in the file
     assert 0.0 <= on_disk["r_final_test_mean"] <= 1.0
     _finite_losses(on_disk)
-    assert (tmp_path / "checkpoint.pt").exists() and (tmp_path / "config.json").exists()
-    # the parameters moved
-    fresh = make_policy(train_config(cfg), build_problem(train_config(cfg)).graph)
-    moved = [
-        not torch.equal(a, b) for a, b in zip(policy.parameters(), fresh.parameters(), strict=True)
-    ]
-    assert any(moved)
-    # load_rl_run gives back the trained policy, and the direct trainer's evaluation of it
-    loaded_cfg, tcfg, problem, loaded, metrics = load_rl_run(tmp_path)
-    assert loaded_cfg == cfg and metrics["frames"] == 960
-    for a, b in zip(policy.state_dict().values(), loaded.state_dict().values(), strict=True):
-        assert torch.equal(a, b)
+    for name in ("config.json", "env.json", "policy.pt", "checkpoint.pt"):
+        assert (tmp_path / name).exists(), name
+    # every parameter moved, J (A) and Lambda (d) included: the loss replays the trajectories
+    fresh = make_policy(cfg.direct_config(), build_problem(cfg.direct_config()).comm_graph)
+    for (k, a), b in zip(policy.named_parameters(), fresh.parameters(), strict=True):
+        assert not torch.equal(a, b), k
+    # the folder gives back the configuration, the env and the trained policy
+    assert load_config(tmp_path) == cfg
+    env_json = _strict((tmp_path / "env.json").read_text())
+    assert KuramotoConfig.from_json(env_json) == run_env_config(cfg)
+    loaded = ph_policy.load_policy(tmp_path / "policy.pt")
+    assert _same_parameters(policy, loaded)
+    tcfg, again = load_policy_and_config(tmp_path)
+    assert tcfg == cfg.direct_config() and _same_parameters(policy, again)
+    # ... and the direct trainer's evaluation of it is the run's
+    problem = build_problem(tcfg)
     assert evaluate(tcfg, problem, loaded)["r_final_test_mean"] == m["r_final_test_mean"]
 
 
-@pytest.mark.parametrize("name", ["mlp", "distributed_mlp", "gru"])
+@pytest.mark.parametrize("name", ["centralised_mlp", "distributed_mlp", "gru"])
 def test_tiny_run_baselines(name):
-    _, m = train_rl(tiny(policy=name), progress=False)
+    policy, m = train_rl(tiny(policy=name), progress=False)
+    assert isinstance(policy, torch.nn.Module)
     _finite_losses(m)
-    assert m["frames"] == 480
+    assert m["frames"] == FPB and m["policy"] == name
 
 
-def test_recomputed_states_equal_the_collected_ones():
-    """Before any update the states PPO recomputes are the ones the collector recorded."""
-    from torchrl.collectors import Collector
-
-    cfg = tiny(policy="gru")
-    tcfg, problem = _problem(cfg)
-    policy = make_policy(tcfg, problem.graph)
-    module, actor = make_actor(policy, tcfg.dt)
-    env = make_env(cfg, tcfg, problem, module)
-    critic = make_critic(env.base_env.network.obs_dim, cfg.n_agents, centralised=True)
-    ppo = PPO(module, actor, critic, cfg)
-    collector = Collector(env, actor, frames_per_batch=480, total_frames=480)
-    data = ppo.prepare(next(iter(collector)))
-    collector.shutdown()
-    recorded = data.get(("agents", "ph_state")).clone()
-    assert recorded.abs().sum() > 0
-    with torch.no_grad():
-        ppo.recompute_states(data)
-    torch.testing.assert_close(data.get(("agents", "ph_state")), recorded)
-
-
-def test_resume_gives_the_same_parameters(tmp_path, monkeypatch):
-    cfg = tiny(frames=3 * 480, checkpoint_every=1)
-    ref, _ = train_rl(cfg, out=tmp_path / "ref", progress=False)
+def test_resume_gives_the_same_run(tmp_path, monkeypatch):
+    cfg = tiny(frames=3 * FPB, checkpoint_every=1)
+    ref, m_ref = train_rl(cfg, out=tmp_path / "ref", progress=False)
     calls = {"n": 0}
     update = PPO.update
 
@@ -231,26 +266,53 @@ def test_resume_gives_the_same_parameters(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         train_rl(cfg, out=tmp_path / "cut", progress=False)
     monkeypatch.setattr(PPO, "update", update)
-    assert not (tmp_path / "cut" / "metrics.json").exists()
-    resumed, m = train_rl(cfg, out=tmp_path / "cut", resume=True, progress=False)
-    for a, b in zip(ref.state_dict().values(), resumed.state_dict().values(), strict=True):
-        assert torch.equal(a, b)
-    assert m["curve"]["frames"] == [0, 480, 960, 1440]
+    cut = tmp_path / "cut"
+    assert not (cut / "metrics.json").exists()
+    # a corrupt checkpoint is named, with the way back to the previous one (batch 1) ...
+    (cut / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(RunFileError, match="rename .*checkpoint.prev.pt"):
+        train_rl(cfg, out=cut, resume=True, progress=False)
+    os.replace(cut / "checkpoint.prev.pt", cut / "checkpoint.pt")
+    # ... from which the run resumes to the uninterrupted run's parameters and numbers
+    resumed, m = train_rl(cfg, out=cut, resume=True, progress=False)
+    assert _same_parameters(ref, resumed)
+    assert m["curve"] == m_ref["curve"] and m["history"] == m_ref["history"]
+    assert m["curve"]["frames"] == [0, FPB, 2 * FPB, 3 * FPB]
     # a finished run can be extended (batch k does not depend on the budget), not shortened
     longer, _ = train_rl(
-        dataclasses.replace(cfg, frames=4 * 480), out=tmp_path / "ref", resume=True, progress=False
+        cfg.replace(frames=4 * FPB), out=tmp_path / "ref", resume=True, progress=False
     )
-    assert not torch.equal(next(longer.parameters()), next(ref.parameters()))
+    assert not _same_parameters(longer, ref)
     with pytest.raises(ValueError, match="cannot be shortened"):
-        train_rl(dataclasses.replace(cfg, frames=480), out=tmp_path / "ref", resume=True)
+        train_rl(cfg.replace(frames=FPB), out=tmp_path / "ref", resume=True, progress=False)
 
 
 def test_out_folder_is_protected(tmp_path):
-    train_rl(tiny(), out=tmp_path, progress=False)
+    out = tmp_path / "run"
+    train_rl(tiny(), out=out, progress=False)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
     with pytest.raises(ValueError, match="already holds a run"):
-        train_rl(tiny(), out=tmp_path, progress=False)
+        train_rl(tiny(), out=out, progress=False)
     with pytest.raises(ValueError, match="another configuration"):
-        train_rl(tiny(lr=1e-3), out=tmp_path, resume=True, progress=False)
+        train_rl(tiny(lr=1e-3), out=out, resume=True, progress=False)
+    with pytest.raises(ValueError, match="another configuration"):
+        train_rl(tiny(n_agents=9, topology="square_lattice"), out=out, resume=True, progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # checked before writing
+    with pytest.raises(ValueError, match="no run there"):
+        train_rl(tiny(), out=tmp_path / "empty", resume=True, progress=False)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="not a folder"):
+        train_rl(tiny(), out=tmp_path / "file", progress=False)
+    direct = tmp_path / "direct"
+    direct.mkdir()
+    (direct / "config.json").write_text(json.dumps(config_to_json(get_preset("paper"))))
+    with pytest.raises(RunFileError, match="not an RL run"):
+        train_rl(tiny(), out=direct, resume=True, progress=False)
+    (direct / "config.json").write_text("{not json")
+    with pytest.raises(RunFileError, match="config.json"):
+        load_config(direct)
+    with pytest.raises(TypeError, match="RLConfig"):
+        train_rl(get_preset("paper"), progress=False)
 
 
 # --------------------------------------------------------------------------- configuration
@@ -258,138 +320,150 @@ def test_out_folder_is_protected(tmp_path):
     "changes, match",
     [
         ({"algo": "sac"}, "algo"),
-        ({"policy": "centralised_mlp"}, "policy"),
+        ({"policy": "mlp"}, "policy"),
         ({"topology": "ring"}, "topology"),
-        ({"preset": "nope"}, "preset"),
         ({"frames": 0}, "frames"),
         ({"lr": -1.0}, "lr"),
         ({"lr": "fast"}, "lr"),
         ({"gamma": 1.5}, "gamma"),
-        ({"num_envs": 8, "minibatch_envs": 3}, "divide"),
+        ({"minibatch_envs": 5}, "divide"),
         ({"reward_mode": "team"}, "reward_mode"),
+        ({"cost_on": "frequencies"}, "cost_on"),
         ({"init_log_std": float("nan")}, "init_log_std"),
         ({"topology": "square_lattice", "n_agents": 8}, "square"),
         ({"share_critic": 1}, "share_critic"),
+        ({"max_steps": None}, "max_steps"),
+        ({"resample_omega": True}, "resample_omega"),
+        ({"epochs": 3}, "unknown"),
     ],
 )
-def test_bad_config_errors(changes, match):
-    with pytest.raises(ValueError, match=match):
-        validate_rl(dataclasses.replace(RLConfig(), **changes))
+def test_bad_config_errors_at_construction(changes, match):
+    with pytest.raises(ConfigError, match=match):
+        get_rl_preset().replace(**changes)
 
 
-def test_config_round_trip_and_unknown_keys():
-    cfg = tiny(algo="ippo", reward_mode="local")
-    assert rl_config_from_dict(cfg.to_dict()) == cfg
-    with pytest.raises(ValueError, match="unknown RL config fields"):
-        rl_config_from_dict({**cfg.to_dict(), "epochs": 3})
+def test_config_json_round_trip_and_bad_files():
+    cfg = tiny(algo="ippo", reward_mode="global", policy="gru", share_critic=False)
+    data = config_to_json(cfg)
+    assert data["kind"] == "RLConfig"
+    text = json.dumps(data, allow_nan=False)
+    assert config_from_json(json.loads(text)) == cfg
+    assert config_from_json(text) == cfg
+    with pytest.raises(ConfigError, match="unknown field"):
+        config_from_json({**data, "epochs": 3})
+    with pytest.raises(ConfigError, match="run/config.json.*lr"):
+        config_from_json({**data, "lr": -1.0}, source="run/config.json")
+    with pytest.raises(ConfigError, match="kind"):
+        config_from_json({k: v for k, v in data.items() if k != "kind"})
+
+
+def _status(argv) -> int:
+    """``main``'s exit status, returned or raised (an argument error exits through SystemExit)."""
+    try:
+        return main(argv)
+    except SystemExit as err:
+        return err.code
 
 
 def test_cli(tmp_path, capsys):
-    args = ["rl", "--algo", "ippo", "--policy", "distributed_mlp", "--frames", "240"]
+    run = tmp_path / "run"
+    args = ["rl", "--algo", "ippo", "--policy", "distributed_mlp", "--frames", "80"]
     args += ["--n-agents", "9", "--topology", "square_lattice", "--num-envs", "4"]
-    args += ["--minibatch-envs", "2", "--n-test", "8", "--fine-check", "false"]
-    assert main([*args, "--out", str(tmp_path / "run"), "--no-progress"]) == 0
-    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["frames"] == 240
-    assert main(["rl", "--algo", "ppo", "--out", str(tmp_path / "bad")]) == 2
+    args += ["--max-steps", "20", "--minibatch-envs", "2", "--n-test", "8", "--no-fine-check"]
+    assert _status([*args, "--out", str(run), "--no-progress"]) == 0
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["frames"] == 80 and m["algo"] == "ippo" and m["policy"] == "distributed_mlp"
+    cfg = load_config(run)
+    assert cfg.env.n_agents == 9 and cfg.env.topology == "square_lattice" and not cfg.fine_check
+    # --resume DIR needs no other flag; --frames extends the run
+    assert _status(["rl", "--resume", str(run), "--frames", "160", "--no-progress"]) == 0
+    assert json.loads((run / "metrics.json").read_text())["frames"] == 160
+    capsys.readouterr()
+    assert _status(["rl", "--resume", str(run), "--lr", "0.1"]) == 2
+    assert "lr" in capsys.readouterr().err
+    assert _status(["rl", "--algo", "ppo", "--out", str(tmp_path / "bad")]) == 2
     assert "algo" in capsys.readouterr().err
+    assert _status(["rl", "--minibatch-envs", "5", "--out", str(tmp_path / "bad")]) == 2
+    assert "minibatch_envs" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
 
 
 # --------------------------------------------------------------------------- PettingZoo
 def test_same_ppo_on_the_pettingzoo_wrapper():
-    """The path of a PettingZoo user: torchrl's PettingZooWrapper, group "oscillator"."""
+    """The path of a PettingZoo user: the run's env through kuramoto_env.parallel_env and
+    torchrl's PettingZooWrapper (all agents in one group), the trainer's actor, critic and PPO."""
     from torchrl.collectors import Collector
     from torchrl.envs import InitTracker, PettingZooWrapper, TransformedEnv
+    from torchrl.envs.utils import MarlGroupMapType
 
-    from ph_policy import PortHamiltonianController
-
-    n = 6
+    cfg = tiny(num_envs=1, minibatch_envs=1)
+    tcfg = cfg.direct_config()
+    problem = build_problem(tcfg)
+    policy = make_policy(tcfg, problem.comm_graph)
+    n, steps = cfg.env.n_agents, cfg.n_steps
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        par = kuramoto_env.parallel_env(
-            n_agents=n, topology="watts_strogatz", max_steps=20, reward_mode="global", seed=0
-        )
-        base = PettingZooWrapper(par, seed=0)
-    graph = par.unwrapped.network.comm_graph if hasattr(par, "unwrapped") else par.network.graph
-    policy = PortHamiltonianController(graph, seed=0)
-    module, actor = make_actor(policy, par.config.dt, group="oscillator")
+        par = kuramoto_env.parallel_env(config=run_env_config(cfg))
+        base = PettingZooWrapper(par, group_map=MarlGroupMapType.ALL_IN_ONE_GROUP, seed=0)
+    assert sorted(par.unwrapped.network.graph.edges) == sorted(problem.graph.edges)
+    module, actor = make_actor(policy, cfg.env.dt, cfg.init_log_std)
     env = TransformedEnv(base, InitTracker())
     env.append_transform(module.make_tensordict_primer(env))
-    obs_dim = env.full_observation_spec["oscillator", "observation"].shape[-1]
-    critic = make_critic(obs_dim, n, centralised=True, group="oscillator")
-    ppo = PPO(module, actor, critic, tiny(num_envs=1, minibatch_envs=1), group="oscillator")
+    obs_dim = env.full_observation_spec["agents", "observation"].shape[-1]
+    critic = make_critic(obs_dim, n, centralised=True, seed=1)
+    ppo = PPO(actor, critic, cfg, reward_scale=resolved_reward_scale(cfg))
     before = [p.detach().clone() for p in policy.parameters()]
-    with warnings.catch_warnings():
+    with torch.random.fork_rng(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        collector = Collector(env, actor, frames_per_batch=40, total_frames=80)
+        torch.manual_seed(0)
+        collector = Collector(env, actor, frames_per_batch=2 * steps, total_frames=4 * steps)
         for data in collector:
             data = ppo.prepare(data)
-            assert data.batch_size == (1, 40)
-            assert data["is_init"][0, 20].all()  # the second episode starts a fresh state
-            assert torch.equal(data["oscillator", "ph_state"][0, 20], torch.zeros(n, 2))
+            assert data.batch_size == (1, 2 * steps)
+            assert data["is_init"][0, steps].all()  # the second episode starts a fresh state
+            assert torch.equal(data["agents", "ph_state"][0, steps], torch.zeros(n, 2))
             losses = ppo.update(data, torch.Generator().manual_seed(0))
-            assert all(v == v for v in losses.values())
+            assert all(v == v and abs(v) < float("inf") for v in losses.values())
+            collector.update_policy_weights_()
         collector.shutdown()
     assert any(not torch.equal(a, p) for a, p in zip(before, policy.parameters(), strict=True))
 
 
 # --------------------------------------------------------------------------- docs/rl.md
 def test_rl_results_table_and_figure(tmp_path, monkeypatch):
-    """The table shows a run's own numbers, "not run" for the others; prose is kept."""
-    from train.rl_results import rl_run_dir, write_rl_results
+    """The table shows each run's own numbers and "not run" for the others; prose is kept."""
+    from train.paper import rl_results
+    from train.paper.rl_results import rl_run_dir, write_rl_results
 
-    runs = tmp_path / "runs"
+    # the constant-gain block: two gains on 4 held-out conditions (the N = 64 networks)
+    monkeypatch.setattr(rl_results, "CONSTANT_GAINS", (0.0, 20.0))
+    monkeypatch.setattr(rl_results, "CONSTANT_ICS", 4)
+
+    runs, direct_runs = tmp_path / "runs", tmp_path / "direct"
     _, m = train_rl(tiny(), out=rl_run_dir(runs, "watts_strogatz", "mappo", "ph"), progress=False)
+    # a direct run: its frames come from its own config.json (epochs x n_train x max_steps)
+    d = direct_runs / "benchmark" / "ph" / "watts_strogatz"
+    d.mkdir(parents=True)
+    dcfg = get_preset("benchmark").replace(n_train=3, batch_size=0, epochs=7, max_steps=11)
+    (d / "config.json").write_text(json.dumps(config_to_json(dcfg)))
+    direct = {
+        "epochs": 7, "r_final_test_mean": 0.99876, "r_final_test_min": 0.95,
+        "r_hold_test_mean": 0.9991, "control_energy": 1234.5, "train_seconds": 3.25,
+    }  # fmt: skip
+    (d / "metrics.json").write_text(json.dumps(direct))
     doc = tmp_path / "rl.md"
     doc.write_text("# RL\n\nprose kept\n\n<!-- BEGIN rl table -->\nold\n<!-- END rl table -->\n")
-    out, fig = write_rl_results(
-        runs, tmp_path / "no_direct", doc, tmp_path / "figs", train_missing=False
-    )
+    out, fig = write_rl_results(runs, direct_runs, doc, tmp_path / "figs", train_missing=False)
     text = out.read_text()
-    assert "prose kept" in text and "old" not in text
+    assert "prose kept" in text and "\nold\n" not in text
     row = next(line for line in text.splitlines() if "| pH (ours) | MAPPO |" in line)
-    assert f"{m['r_final_test_mean']:.5f}" in row and f"{m['frames']:,}" in row
+    assert f"{m['r_final_test_mean']:.5f}" in row and f"| {m['frames']:,} |" in row
+    row = next(
+        line for line in text.splitlines() if "| watts_strogatz | pH (ours) | direct" in line
+    )
+    assert "0.99876" in row and "0.95000" in row and f"| {7 * 3 * 11:,} |" in row
     assert "| square_lattice | pH (ours) | MAPPO | not run |" in text
-    assert "| watts_strogatz | pH (ours) | direct | not run |" in text
+    assert "| watts_strogatz | distributed GRU | direct | not run |" in text
+    for topo in rl_results.RL_TOPOLOGIES:
+        assert f"| {topo} | 0 |" in text and f"| {topo} | 20 |" in text
     assert fig.exists() and fig.stat().st_size > 0
-    # After a change of the preset's pH settings the run's numbers are no longer shown.
-    from train import config as train_cfg
-
-    bench = train_cfg.PRESETS["benchmark"]
-    monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, epsilon=0.3))
-    write_rl_results(runs, tmp_path / "no_direct", doc, tmp_path / "figs", train_missing=False)
-    row = next(line for line in doc.read_text().splitlines() if "| pH (ours) | MAPPO |" in line)
-    assert "stale" in row and f"{m['r_final_test_mean']:.5f}" not in row
-
-
-@pytest.mark.parametrize("policy", ["ph", "distributed_mlp"])
-def test_a_run_on_another_preset_is_stale(tmp_path, monkeypatch, policy):
-    """A run is current while the preset's problem and policy settings stay; a run without
-    problem.json (made before it existed) is current only if its checkpoint re-evaluates to
-    its stored numbers bitwise."""
-    from train import config as train_cfg
-    from train.rl import PROBLEM_FILE
-    from train.rl_results import _problem_is_current
-
-    cfg = tiny(policy=policy)
-    train_rl(cfg, out=tmp_path, progress=False)
-    assert _problem_is_current(tmp_path)
-    (tmp_path / PROBLEM_FILE).unlink()
-    assert _problem_is_current(tmp_path)  # legacy run: re-evaluated, same numbers
-    assert (tmp_path / PROBLEM_FILE).exists()  # ... and the file written for it
-    # A field added after the run (so missing from its file) reads as its default, as it was then.
-    stored = json.loads((tmp_path / PROBLEM_FILE).read_text())
-    del stored["amplitude"]
-    (tmp_path / PROBLEM_FILE).write_text(json.dumps(stored))
-    assert _problem_is_current(tmp_path)
-    # A pH-only setting of the preset changes: stale for pH, current for a baseline.
-    bench = train_cfg.PRESETS["benchmark"]
-    monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, epsilon=0.3))
-    assert _problem_is_current(tmp_path) == (policy != "ph")
-    (tmp_path / PROBLEM_FILE).unlink()
-    assert _problem_is_current(tmp_path) == (policy != "ph")
-    # A setting of the problem changes: stale for every policy.
-    monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, x0_std=0.4))
-    assert not _problem_is_current(tmp_path)
-    # Direct-training settings do not enter an RL run.
-    monkeypatch.setitem(train_cfg.PRESETS, "benchmark", dataclasses.replace(bench, epochs=3))
-    assert _problem_is_current(tmp_path)
