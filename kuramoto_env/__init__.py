@@ -6,21 +6,24 @@ Public API (everything else may change):
   ``stage_cost``, ``edge_sin2``, ``critical_coupling``), ``make_graph``, ``edge_list``,
   ``EdgeList``, ``neighbour_table``, ``validate_graph``;
 - configuration and core: :class:`KuramotoConfig`, :class:`KuramotoNetwork` (with
-  ``sample_initial_state``), ``new_generator``;
-- front-ends: :func:`parallel_env` (PettingZoo), ``KuramotoSync-v0`` / :class:`KuramotoGymEnv` /
+  ``sample_initial_state``), ``new_generator``, :class:`EpisodeCore` (the episode logic every
+  front-end calls: seeding, resets, steps, episode ends, autoreset);
+- front-ends: :func:`parallel_env` and :func:`env` (PettingZoo, parallel and AEC),
+  ``KuramotoSync-v0`` / :class:`KuramotoGymEnv` /
   :class:`KuramotoVectorEnv` (Gymnasium), ``kuramoto_env.torchrl.KuramotoTorchEnv`` (TorchRL, imported
   lazily so that ``import kuramoto_env`` does not import torchrl).
 
 Importing the package registers ``KuramotoSync-v0`` with Gymnasium and ``kuramoto_sync_v0`` with
-PettingZoo's registry.
+PettingZoo's registries (parallel and AEC).
 """
 
 from . import physics
 from .config import ConfigError, KuramotoConfig
+from .episode import EpisodeCore
 from .graphs import TOPOLOGIES, EdgeList, edge_list, make_graph, neighbour_table, validate_graph
 from .gym_env import KuramotoGymEnv, KuramotoVectorEnv
 from .network import KuramotoNetwork, new_generator
-from .pettingzoo_env import KuramotoParallelEnv, parallel_env
+from .pettingzoo_env import KuramotoParallelEnv, env, parallel_env
 from .physics import (
     critical_coupling,
     edge_sin2,
@@ -35,6 +38,7 @@ __all__ = [
     "TOPOLOGIES",
     "ConfigError",
     "EdgeList",
+    "EpisodeCore",
     "KuramotoConfig",
     "KuramotoGymEnv",
     "KuramotoNetwork",
@@ -43,6 +47,7 @@ __all__ = [
     "critical_coupling",
     "edge_list",
     "edge_sin2",
+    "env",
     "make_graph",
     "neighbour_table",
     "new_generator",

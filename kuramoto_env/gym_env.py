@@ -1,10 +1,11 @@
 """Gymnasium views of a Kuramoto network: one centralised agent, single or natively batched.
 
-``gym.make("KuramotoSync-v0")`` gives :class:`KuramotoGymEnv` (wrapped in a ``TimeLimit`` of 29
-steps by the registry); ``gym.make_vec("KuramotoSync-v0", num_envs=B,
-vectorization_mode="vector_entry_point")`` gives :class:`KuramotoVectorEnv`, which steps ``B``
-networks as one batch of tensors. Both are thin adapters over :class:`~kuramoto_env.KuramotoNetwork`,
-with the same physics, observations and rewards as the PettingZoo and TorchRL envs.
+``gym.make("KuramotoSync-v0")`` gives :class:`KuramotoGymEnv`; ``gym.make_vec("KuramotoSync-v0",
+num_envs=B, vectorization_mode="vector_entry_point")`` gives :class:`KuramotoVectorEnv`, which steps
+``B`` networks as one batch of tensors. Both truncate episodes themselves after ``max_steps``
+(default 29; ``gym.make(..., max_steps=50)`` gives 50-step episodes). Both are thin adapters over
+:class:`~kuramoto_env.episode.EpisodeCore`, with the same physics, observations, rewards and random
+draws as the PettingZoo and TorchRL envs.
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .config import KuramotoConfig
-from .episode import RESET_OPTIONS, NetworkEpisode
-from .network import KuramotoNetwork, new_generator
+from .episode import EpisodeCore, StepOutput
+from .network import KuramotoNetwork
 from .pettingzoo_env import observation_bounds
 from .render import RENDER_MODES, KuramotoRenderer, check_render_mode
 
@@ -60,8 +61,10 @@ class KuramotoGymEnv(gym.Env):
                     in the PettingZoo env
     Reward          ``sum_i r_i = -stage_cost(z_k, u_k)`` (eq. (opt_prob)) at the state
                     the step starts from; per-agent rewards in ``info["agent_rewards"]``
-    Termination     divergence (``info["reason"]``); truncation: ``max_steps`` or the
-                    registry's ``TimeLimit`` (29 steps)
+    Info            ``"r_phase"``, ``"r_frequency"``: ``r(theta)``, ``r(x)`` after the
+                    step or reset; ``"agent_rewards"`` ``(N,)``; ``"reason"`` on divergence
+    Termination     divergence (``info["reason"]``); truncation after ``max_steps``
+                    (default 29)
     ==============  ===================================================================
 
     Args:
@@ -84,51 +87,40 @@ class KuramotoGymEnv(gym.Env):
         self.observation_space, self.action_space = _centralised_spaces(self.network)
         n = self.config.n_agents
         self.state_space = spaces.Box(-np.inf, np.inf, (2 * n,), dtype=np.float32)
-        self._episode = NetworkEpisode(self.network, track_r=render_mode is not None)
+        self.core = EpisodeCore(self.network, track_r=render_mode is not None)
         self._renderer: KuramotoRenderer | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode (``options``: ``theta``, ``x``, ``omega``; see the PettingZoo env)."""
         super().reset(seed=seed)
-        obs = self._episode.reset(seed, options)
-        return obs.to(torch.float32).cpu().numpy(), {}
+        self.core.reset(seed, options)
+        return self.core.observation_array(), self.core.info()
 
     def step(self, action: Any):
         """Apply the gains ``action (N,)``."""
-        if self._episode.theta is None:
+        if self.core.theta is None:
             raise RuntimeError("call reset() before step()")
-        cfg = self.config
+        cfg, net = self.config, self.network
         u = _check_action(action, (cfg.n_agents,), cfg.action_low, cfg.action_high)
-        res = self._episode.step(
-            torch.as_tensor(u, dtype=self.network.dtype, device=self.network.device)
-        )
-        rewards = res.reward.to(torch.float64).cpu().numpy()
-        info: dict[str, Any] = {"agent_rewards": rewards}
-        if res.reason is not None:
-            info["reason"] = res.reason
-        obs = res.observation.to(torch.float32).cpu().numpy()
-        return obs, float(rewards.sum()), res.terminated, res.truncated, info
+        out = self.core.step(torch.as_tensor(u, dtype=net.dtype, device=net.device))
+        rewards = out.reward.to(torch.float64).cpu().numpy()
+        info = {"agent_rewards": rewards, **self.core.info(out)}
+        obs = self.core.observation_array()
+        return obs, float(rewards.sum()), out.any_terminated, bool(out.truncated), info
 
     def state(self) -> np.ndarray:
         """Global state ``[theta, theta_dot]`` as float32 ``(2N,)``."""
-        return self._episode.state()
+        return self.core.state_array()
 
     def render(self):
         """Draw the current state (see :class:`~kuramoto_env.render.KuramotoRenderer`)."""
         if self.render_mode is None:
             return None
-        if self._renderer is None:
-            self._renderer = KuramotoRenderer(self.network.graph, self.render_mode, self.config.dt)
-        ep = self._episode
-        return self._renderer.draw(
-            ep.theta.cpu().numpy(), ep.x.cpu().numpy(), ep.r_phase, ep.r_freq
-        )
+        return _draw(self, self.render_mode, 0)
 
     def close(self) -> None:
         """Close the render window, if any."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        _close_renderer(self)
 
 
 class KuramotoVectorEnv(VectorEnv):
@@ -136,19 +128,28 @@ class KuramotoVectorEnv(VectorEnv):
 
     Spaces: ``single_observation_space`` / ``single_action_space`` are those of
     :class:`KuramotoGymEnv`; the batched spaces add a leading ``B``. Rewards ``(B,)`` are
-    ``-stage_cost`` per network (per-agent rewards in ``infos["agent_rewards"] (B, N)``).
-    Autoreset: next-step (Gymnasium's default): the step after a network terminated or was truncated
-    resets it and returns its first observation, reward 0 and no flags. Divergence sets
-    ``infos["diverged"]`` (with the mask ``infos["_diverged"]``).
+    ``-stage_cost`` per network. Autoreset: next-step (Gymnasium's default): the step after a
+    network terminated or was truncated resets it and returns its first observation, reward 0 and
+    no flags.
 
-    Each network has its own ``omega`` and ``K`` (drawn at seeding from the env's generator) and
-    its own state; all share the graph.
+    Infos (Gymnasium's vector layout, each key with its mask ``"_key"``): ``"r_phase"``,
+    ``"r_frequency"`` ``(B,)``; ``"agent_rewards"`` ``(B, N)`` (masked out for a network reset in
+    the step); on divergence ``"diverged"`` ``(B,)`` and ``"reason"`` (an object array of strings).
+
+    Seeding: all networks draw from the env's one generator, in the order of
+    :mod:`kuramoto_env.episode` (``reset(seed=s)``: ``omega (B, N)``, then ``theta(0) (B, N)``,
+    then ``x(0) (B, N)``), the numbers of ``KuramotoTorchEnv(num_envs=B)`` seeded ``s``. For
+    ``B = 1`` this is the single env seeded ``s``; for ``B > 1`` it is not the sync vector env
+    (``gym.make_vec(..., vectorization_mode="sync")`` seeds its sub-env ``i`` with ``s + i``):
+    network ``i`` here is not the single env seeded ``s + i``.
+
+    Each network has its own ``omega`` and ``K`` and its own state; all share the graph.
 
     Args:
         num_envs: the batch size ``B``.
-        max_episode_steps: truncation limit (what ``gym.make_vec`` passes from the registry);
-            overrides ``max_steps``.
-        render_mode: ``None`` or ``"rgb_array"`` (renders network 0).
+        max_episode_steps: PettingZoo's and Gymnasium's name for ``max_steps`` (what
+            ``gym.make_vec`` passes); give one of the two.
+        render_mode: ``None`` or ``"rgb_array"`` (:meth:`render` returns one frame per network).
         config: a :class:`~kuramoto_env.KuramotoConfig`; keyword arguments override its fields.
         **kwargs: configuration fields.
     """
@@ -170,143 +171,112 @@ class KuramotoVectorEnv(VectorEnv):
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if max_episode_steps is not None:
+            if "max_steps" in kwargs:
+                raise ValueError("give max_steps or max_episode_steps, not both")
             kwargs["max_steps"] = max_episode_steps
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.network = net = KuramotoNetwork(config, **kwargs)
-        self.config = cfg = net.config
+        self.config = net.config
         self.num_envs = num_envs
         self.render_mode = render_mode
         self.single_observation_space, self.single_action_space = _centralised_spaces(net)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        n = cfg.n_agents
-        shape = (num_envs, n)
-        self.theta = torch.zeros(shape, dtype=net.dtype, device=net.device)
-        self.x = torch.zeros_like(self.theta)
-        self.steps = np.zeros(num_envs, dtype=np.int64)
-        self._autoreset = np.zeros(num_envs, dtype=bool)
+        self.core = EpisodeCore(net, (num_envs,), autoreset=True, track_r=render_mode is not None)
         self._renderer: KuramotoRenderer | None = None
-        self._seed(cfg.seed)
-
-    def _seed(self, seed: int | None) -> None:
-        self.generator = new_generator(seed)
-        omega = self.network.sample_omega((self.num_envs,), self.generator)
-        self.omega = self.network.to_physics(omega)
-        self.coupling = self.network.coupling_over_n(omega)
-
-    def _fresh(self, mask: torch.Tensor) -> None:
-        """Sample new initial conditions for the networks in ``mask (B,)``."""
-        net = self.network
-        if net.config.resample_omega:
-            omega = net.sample_omega((self.num_envs,), self.generator)
-            self.omega = torch.where(mask[:, None], net.to_physics(omega), self.omega)
-            self.coupling = torch.where(mask[:, None], net.coupling_over_n(omega), self.coupling)
-        theta, x = net.sample_initial_state((self.num_envs,), self.generator, self.omega)
-        self.theta = torch.where(mask[:, None], theta, self.theta)
-        self.x = torch.where(mask[:, None], x, self.x)
-        self.steps[mask.cpu().numpy()] = 0
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset all networks (or those in ``options["reset_mask"]``).
 
-        ``seed`` reseeds the generator (and redraws every ``omega``). ``options`` may hold
-        ``"theta"``, ``"x"``, ``"omega"`` of shape ``(N,)`` or ``(B, N)`` for exact initial
-        conditions, and ``"reset_mask"`` ``(B,)`` bool for a partial reset.
+        ``seed`` reseeds the env's generator and redraws ``omega`` (the reset networks take
+        theirs). ``options`` may hold ``"theta"``,
+        ``"x"``, ``"omega"`` of shape ``(N,)`` or ``(B, N)`` for exact initial conditions, and
+        ``"reset_mask"`` ``(B,)`` bool for a partial reset.
         """
-        if seed is not None:
-            self._seed(seed)
-        net, b, n = self.network, self.num_envs, self.config.n_agents
         options = dict(options or {})
-        reset_mask = options.pop("reset_mask", None)
-        mask_np = np.ones(b, dtype=bool) if reset_mask is None else np.asarray(reset_mask, bool)
-        if mask_np.shape != (b,):
-            raise ValueError(f"reset_mask must have shape ({b},), got {mask_np.shape}")
-        mask = torch.as_tensor(mask_np, device=net.device)
-        given = {}
-        for key, value in options.items():
-            if key not in RESET_OPTIONS:
-                import warnings
-
-                warnings.warn(f"reset option {key!r} is ignored", stacklevel=2)
-                continue
-            arr = np.asarray(value, dtype=np.float64)
-            if arr.shape not in ((n,), (b, n)) or not np.all(np.isfinite(arr)):
+        mask = options.pop("reset_mask", None)
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
                 raise ValueError(
-                    f"reset option {key!r} must be finite with shape ({n},) or ({b}, {n})"
+                    f"reset_mask must be a bool array of shape ({self.num_envs},), got "
+                    f"{mask.dtype} {mask.shape}"
                 )
-            given[key] = torch.as_tensor(arr, dtype=net.dtype, device=net.device).expand(b, n)
-        if "x" in given and self.config.plant == "first_order":
-            raise ValueError("reset option 'x' is not allowed for the first-order plant")
-        if "omega" in given:
-            self.omega = torch.where(mask[:, None], given["omega"], self.omega)
-            self.coupling = net.coupling_over_n(self.omega)
-        self._fresh(mask)
-        for key in ("theta", "x"):
-            if key in given:
-                setattr(self, key, torch.where(mask[:, None], given[key], getattr(self, key)))
-        self._autoreset[mask_np] = False
-        return self._obs(), {}
+        self.core.reset(seed, options, mask)
+        present = np.ones(self.num_envs, bool) if mask is None else mask
+        return self.core.observation_array(), self._infos(None, present)
 
     def step(self, actions: Any):
         """Step every network with ``actions (B, N)``; next-step autoreset of finished ones."""
         cfg, net = self.config, self.network
         u = _check_action(actions, (self.num_envs, cfg.n_agents), cfg.action_low, cfg.action_high)
-        u_t = torch.as_tensor(u, dtype=net.dtype, device=net.device)
-        theta, x, reward = net.step_and_reward(
-            self.theta, self.x, u_t, self.omega, self.coupling, self.generator
+        out = self.core.step(torch.as_tensor(u, dtype=net.dtype, device=net.device))
+        agent_rewards = out.reward.to(torch.float64).cpu().numpy()
+        return (
+            self.core.observation_array(),
+            agent_rewards.sum(-1),
+            out.terminated.cpu().numpy(),
+            out.truncated.cpu().numpy(),
+            self._infos(out, np.ones(self.num_envs, bool), agent_rewards),
         )
-        bad = net.diverged(theta, x)
-        bad_np = bad.cpu().numpy()
-        if bad_np.any():
-            lim = cfg.divergence_threshold
-            reward = net.sanitize_reward(reward)
-            theta = torch.nan_to_num(theta, nan=0.0, posinf=lim, neginf=-lim)
-            x = torch.nan_to_num(x, nan=0.0, posinf=lim, neginf=-lim).clamp(-lim, lim)
-        self.theta, self.x = theta, x
-        self.steps += 1
-        terminated = bad_np.copy()
-        truncated = np.zeros(self.num_envs, dtype=bool)
-        if cfg.max_steps is not None:
-            truncated = (self.steps >= cfg.max_steps) & ~terminated
-        agent_rewards = reward.to(torch.float64).cpu().numpy()
-        if self._autoreset.any():
-            redo = self._autoreset.copy()
-            self._fresh(torch.as_tensor(redo, device=net.device))
-            agent_rewards[redo] = 0.0
-            terminated[redo] = False
-            truncated[redo] = False
-            bad_np = bad_np & ~redo
-        self._autoreset = terminated | truncated
-        infos: dict[str, Any] = {"agent_rewards": agent_rewards}
-        if bad_np.any():
-            infos["diverged"] = bad_np
-            infos["_diverged"] = bad_np.copy()
-        return self._obs(), agent_rewards.sum(-1), terminated, truncated, infos
 
     def state(self) -> np.ndarray:
         """Global states ``[theta, theta_dot]`` as float32 ``(B, 2N)``."""
-        return self.network.global_state(self.theta, self.x).to(torch.float32).cpu().numpy()
+        return self.core.state_array()
 
-    def render(self):
-        """Render network 0 (``rgb_array`` only)."""
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """One ``uint8 (H, W, 3)`` frame per network (``rgb_array``), as sync vector envs return."""
         if self.render_mode is None:
             return None
-        if self._renderer is None:
-            self._renderer = KuramotoRenderer(self.network.graph, "rgb_array", self.config.dt)
-        th, x = self.theta[0].cpu().numpy(), self.x[0].cpu().numpy()
-        r = [float(self.network.order_parameter(self.theta[0]))]
-        rx = [float(self.network.order_parameter(self.x[0]))]
-        return (self._renderer.draw(th, x, r, rx),)
+        return tuple(_draw(self, "rgb_array", i) for i in range(self.num_envs))
 
     def close_extras(self, **kwargs: Any) -> None:
         """Drop the renderer."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        _close_renderer(self)
 
-    def _obs(self) -> np.ndarray:
-        return self.network.observe(self.theta, self.x).to(torch.float32).cpu().numpy()
+    def _infos(
+        self, out: StepOutput | None, present: np.ndarray, agent_rewards: np.ndarray | None = None
+    ) -> dict[str, Any]:
+        core = self.core
+        r = (out.order_parameters if out is not None else core.order_parameters()).cpu().numpy()
+        r = r.astype(np.float64)
+        infos: dict[str, Any] = {
+            "r_phase": r[0],
+            "_r_phase": present.copy(),
+            "r_frequency": r[1],
+            "_r_frequency": present.copy(),
+        }
+        if out is None:
+            return infos
+        stepped = np.ones(self.num_envs, bool) if out.reset is None else ~out.reset.cpu().numpy()
+        infos["agent_rewards"] = agent_rewards
+        infos["_agent_rewards"] = stepped
+        if out.any_terminated:
+            bad = np.array([reason is not None for reason in out.reasons])
+            infos["diverged"], infos["_diverged"] = bad, bad.copy()
+            infos["reason"] = np.array(out.reasons, dtype=object)
+            infos["_reason"] = bad.copy()
+        return infos
+
+
+def _draw(env: KuramotoGymEnv | KuramotoVectorEnv, mode: str, index: int) -> np.ndarray | None:
+    """Draw network ``index`` of ``env`` with its (lazily built) renderer."""
+    core, cfg = env.core, env.config
+    if core.theta is None:
+        raise RuntimeError("call reset() before render()")
+    if env._renderer is None:
+        env._renderer = KuramotoRenderer(env.network.graph, mode, cfg.dt, cfg.horizon)
+    n = cfg.n_agents
+    theta = core.theta.detach().reshape(-1, n)[index].cpu().numpy()
+    x = core.x.detach().reshape(-1, n)[index].cpu().numpy()
+    return env._renderer.draw(theta, x, *core.r_history(index))
+
+
+def _close_renderer(env: KuramotoGymEnv | KuramotoVectorEnv) -> None:
+    if env._renderer is not None:
+        env._renderer.close()
+        env._renderer = None
 
 
 def make_vector_env(

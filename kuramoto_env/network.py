@@ -22,7 +22,12 @@ from .config import KuramotoConfig
 from .graphs import edge_list, make_graph, neighbour_table, validate_graph
 from .physics import edge_sin2, order_parameter, plant_step, plant_step_and_cost
 
-__all__ = ["KuramotoNetwork", "new_generator"]
+__all__ = ["KuramotoNetwork", "new_generator", "entropy_seed"]
+
+
+def entropy_seed() -> int:
+    """A seed from OS entropy (63 bits), what :func:`new_generator` uses for ``seed=None``."""
+    return int(np.random.SeedSequence().generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
 
 
 def new_generator(seed: int | None) -> torch.Generator:
@@ -33,9 +38,7 @@ def new_generator(seed: int | None) -> torch.Generator:
     numbers on every device and in every dtype. Never touches the global RNG.
     """
     gen = torch.Generator()
-    if seed is None:
-        seed = int(np.random.SeedSequence().generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
-    gen.manual_seed(int(seed))
+    gen.manual_seed(entropy_seed() if seed is None else int(seed))
     return gen
 
 
@@ -158,25 +161,17 @@ class KuramotoNetwork:
         """``value`` on the network's device in its dtype."""
         return value.to(device=self.device, dtype=self.dtype)
 
-    def sample_initial_state(
-        self,
-        batch_shape: tuple[int, ...],
-        generator: torch.Generator,
-        omega: Tensor | None = None,
+    def draw_initial_state(
+        self, batch_shape: tuple[int, ...], generator: torch.Generator
     ) -> tuple[Tensor, Tensor]:
-        """Sample initial conditions ``(theta(0), x(0))``, each ``(*batch_shape, N)``.
+        """The law of the initial conditions: ``(theta(0), x(0))``, float64 on the CPU.
 
         ``theta_i(0) ~ N(0, theta_scale^2)`` (``theta_dist="normal"``, the paper's) or
-        ``U(-theta_scale, theta_scale)`` (``"uniform"``); ``x_i(0) ~ N(0, x_std^2)`` (the paper's
-        ``(theta, x) ~ N(0, 0.1^2)``). For the first-order plant ``x(0)`` is the frequency before
-        any gain is applied, ``omega`` (which must then be given); ``x`` is still drawn, so both
-        plants consume the generator alike. The draws use only ``generator`` (all ``theta`` first,
-        then all ``x``), on the CPU in float64, then cast to the network's device and dtype.
-
-        Args:
-            batch_shape: leading shape ``B`` (``()`` for one network).
-            generator: a CPU ``torch.Generator`` (:func:`new_generator`).
-            omega: natural frequencies ``(*batch_shape, N)`` (first-order plant only).
+        ``U(-theta_scale, theta_scale)`` (``"uniform"``), then ``x_i(0) ~ N(0, x_std^2)`` (the
+        paper's ``(theta, x) ~ N(0, 0.1^2)``): all ``theta`` of the batch first, then all ``x``,
+        each of shape ``(*batch_shape, N)``, from ``generator`` only. ``x`` is drawn for both
+        plants (the first-order plant then replaces it by ``omega``, see
+        :meth:`sample_initial_state`), so both consume the generator alike.
         """
         cfg = self.config
         shape = (*batch_shape, self.n_agents)
@@ -186,10 +181,30 @@ class KuramotoNetwork:
             draw = torch.rand(shape, generator=generator, dtype=torch.float64)
             theta = cfg.theta_scale * (2.0 * draw - 1.0)
         x = cfg.x_std * torch.randn(shape, generator=generator, dtype=torch.float64)
-        if cfg.plant == "first_order":
+        return theta, x
+
+    def sample_initial_state(
+        self,
+        batch_shape: tuple[int, ...],
+        generator: torch.Generator,
+        omega: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Sample initial conditions ``(theta(0), x(0))``, each ``(*batch_shape, N)``.
+
+        The draws of :meth:`draw_initial_state`, cast to the network's device and dtype. For the
+        first-order plant ``x(0)`` is the frequency before any gain is applied, ``omega`` (which
+        must then be given).
+
+        Args:
+            batch_shape: leading shape ``B`` (``()`` for one network).
+            generator: a CPU ``torch.Generator`` (:func:`new_generator`).
+            omega: natural frequencies ``(*batch_shape, N)`` (first-order plant only).
+        """
+        theta, x = self.draw_initial_state(batch_shape, generator)
+        if self.config.plant == "first_order":
             if omega is None:
                 raise ValueError("the first-order plant needs omega to set x(0) = omega")
-            x = omega.detach().to(device="cpu", dtype=torch.float64).expand(shape).clone()
+            x = omega.detach().to(device="cpu", dtype=torch.float64).expand(x.shape).clone()
         return self.to_physics(theta), self.to_physics(x)
 
     # ------------------------------------------------------------------ the step
@@ -266,13 +281,16 @@ class KuramotoNetwork:
             return -(cost.sum(-1, keepdim=True) / self.n_agents).expand(cost.shape)
         return -cost
 
+    def draw_disturbance(self, batch_shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
+        """The disturbance of one step, ``w ~ N(0, noise_std^2)``, float64 on the CPU, ``(*B, N)``."""
+        shape = (*batch_shape, self.n_agents)
+        return self.config.noise_std * torch.randn(shape, generator=generator, dtype=torch.float64)
+
     def _disturbance(self, theta, generator, w):
         if w is None and self.config.noise_std > 0:
             if generator is None:
                 raise ValueError("noise_std > 0 needs a generator for the disturbance")
-            w = self.config.noise_std * torch.randn(
-                theta.shape, generator=generator, dtype=torch.float64
-            )
+            w = self.draw_disturbance(theta.shape[:-1], generator)
             w = w.to(device=theta.device, dtype=theta.dtype)
         return w
 
@@ -326,8 +344,10 @@ class KuramotoNetwork:
 
     def diverged(self, theta: Tensor, x: Tensor) -> Tensor:
         """``(*B,)`` bool: some ``|x_i| > divergence_threshold`` or a non-finite state."""
-        within = x.abs().amax(-1) <= self.config.divergence_threshold
-        return ~within | ~torch.isfinite(theta).all(-1)
+        # theta - theta is 0, or NaN where theta is not finite; the inf-norm keeps NaN, which
+        # fails the <= test: five small ops on the hot path instead of eight
+        x_max = torch.linalg.vector_norm(x + (theta - theta), float("inf"), dim=-1)
+        return ~(x_max <= self.config.divergence_threshold)
 
     def divergence_reason(self, theta: Tensor, x: Tensor) -> str:
         """A human-readable reason for the divergence of one network (``theta``, ``x`` of ``(N,)``)."""

@@ -1,7 +1,8 @@
-"""PettingZoo parallel environment: every oscillator of a Kuramoto network is an agent.
+"""PettingZoo environments: every oscillator of a Kuramoto network is an agent.
 
-Use :func:`kuramoto_env.parallel_env` (or ``pettingzoo.make("parallel", "kuramoto_sync_v0")``), which
-returns a :class:`KuramotoParallelEnv`.
+:func:`kuramoto_env.parallel_env` (or ``pettingzoo.make("parallel", "kuramoto_sync_v0")``) returns a
+:class:`KuramotoParallelEnv`; :func:`kuramoto_env.env` (or ``pettingzoo.make("aec",
+"kuramoto_sync_v0")``) the same env in PettingZoo's AEC (agent-by-agent) API.
 """
 
 from __future__ import annotations
@@ -11,14 +12,16 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium import spaces
-from pettingzoo import ParallelEnv
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils import parallel_to_aec
+from pettingzoo.utils.wrappers import ClipOutOfBoundsWrapper
 
 from .config import KuramotoConfig
-from .episode import NetworkEpisode
+from .episode import EpisodeCore
 from .network import KuramotoNetwork
 from .render import RENDER_MODES, KuramotoRenderer, check_render_mode
 
-__all__ = ["KuramotoParallelEnv", "parallel_env", "observation_bounds"]
+__all__ = ["KuramotoParallelEnv", "parallel_env", "env", "observation_bounds"]
 
 
 def observation_bounds(network: KuramotoNetwork) -> tuple[np.ndarray, np.ndarray]:
@@ -56,6 +59,8 @@ class KuramotoParallelEnv(ParallelEnv):
     Reward              ``"local"``: ``-(sum_j P_ij sin^2(z_j - z_i) + beta u_i^2)`` at the state
                         the step starts from (left-endpoint stage cost, as Gymnasium's Pendulum);
                         ``"global"``: ``-stage_cost / N``; ``z`` = phases or frequencies
+    Infos               every agent's: ``"r_phase"``, ``"r_frequency"``: the order parameter ``r``
+                        of the phases and of the frequencies after the step (or reset)
     Termination         some ``|x_i| > divergence_threshold`` or a non-finite state; the reason is
                         in ``infos[agent]["reason"]``
     Truncation          after ``max_steps`` steps (default 29, i.e. ``T = 3`` at ``dt = 3/29``)
@@ -97,7 +102,7 @@ class KuramotoParallelEnv(ParallelEnv):
             for a in self.possible_agents
         }
         self.state_space = spaces.Box(-np.inf, np.inf, (2 * n,), dtype=np.float32)
-        self._episode = NetworkEpisode(self.network, track_r=render_mode is not None)
+        self.core = EpisodeCore(self.network, track_r=render_mode is not None)
         self._renderer: KuramotoRenderer | None = None
 
     # --------------------------------------------------------------------- spaces
@@ -125,13 +130,11 @@ class KuramotoParallelEnv(ParallelEnv):
         if seed is not None:
             for i, a in enumerate(self.possible_agents):
                 self.action_spaces[a].seed(seed + i)
-        obs = self._episode.reset(seed, options)
+        self.core.reset(seed, options)
         self.agents = self.possible_agents[:]
-        obs_np = obs.to(torch.float32).cpu().numpy()
-        return (
-            {a: obs_np[i] for i, a in enumerate(self.agents)},
-            {a: {} for a in self.agents},
-        )
+        info = self.core.info()
+        obs = self.core.observation_array()
+        return dict(zip(self.agents, obs, strict=True)), {a: dict(info) for a in self.agents}
 
     def step(self, actions: dict[str, Any]):
         """Apply every live agent's gain; returns obs, rewards, terminations, truncations, infos."""
@@ -139,44 +142,39 @@ class KuramotoParallelEnv(ParallelEnv):
             if actions:
                 raise ValueError("the episode is over (no live agents); call reset() first")
             return {}, {}, {}, {}, {}
-        u = self._actions_to_tensor(actions)
-        res = self._episode.step(u)
+        out = self.core.step(self._actions_to_tensor(actions))
         agents = self.agents
-        obs_np = res.observation.to(torch.float32).cpu().numpy()
-        rewards = res.reward.to(torch.float64).cpu().tolist()
-        info = {} if res.reason is None else {"reason": res.reason}
-        out = (
-            dict(zip(agents, obs_np, strict=True)),
-            dict(zip(agents, rewards, strict=True)),
-            dict.fromkeys(agents, res.terminated),
-            dict.fromkeys(agents, res.truncated),
+        info = self.core.info(out)
+        terminated, truncated = out.any_terminated, bool(out.truncated)
+        result = (
+            dict(zip(agents, self.core.observation_array(), strict=True)),
+            dict(zip(agents, out.reward.to(torch.float64).cpu().tolist(), strict=True)),
+            dict.fromkeys(agents, terminated),
+            dict.fromkeys(agents, truncated),
             {a: dict(info) for a in agents},
         )
-        if res.terminated or res.truncated:
+        if terminated or truncated:
             self.agents = []
-        return out
+        return result
 
     def state(self) -> np.ndarray:
         """Global state ``[theta (N), theta_dot (N)]``, float32 (``theta_dot = x``)."""
-        if self._episode.theta is None:
-            raise RuntimeError("call reset() before state()")
-        return self._episode.state()
+        return self.core.state_array()
 
     def render(self):
         """Draw the current state (``rgb_array``: ``uint8 (H, W, 3)``; ``human``: a window)."""
         if self.render_mode is None:
             return None
-        if self._episode.theta is None:
+        core = self.core
+        if core.theta is None:
             raise RuntimeError("call reset() before render()")
         if self._renderer is None:
-            max_steps = self.config.max_steps
-            horizon = max_steps * self.config.dt if max_steps else None
+            cfg = self.config
             self._renderer = KuramotoRenderer(
-                self.network.graph, self.render_mode, self.config.dt, horizon
+                self.network.graph, self.render_mode, cfg.dt, cfg.horizon
             )
-        ep = self._episode
         return self._renderer.draw(
-            ep.theta.detach().cpu().numpy(), ep.x.detach().cpu().numpy(), ep.r_phase, ep.r_freq
+            core.theta.detach().cpu().numpy(), core.x.detach().cpu().numpy(), *core.r_history()
         )
 
     def close(self) -> None:
@@ -234,3 +232,21 @@ def parallel_env(
             raise ValueError("give max_steps or max_cycles, not both")
         kwargs["max_steps"] = max_cycles
     return KuramotoParallelEnv(render_mode=render_mode, **kwargs)
+
+
+def env(render_mode: str | None = None, max_cycles: int | None = None, **kwargs: Any) -> AECEnv:
+    """The env in PettingZoo's AEC API (PettingZoo's ``env`` factory).
+
+    :func:`parallel_env` turned into an AEC env by ``pettingzoo.utils.parallel_to_aec`` (which
+    enforces the call order), with ``ClipOutOfBoundsWrapper`` (PettingZoo's wrapper for ``Box``
+    actions: an action outside the bounds is clipped with a warning, a NaN one or one of the wrong
+    shape is refused). Agents act in turn; the step of the network happens when the last live
+    agent has acted. Actions are arrays of shape ``(1,)``.
+
+    Args:
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        max_cycles: PettingZoo's name for ``max_steps``.
+        **kwargs: :class:`~kuramoto_env.KuramotoConfig` fields.
+    """
+    par = parallel_env(render_mode=render_mode, max_cycles=max_cycles, **kwargs)
+    return ClipOutOfBoundsWrapper(parallel_to_aec(par))

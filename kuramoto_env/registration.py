@@ -7,23 +7,27 @@ __all__ = ["register_envs", "GYM_ID", "PETTINGZOO_ID", "DEFAULT_MAX_STEPS"]
 GYM_ID = "KuramotoSync-v0"
 PETTINGZOO_ID = "kuramoto_sync_v0"
 DEFAULT_MAX_STEPS = 29
-"""Episode limit in the registries: ``29 * dt = 3`` time units at ``dt = 3/29`` (paper's ``T``)."""
+"""Episode limit: ``29 * dt = 3`` time units at ``dt = 3/29`` (the paper's ``T``); the default of
+``KuramotoConfig.max_steps``."""
 
 
 def register_envs() -> None:
-    """Register ``kuramoto_sync_v0`` (PettingZoo, parallel) and ``KuramotoSync-v0`` (Gymnasium).
+    """Register ``kuramoto_sync_v0`` (PettingZoo, parallel and AEC) and ``KuramotoSync-v0`` (Gymnasium).
 
-    Idempotent: an id already present is left alone.
+    The envs truncate their episodes themselves after ``max_steps`` (default
+    :data:`DEFAULT_MAX_STEPS`), so the registries add no limit of their own: ``max_steps`` (or
+    PettingZoo's ``max_cycles``) passed to ``make`` sets the episode length. Idempotent: an id
+    already present is left alone.
     """
     import pettingzoo
 
-    if PETTINGZOO_ID not in pettingzoo.parallel_registry:
-        pettingzoo.register(
-            "parallel",
-            PETTINGZOO_ID,
-            entry_point="kuramoto_env.pettingzoo_env:parallel_env",
-            max_cycles=DEFAULT_MAX_STEPS,
-        )
+    entry_points = {
+        "parallel": (pettingzoo.parallel_registry, "kuramoto_env.pettingzoo_env:parallel_env"),
+        "aec": (pettingzoo.aec_registry, "kuramoto_env.pettingzoo_env:env"),
+    }
+    for kind, (registry, entry_point) in entry_points.items():
+        if PETTINGZOO_ID not in registry:
+            pettingzoo.register(kind, PETTINGZOO_ID, entry_point=entry_point)
     import gymnasium
 
     if GYM_ID not in gymnasium.registry:
@@ -31,6 +35,4 @@ def register_envs() -> None:
             id=GYM_ID,
             entry_point="kuramoto_env.gym_env:KuramotoGymEnv",
             vector_entry_point="kuramoto_env.gym_env:make_vector_env",
-            max_episode_steps=DEFAULT_MAX_STEPS,
-            kwargs={"max_steps": None},
         )

@@ -1,10 +1,13 @@
 """TorchRL environment: ``B`` independent Kuramoto networks stepped as one batch.
 
 :class:`KuramotoTorchEnv` is a stateless :class:`torchrl.envs.EnvBase`: the dynamic state travels
-in the tensordict (``"state" = [theta, theta_dot]`` and ``"step_count"``), the constants of each
-network (``omega (B, N)`` and ``K / N (B, 1)``) are attributes of the env, and ``_step`` is one call
-of :meth:`kuramoto_env.KuramotoNetwork.step` plus the reward and the observation. Everything is
-differentiable: gradients of a rollout's return reach a policy's parameters.
+in the tensordict (``"state" = [theta, theta_dot]`` and ``"step_count"``); the generators and the
+constants of each network (``omega (B, N)`` and ``K / N (B, 1)``) live in the env's
+:class:`~kuramoto_env.episode.EpisodeCore`, whose pure parts do the work: ``_reset`` is
+:meth:`~kuramoto_env.episode.EpisodeCore.reset_state` and ``_step`` is
+:meth:`~kuramoto_env.episode.EpisodeCore.advance` (physics, reward, divergence, truncation), plus
+the observation. Everything is differentiable: gradients of a rollout's return reach a policy's
+parameters.
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .config import KuramotoConfig
-from .network import KuramotoNetwork, new_generator
+from .episode import EpisodeCore, order_parameters
+from .network import KuramotoNetwork
 
 __all__ = ["KuramotoTorchEnv"]
 
@@ -39,6 +43,8 @@ class KuramotoTorchEnv(EnvBase):
     ``"state"``                     ``(B, 2N)``: global state ``[theta, theta_dot]`` (also the
                                     carrier of the dynamic state between steps)
     ``"step_count"``                ``(B, 1)`` int64: steps since the last reset
+    ``"r_phase"``, ``"r_frequency"``  ``(B, 1)``: the order parameter ``r`` of the phases and of
+                                    the frequencies of the state
     ``"done"``, ``"terminated"``,   ``(B, 1)`` bool, at the root (shared by all agents of a
     ``"truncated"``                 network): terminated on divergence, truncated after
                                     ``max_steps``
@@ -51,7 +57,10 @@ class KuramotoTorchEnv(EnvBase):
 
     Seeding: :meth:`set_seed` (or ``seed=`` in the config) creates the env's generator and draws
     every network's ``omega`` from it; initial conditions and disturbances come from the same
-    generator. No global RNG is used.
+    generator, in the order of :mod:`kuramoto_env.episode` (a full reset draws
+    ``network.sample_initial_state((B,), generator, omega)``; a partial reset of ``k`` networks
+    draws ``(k, N)`` arrays). The same seed gives the numbers of the native Gymnasium vector env
+    (and for ``B = 1`` those of the PettingZoo and single Gymnasium envs). No global RNG is used.
 
     The hot path does no spec validation and builds nothing but the output tensordict. A NaN or
     infinite action raises a ``ValueError`` that names the first offending network and agent (one
@@ -78,12 +87,21 @@ class KuramotoTorchEnv(EnvBase):
         super().__init__(device=net.device, batch_size=torch.Size([num_envs]))
         self.num_envs = num_envs
         self.n_agents = n = cfg.n_agents
+        self.core = EpisodeCore(net, (num_envs,))  # seeded with cfg.seed
         self._make_specs()
         self._low = cfg.action_low
         self._high = cfg.action_high
-        self._max_steps = cfg.max_steps
         self._agents_shape = torch.Size([num_envs, n])
-        self.set_seed(cfg.seed)
+
+    @property
+    def omega(self) -> Tensor:
+        """Natural frequencies ``(B, N)`` (the core's; the reset entry ``"omega"`` changes them)."""
+        return self.core.omega
+
+    @property
+    def coupling(self) -> Tensor:
+        """``K / N`` of the networks, ``(B, 1)`` (the core's)."""
+        return self.core.coupling
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
@@ -96,6 +114,8 @@ class KuramotoTorchEnv(EnvBase):
             ),
             state=Unbounded(shape=(b, 2 * n), dtype=dtype, device=dev),
             step_count=Unbounded(shape=(b, 1), dtype=torch.int64, device=dev),
+            r_phase=Unbounded(shape=(b, 1), dtype=dtype, device=dev),
+            r_frequency=Unbounded(shape=(b, 1), dtype=dtype, device=dev),
             shape=(b,),
         )
         self.state_spec = Composite(
@@ -130,102 +150,80 @@ class KuramotoTorchEnv(EnvBase):
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
         """New generator from ``seed``; every network's ``omega`` (and ``K``) is redrawn."""
-        self.generator = new_generator(seed)
-        omega = self.network.sample_omega((self.num_envs,), self.generator)
-        self.omega = self.network.to_physics(omega)
-        self.coupling = self.network.coupling_over_n(omega)
+        self.core.seed(seed)
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None, **kwargs: Any) -> TensorDictBase:
-        net, cfg = self.network, self.config
-        b, n = self.num_envs, self.n_agents
-        reset = None
-        if tensordict is not None:
-            reset = tensordict.get("_reset", None)
-        mask = None if reset is None else reset.reshape(b)
+        net, n = self.network, self.n_agents
+        td = tensordict if tensordict is not None else TensorDict._new_unsafe({}, self.batch_size)
+        reset = td.get("_reset", None)
+        mask = None if reset is None else reset.reshape(self.num_envs)
         if mask is not None and bool(mask.all()):
             mask = None
-
-        omega_in = None if tensordict is None else tensordict.get("omega", None)
-        if omega_in is not None or cfg.resample_omega:
-            omega64 = (
-                omega_in.detach().to(device="cpu", dtype=torch.float64)
-                if omega_in is not None
-                else net.sample_omega((b,), self.generator)
-            )
-            new_omega, new_coupling = net.to_physics(omega64), net.coupling_over_n(omega64)
-            if mask is None:
-                self.omega, self.coupling = new_omega, new_coupling
-            else:
-                self.omega = torch.where(mask[:, None], new_omega, self.omega)
-                self.coupling = torch.where(mask[:, None], new_coupling, self.coupling)
-
-        theta, x = net.sample_initial_state((b,), self.generator, self.omega)
-        if kwargs.get("set_state") and tensordict is not None and "state" in tensordict.keys():
-            given = tensordict.get("state").to(device=net.device, dtype=net.dtype)
-            theta = given[..., :n]
-            if cfg.plant == "second_order":
-                x = given[..., n:]
-        state = net.global_state(theta, x)
-        step_count = torch.zeros((b, 1), dtype=torch.int64, device=net.device)
-        if mask is not None and tensordict is not None and "state" in tensordict.keys():
+        options = {"omega": td.get("omega", None)}
+        state = td.get("state", None)
+        if kwargs.get("set_state") and state is not None:
+            options["theta"] = state[..., :n]
+            if self.config.plant == "second_order":
+                options["x"] = state[..., n:]
+        keep = mask is not None and state is not None
+        theta, x = self.core.reset_state(
+            state[..., :n] if keep else None, state[..., n:] if keep else None, mask, options
+        )
+        step_count = torch.zeros((self.num_envs, 1), dtype=torch.int64, device=net.device)
+        old_count = td.get("step_count", None)
+        if mask is not None and old_count is not None:
             # keep the networks that are not reset (reset() merges on its own as well)
-            state = torch.where(mask[:, None], state, tensordict.get("state"))
-            old_count = tensordict.get("step_count", None)
-            if old_count is not None:
-                step_count = torch.where(mask[:, None], step_count, old_count)
-        flag = torch.zeros((b, 1), dtype=torch.bool, device=net.device)
-        return self._output(state[..., :n], state[..., n:], state, step_count, None, flag, flag)
+            step_count = torch.where(mask[:, None], step_count, old_count)
+        flag = torch.zeros((self.num_envs, 1), dtype=torch.bool, device=net.device)
+        return self._output(theta, x, step_count, None, flag, flag)
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        net, n = self.network, self.n_agents
+        n = self.n_agents
         action = tensordict.get(("agents", "action"))
         if not bool(torch.isfinite(action).all()):
             self._raise_bad_action(action)
         u = action.squeeze(-1).clamp(self._low, self._high)
         state = tensordict.get("state")
         # contiguous halves: the gathers on strided views are about twice as slow
-        theta, x, reward = net.step_and_reward(
+        out = self.core.advance(
             state[..., :n].contiguous(),
             state[..., n:].contiguous(),
             u,
-            self.omega,
-            self.coupling,
-            self.generator,
+            tensordict.get("step_count").squeeze(-1),
         )
-        bad = net.diverged(theta, x).unsqueeze(-1)
-        if bool(bad.any()):
-            lim = self.config.divergence_threshold
-            reward = net.sanitize_reward(reward)
-            theta = torch.nan_to_num(theta, nan=0.0, posinf=lim, neginf=-lim)
-            x = torch.nan_to_num(x, nan=0.0, posinf=lim, neginf=-lim).clamp(-lim, lim)
-        step_count = tensordict.get("step_count") + 1
-        if self._max_steps is None:
-            truncated = torch.zeros_like(bad)
-        else:
-            truncated = (step_count >= self._max_steps) & ~bad
-        state = torch.cat([theta, x], dim=-1)
-        return self._output(theta, x, state, step_count, reward, bad, truncated)
+        return self._output(
+            out.theta,
+            out.x,
+            out.steps.unsqueeze(-1),
+            out.reward,
+            out.terminated.unsqueeze(-1),
+            out.truncated.unsqueeze(-1),
+            out.order_parameters,
+        )
 
     def _output(
         self,
         theta: Tensor,
         x: Tensor,
-        state: Tensor,
         step_count: Tensor,
         reward: Tensor | None,
         terminated: Tensor,
         truncated: Tensor,
+        r: Tensor | None = None,
     ) -> TensorDictBase:
         agents = {"observation": self.network.observe(theta, x)}
         if reward is not None:
             agents["reward"] = reward.unsqueeze(-1)
+        r = (order_parameters(theta, x) if r is None else r).unsqueeze(-1)
         return TensorDict._new_unsafe(
             {
                 "agents": TensorDict._new_unsafe(agents, batch_size=self._agents_shape),
-                "state": state,
+                "state": torch.cat([theta, x], dim=-1),
                 "step_count": step_count,
+                "r_phase": r[0],
+                "r_frequency": r[1],
                 "done": terminated | truncated,
                 "terminated": terminated,
                 "truncated": truncated,

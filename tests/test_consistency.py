@@ -129,4 +129,4 @@ def test_same_seed_same_sampled_network_across_front_ends():
     td = t.reset()
     np.testing.assert_array_equal(pz.state(), g.state())
     np.testing.assert_array_equal(pz.state(), td["state"][0].numpy())
-    assert torch.equal(pz._episode.omega, t.omega[0])
+    assert torch.equal(pz.core.omega, t.omega[0])

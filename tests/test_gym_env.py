@@ -18,19 +18,42 @@ def test_check_env_passes():
         check_env(KuramotoGymEnv(n_agents=4, plant="first_order", relative_phases=True))
 
 
-def test_registry_make_and_time_limit():
-    env = gym.make("kuramoto_env:KuramotoSync-v0", n_agents=4)
-    assert env.spec.max_episode_steps == 29
-    assert env.action_space.shape == (4,)
-    assert env.observation_space.shape == (4, env.unwrapped.network.obs_dim)
+def _episode_length(env, action, limit=200):
     env.reset(seed=0)
-    truncs = []
-    for _ in range(29):
-        _, reward, term, trunc, info = env.step(np.ones(4, np.float32))
+    for k in range(1, limit + 1):
+        _, reward, term, trunc, info = env.step(action)
         assert np.isfinite(reward) and not term
         assert reward == pytest.approx(info["agent_rewards"].sum())
-        truncs.append(trunc)
-    assert truncs == [False] * 28 + [True]
+        if trunc:
+            return k
+    return None
+
+
+def test_registry_make_and_episode_limit():
+    env = gym.make("kuramoto_env:KuramotoSync-v0", n_agents=4)
+    # the env truncates itself after max_steps (29 by default): no TimeLimit from the registry
+    assert env.spec.max_episode_steps is None and env.unwrapped.config.max_steps == 29
+    assert env.action_space.shape == (4,)
+    assert env.observation_space.shape == (4, env.unwrapped.network.obs_dim)
+    assert _episode_length(env, np.ones(4, np.float32)) == 29
+
+
+def test_make_max_steps_sets_the_episode_length():
+    env = gym.make("KuramotoSync-v0", n_agents=4, max_steps=50)
+    assert _episode_length(env, np.ones(4, np.float32)) == 50
+    for kwargs in ({"max_steps": 50}, {"max_episode_steps": 50}):
+        venv = gym.make_vec(
+            "KuramotoSync-v0",
+            num_envs=2,
+            vectorization_mode="vector_entry_point",
+            n_agents=4,
+            **kwargs,
+        )
+        venv.reset(seed=0)
+        flags = [venv.step(np.ones((2, 4)))[3].copy() for _ in range(50)]
+        assert [f.all() for f in flags] == [False] * 49 + [True]
+    with pytest.raises(ValueError, match="not both"):
+        KuramotoVectorEnv(num_envs=2, n_agents=4, max_steps=5, max_episode_steps=6)
 
 
 def test_bad_actions():
@@ -56,7 +79,7 @@ def test_make_vec_is_native_and_batched():
         obs, rew, term, trunc, info = venv.step(np.ones((3, 4), np.float32))
         flags.append(trunc.copy())
         assert rew.shape == (3,) and info["agent_rewards"].shape == (3, 4)
-    # truncation by the registry's limit, then a next-step autoreset with reward 0
+    # truncation after the default max_steps, then a next-step autoreset with reward 0
     assert flags[28].all() and not flags[29].any()
 
 
@@ -113,7 +136,7 @@ def test_make_without_import_registers_through_module_prefix():
     code = (
         "import gymnasium as gym, sys; "
         "env = gym.make('kuramoto_env:KuramotoSync-v0', n_agents=4); "
-        "assert env.spec.max_episode_steps == 29; "
+        "assert env.unwrapped.config.max_steps == 29; "
         "assert 'kuramoto_env' in sys.modules; print('ok')"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -87,9 +87,9 @@ def test_multi_step_determinism():
 def test_seed_draws_omega_and_coupling():
     env_a, env_b = parallel_env(**SMALL, seed=5), parallel_env(**SMALL)
     env_b.reset(seed=5)
-    assert torch.equal(env_a._episode.omega, env_b._episode.omega)
-    k = float(env_a._episode.coupling) * 6
-    kc = kuramoto_env.critical_coupling(env_a.network.graph, env_a._episode.omega.double())
+    assert torch.equal(env_a.core.omega, env_b.core.omega)
+    k = float(env_a.core.coupling) * 6
+    kc = kuramoto_env.critical_coupling(env_a.network.graph, env_a.core.omega.double())
     assert k == pytest.approx(0.1 * kc, rel=1e-5)
 
 
@@ -120,7 +120,7 @@ def test_omega_option_sets_coupling():
     omega = np.array([0.3, -0.1, 0.2, -0.4])
     env.reset(seed=0, options={"omega": omega})
     kc = kuramoto_env.critical_coupling(env.network.graph, omega)
-    assert float(env._episode.coupling) * 4 == pytest.approx(0.1 * kc, rel=1e-6)
+    assert float(env.core.coupling) * 4 == pytest.approx(0.1 * kc, rel=1e-6)
     np.testing.assert_allclose(env.state()[4:], omega, rtol=1e-6)  # x(0) = omega
 
 
