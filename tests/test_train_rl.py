@@ -216,7 +216,9 @@ def test_tiny_run_writes_the_run_folder(tmp_path, algo):
     policy, m = train_rl(cfg, out=tmp_path, progress=False)
     assert torch.equal(torch.get_rng_state(), rng)  # the caller's global RNG is left alone
     on_disk = _strict((tmp_path / "metrics.json").read_text())
-    for k in (*METRIC_FIELDS, "frames", "curve", "history"):
+    assert "final_loss" not in m and "r_final_train" not in m  # RL has no fixed training set
+    shared = (f for f in METRIC_FIELDS if f not in ("final_loss", "r_final_train"))
+    for k in (*shared, "frames", "curve", "history"):
         assert k in on_disk, k
     assert on_disk["frames"] == 2 * FPB and on_disk["epochs"] == 2
     assert on_disk["curve"]["frames"] == [0, FPB, 2 * FPB]
@@ -306,7 +308,7 @@ def test_out_folder_is_protected(tmp_path):
     direct = tmp_path / "direct"
     direct.mkdir()
     (direct / "config.json").write_text(json.dumps(config_to_json(get_preset("paper"))))
-    with pytest.raises(RunFileError, match="not an RL run"):
+    with pytest.raises(RunFileError, match="holds a TrainConfig run, not a RLConfig one"):
         train_rl(tiny(), out=direct, resume=True, progress=False)
     (direct / "config.json").write_text("{not json")
     with pytest.raises(RunFileError, match="config.json"):
@@ -467,3 +469,24 @@ def test_rl_results_table_and_figure(tmp_path, monkeypatch):
     for topo in rl_results.RL_TOPOLOGIES:
         assert f"| {topo} | 0 |" in text and f"| {topo} | 20 |" in text
     assert fig.exists() and fig.stat().st_size > 0
+
+
+def test_ctrl_c_writes_a_checkpoint_and_stops(tmp_path, monkeypatch):
+    import signal
+
+    from train import rl
+    from train.runio import Interrupted
+
+    real, calls = rl.PPO.update, []
+
+    def update(self, data, generator):  # Ctrl-C while batch 2 is being learned from
+        calls.append(1)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(self, data, generator)
+
+    monkeypatch.setattr(rl.PPO, "update", update)
+    with pytest.raises(Interrupted, match="after batch 2"):
+        train_rl(tiny(frames=4 * FPB), out=tmp_path / "run", progress=False)
+    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)["epoch"] == 2
+    assert not (tmp_path / "run" / "metrics.json").exists()

@@ -21,8 +21,10 @@
 ``figures``, ``results``, ``rl-results``
     The paper pipeline (:mod:`train.paper`): figures and tables of ``docs/``.
 
-Errors (a bad flag, a missing device, an unwritable folder, a corrupt file) are one line on stderr
-and exit status 2, before anything is written; Ctrl-C writes a checkpoint and exits with status 130.
+Errors exit with status 2 before anything is written: a bad flag or value is reported by the parser
+(tyro) with the flag's name; a missing device, an unwritable folder or a corrupt file is one line on
+stderr that names it. Ctrl-C writes a checkpoint at the end of the current epoch (RL: batch) and
+exits with status 130; ``--resume DIR`` continues from it.
 """
 
 from __future__ import annotations

@@ -18,12 +18,8 @@ Output folder (:mod:`train.runio`): ``config.json``, ``env.json``, ``policy.pt``
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import math
 import os
-import signal
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,19 +33,19 @@ from kuramoto_env import KuramotoConfig, KuramotoNetwork, new_generator
 from kuramoto_env.graphs import EdgeList
 from kuramoto_env.physics import order_parameter
 
-from .config import TrainConfig, config_from_json, config_to_json, run_env_config
+from . import runio
+from .config import TrainConfig, run_env_config
 from .rollout import Rollout, adjoint_rollout, closed_loop_rollout, is_discrete_time
 from .runio import (
-    CONFIG_FILE,
     ENV_FILE,
     METRICS_FILE,
     POLICY_FILE,
+    Interrupted,
     RunFileError,
-    check_device,
-    check_out,
-    load_checkpoint,
+    deferred_interrupt,
     read_json,
     save_checkpoint,
+    start_run,
     write_json,
 )
 
@@ -82,10 +78,6 @@ METRIC_FIELDS = (
 
 RESUMABLE_FIELDS = ("epochs", "threads", "log_every", "checkpoint_every")
 """Settings that ``--resume`` may change: the run's length and what does not enter the arithmetic."""
-
-
-class Interrupted(KeyboardInterrupt):
-    """Training was interrupted (Ctrl-C) after a checkpoint was written; ``str()`` says where."""
 
 
 @dataclass
@@ -246,17 +238,15 @@ def train(
     """
     if not isinstance(cfg, TrainConfig):
         raise TypeError(f"expected a TrainConfig, got {type(cfg).__name__}")
-    check_device(cfg.env.device)
     out_path = Path(out) if out is not None else None
-    ckpt = None
-    if out_path is not None:
-        check_out(out_path, resume)
-        if resume:
-            _check_resumable(out_path, cfg)
-            ckpt = load_checkpoint(out_path, map_location=cfg.env.device)
-        out_path.mkdir(parents=True, exist_ok=True)
-        write_json(out_path / CONFIG_FILE, config_to_json(cfg))
-        write_json(out_path / ENV_FILE, run_env_config(cfg).to_json())
+    if out_path is not None and resume and cfg.lr_schedule != "constant":
+        old = load_config(out_path)
+        if cfg.epochs != old.epochs:
+            raise ValueError(
+                f"--resume: a {cfg.lr_schedule} schedule is fixed by the run's epochs "
+                f"({old.epochs}); only a run with a constant learning rate can be extended"
+            )
+    ckpt = start_run(out_path, cfg, resume, RESUMABLE_FIELDS)
     old_threads = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -283,48 +273,7 @@ def resume(out: str | os.PathLike, progress: bool = True, **changes) -> tuple[nn
 
 def load_config(out: str | os.PathLike) -> TrainConfig:
     """The :class:`TrainConfig` of the run in ``out`` (a clear error naming a bad file)."""
-    path = Path(out) / CONFIG_FILE
-    cfg = config_from_json(read_json(path), source=str(path))
-    if not isinstance(cfg, TrainConfig):
-        raise RunFileError(f"{path}: holds an {type(cfg).__name__}, not a direct-training run")
-    return cfg
-
-
-def _check_resumable(out: Path, cfg: TrainConfig) -> None:
-    old = load_config(out)
-    diff = [
-        f.name
-        for f in dataclasses.fields(cfg)
-        if f.name not in (*RESUMABLE_FIELDS, *cfg.unused_fields)
-        and getattr(old, f.name) != getattr(cfg, f.name)
-    ]
-    if diff:
-        raise ValueError(f"--resume: {out} holds a run with another configuration ({diff} differ)")
-    if cfg.epochs != old.epochs and cfg.lr_schedule != "constant":
-        raise ValueError(
-            f"--resume: a {cfg.lr_schedule} schedule is fixed by the run's epochs ({old.epochs}); "
-            "only a run with a constant learning rate can be extended"
-        )
-
-
-@contextlib.contextmanager
-def _deferred_interrupt():
-    """Turn Ctrl-C into a flag that the loop reads at the end of an epoch (a second one raises)."""
-    flag = {"stop": False}
-    if threading.current_thread() is not threading.main_thread():
-        yield flag
-        return
-
-    def handler(signum, frame):
-        if flag["stop"]:
-            raise KeyboardInterrupt
-        flag["stop"] = True
-
-    old = signal.signal(signal.SIGINT, handler)
-    try:
-        yield flag
-    finally:
-        signal.signal(signal.SIGINT, old)
+    return runio.load_config(out, TrainConfig)
 
 
 def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress: bool):
@@ -386,7 +335,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     t0 = time.perf_counter()
     diverged = None
     device = cfg.env.device
-    with _deferred_interrupt() as interrupt:
+    with deferred_interrupt() as interrupt:
         for epoch in bar:
             if cfg.keep_best:
                 at_start = {k: v.detach().clone() for k, v in policy.state_dict().items()}

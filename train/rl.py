@@ -65,19 +65,16 @@ from torch import Tensor, nn
 import ph_policy
 from kuramoto_env.torchrl import KuramotoTorchEnv
 
-from .config import RLConfig, config_from_json, config_to_json, run_env_config
+from . import runio
+from .config import RLConfig, run_env_config
 from .direct import build_problem, evaluate, make_policy, rollout
 from .runio import (
-    CONFIG_FILE,
-    ENV_FILE,
     METRICS_FILE,
     POLICY_FILE,
-    RunFileError,
-    check_device,
-    check_out,
-    load_checkpoint,
-    read_json,
+    Interrupted,
+    deferred_interrupt,
     save_checkpoint,
+    start_run,
     write_json,
 )
 
@@ -303,11 +300,7 @@ def n_batches(cfg: RLConfig) -> int:
 
 def load_config(out: str | os.PathLike) -> RLConfig:
     """The :class:`RLConfig` of the RL run in ``out`` (a clear error naming a bad file)."""
-    path = Path(out) / CONFIG_FILE
-    cfg = config_from_json(read_json(path), source=str(path))
-    if not isinstance(cfg, RLConfig):
-        raise RunFileError(f"{path}: holds a {type(cfg).__name__}, not an RL run")
-    return cfg
+    return runio.load_config(out, RLConfig)
 
 
 def train_rl(
@@ -323,26 +316,8 @@ def train_rl(
     """
     if not isinstance(cfg, RLConfig):
         raise TypeError(f"expected an RLConfig, got {type(cfg).__name__}")
-    check_device(cfg.env.device)
     out_path = Path(out) if out is not None else None
-    ckpt = None
-    if out_path is not None:
-        check_out(out_path, resume)
-        if resume:
-            old = load_config(out_path)
-            diff = [
-                f
-                for f in cfg.__dataclass_fields__
-                if f not in RESUMABLE_FIELDS and getattr(old, f) != getattr(cfg, f)
-            ]
-            if diff:
-                raise ValueError(
-                    f"--resume: {out_path} holds another configuration ({diff} differ)"
-                )
-            ckpt = load_checkpoint(out_path, map_location=cfg.env.device)
-        out_path.mkdir(parents=True, exist_ok=True)
-        write_json(out_path / CONFIG_FILE, config_to_json(cfg))
-        write_json(out_path / ENV_FILE, run_env_config(cfg).to_json())
+    ckpt = start_run(out_path, cfg, resume, RESUMABLE_FIELDS)
     old_threads = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -430,6 +405,7 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
             device=cfg.env.device,
         )
     stream = iter(collector)
+    stack = contextlib.ExitStack()
     bar = tqdm(
         range(start, total),
         initial=start,
@@ -440,6 +416,7 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
     )
     t0 = time.perf_counter()
     try:
+        interrupt = stack.enter_context(deferred_interrupt())
         for batch in bar:
             # everything random in batch k comes from (seed, k): exact resumption at any batch
             env.base_env.set_seed(_batch_seed(cfg.seed, batch, 0))
@@ -465,15 +442,22 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
                     r_train=f"{history['train_r_final'][-1]:.4f}",
                     cost=f"{history['train_cost'][-1]:.3g}",
                 )
+            if interrupt["stop"] and batch + 1 < total:
+                checkpoint(batch + 1)
+                where = f"; checkpoint in {out_path}" if out_path is not None else ""
+                raise Interrupted(f"interrupted after batch {batch + 1} of {total}{where}")
             if (batch + 1) % cfg.checkpoint_every == 0 and batch + 1 < total:
                 checkpoint(batch + 1)
     finally:
+        stack.close()
         bar.close()
         collector.shutdown()
     if start < total or ckpt is None:
         checkpoint(total)
     seconds += time.perf_counter() - t0
     metrics = evaluate(tcfg, problem, policy)
+    for key in _DIRECT_TRAINING_ONLY:  # RL has no fixed training set
+        metrics.pop(key, None)
     metrics.update(
         train_seconds=seconds,
         epochs=total,
@@ -491,6 +475,13 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
 
 
 _LOSS_KEYS = ("loss", "loss_objective", "loss_critic", "loss_entropy")
+_DIRECT_TRAINING_ONLY = (
+    "final_loss",
+    "r_final_train",
+    "r_final_train_mean",
+    "control_energy_train",
+)
+"""Metrics of :func:`train.direct.evaluate` on the direct trainer's fixed training set."""
 
 
 @contextlib.contextmanager

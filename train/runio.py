@@ -18,11 +18,15 @@ one bad write never loses a run. Files are read with clear one-line errors that 
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
 import math
 import os
+import signal
 import tempfile
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +48,10 @@ __all__ = [
     "check_out",
     "check_device",
     "strict_json",
+    "load_config",
+    "start_run",
+    "deferred_interrupt",
+    "Interrupted",
 ]
 
 CONFIG_FILE = "config.json"
@@ -169,3 +177,75 @@ def check_out(out: Path, resume: bool) -> None:
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise ValueError(f"--out {out}: {parent} is not a writable folder")
+
+
+def load_config(out: str | os.PathLike, kind: type):
+    """The configuration of the run in ``out``, which must be a ``kind`` (a clear error if not)."""
+    from .config import config_from_json
+
+    path = Path(out) / CONFIG_FILE
+    cfg = config_from_json(read_json(path), source=str(path))
+    if not isinstance(cfg, kind):
+        raise RunFileError(f"{path}: holds a {type(cfg).__name__} run, not a {kind.__name__} one")
+    return cfg
+
+
+def start_run(out: Path | None, cfg: Any, resume: bool, resumable: Iterable[str]) -> dict | None:
+    """Check everything, then write ``config.json`` and ``env.json``; return the checkpoint.
+
+    Every check (device, folder, with ``resume`` the stored configuration and the checkpoint)
+    happens before anything is written. A resumed run must have the stored configuration except
+    for the ``resumable`` fields and the fields its policy never reads.
+    """
+    from .config import config_to_json, run_env_config
+
+    check_device(cfg.env.device)
+    if out is None:
+        return None
+    check_out(out, resume)
+    ckpt = None
+    if resume:
+        old = load_config(out, type(cfg))
+        skip = {*resumable, *cfg.unused_fields}
+        diff = [
+            f.name
+            for f in dataclasses.fields(cfg)
+            if f.name not in skip and getattr(old, f.name) != getattr(cfg, f.name)
+        ]
+        if diff:
+            raise ValueError(
+                f"--resume: {out} holds a run with another configuration ({diff} differ)"
+            )
+        ckpt = load_checkpoint(out, map_location=cfg.env.device)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / CONFIG_FILE, config_to_json(cfg))
+    write_json(out / ENV_FILE, run_env_config(cfg).to_json())
+    return ckpt
+
+
+@contextlib.contextmanager
+def deferred_interrupt():
+    """Turn Ctrl-C into a flag (``flag["stop"]``) that a training loop reads at a safe point.
+
+    The loop writes a checkpoint and stops there; a second Ctrl-C raises at once. Outside the main
+    thread (where no signal handler can be set) Ctrl-C raises as usual.
+    """
+    flag = {"stop": False}
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum, frame):
+        if flag["stop"]:
+            raise KeyboardInterrupt
+        flag["stop"] = True
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+class Interrupted(KeyboardInterrupt):
+    """Training was interrupted (Ctrl-C) after a checkpoint was written; ``str()`` says where."""

@@ -64,8 +64,8 @@ def _load(runs: Path, preset, plant, topology, policy) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def _fmt_r(v: float) -> str:
-    return f"{v:.5f}"
+def _fmt_r(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.5f}"  # null: a metric that does not apply
 
 
 def _fine(m: dict) -> str:
