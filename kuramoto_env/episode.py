@@ -240,9 +240,10 @@ class EpisodeCore:
                 moves in this step).
         """
         net = self.net
-        theta, x, reward = net.step_and_reward(
-            theta, x, u, self.omega, self.coupling, w=self.noise() if draw_noise else None
-        )
+        w = self.noise() if draw_noise else None
+        if w is None and net.config.noise_std > 0:
+            w = torch.zeros_like(theta)  # no draw: nothing moves in this step
+        theta, x, reward = net.step_and_reward(theta, x, u, self.omega, self.coupling, w=w)
         bad = net.diverged(theta, x)
         steps = steps + 1
         max_steps = net.config.max_steps

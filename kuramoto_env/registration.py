@@ -20,13 +20,16 @@ def register_envs() -> None:
     already present is left alone.
     """
     import pettingzoo
+    from pettingzoo.env_registry.exceptions import PettingZooRegistryError
 
     entry_points = {
-        "parallel": (pettingzoo.parallel_registry, "kuramoto_env.pettingzoo_env:parallel_env"),
-        "aec": (pettingzoo.aec_registry, "kuramoto_env.pettingzoo_env:env"),
+        "parallel": "kuramoto_env.pettingzoo_env:parallel_env",
+        "aec": "kuramoto_env.pettingzoo_env:env",
     }
-    for kind, (registry, entry_point) in entry_points.items():
-        if PETTINGZOO_ID not in registry:
+    for kind, entry_point in entry_points.items():
+        try:  # the registry stores the id normalised ("kuramoto_sync-v0")
+            pettingzoo.spec(kind, PETTINGZOO_ID)
+        except PettingZooRegistryError:
             pettingzoo.register(kind, PETTINGZOO_ID, entry_point=entry_point)
     import gymnasium
 

@@ -21,7 +21,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .config import KuramotoConfig
-from .episode import EpisodeCore, order_parameters
+from .episode import RESET_OPTIONS, EpisodeCore, order_parameters
 from .network import KuramotoNetwork
 
 __all__ = ["KuramotoTorchEnv"]
@@ -50,10 +50,13 @@ class KuramotoTorchEnv(EnvBase):
                                     ``max_steps``
     ==============================  ==============================================================
 
-    Partial resets: ``"_reset"`` ``(B, 1)``. Exact initial conditions:
-    ``env.reset(TensorDict({"state": s}, [B]), set_state=True)`` starts from ``s = [theta, x]``
-    (the first-order plant's ``x(0)`` is always ``omega``); an ``"omega"`` entry ``(B, N)`` in a
-    reset tensordict replaces the natural frequencies of the reset networks (and their ``K``).
+    Partial resets: ``"_reset"`` ``(B, 1)``. Exact initial conditions: the reset options of every
+    front-end, as entries ``"theta"``, ``"x"``, ``"omega"`` ``(B, N)`` of the reset tensordict
+    (validated as in :meth:`~kuramoto_env.episode.EpisodeCore.reset_state`; ``"x"`` only for the
+    second-order plant, whose ``x(0)`` is otherwise drawn; a given ``"omega"`` replaces the natural
+    frequencies of the reset networks and their ``K``); or
+    ``env.reset(TensorDict({"state": s}, [B]), set_state=True)``, which starts from
+    ``s = [theta, x]`` (the first-order plant's ``x(0)`` is always ``omega``).
 
     Seeding: :meth:`set_seed` (or ``seed=`` in the config) creates the env's generator and draws
     every network's ``omega`` from it; initial conditions and disturbances come from the same
@@ -160,7 +163,7 @@ class KuramotoTorchEnv(EnvBase):
         mask = None if reset is None else reset.reshape(self.num_envs)
         if mask is not None and bool(mask.all()):
             mask = None
-        options = {"omega": td.get("omega", None)}
+        options = {key: td.get(key, None) for key in RESET_OPTIONS}
         state = td.get("state", None)
         if kwargs.get("set_state") and state is not None:
             options["theta"] = state[..., :n]

@@ -1,11 +1,13 @@
+import sys
 import warnings
 
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 
-import kuramoto_env  # noqa: F401  (registers KuramotoSync-v0)
+import kuramoto_env  # registers KuramotoSync-v0
 from kuramoto_env.gym_env import KuramotoGymEnv, KuramotoVectorEnv
 
 SMALL = {"n_agents": 6, "topology": "watts_strogatz", "graph_params": {"k": 2, "p": 0.0}}
@@ -129,16 +131,84 @@ def test_rgb_render():
     env.close()
 
 
-def test_make_without_import_registers_through_module_prefix():
-    import subprocess
-    import sys
+def test_make_without_import_registers_through_module_prefix(monkeypatch):
+    # as in a fresh process: the package not imported yet and the id not registered
+    for name in [m for m in sys.modules if m == "kuramoto_env" or m.startswith("kuramoto_env.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.delitem(gym.registry, "KuramotoSync-v0")
+    env = gym.make("kuramoto_env:KuramotoSync-v0", n_agents=4)
+    assert "kuramoto_env" in sys.modules and "KuramotoSync-v0" in gym.registry
+    assert env.unwrapped.config.max_steps == 29
 
-    code = (
-        "import gymnasium as gym, sys; "
-        "env = gym.make('kuramoto_env:KuramotoSync-v0', n_agents=4); "
-        "assert env.unwrapped.config.max_steps == 29; "
-        "assert 'kuramoto_env' in sys.modules; print('ok')"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "ok"
+
+def test_vector_env_seeding_against_sync_mode():
+    """Documented: one generator for the batch (sync mode seeds sub-env i with seed + i)."""
+    cfg = dict(SMALL, noise_std=0.01, max_steps=3)
+    native = gym.make_vec("KuramotoSync-v0", 3, vectorization_mode="vector_entry_point", **cfg)
+    sync = gym.make_vec("KuramotoSync-v0", 3, vectorization_mode="sync", **cfg)
+    native.reset(seed=5)
+    sync.reset(seed=5)
+    # sync: sub-env i is the single env seeded 5 + i
+    for i, sub in enumerate(sync.envs):
+        single = KuramotoGymEnv(**cfg)
+        single.reset(seed=5 + i)
+        np.testing.assert_array_equal(sub.unwrapped.state(), single.state())
+    # native: the whole batch from one generator seeded 5 (omega, then theta(0), then x(0))
+    net = native.network
+    gen = kuramoto_env.new_generator(5)
+    omega = net.sample_omega((3,), gen)
+    theta, x = net.sample_initial_state((3,), gen, omega)
+    np.testing.assert_array_equal(native.state(), torch.cat([theta, x], -1).numpy())
+    assert not np.array_equal(native.state(), np.stack([s.unwrapped.state() for s in sync.envs]))
+
+
+def test_one_network_vector_env_is_the_sync_vector_env():
+    """B = 1: the same numbers as a sync vector env, autoresets, noise and infos included."""
+    cfg = dict(SMALL, noise_std=0.01, max_steps=3)
+    native = gym.make_vec("KuramotoSync-v0", 1, vectorization_mode="vector_entry_point", **cfg)
+    sync = gym.make_vec("KuramotoSync-v0", 1, vectorization_mode="sync", **cfg)
+    outs = [env.reset(seed=2) for env in (native, sync)]
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        u = rng.uniform(0, 5, (1, 6)).astype(np.float32)
+        outs = [env.step(u) for env in (native, sync)]
+        (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) = outs
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        assert te1.tolist() == te2.tolist() and tr1.tolist() == tr2.tolist()
+        for key in ("r_phase", "r_frequency", "agent_rewards"):
+            # a key no sub-env reported is missing in sync mode, masked out here
+            mask = i2.get(f"_{key}", np.zeros(1, bool))
+            np.testing.assert_array_equal(i1[f"_{key}"], mask)
+            if mask.any():
+                np.testing.assert_allclose(i1[key][mask], i2[key][mask])
+
+
+def test_infos_hold_the_order_parameters():
+    env = KuramotoGymEnv(**SMALL, dtype="float64")
+    _, info = env.reset(seed=0)
+    venv = KuramotoVectorEnv(num_envs=2, **SMALL, dtype="float64")
+    _, infos = venv.reset(seed=0)
+    for _ in range(3):
+        core = env.core
+        assert info["r_phase"] == pytest.approx(float(kuramoto_env.order_parameter(core.theta)))
+        assert info["r_frequency"] == pytest.approx(float(kuramoto_env.order_parameter(core.x)))
+        np.testing.assert_allclose(
+            infos["r_phase"], kuramoto_env.order_parameter(venv.core.theta).numpy()
+        )
+        assert infos["r_frequency"].shape == (2,) and infos["_r_frequency"].all()
+        info = env.step(np.ones(6))[4]
+        infos = venv.step(np.ones((2, 6)))[4]
+
+
+def test_vector_render_returns_one_frame_per_network():
+    venv = KuramotoVectorEnv(num_envs=3, n_agents=4, render_mode="rgb_array")
+    venv.reset(seed=0)
+    venv.step(np.ones((3, 4)))
+    frames = venv.render()
+    assert isinstance(frames, tuple) and len(frames) == 3
+    for frame in frames:
+        assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert not np.array_equal(frames[0], frames[1])  # different networks, different pictures
+    venv.close()
+    assert KuramotoVectorEnv(num_envs=2, n_agents=4).render() is None

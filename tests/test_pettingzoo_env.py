@@ -8,8 +8,7 @@ import numpy as np  # noqa: E402
 import pettingzoo  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
-from pettingzoo.test import parallel_api_test, render_test  # noqa: E402
-from pettingzoo.utils.conversions import parallel_to_aec  # noqa: E402
+from pettingzoo.test import api_test, parallel_api_test, render_test  # noqa: E402
 
 import kuramoto_env  # noqa: E402
 from kuramoto_env import ConfigError, parallel_env  # noqa: E402
@@ -44,13 +43,64 @@ def test_parallel_api_with_relative_phases_and_first_order():
         )
 
 
-def test_render_test_through_aec():
-    def env_fn(render_mode=None):
-        return parallel_to_aec(parallel_env(n_agents=4, render_mode=render_mode, max_steps=6))
-
+def test_aec_env_passes_api_test():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        render_test(env_fn)
+        api_test(kuramoto_env.env(**SMALL, max_steps=6, seed=0), num_cycles=10)
+
+
+def test_aec_env_passes_render_test():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        render_test(
+            lambda render_mode=None: kuramoto_env.env(
+                n_agents=4, render_mode=render_mode, max_steps=6
+            )
+        )
+
+
+def _play_aec(env, action):
+    """Cycles of an AEC episode until every agent is done; the infos of the last agent."""
+    env.reset(seed=0)
+    acted, info = 0, None
+    for _agent in env.agent_iter():
+        _, _, term, trunc, info = env.last()
+        env.step(None if term or trunc else action)
+        acted += not (term or trunc)
+    return acted // len(env.possible_agents), info
+
+
+def test_aec_registry_steps_the_parallel_env():
+    env = pettingzoo.make("aec", "kuramoto_sync_v0", n_agents=4, max_cycles=3)
+    assert env.unwrapped.metadata["name"] == "kuramoto_sync_v0"
+    cycles, info = _play_aec(env, np.ones(1, np.float32))
+    assert cycles == 3 and 0 <= info["r_phase"] <= 1 and 0 <= info["r_frequency"] <= 1
+    # the AEC env steps the network when the last agent has acted: the parallel env's numbers
+    par = parallel_env(n_agents=4, max_steps=3)
+    par.reset(seed=0)
+    for _ in range(3):
+        par.step(dict.fromkeys(par.agents, np.ones(1, np.float32)))
+    np.testing.assert_array_equal(env.unwrapped.state(), par.state())
+    # out-of-bounds Box actions are clipped (PettingZoo's ClipOutOfBoundsWrapper warns)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        clipped = kuramoto_env.env(n_agents=4, action_high=2.0, max_steps=3)
+        _play_aec(clipped, np.full(1, 50.0, np.float32))
+    bound = kuramoto_env.env(n_agents=4, action_high=2.0, max_steps=3)
+    _play_aec(bound, np.full(1, 2.0, np.float32))
+    np.testing.assert_array_equal(clipped.unwrapped.state(), bound.unwrapped.state())
+
+
+def test_infos_hold_the_order_parameters():
+    env = parallel_env(**SMALL, dtype="float64")
+    _, infos = env.reset(seed=0)
+    for _ in range(3):
+        theta, x = env.core.theta, env.core.x
+        for info in infos.values():
+            assert info["r_phase"] == pytest.approx(float(kuramoto_env.order_parameter(theta)))
+            assert info["r_frequency"] == pytest.approx(float(kuramoto_env.order_parameter(x)))
+            assert "reason" not in info
+        infos = env.step(dict.fromkeys(env.agents, 1.0))[4]
 
 
 def test_rgb_array_frame():
@@ -223,6 +273,10 @@ def test_registry_and_config_errors():
     assert env.config.max_steps == 29 and env.config.n_agents == 4
     env = pettingzoo.make("parallel", "kuramoto_sync_v0", n_agents=4, max_cycles=5)
     assert env.config.max_steps == 5
+    env = pettingzoo.make("parallel", "kuramoto_sync_v0", n_agents=4, max_steps=50)
+    assert env.config.max_steps == 50
+    with pytest.raises(ValueError, match="not both"):
+        parallel_env(n_agents=4, max_steps=5, max_cycles=6)
     with pytest.raises(ConfigError, match="unknown configuration key"):
         parallel_env(n_agent=4)
     with pytest.raises(ValueError, match="plant"):

@@ -195,3 +195,30 @@ def test_explicit_cpu_device():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_cuda_matches_cpu():
     _cross_device("cuda")
+
+
+def test_order_parameters_are_outputs():
+    env = KuramotoTorchEnv(num_envs=3, **SMALL, dtype="float64", seed=0)
+    assert env.observation_spec["r_phase"].shape == (3, 1)
+    assert env.observation_spec["r_frequency"].shape == (3, 1)
+    td = env.rollout(4, _const_policy(env, 2.0))
+    for root in (td, td["next"]):
+        theta, x = env.theta_x(root)
+        torch.testing.assert_close(root["r_phase"][..., 0], kuramoto_env.order_parameter(theta))
+        torch.testing.assert_close(root["r_frequency"][..., 0], kuramoto_env.order_parameter(x))
+        assert ((root["r_phase"] >= 0) & (root["r_phase"] <= 1 + 1e-12)).all()
+
+
+def test_reset_entries_theta_x_omega():
+    env = KuramotoTorchEnv(num_envs=2, n_agents=4, seed=0)
+    theta = torch.tensor([0.1, -0.2, 0.3, 0.0])
+    x = torch.tensor([[0.5, 0.4, -0.1, 0.2], [0.0, 0.1, 0.0, -0.1]])
+    out = env.reset(TensorDict({"theta": theta.expand(2, 4), "x": x}, [2]))
+    torch.testing.assert_close(out["state"], torch.cat([theta.expand(2, 4), x], -1))
+    with pytest.raises(ValueError, match="NaN"):
+        env.reset(TensorDict({"theta": torch.full((2, 4), float("nan"))}, [2]))
+    with pytest.raises(ValueError, match="shape"):
+        env.reset(TensorDict({"omega": torch.zeros(2, 3)}, [2]))
+    first = KuramotoTorchEnv(num_envs=2, n_agents=4, plant="first_order", seed=0)
+    with pytest.raises(ValueError, match="first-order"):
+        first.reset(TensorDict({"x": x}, [2]))
