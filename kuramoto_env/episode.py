@@ -356,11 +356,9 @@ class EpisodeCore:
             raise RuntimeError("call reset() before state()")
         return self.net.global_state(self.theta, self.x).to(torch.float32).cpu().numpy()
 
-    def observation_array(self, theta: Tensor | None = None, x: Tensor | None = None) -> np.ndarray:
-        """Observations ``(*B, N, obs_dim)`` as float32 (of the current state by default)."""
-        theta = self.theta if theta is None else theta
-        x = self.x if x is None else x
-        return self.net.observe(theta, x).to(torch.float32).cpu().numpy()
+    def observation_array(self) -> np.ndarray:
+        """Observations ``(*B, N, obs_dim)`` of the current state as float32."""
+        return self.net.observe(self.theta, self.x).to(torch.float32).cpu().numpy()
 
     # ------------------------------------------------------------------ helpers
     def _mask(self, mask: Mask) -> Tensor:

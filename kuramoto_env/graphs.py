@@ -5,10 +5,10 @@ edge ``{i, j}`` of weight ``P_ij`` appears twice, as ``(j -> i)`` and ``(i -> j)
 ``sum_j P_ij f(z_j, z_i)`` is one gather over ``src`` and one ``index_add`` into ``dst``. Nothing in
 the physics builds a dense ``N x N`` matrix; a step costs ``O(|E|)``.
 
-Topologies follow the paper (Sec. "Synchronization in Kuramoto Oscillators") and the authors' settings
-recorded in ``REFERENCE.md``: complete, Erdos-Renyi ``G(N, 0.3)``, a ``side x side`` square lattice and
+Topologies follow the paper (Sec. "Synchronization in Kuramoto Oscillators") and the settings of the
+authors' public code: complete, Erdos-Renyi ``G(N, 0.3)``, a ``side x side`` square lattice and
 Watts-Strogatz ``(k = 5, p = 0.3)`` (networkx rounds an odd ``k`` down to the even ``k - 1``), all with
-seed 1 in the paper preset.
+seed 1 in the paper preset (for ``N = 64``: 2016, 589, 112 and 128 edges, see ``docs/env.md``).
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ from .config import KuramotoConfig
 from .episode import EpisodeCore, StepOutput
 from .network import KuramotoNetwork
 from .pettingzoo_env import observation_bounds
-from .render import RENDER_MODES, KuramotoRenderer, check_render_mode
+from .render import RENDER_MODES, EpisodeRenderer, check_render_mode
 
 __all__ = ["KuramotoGymEnv", "KuramotoVectorEnv", "make_vector_env"]
 
@@ -88,7 +88,7 @@ class KuramotoGymEnv(gym.Env):
         n = self.config.n_agents
         self.state_space = spaces.Box(-np.inf, np.inf, (2 * n,), dtype=np.float32)
         self.core = EpisodeCore(self.network, track_r=render_mode is not None)
-        self._renderer: KuramotoRenderer | None = None
+        self._renderer = EpisodeRenderer(self.core, render_mode)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode (``options``: ``theta``, ``x``, ``omega``; see the PettingZoo env)."""
@@ -114,13 +114,11 @@ class KuramotoGymEnv(gym.Env):
 
     def render(self):
         """Draw the current state (see :class:`~kuramoto_env.render.KuramotoRenderer`)."""
-        if self.render_mode is None:
-            return None
-        return _draw(self, self.render_mode, 0)
+        return self._renderer.frame()
 
     def close(self) -> None:
         """Close the render window, if any."""
-        _close_renderer(self)
+        self._renderer.close()
 
 
 class KuramotoVectorEnv(VectorEnv):
@@ -184,7 +182,7 @@ class KuramotoVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.core = EpisodeCore(net, (num_envs,), autoreset=True, track_r=render_mode is not None)
-        self._renderer: KuramotoRenderer | None = None
+        self._renderer = EpisodeRenderer(self.core, render_mode)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset all networks (or those in ``options["reset_mask"]``).
@@ -229,11 +227,11 @@ class KuramotoVectorEnv(VectorEnv):
         """One ``uint8 (H, W, 3)`` frame per network (``rgb_array``), as sync vector envs return."""
         if self.render_mode is None:
             return None
-        return tuple(_draw(self, "rgb_array", i) for i in range(self.num_envs))
+        return tuple(self._renderer.frame(i) for i in range(self.num_envs))
 
     def close_extras(self, **kwargs: Any) -> None:
-        """Drop the renderer."""
-        _close_renderer(self)
+        """Drop the renderer's figure."""
+        self._renderer.close()
 
     def _infos(
         self, out: StepOutput | None, present: np.ndarray, agent_rewards: np.ndarray | None = None
@@ -258,25 +256,6 @@ class KuramotoVectorEnv(VectorEnv):
             infos["reason"] = np.array(out.reasons, dtype=object)
             infos["_reason"] = bad.copy()
         return infos
-
-
-def _draw(env: KuramotoGymEnv | KuramotoVectorEnv, mode: str, index: int) -> np.ndarray | None:
-    """Draw network ``index`` of ``env`` with its (lazily built) renderer."""
-    core, cfg = env.core, env.config
-    if core.theta is None:
-        raise RuntimeError("call reset() before render()")
-    if env._renderer is None:
-        env._renderer = KuramotoRenderer(env.network.graph, mode, cfg.dt, cfg.horizon)
-    n = cfg.n_agents
-    theta = core.theta.detach().reshape(-1, n)[index].cpu().numpy()
-    x = core.x.detach().reshape(-1, n)[index].cpu().numpy()
-    return env._renderer.draw(theta, x, *core.r_history(index))
-
-
-def _close_renderer(env: KuramotoGymEnv | KuramotoVectorEnv) -> None:
-    if env._renderer is not None:
-        env._renderer.close()
-        env._renderer = None
 
 
 def make_vector_env(

@@ -19,7 +19,7 @@ from pettingzoo.utils.wrappers import ClipOutOfBoundsWrapper
 from .config import KuramotoConfig
 from .episode import EpisodeCore
 from .network import KuramotoNetwork
-from .render import RENDER_MODES, KuramotoRenderer, check_render_mode
+from .render import RENDER_MODES, EpisodeRenderer, check_render_mode
 
 __all__ = ["KuramotoParallelEnv", "parallel_env", "env", "observation_bounds"]
 
@@ -103,7 +103,7 @@ class KuramotoParallelEnv(ParallelEnv):
         }
         self.state_space = spaces.Box(-np.inf, np.inf, (2 * n,), dtype=np.float32)
         self.core = EpisodeCore(self.network, track_r=render_mode is not None)
-        self._renderer: KuramotoRenderer | None = None
+        self._renderer = EpisodeRenderer(self.core, render_mode)
 
     # --------------------------------------------------------------------- spaces
     def observation_space(self, agent: str) -> spaces.Box:
@@ -163,25 +163,11 @@ class KuramotoParallelEnv(ParallelEnv):
 
     def render(self):
         """Draw the current state (``rgb_array``: ``uint8 (H, W, 3)``; ``human``: a window)."""
-        if self.render_mode is None:
-            return None
-        core = self.core
-        if core.theta is None:
-            raise RuntimeError("call reset() before render()")
-        if self._renderer is None:
-            cfg = self.config
-            self._renderer = KuramotoRenderer(
-                self.network.graph, self.render_mode, cfg.dt, cfg.horizon
-            )
-        return self._renderer.draw(
-            core.theta.detach().cpu().numpy(), core.x.detach().cpu().numpy(), *core.r_history()
-        )
+        return self._renderer.frame()
 
     def close(self) -> None:
         """Close the render window, if any."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderer.close()
 
     # --------------------------------------------------------------------- helpers
     def _actions_to_tensor(self, actions: dict[str, Any]) -> torch.Tensor:

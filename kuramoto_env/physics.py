@@ -330,8 +330,8 @@ def critical_coupling(graph: nx.Graph, omega: Sequence[float] | np.ndarray | Ten
     """Critical coupling ``K_c = N max_ij |(L^+ omega)_i - (L^+ omega)_j|``.
 
     ``L^+`` is the Moore-Penrose pseudo-inverse of the coupling graph's Laplacian; the maximum runs over
-    all pairs, as recorded in ``REFERENCE.md`` for the authors' experiment (the paper uses
-    ``K = 0.1 K_c``). Computed once at set-up in float64 (dense ``N x N`` here only, never in a step).
+    all pairs, as in the authors' public code (the paper uses ``K = 0.1 K_c``). Computed once at
+    set-up in float64 (dense ``N x N`` here only, never in a step).
     """
     om = np.asarray(omega.detach().cpu() if isinstance(omega, Tensor) else omega, dtype=np.float64)
     n = graph.number_of_nodes()

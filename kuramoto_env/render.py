@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["KuramotoRenderer", "RENDER_MODES", "check_render_mode"]
+__all__ = ["KuramotoRenderer", "EpisodeRenderer", "RENDER_MODES", "check_render_mode"]
 
 RENDER_MODES = ("human", "rgb_array")
 
@@ -144,3 +144,40 @@ class KuramotoRenderer:
         if self.mode == "human":
             self._plt.close(self.fig)
         self.fig = None
+
+
+class EpisodeRenderer:
+    """Frames of the networks of an :class:`~kuramoto_env.episode.EpisodeCore`, for the envs' ``render``.
+
+    The figure is built at the first frame and shared by all the networks of the core.
+
+    Args:
+        core: the episode core (with ``track_r=True`` for the ``r(t)`` panel).
+        mode: ``"rgb_array"``, ``"human"`` or ``None`` (no frames: :meth:`frame` returns ``None``).
+    """
+
+    def __init__(self, core, mode: str | None) -> None:
+        check_render_mode(mode)
+        self.core, self.mode = core, mode
+        self._figure: KuramotoRenderer | None = None
+
+    def frame(self, index: int = 0) -> np.ndarray | None:
+        """Draw network ``index`` (batch flattened); ``uint8 (H, W, 3)`` in ``rgb_array`` mode."""
+        core = self.core
+        if self.mode is None:
+            return None
+        if core.theta is None:
+            raise RuntimeError("call reset() before render()")
+        if self._figure is None:
+            cfg = core.net.config
+            self._figure = KuramotoRenderer(core.net.graph, self.mode, cfg.dt, cfg.horizon)
+        n = core.net.n_agents
+        theta = core.theta.detach().reshape(-1, n)[index].cpu().numpy()
+        x = core.x.detach().reshape(-1, n)[index].cpu().numpy()
+        return self._figure.draw(theta, x, *core.r_history(index))
+
+    def close(self) -> None:
+        """Close the window (``human``) and drop the figure."""
+        if self._figure is not None:
+            self._figure.close()
+            self._figure = None

@@ -14,7 +14,7 @@ from kuramoto_env.network import KuramotoNetwork
     [("complete", 2016), ("erdos_renyi", 589), ("square_lattice", 112), ("watts_strogatz", 128)],
 )
 def test_paper_topologies_edge_counts(topology, edges):
-    # the edge counts of the authors' graphs (seed 1), recorded in REFERENCE.md
+    # the edge counts of the graphs of the authors' public code (seed 1), listed in docs/env.md
     g = make_graph(topology, 64, seed=1)
     assert g.number_of_nodes() == 64 and g.number_of_edges() == edges
     assert nx.is_connected(g)
