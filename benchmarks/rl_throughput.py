@@ -30,15 +30,7 @@ def main() -> None:
     from torchrl.collectors import Collector
 
     from train.config import POLICIES, get_rl_preset
-    from train.direct import build_problem, make_policy
-    from train.rl import (
-        PPO,
-        frames_per_batch,
-        make_actor,
-        make_critic,
-        make_env,
-        resolved_reward_scale,
-    )
+    from train.rl import build, frames_per_batch
 
     preset = get_rl_preset("benchmark")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -72,22 +64,7 @@ def main() -> None:
             ppo_epochs=args.ppo_epochs,
             threads=args.threads,
         )
-        tcfg = cfg.direct_config()
-        problem = build_problem(tcfg)
-        policy = make_policy(tcfg, problem.comm_graph)
-        module, actor = make_actor(policy, cfg.env.dt, cfg.init_log_std, method=cfg.controller_step)
-        env = make_env(cfg, module)
-        critic = make_critic(
-            env.base_env.network.obs_dim,
-            cfg.env.n_agents,
-            centralised=cfg.algo == "mappo",
-            hidden=cfg.critic_hidden,
-            depth=cfg.critic_depth,
-            share=cfg.share_critic,
-            seed=cfg.seed + 1,
-            dtype=cfg.env.torch_dtype,
-        )
-        ppo = PPO(actor, critic, cfg, reward_scale=resolved_reward_scale(cfg))
+        _, _, actor, env, ppo = build(cfg)
         fpb = frames_per_batch(cfg)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # as train_rl: a multi-output policy

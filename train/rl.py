@@ -86,6 +86,7 @@ __all__ = [
     "CentralisedValue",
     "PPO",
     "train_rl",
+    "build",
     "load_config",
 ]
 
@@ -329,11 +330,13 @@ def train_rl(
         torch.set_num_threads(old_threads)
 
 
-def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress: bool):
-    from tensordict.nn import InteractionType, set_interaction_type
-    from torchrl.collectors import Collector
-    from tqdm.auto import tqdm
+def build(cfg: RLConfig):
+    """``(problem, policy, actor, env, ppo)`` of a run: everything :func:`train_rl` trains with.
 
+    The problem and the policy are the direct trainer's (:func:`train.direct.build_problem` and
+    :func:`train.direct.make_policy` of :meth:`RLConfig.direct_config`), the env the plain
+    :func:`make_env` with the policy's primer, the critic :func:`make_critic` (seeded ``seed + 1``).
+    """
     tcfg = cfg.direct_config()
     problem = build_problem(tcfg)
     policy = make_policy(tcfg, problem.comm_graph)
@@ -350,7 +353,16 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
         device=cfg.env.device,
         dtype=cfg.env.torch_dtype,
     )
-    ppo = PPO(actor, critic, cfg, reward_scale=resolved_reward_scale(cfg))
+    return problem, policy, actor, env, PPO(actor, critic, cfg, resolved_reward_scale(cfg))
+
+
+def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress: bool):
+    from tensordict.nn import InteractionType, set_interaction_type
+    from torchrl.collectors import Collector
+    from tqdm.auto import tqdm
+
+    tcfg = cfg.direct_config()
+    problem, policy, actor, env, ppo = build(cfg)
     fpb, total = frames_per_batch(cfg), n_batches(cfg)
     start, seconds = 0, 0.0
     history: dict[str, list] = {"loss": [], "loss_objective": [], "loss_critic": []}
