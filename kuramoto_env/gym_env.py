@@ -98,8 +98,6 @@ class KuramotoGymEnv(gym.Env):
 
     def step(self, action: Any):
         """Apply the gains ``action (N,)``."""
-        if self.core.theta is None:
-            raise RuntimeError("call reset() before step()")
         cfg, net = self.config, self.network
         u = _check_action(action, (cfg.n_agents,), cfg.action_low, cfg.action_high)
         out = self.core.step(torch.as_tensor(u, dtype=net.dtype, device=net.device))
