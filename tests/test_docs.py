@@ -21,7 +21,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 MARKER = "<!-- test: run -->"
 FENCE = re.compile(r"^```(python|bash)\s*$")
-PAGES = {"README.md": 3, "docs/env.md": 0, "docs/ph_policy.md": 6, "docs/rl.md": 1}
+PAGES = {"README.md": 3, "docs/env.md": 5, "docs/ph_policy.md": 6, "docs/rl.md": 1}
 """Each page and the least number of marked blocks it must hold."""
 
 
