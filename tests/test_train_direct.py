@@ -331,3 +331,26 @@ def test_ctrl_c_writes_a_checkpoint_and_the_run_resumes_exactly(tmp_path: Path, 
     resumed, _ = resume(tmp_path / "run", progress=False)
     for a, b in zip(ref.parameters(), resumed.parameters(), strict=True):
         assert torch.equal(a, b)
+
+
+def test_eval_command_resimulates_a_saved_run(tmp_path: Path, capsys):
+    out = tmp_path / "run"
+    _, metrics = train(tiny_config(epochs=2, n_test=8), out=out, progress=False)
+    assert (
+        main(["eval", "--run", str(out), "--out", str(tmp_path / "ev"), "--hold-factor", "5"]) == 0
+    )
+    ev = json.loads((tmp_path / "ev" / "eval.json").read_text())
+    assert (tmp_path / "ev" / "eval.png").stat().st_size > 0
+    # on the run's own held-out set it reproduces the trainer's evaluation
+    assert ev["n_test"] == 8 and ev["test_seed"] == 10_000
+    assert ev["r_frequency_final_mean"] == pytest.approx(metrics["r_final_test_mean"], abs=1e-6)
+    assert ev["r_phase_final_mean"] == pytest.approx(metrics["r_phase_final_test_mean"], abs=1e-6)
+    assert ev["r_frequency_hold_mean"] == pytest.approx(metrics["r_hold_test_mean"], abs=1e-6)
+    # other initial conditions on request
+    assert main(["eval", "--run", str(out), "--n-test", "3", "--test-seed", "7"]) == 0
+    ev = json.loads((out / "eval.json").read_text())
+    assert ev["n_test"] == 3 and ev["test_seed"] == 7
+    for key in ("r_phase_final_min", "r_frequency_hold_min"):
+        assert 0.0 <= ev[key] <= 1.0 + 1e-6
+    assert main(["eval", "--run", str(tmp_path / "missing")]) == 2
+    assert "no such file" in capsys.readouterr().err
