@@ -107,11 +107,13 @@ def _figure(sim: dict, cfg: TrainConfig, path: Path, title: str) -> None:
 
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharex=True)
-    for ax, signal in zip(axes, ("phase", "frequency"), strict=True):
+    for ax, signal, label in zip(
+        axes, ("phase", "frequency"), ("phases", "frequencies"), strict=True
+    ):
         _band(ax, sim["t"], sim[f"r_{signal}"], "tab:red", "held-out")
         ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
         ax.set_xlabel("t")
-        ax.set_ylabel(f"r(t) on the {signal}s")
+        ax.set_ylabel(f"r(t) on the {label}")
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
