@@ -38,6 +38,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/discrete_inequality.py
 	$(PY) benchmarks/train_speed.py
 	$(PY) benchmarks/rl_throughput.py
+	$(PY) benchmarks/l2_gain.py --seeds 1 --horizon 8 --iterations 3 --agents 6
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

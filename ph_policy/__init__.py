@@ -1,5 +1,6 @@
 """Distributed port-Hamiltonian controllers with an L2-gain guarantee, baselines, and their files."""
 
+from .analysis import GainEstimate, io_ratio, l2_gain, theorem2_bound
 from .baselines import CentralisedMLP, ConstantGain, DistributedGRU, DistributedMLP, ZeroGain
 from .controller import (
     ALPHA_BOUNDS,
@@ -21,13 +22,17 @@ __all__ = [
     "ConstantGain",
     "DistributedGRU",
     "DistributedMLP",
+    "GainEstimate",
     "PHStructure",
     "PolicyFileError",
     "PortHamiltonianController",
     "ZeroGain",
     "communication_edges",
     "communication_pattern",
+    "io_ratio",
+    "l2_gain",
     "load_policy",
     "plant_gain",
     "save_policy",
+    "theorem2_bound",
 ]

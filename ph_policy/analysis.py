@@ -1,0 +1,287 @@
+r"""Empirical L2 gain of a policy's input-output map ``y -> u``, by gradient ascent on the input.
+
+Sampled data, as in the closed loop (:mod:`train.rollout`): the input ``y_k`` is held over the
+period ``[t_k, t_{k+1})`` and ``u_k`` is the output of ``policy.step(state_k, y_k, dt)``. For a signal
+``y = (y_0, .., y_{T-1})`` of shape ``(T, N, m)`` and the policy started from a given state (by
+default its zero :meth:`initial_state`), the energy ratio is::
+
+    ratio(y) = sqrt(dt sum_k |u_k|^2) / sqrt(dt sum_k |y_k|^2).
+
+:func:`l2_gain` maximises it over ``y`` with Adam, from several random restarts and for a fixed
+number of iterations. For a nonlinear policy the ratio depends on the size of ``y``, so the signal
+is kept on the sphere ``sqrt(dt sum_k |y_k|^2) = amplitude``: it is parametrised as
+``y = amplitude * v / |v|`` (differentiated through) and ``v`` is renormalised after every step. The
+result is a *lower* bound of the L2 gain at that amplitude (the supremum over all signals of the
+horizon, itself at most the infinite-horizon gain).
+
+The certified bound it is compared with is Theorem 2 of the paper (and, for the discrete-gradient
+step, its discrete counterpart in :mod:`ph_policy.discrete`): summing
+``H(xi_{k+1}) - H(xi_k) <= dt (u_k^T y_k - epsilon |u_k|^2)`` over the horizon and using
+Cauchy-Schwarz gives ``epsilon |u|^2 <= |u| |y| + D`` with ``D = H(xi_0) - H(xi_T)`` the storage
+released, i.e. (:func:`theorem2_bound`)::
+
+    |u| / |y| <= (1 + sqrt(1 + 4 epsilon D / |y|^2)) / (2 epsilon),
+
+which is at most ``1 / epsilon`` whenever ``D <= 0`` (e.g. from ``xi_0 = 0`` for a Hamiltonian
+without bias, whose minimum is at ``0``). The discrete-gradient step satisfies the inequality for
+every ``dt`` (up to its solver residual); forward Euler only approximately, for small ``dt``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["GainEstimate", "io_ratio", "l2_gain", "theorem2_bound"]
+
+
+@dataclass(frozen=True)
+class GainEstimate:
+    """Result of :func:`l2_gain`.
+
+    Attributes:
+        ratio: the best energy ratio ``|u| / |y|`` found (over restarts and iterations).
+        signal: the input ``y`` of shape ``(T, N, m)`` that reached it (``|y| = amplitude``),
+            detached.
+        ratios: the best ratio of each restart, in restart order.
+        amplitude: the L2 norm ``sqrt(dt sum_k |y_k|^2)`` of every signal tried.
+        dt: the sampling period.
+        storage_drop: ``H(xi_0) - H(xi_T)`` along :attr:`signal` for a policy with a
+            ``hamiltonian`` (the pH controller), else ``None``; see :func:`theorem2_bound`.
+    """
+
+    ratio: float
+    signal: Tensor
+    ratios: tuple[float, ...]
+    amplitude: float
+    dt: float
+    storage_drop: float | None
+
+
+def _positive(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return value
+
+
+def _count(name: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def _placement(policy: nn.Module) -> tuple[torch.device, torch.dtype]:
+    state = policy.initial_state(())
+    return state.device, state.dtype
+
+
+def _rollout(policy, y: Tensor, dt: float, method: str, state: Tensor, structure):
+    """Run ``policy`` on ``y`` of shape ``(B, T, N, m)``; returns ``(u (B, T, N, m), final state)``."""
+    outputs = []
+    for k in range(y.shape[1]):
+        state, u = policy.step(state, y[:, k], dt, method=method, structure=structure)
+        outputs.append(u)
+    return torch.stack(outputs, dim=1), state
+
+
+def _initial_states(policy, batch: int, initial_state: Tensor | None) -> Tensor:
+    zero = policy.initial_state((batch,))
+    if initial_state is None:
+        return zero
+    if not isinstance(initial_state, Tensor):
+        raise ValueError(f"initial_state must be a tensor, got {type(initial_state).__name__}")
+    want = tuple(zero.shape[1:])
+    if tuple(initial_state.shape) != want:
+        raise ValueError(f"initial_state must have shape {want}, got {tuple(initial_state.shape)}")
+    if not torch.isfinite(initial_state).all():
+        raise ValueError("initial_state contains NaN or inf")
+    state = initial_state.to(device=zero.device, dtype=zero.dtype).detach()
+    return state.expand(batch, *want).clone()
+
+
+def io_ratio(
+    policy: nn.Module,
+    y: Tensor,
+    dt: float,
+    method: str = "euler",
+    initial_state: Tensor | None = None,
+) -> Tensor:
+    """The energy ratio ``sqrt(dt sum |u_k|^2) / sqrt(dt sum |y_k|^2)`` of given input signals.
+
+    Args:
+        policy: a policy with the closed-loop interface of :mod:`ph_policy` (``initial_state``,
+            ``structure``, ``step``).
+        y: inputs of shape ``(T, N, m)`` or a batch ``(B, T, N, m)``; none may be all zero.
+        dt: sampling period ``> 0``.
+        method: the step method passed to ``policy.step``.
+        initial_state: the state at ``k = 0``, shape ``(N, state_dim)`` (default: zero).
+
+    Returns:
+        The ratio, shape ``()`` or ``(B,)`` (differentiable with respect to ``y``).
+
+    Raises:
+        ValueError: bad ``dt``, a ``y`` of the wrong shape, non-finite or with zero energy.
+    """
+    dt = _positive("dt", dt)
+    if not isinstance(y, Tensor) or y.dim() not in (3, 4):
+        raise ValueError("y must be a tensor of shape (T, N, m) or (B, T, N, m)")
+    single = y.dim() == 3
+    yb = y[None] if single else y
+    want = (policy.n_agents, policy.input_dim)
+    if tuple(yb.shape[-2:]) != want or yb.shape[1] < 1:
+        raise ValueError(f"y must have shape (T, {want[0]}, {want[1]}), got {tuple(y.shape)}")
+    if not torch.isfinite(yb).all():
+        raise ValueError("y contains NaN or inf")
+    y_energy = dt * (yb * yb).sum((1, 2, 3))
+    if not (y_energy > 0).all():
+        raise ValueError("y must have a non-zero energy")
+    state = _initial_states(policy, yb.shape[0], initial_state)
+    u, _ = _rollout(policy, yb, dt, method, state, policy.structure())
+    ratio = torch.sqrt(dt * (u * u).sum((1, 2, 3)) / y_energy)
+    return ratio[0] if single else ratio
+
+
+def l2_gain(
+    policy: nn.Module,
+    horizon_steps: int,
+    dt: float,
+    *,
+    amplitude: float = 1.0,
+    method: str = "euler",
+    restarts: int = 4,
+    iterations: int = 60,
+    lr: float = 0.1,
+    seed: int = 0,
+    initial_state: Tensor | None = None,
+) -> GainEstimate:
+    """Estimate the L2 gain of ``y -> u`` at a given input amplitude by gradient ascent (Adam).
+
+    All restarts run at once as a batch. Restart 0 starts from a signal constant in time (a random
+    direction in ``R^{N m}``: the worst case of a low-pass map), the others from white noise; every
+    start is drawn from a ``torch.Generator`` seeded with ``seed`` (the global RNG is untouched).
+    Each of the ``iterations`` Adam steps maximises the ratio of every restart; the ratio is
+    evaluated before each step and once after the last one, and the best value is kept. Non-finite
+    ratios (a policy that blows up) count as ``inf``. The policy's parameters are not changed and
+    receive no gradient.
+
+    Args:
+        policy: a policy with the closed-loop interface of :mod:`ph_policy`; the signal gets its
+            device and dtype.
+        horizon_steps: ``T``, the number of periods.
+        dt: sampling period ``> 0``.
+        amplitude: the L2 norm ``sqrt(dt sum_k |y_k|^2)`` of the input signal ``> 0``.
+        method: the step method passed to ``policy.step`` (``"euler"`` or ``"discrete_gradient"``
+            for the pH controller).
+        restarts: number of random starts ``>= 1``.
+        iterations: Adam steps per restart ``>= 0``.
+        lr: Adam's learning rate ``> 0``, in units of the root-mean-square entry of the
+            normalised signal.
+        seed: seed of the starting signals.
+        initial_state: the policy's state at ``k = 0``, shape ``(N, state_dim)`` (default: zero).
+
+    Returns:
+        A :class:`GainEstimate`.
+
+    Raises:
+        ValueError: a non-positive or non-finite ``horizon_steps``, ``dt``, ``amplitude`` or
+            ``lr``, a bad ``restarts`` / ``iterations`` count or a bad ``initial_state``.
+    """
+    horizon_steps = _count("horizon_steps", horizon_steps, 1)
+    dt = _positive("dt", dt)
+    amplitude = _positive("amplitude", amplitude)
+    restarts = _count("restarts", restarts, 1)
+    iterations = _count("iterations", iterations, 0)
+    lr = _positive("lr", lr)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"seed must be an integer, got {seed!r}")
+    device, dtype = _placement(policy)
+    n, m = policy.n_agents, policy.input_dim
+    shape = (restarts, horizon_steps, n, m)
+    gen = torch.Generator().manual_seed(seed)
+    v0 = torch.randn(shape, generator=gen, dtype=torch.float64)
+    v0[0] = torch.randn((n, m), generator=gen, dtype=torch.float64)  # constant in time
+    rms = math.sqrt(horizon_steps * n * m)
+
+    def normalised(v: Tensor) -> Tensor:
+        return v * (rms / v.flatten(1).norm(dim=1).clamp_min(1e-300))[:, None, None, None]
+
+    v = normalised(v0).to(device=device, dtype=dtype).requires_grad_(True)
+    state0 = _initial_states(policy, restarts, initial_state)
+    with torch.no_grad():
+        structure = policy.structure()
+    scale = amplitude / math.sqrt(dt)
+    # Adam (Kingma & Ba, default betas), written out: torch.optim's first use costs seconds.
+    beta1, beta2, adam_eps = 0.9, 0.999, 1e-8
+    moment1, moment2 = torch.zeros_like(v), torch.zeros_like(v)
+    best = torch.full((restarts,), -math.inf, dtype=torch.float64)
+    best_v = v.detach().clone()
+    for it in range(iterations + 1):
+        with torch.enable_grad():
+            y = scale * v / v.flatten(1).norm(dim=1)[:, None, None, None]
+            u, _ = _rollout(policy, y, dt, method, state0, structure)
+            ratio = torch.sqrt(dt * (u * u).sum((1, 2, 3))) / amplitude
+        value = ratio.detach().to(torch.float64).cpu()
+        value = torch.where(torch.isfinite(value), value, torch.full_like(value, math.inf))
+        better = value > best
+        best = torch.where(better, value, best)
+        best_v[better.to(best_v.device)] = v.detach()[better.to(v.device)]
+        if it == iterations or not ratio.requires_grad:  # e.g. a policy that ignores y
+            break
+        (grad,) = torch.autograd.grad(-ratio.sum(), v)
+        with torch.no_grad():
+            grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
+            moment1.mul_(beta1).add_(grad, alpha=1 - beta1)
+            moment2.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+            m_hat = moment1 / (1 - beta1 ** (it + 1))
+            v_hat = moment2 / (1 - beta2 ** (it + 1))
+            v.sub_(lr * m_hat / (v_hat.sqrt() + adam_eps))
+            v.copy_(normalised(v))
+    k = int(torch.argmax(best))
+    signal = scale * best_v[k] / best_v[k].norm()
+    drop = None
+    if hasattr(policy, "hamiltonian"):
+        with torch.no_grad():
+            start = state0[k : k + 1]
+            _, end = _rollout(policy, signal[None], dt, method, start, structure)
+            drop = float(policy.hamiltonian(start)[0] - policy.hamiltonian(end)[0])
+    return GainEstimate(
+        ratio=float(best[k]),
+        signal=signal.detach(),
+        ratios=tuple(float(r) for r in best),
+        amplitude=amplitude,
+        dt=dt,
+        storage_drop=drop,
+    )
+
+
+def theorem2_bound(epsilon: float, amplitude: float, storage_drop: float | None = None) -> float:
+    """Theorem 2's bound on ``|u| / |y|`` for an input of norm ``amplitude``.
+
+    From ``epsilon |u|^2 <= |u| |y| + D`` (the summed dissipation inequality of Theorem 2, or of the
+    discrete-gradient step, with ``D = H(xi_0) - H(xi_T)``; see the module docstring)::
+
+        |u| / |y| <= (1 + sqrt(1 + 4 epsilon max(D, 0) / |y|^2)) / (2 epsilon),
+
+    which is ``1 / epsilon`` when no storage is released (``D <= 0`` or ``None``).
+
+    Args:
+        epsilon: the controller's output strict passivity index ``> 0``.
+        amplitude: ``|y| > 0``.
+        storage_drop: ``D`` (e.g. :attr:`GainEstimate.storage_drop`), or ``None`` for ``0``.
+
+    Raises:
+        ValueError: a non-positive or non-finite ``epsilon`` or ``amplitude``, or a NaN ``D``.
+    """
+    epsilon = _positive("epsilon", epsilon)
+    amplitude = _positive("amplitude", amplitude)
+    d = 0.0 if storage_drop is None else float(storage_drop)
+    if math.isnan(d):
+        raise ValueError("storage_drop is NaN")
+    d = max(d, 0.0)
+    return (1.0 + math.sqrt(1.0 + 4.0 * epsilon * d / amplitude**2)) / (2.0 * epsilon)
