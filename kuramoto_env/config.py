@@ -179,14 +179,8 @@ class KuramotoConfig:
         return cls(**kwargs)
 
     def replace(self, **changes: Any) -> KuramotoConfig:
-        """Return a copy with ``changes`` applied (validated like the constructor)."""
-        names = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(changes) - names)
-        if unknown:
-            raise ConfigError(
-                f"unknown configuration key(s) {unknown}; valid keys are {sorted(names)}"
-            )
-        return dataclasses.replace(self, **changes)
+        """Return a copy with ``changes`` applied (validated like :meth:`from_kwargs`)."""
+        return self.from_kwargs(**{**self.as_dict(), **changes})
 
     def as_dict(self) -> dict[str, Any]:
         """Fields as a shallow dict (graphs are not copied)."""

@@ -97,17 +97,7 @@ def _parse_config(kind: str, argv: list[str], prog: str):
         description=f"{(cls.__doc__ or '').splitlines()[0]}\n\n{description}",
         config=(tyro.conf.OmitArgPrefixes,),
     )
-    if known.resume is not None:
-        changed = [
-            name
-            for name in cls.__dataclass_fields__
-            if getattr(cfg, name) != getattr(base, name) and name not in resumable
-        ]
-        if changed:
-            raise ValueError(
-                f"--resume keeps the run's configuration; only {', '.join(resumable)} may be "
-                f"given, not {', '.join(changed)}"
-            )
+    if known.resume is not None:  # the trainer refuses changes outside ``resumable``
         return cfg, known.resume, True, not known.no_progress
     out = known.out if known.out is not None else default_out(cfg, kind)
     return cfg, out, False, not known.no_progress

@@ -20,12 +20,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import numbers
 import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
 from kuramoto_env import ConfigError, KuramotoConfig
+from kuramoto_env.config import _is_int, _is_real
 
 __all__ = [
     "ConfigError",
@@ -84,9 +84,9 @@ def _matches(value: Any, kind: Any) -> bool:
     if kind is bool:
         return isinstance(value, bool)
     if kind is int:
-        return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+        return _is_int(value)
     if kind is float:
-        return isinstance(value, numbers.Real) and not isinstance(value, bool)
+        return _is_real(value)
     return isinstance(value, kind)
 
 
@@ -379,9 +379,15 @@ class RLConfig(_RunMixin, PolicyConfig, EvalConfig):
         The RL trainer evaluates with the direct trainer's :func:`train.direct.evaluate`, on the
         same held-out set as a direct run of the same preset and seed.
         """
-        shared = {f.name: getattr(self, f.name) for f in dataclasses.fields(PolicyConfig)}
-        shared |= {f.name: getattr(self, f.name) for f in dataclasses.fields(EvalConfig)}
-        return TrainConfig(env=self.env, preset=self.preset, threads=self.threads, **shared)
+        return TrainConfig(
+            env=self.env, preset=self.preset, threads=self.threads, **_shared_fields(self)
+        )
+
+
+def _shared_fields(cfg: PolicyConfig | EvalConfig) -> dict[str, Any]:
+    """The policy and evaluation fields of ``cfg``, which every trainer's configuration shares."""
+    names = [f.name for cls in (PolicyConfig, EvalConfig) for f in dataclasses.fields(cls)]
+    return {name: getattr(cfg, name) for name in names}
 
 
 def _replace(cfg: Any, changes: dict[str, Any]) -> Any:
@@ -470,9 +476,7 @@ def get_preset(name: str) -> TrainConfig:
 def get_rl_preset(name: str = "benchmark") -> RLConfig:
     """An :class:`RLConfig` on the problem, policy and evaluation of the direct preset ``name``."""
     base = get_preset(name)
-    shared = {f.name: getattr(base, f.name) for f in dataclasses.fields(PolicyConfig)}
-    shared |= {f.name: getattr(base, f.name) for f in dataclasses.fields(EvalConfig)}
-    return RLConfig(env=base.env, preset=name, **shared)
+    return RLConfig(env=base.env, preset=name, **_shared_fields(base))
 
 
 RL_PRESETS = {name: get_rl_preset(name) for name in ("benchmark", "paper", "paper_multi")}

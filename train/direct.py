@@ -260,15 +260,10 @@ def resume(out: str | os.PathLike, progress: bool = True, **changes) -> tuple[nn
     """Continue the run in ``out`` from its own ``config.json``.
 
     ``changes`` may set :data:`RESUMABLE_FIELDS` (e.g. ``epochs=800`` to extend a run with a
-    constant learning rate); anything else raises ``ValueError``.
+    constant learning rate); a change of any other field the run's policy reads raises
+    ``ValueError``.
     """
-    cfg = load_config(out)
-    bad = sorted(set(changes) - set(RESUMABLE_FIELDS))
-    if bad:
-        raise ValueError(
-            f"--resume keeps the run's configuration; only {RESUMABLE_FIELDS} may change, not {bad}"
-        )
-    return train(cfg.replace(**changes), out=out, resume=True, progress=progress)
+    return train(load_config(out).replace(**changes), out=out, resume=True, progress=progress)
 
 
 def load_config(out: str | os.PathLike) -> TrainConfig:

@@ -214,7 +214,8 @@ def start_run(out: Path | None, cfg: Any, resume: bool, resumable: Iterable[str]
         ]
         if diff:
             raise ValueError(
-                f"--resume: {out} holds a run with another configuration ({diff} differ)"
+                f"--resume: {out} holds a run with another configuration ({diff} differ); "
+                f"only {sorted(resumable)} may change"
             )
         ckpt = load_checkpoint(out, map_location=cfg.env.device)
     out.mkdir(parents=True, exist_ok=True)
