@@ -20,7 +20,17 @@ import networkx as nx
 import numpy as np
 import torch
 
-__all__ = ["TOPOLOGIES", "EdgeList", "make_graph", "validate_graph", "edge_list", "neighbour_table"]
+__all__ = [
+    "TOPOLOGIES",
+    "EdgeList",
+    "make_graph",
+    "validate_graph",
+    "edge_list",
+    "neighbour_table",
+    "laplacian",
+    "LaplacianPinv",
+    "DENSE_PINV_MAX_NODES",
+]
 
 TOPOLOGIES = ("complete", "erdos_renyi", "square_lattice", "watts_strogatz")
 
@@ -164,19 +174,17 @@ class EdgeList:
 
 
 def edge_list(graph: nx.Graph, device=None, dtype=torch.float32) -> EdgeList:
-    """Turn an undirected networkx graph on nodes ``0..N-1`` into an :class:`EdgeList`."""
+    """Turn an undirected networkx graph on nodes ``0..N-1`` into an :class:`EdgeList`.
+
+    ``O(N + |E| log |E|)``: the edges sorted by receiving node, then by neighbour.
+    """
     validate_graph(graph)
     n = graph.number_of_nodes()
     if set(graph.nodes) != set(range(n)):
         raise ValueError("graph nodes must be 0..N-1; build it with make_graph()")
-    rows = [(i, j, float(w)) for i, j, w in graph.edges(data="weight", default=1.0)]
-    if rows:
-        i, j, w = (np.asarray(c) for c in zip(*rows, strict=True))
-    else:
-        i = j = np.zeros(0, dtype=np.int64)
-        w = np.zeros(0)
-    src = np.concatenate([j, i]).astype(np.int64)
-    dst = np.concatenate([i, j]).astype(np.int64)
+    i, j, w = _weighted_edges(graph)
+    src = np.concatenate([j, i])
+    dst = np.concatenate([i, j])
     order = np.lexsort((src, dst))
     weight = np.concatenate([w, w])[order]
     return EdgeList(
@@ -194,14 +202,169 @@ def neighbour_table(graph: nx.Graph) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         ``index`` of shape ``(N, 1 + max_degree)`` int64: row ``i`` holds ``i`` then its neighbours in
         ascending order, padded with ``i``; and ``mask`` of the same shape, ``True`` on real entries.
+        Built in ``O(N W + |E| log |E|)`` (``W = 1 + max_degree``) from the edge arrays.
     """
     validate_graph(graph)
     n = graph.number_of_nodes()
-    neigh = [sorted(graph.neighbors(i)) for i in range(n)]
-    width = 1 + max((len(v) for v in neigh), default=0)
+    if set(graph.nodes) != set(range(n)):
+        raise ValueError("graph nodes must be 0..N-1; build it with make_graph()")
+    i, j, _ = _weighted_edges(graph)
+    node = np.concatenate([i, j])
+    nbr = np.concatenate([j, i])
+    order = np.lexsort((nbr, node))
+    node, nbr = node[order], nbr[order]
+    count = np.bincount(node, minlength=n)
+    width = 1 + int(count.max(initial=0))
+    start = np.cumsum(count) - count  # first slot of each node's run in the sorted arrays
+    slot = 1 + np.arange(node.size) - start[node]
     index = np.repeat(np.arange(n)[:, None], width, axis=1)
     mask = np.zeros((n, width), dtype=bool)
-    for i, v in enumerate(neigh):
-        index[i, 1 : 1 + len(v)] = v
-        mask[i, : 1 + len(v)] = True
+    mask[:, 0] = True
+    index[node, slot] = nbr
+    mask[node, slot] = True
     return index, mask
+
+
+def _weighted_edges(graph: nx.Graph) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(i, j, w)`` arrays of the undirected edges of ``graph`` (each edge once, float64 weights)."""
+    m = graph.number_of_edges()
+    flat = np.fromiter(
+        (v for i, j, w in graph.edges(data="weight", default=1.0) for v in (i, j, w)),
+        dtype=np.float64,
+        count=3 * m,
+    ).reshape(m, 3)
+    return flat[:, 0].astype(np.int64), flat[:, 1].astype(np.int64), flat[:, 2]
+
+
+def laplacian(graph: nx.Graph):
+    """The weighted Laplacian ``L = D - P`` of a graph on nodes ``0..N-1`` as a scipy CSR matrix.
+
+    Built from the edge arrays in ``O(N + |E|)`` (``networkx.laplacian_matrix`` gives the same
+    matrix, several times slower on large graphs).
+    """
+    import scipy.sparse as sp
+
+    n = graph.number_of_nodes()
+    i, j, w = _weighted_edges(graph)
+    degree = np.bincount(i, w, minlength=n) + np.bincount(j, w, minlength=n)
+    rows = np.concatenate([i, j, np.arange(n)])
+    cols = np.concatenate([j, i, np.arange(n)])
+    vals = np.concatenate([-w, -w, degree])
+    return sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+
+
+DENSE_PINV_MAX_NODES = 1024
+"""Up to this many nodes :class:`LaplacianPinv` uses the dense pseudo-inverse (``N x N``)."""
+
+
+class LaplacianPinv:
+    r"""``a = L^+ omega`` for the Laplacian ``L`` of a connected graph: what ``K_c`` needs.
+
+    ``K_c = N max_ij |a_i - a_j|`` (:func:`kuramoto_env.critical_coupling`). Computed in float64 on
+    the CPU, set-up and resets only, never in a step; nothing is computed before the first call.
+
+    * ``N <= dense_max_nodes`` (default :data:`DENSE_PINV_MAX_NODES`): ``a = omega @ pinv(L)`` with
+      the dense pseudo-inverse (``O(N^2)`` memory, ``O(N^3)`` once, ``O(N^2)`` per ``omega``).
+    * Larger graphs never build an ``N x N`` array. ``L`` is singular with kernel ``1`` (connected
+      graph), so ``L^+ omega`` is the solution of ``L a = omega - mean(omega)`` with ``mean(a) = 0``.
+      It is solved by conjugate gradients with a Jacobi (degree) preconditioner, ``O(|E|)`` per
+      iteration, to a relative residual of ``rtol``, on well-connected graphs (Erdos-Renyi,
+      Watts-Strogatz, complete: a few dozen iterations); on graphs where a probe solve needs more
+      than ``probe_iters`` iterations (lattices, paths: large diameter, small spectral gap) by a
+      sparse LU factorisation of ``L`` with the last node grounded, computed once (little fill on
+      such graphs). The relative difference to the dense pseudo-inverse is about ``1e-12``.
+
+    Each row of a batch ``omega (*B, N)`` is solved on its own, so a network's ``a`` does not depend
+    on the rest of its batch.
+
+    Attributes:
+        method: ``"dense"``, ``"cg"`` or ``"lu"`` (``None`` before the first call on a large graph).
+    """
+
+    def __init__(
+        self,
+        graph: nx.Graph,
+        dense_max_nodes: int = DENSE_PINV_MAX_NODES,
+        rtol: float = 1e-12,
+        probe_iters: int = 300,
+    ) -> None:
+        self.graph = graph
+        self.n_nodes = graph.number_of_nodes()
+        self.rtol = float(rtol)
+        self.probe_iters = int(probe_iters)
+        self.method: str | None = "dense" if self.n_nodes <= dense_max_nodes else None
+        self._pinv: torch.Tensor | None = None
+        self._lap = None
+        self._inv_degree: np.ndarray | None = None
+        self._lu = None
+
+    def __call__(self, omega: torch.Tensor) -> torch.Tensor:
+        """``L^+ omega`` of ``omega (*B, N)`` (float64, CPU), shape ``(*B, N)``."""
+        omega = omega.detach().cpu().to(torch.float64)
+        if self.method == "dense":
+            if self._pinv is None:
+                n = self.n_nodes
+                lap = nx.laplacian_matrix(self.graph, nodelist=range(n), weight="weight")
+                lap = lap.toarray().astype(np.float64)
+                self._pinv = torch.as_tensor(
+                    np.linalg.pinv(lap, hermitian=True), dtype=torch.float64
+                )
+            return omega @ self._pinv
+        self._prepare()
+        rows = omega.reshape(-1, self.n_nodes).numpy()
+        out = np.stack([self._solve(row) for row in rows]) if len(rows) else rows.copy()
+        return torch.from_numpy(out).reshape(omega.shape)
+
+    # ------------------------------------------------------------------ sparse path
+    def _prepare(self) -> None:
+        if self._lap is not None:
+            return
+        from scipy.sparse.csgraph import connected_components
+
+        lap = laplacian(self.graph)
+        if connected_components(lap, directed=False, return_labels=False) != 1:
+            raise ValueError("L^+ omega by sparse solves needs a connected graph")
+        self._lap = lap
+        self._inv_degree = 1.0 / self._lap.diagonal()
+        probe = np.random.default_rng(0).standard_normal(self.n_nodes)
+        _, converged = self._cg(probe - probe.mean(), self.probe_iters)
+        self.method = "cg" if converged else "lu"
+
+    def _solve(self, omega: np.ndarray) -> np.ndarray:
+        b = omega - omega.mean()
+        a, converged = (None, False)
+        if self.method == "cg":
+            a, converged = self._cg(b, 20 * self.probe_iters)
+        if not converged:
+            a = self._lu_solve(b)
+        return a - a.mean()
+
+    def _cg(self, b: np.ndarray, max_iter: int) -> tuple[np.ndarray, bool]:
+        """Preconditioned conjugate gradients on ``L a = b`` (``b`` sums to zero)."""
+        lap, dinv = self._lap, self._inv_degree
+        x = np.zeros_like(b)
+        r = b.copy()
+        z = dinv * r
+        p = z.copy()
+        rz = r @ z
+        tol = self.rtol * np.linalg.norm(b)
+        for _ in range(max_iter):
+            if np.linalg.norm(r) <= tol:
+                return x, True
+            ap = lap @ p
+            alpha = rz / (p @ ap)
+            x += alpha * p
+            r -= alpha * ap
+            z = dinv * r
+            rz_next = r @ z
+            p = z + (rz_next / rz) * p
+            rz = rz_next
+        return x, bool(np.linalg.norm(r) <= tol)
+
+    def _lu_solve(self, b: np.ndarray) -> np.ndarray:
+        if self._lu is None:
+            from scipy.sparse.linalg import splu
+
+            grounded = self._lap[:-1, :-1].tocsc()
+            self._lu = splu(grounded, permc_spec="MMD_AT_PLUS_A")
+        return np.append(self._lu.solve(b[:-1]), 0.0)

@@ -2,9 +2,10 @@ r"""One Kuramoto network: graphs, edge lists, coupling, initial conditions, and 
 
 :class:`KuramotoNetwork` is the single core that the PettingZoo, Gymnasium and TorchRL front-ends
 (and the trainers) share. It holds only constants of the network (graphs, edge list, neighbour
-table, the Laplacian's pseudo-inverse for ``K_c``); the dynamic quantities (``theta``, ``x``,
-``omega``, ``K``) are tensors of any batch shape ``(*B, N)`` that its methods take and return, so one
-object serves one network or a batch of ``B`` independent networks on the same graph.
+table, the Laplacian's pseudo-inverse for ``K_c``: :class:`~kuramoto_env.graphs.LaplacianPinv`);
+the dynamic quantities (``theta``, ``x``, ``omega``, ``K``) are tensors of any batch shape
+``(*B, N)`` that its methods take and return, so one object serves one network or a batch of ``B``
+independent networks on the same graph.
 
 Everything dynamic goes through :mod:`kuramoto_env.physics`: :meth:`KuramotoNetwork.step` is
 :func:`~kuramoto_env.physics.plant_step` (eq. (kuramoto) or eq. (passive_kuramoto)), the reward is
@@ -13,13 +14,12 @@ built from :func:`~kuramoto_env.physics.edge_sin2` (the stage cost of eq. (opt_p
 
 from __future__ import annotations
 
-import networkx as nx
 import numpy as np
 import torch
 from torch import Tensor
 
 from .config import KuramotoConfig
-from .graphs import edge_list, make_graph, neighbour_table, validate_graph
+from .graphs import LaplacianPinv, edge_list, make_graph, neighbour_table, validate_graph
 from .physics import edge_sin2, order_parameter, plant_step, plant_step_and_cost
 
 __all__ = ["KuramotoNetwork", "new_generator", "entropy_seed"]
@@ -95,12 +95,9 @@ class KuramotoNetwork:
         )
         self._mask_f = self.neighbour_mask.to(self.dtype)
         self.obs_dim = (4 if cfg.relative_phases else 2) * width
-        lap = np.asarray(
-            nx.laplacian_matrix(self.graph, nodelist=range(n)).toarray(),
-            dtype=np.float64,
-        )
-        # L^+ for K_c (set-up and reset only, never in a step), on the CPU in float64.
-        self._lap_pinv = torch.as_tensor(np.linalg.pinv(lap, hermitian=True), dtype=torch.float64)
+        # L^+ omega for K_c (set-up and reset only, never in a step), on the CPU in float64; built
+        # on first use (dense pseudo-inverse on small graphs, sparse solves on large ones).
+        self._lap_pinv = LaplacianPinv(self.graph)
         degree = self.edges.degree()
         u_max = max(abs(cfg.action_low), abs(cfg.action_high))
         if cfg.reward_mode == "local":
@@ -119,7 +116,7 @@ class KuramotoNetwork:
 
         The same quantity as :func:`kuramoto_env.critical_coupling`, in float64.
         """
-        a = omega.detach().cpu().to(torch.float64) @ self._lap_pinv
+        a = self._lap_pinv(omega)
         return self.n_agents * (a.amax(-1) - a.amin(-1))
 
     def coupling(self, omega: Tensor) -> Tensor:

@@ -37,7 +37,7 @@ import torch
 from torch import Tensor
 
 from .fused import second_order_euler
-from .graphs import EdgeList
+from .graphs import EdgeList, LaplacianPinv
 
 __all__ = [
     "PLANTS",
@@ -330,8 +330,9 @@ def critical_coupling(graph: nx.Graph, omega: Sequence[float] | np.ndarray | Ten
     """Critical coupling ``K_c = N max_ij |(L^+ omega)_i - (L^+ omega)_j|``.
 
     ``L^+`` is the Moore-Penrose pseudo-inverse of the coupling graph's Laplacian; the maximum runs over
-    all pairs, as in the authors' public code (the paper uses ``K = 0.1 K_c``). Computed once at
-    set-up in float64 (dense ``N x N`` here only, never in a step).
+    all pairs, as in the authors' public code (the paper uses ``K = 0.1 K_c``). Computed at set-up in
+    float64 by :class:`~kuramoto_env.graphs.LaplacianPinv` (the dense pseudo-inverse up to
+    ``DENSE_PINV_MAX_NODES`` nodes, a sparse solve in ``O(|E|)`` memory above), never in a step.
     """
     om = np.asarray(omega.detach().cpu() if isinstance(omega, Tensor) else omega, dtype=np.float64)
     n = graph.number_of_nodes()
@@ -339,10 +340,6 @@ def critical_coupling(graph: nx.Graph, omega: Sequence[float] | np.ndarray | Ten
         raise ValueError(f"omega must have shape ({n},), got {om.shape}")
     if not np.all(np.isfinite(om)):
         raise ValueError("omega contains NaN or inf")
-    lap = (
-        nx.laplacian_matrix(graph, nodelist=range(n), weight="weight").toarray().astype(np.float64)
-    )
     # the same operation as KuramotoNetwork.critical_coupling (bitwise the same K_c)
-    pinv = torch.as_tensor(np.linalg.pinv(lap, hermitian=True), dtype=torch.float64)
-    a = torch.as_tensor(om) @ pinv
+    a = LaplacianPinv(graph)(torch.as_tensor(om))
     return float(n * (a.amax() - a.amin()))
