@@ -22,6 +22,16 @@ Adjoint recursion, from ``lambda_T`` = the cotangents of the outputs at ``T``::
     (g_theta, g_x, g_q) = plant_vjp(lambda_theta_{k+1}, lambda_x_{k+1})
     (g_xi, g_y)         = controller_vjp(lambda_xi_{k+1}, g_u = -(g_q + dJ/dq_k))
     lambda_theta_k = g_theta + dJ/dtheta_k,  lambda_x_k = g_x + g_y + dJ/dx_k,  lambda_xi_k = g_xi
+
+Checkpointing over time (``segments = S > 1``): the recursion needs every step's edge-sized
+terms (``|E| x M`` per step, ``M`` initial conditions), which the plain forward keeps for all
+``T`` steps. With ``S`` segments ``[k_j, k_{j+1})`` (:func:`segment_bounds`) the forward keeps only
+the states ``(theta, x, xi)_{k_j}`` at the segment starts; the backward takes the segments from the
+last to the first, re-runs the segment's forward from its start (the same functions, the same
+numbers) keeping its steps' terms, runs the recursion above over it and adds the segment's parameter
+cotangents to the total. Memory: one segment's terms plus ``S`` boundary states; time: one more
+forward pass. The gradient is the same up to the order of the sums over the steps (the parameter
+cotangents are summed per segment, then over the segments).
 """
 
 from __future__ import annotations
@@ -35,7 +45,7 @@ from kuramoto_env.graphs import EdgeList
 from ph_policy import PortHamiltonianController
 from ph_policy import fused as policy_fused
 
-__all__ = ["ph_euler_rollout", "can_fuse"]
+__all__ = ["ph_euler_rollout", "can_fuse", "segment_bounds", "check_segments"]
 
 
 def can_fuse(policy, plant: str, method: str, policy_method: str, coupling) -> bool:
@@ -54,6 +64,23 @@ def can_fuse(policy, plant: str, method: str, policy_method: str, coupling) -> b
     )
 
 
+def check_segments(segments) -> int:
+    """``segments`` as an ``int``; ``ValueError`` unless it is an integer ``>= 1``."""
+    if isinstance(segments, bool) or not isinstance(segments, int) or segments < 1:
+        raise ValueError(f"segments must be an integer >= 1, got {segments!r}")
+    return segments
+
+
+def segment_bounds(n_steps: int, segments: int) -> list[int]:
+    """Step indices ``[k_0 = 0, k_1, ..., k_S = n_steps]`` of ``S`` time segments ``[k_j, k_{j+1})``.
+
+    ``S = min(segments, n_steps)`` (at least 1) segments whose lengths differ by at most one (the
+    longer ones last): ``k_j = floor(j n_steps / S)``.
+    """
+    s = max(1, min(check_segments(segments), n_steps))
+    return [j * n_steps // s for j in range(s + 1)]
+
+
 def ph_euler_rollout(
     policy: PortHamiltonianController,
     theta0: Tensor,
@@ -63,13 +90,17 @@ def ph_euler_rollout(
     dt: float,
     n_steps: int,
     structure=None,
+    segments: int = 1,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Closed-loop Euler rollout: ``(thetas, xs, gains)`` of shapes ``(T+1, *B, N)``, same, ``(T, *B, N)``.
 
     ``gains`` are the plant's inputs ``-u_k``. Differentiable w.r.t. ``theta0``, ``x0`` and the
     controller's parameters (through ``structure``: ``J - R`` and ``G``; and ``K``, ``b`` and
-    ``log_amplitude`` of the Hamiltonian).
+    ``log_amplitude`` of the Hamiltonian). ``segments > 1``: checkpointing over that many time
+    segments (module docstring): the same gradient in memory of one segment instead of ``T`` steps,
+    for one more forward pass; ``1``: every step's terms are kept.
     """
+    bounds = segment_bounds(n_steps, segments)
     theta0, x0 = torch.broadcast_tensors(theta0, x0)
     s = policy.structure() if structure is None else structure
     h = policy.H
@@ -94,6 +125,7 @@ def ph_euler_rollout(
         and any(
             t is not None and t.requires_grad for t in (theta0, x0, s.jr, s.g, h.K, h.b, log_amp)
         ),
+        tuple(bounds),
     )
     batch = theta0.shape[:-1]
     n = theta0.shape[-1]
@@ -112,58 +144,106 @@ class _Rollout(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, theta0, x0, xi0, jr, g, k, b, log_amp, consts):
-        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, keep = consts
-        theta, x = theta0, x0
+        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, keep, bounds = consts
+        params = (jr, g, k, b, log_amp)
         xi = policy_fused.to_agent_major(xi0)
+        # keep: every step's terms (one segment), or only the states at the segment starts
+        keep_steps = keep and len(bounds) == 2
         thetas, xs, gains, c_saved, p_saved = [theta0], [x0], [], [], []
-        for _ in range(n_steps):
-            xi, u, cs = policy_fused.euler_forward(
-                xi, x.T, jr, g, k, b, log_amp, row, col, dt, kind
+        starts = []
+        theta, x = theta0, x0
+        for a, b_end in zip(bounds[:-1], bounds[1:], strict=True):
+            if keep and not keep_steps:
+                starts.append((theta, x, xi))
+            step_terms = (c_saved, p_saved) if keep_steps else (None, None)
+            theta, x, xi = _steps(
+                theta, x, xi, b_end - a, params, consts, (thetas, xs, gains), step_terms
             )
-            q = -u.T
-            theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
-            thetas.append(theta)
-            xs.append(x)
-            gains.append(q)
-            if keep:
-                c_saved.append(cs)
-                p_saved.append(ps)
-        ctx.c_saved, ctx.p_saved = c_saved, p_saved
-        ctx.save_for_backward(jr, g, k, log_amp)
+        ctx.c_saved, ctx.p_saved, ctx.starts = c_saved, p_saved, starts
+        ctx.save_for_backward(jr, g, k, b, log_amp)
         ctx.consts = consts
         ctx.has_bias = b is not None
         ctx.xi_shape = xi0.shape
+        ctx.signal = (theta0.shape, theta0.dtype, theta0.device)
         return torch.stack(thetas), torch.stack(xs), torch.stack(gains)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_thetas, g_xs, g_gains):
-        jr, g, k, log_amp = ctx.saved_tensors
-        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, _ = ctx.consts
-        like = ctx.p_saved[0][4]  # pull: (M, N)
-        zeros = torch.zeros((n_steps + 1, *like.shape), dtype=like.dtype, device=like.device)
+        jr, g, k, b, log_amp = ctx.saved_tensors
+        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, _, bounds = ctx.consts
+        params = (jr, g, k, b, log_amp)
+        shape, dtype, device = ctx.signal  # (M, N)
+        zeros = torch.zeros((n_steps + 1, *shape), dtype=dtype, device=device)
         g_thetas = zeros if g_thetas is None else g_thetas
         g_xs = zeros if g_xs is None else g_xs
         g_gains = zeros[:-1] if g_gains is None else g_gains
         l_theta, l_x, l_xi = g_thetas[n_steps], g_xs[n_steps], None
-        factors = [None] * n_steps
-        for step in range(n_steps - 1, -1, -1):
-            g_th, g_x, g_q = plant_fused.euler_vjp(
-                ctx.p_saved[step], l_theta, l_x, dst, rev, weight, coupling, dt
-            )
-            g_u = -(g_q + g_gains[step]).T
-            l_xi, g_y, factors[step] = policy_fused.euler_vjp(
-                ctx.c_saved[step], l_xi, g_u, jr, g, k, log_amp, row, col, dt, kind
-            )
-            l_theta = g_th + g_thetas[step]
-            l_x = g_x + g_y.T + g_xs[step]
-        saved = [torch.cat(parts, dim=1) for parts in zip(*ctx.c_saved, strict=True)]
-        stacked = [
-            None if parts[0] is None else torch.cat(parts, dim=1)
-            for parts in zip(*factors, strict=True)
-        ]
-        g_jr, g_g, g_k, g_b, g_s = policy_fused.parameter_grads(saved, stacked, ctx.has_bias, row)
+        total = None
+        n_seg = len(bounds) - 1
+        for j in range(n_seg - 1, -1, -1):
+            a, b_end = bounds[j], bounds[j + 1]
+            if n_seg == 1:
+                c_saved, p_saved = ctx.c_saved, ctx.p_saved
+            else:  # recompute the segment's forward from its start, keeping its steps' terms
+                c_saved, p_saved = [], []
+                _steps(*ctx.starts[j], b_end - a, params, ctx.consts, None, (c_saved, p_saved))
+            factors = [None] * (b_end - a)
+            for i in range(b_end - a - 1, -1, -1):
+                step = a + i
+                g_th, g_x, g_q = plant_fused.euler_vjp(
+                    p_saved[i], l_theta, l_x, dst, rev, weight, coupling, dt
+                )
+                g_u = -(g_q + g_gains[step]).T
+                l_xi, g_y, factors[i] = policy_fused.euler_vjp(
+                    c_saved[i], l_xi, g_u, jr, g, k, log_amp, row, col, dt, kind
+                )
+                l_theta = g_th + g_thetas[step]
+                l_x = g_x + g_y.T + g_xs[step]
+            del p_saved
+            saved = [torch.cat(parts, dim=1) for parts in zip(*c_saved, strict=True)]
+            del c_saved
+            stacked = [
+                None if parts[0] is None else torch.cat(parts, dim=1)
+                for parts in zip(*factors, strict=True)
+            ]
+            del factors
+            part = policy_fused.parameter_grads(saved, stacked, ctx.has_bias, row)
+            del saved, stacked
+            total = part if total is None else _add(total, part)
+        g_jr, g_g, g_k, g_b, g_s = total
         g_xi0 = None
         if ctx.needs_input_grad[2]:
             g_xi0 = policy_fused.from_agent_major(l_xi, ctx.xi_shape[:-2])
         return l_theta, l_x, g_xi0, g_jr, g_g, g_k, g_b, g_s, None
+
+
+def _steps(theta, x, xi, n, params, consts, signals, step_terms):
+    """``n`` steps of the loop from ``(theta, x, xi)``; returns the state reached.
+
+    ``signals``: lists ``(thetas, xs, gains)`` that receive the states and gains, or ``None``;
+    ``step_terms``: lists ``(c_saved, p_saved)`` that receive each step's terms for the adjoint
+    (controller, plant), or ``(None, None)``.
+    """
+    jr, g, k, b, log_amp = params
+    thetas, xs, gains = (None, None, None) if signals is None else signals
+    c_saved, p_saved = step_terms
+    src, dst, rev, weight, coupling, row, col, dt = consts[:8]
+    kind = consts[9]
+    for _ in range(n):
+        xi, u, cs = policy_fused.euler_forward(xi, x.T, jr, g, k, b, log_amp, row, col, dt, kind)
+        q = -u.T
+        theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
+        if thetas is not None:
+            thetas.append(theta)
+            xs.append(x)
+            gains.append(q)
+        if c_saved is not None:
+            c_saved.append(cs)
+            p_saved.append(ps)
+    return theta, x, xi
+
+
+def _add(total, part):
+    """Element-wise sum of two tuples of cotangents (``None`` where a parameter is absent)."""
+    return tuple(None if t is None else t + p for t, p in zip(total, part, strict=True))
