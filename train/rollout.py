@@ -21,14 +21,27 @@ held over ``[t_k, t_{k+1})``)::
 The ``1/N`` is the authors' normalisation; it does not change the minimiser. As ``dt -> 0`` the sum
 tends to ``(1/T) int_0^T l dt``, which :func:`adjoint_rollout` integrates exactly (up to the ODE
 solver's tolerance) over the continuous-time closed loop, with gradients by the adjoint method.
+
+Memory of backpropagation: autograd keeps every step's edge-sized terms (``|E| x B`` per step, for
+the plant step and for the disagreement of the cost), ``O(|E| B n_steps)`` in all. With
+``segments = S > 1`` (gradient checkpointing over time) the rollout is cut into ``S`` segments of
+consecutive steps (:func:`train.fused_rollout.segment_bounds`); the forward pass keeps only the
+states at the segment boundaries and the per-node trajectory, and the backward pass recomputes one
+segment's forward at a time, so the edge-sized terms of one segment are alive at once:
+``O(|E| B n_steps / S)`` plus ``S`` boundary states, for about one more forward pass of time. The
+fused Euler loop does this inside its discrete adjoint (:mod:`train.fused_rollout`); the generic
+loop and the cost's disagreement term through :func:`torch.utils.checkpoint.checkpoint`
+(non-reentrant). The gradients are those of plain backpropagation, up to the order of the sums.
 """
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
+from torch.utils.checkpoint import checkpoint
 
 from kuramoto_env.graphs import EdgeList
 from kuramoto_env.physics import (
@@ -39,7 +52,7 @@ from kuramoto_env.physics import (
 )
 from ph_policy import DistributedGRU, plant_gain
 
-from .fused_rollout import can_fuse, ph_euler_rollout
+from .fused_rollout import can_fuse, ph_euler_rollout, segment_bounds
 
 __all__ = [
     "Rollout",
@@ -131,6 +144,7 @@ def closed_loop_rollout(
     record: bool = False,
     policy_method: str | None = None,
     fused: bool = True,
+    segments: int = 1,
 ) -> Rollout:
     """Simulate the sampled-data closed loop and return the cost of eq. (opt_prob).
 
@@ -156,8 +170,13 @@ def closed_loop_rollout(
         fused: run the loop through :func:`train.fused_rollout.ph_euler_rollout` when it applies
             (:func:`train.fused_rollout.can_fuse`): same numbers, discrete-adjoint gradients in
             one autograd node. ``False`` forces the generic step-by-step path.
+        segments: ``> 1``: gradient checkpointing over this many time segments (module docstring;
+            at most ``n_steps`` are used): memory of one segment's edge-sized terms instead of all
+            steps', for one more forward pass; the same gradients up to rounding. ``1``: plain
+            backpropagation. Without autograd (``torch.no_grad``) it changes nothing.
     """
     _check_cost_on(cost_on)
+    bounds = segment_bounds(n_steps, segments)
     policy_method = method if policy_method is None else policy_method
     structure = _structure(policy)
     batch = theta0.shape[:-1]
@@ -166,8 +185,21 @@ def closed_loop_rollout(
         # The same loop and numbers as below, differentiated by the discrete adjoint in one
         # autograd node (train.fused_rollout).
         theta_all, x_all, u_all = ph_euler_rollout(
-            policy, theta0, x0, edges, coupling, dt, n_steps, structure
+            policy, theta0, x0, edges, coupling, dt, n_steps, structure, segments=len(bounds) - 1
         )
+    elif torch.is_grad_enabled() and len(bounds) > 2:
+        # Checkpointing over time: each segment's forward runs again in the backward pass.
+        step = (policy, plant, omega, edges, coupling, dt, method, policy_method, structure)
+        theta, x = theta0, x0
+        thetas, xs, us = [theta0[None]], [x0[None]], []
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            state, theta, x, seg_theta, seg_x, seg_u = checkpoint(
+                _segment, state, theta, x, b - a, step, use_reentrant=False
+            )
+            thetas.append(seg_theta)
+            xs.append(seg_x)
+            us.append(seg_u)
+        theta_all, x_all, u_all = torch.cat(thetas), torch.cat(xs), torch.cat(us)
     else:
         theta, x = theta0, x0
         stacked = torch.is_grad_enabled()
@@ -197,7 +229,16 @@ def closed_loop_rollout(
             theta_all, x_all, u_all = thetas, xs, us
     z = x_all[1:] if cost_on == "frequency" else theta_all[1:]  # (n_steps, *B, N)
     u_sq = (u_all * u_all).sum(-1)  # (n_steps, *B)
-    stage = _disagreement(z, edges)
+    if torch.is_grad_enabled() and z.requires_grad and len(bounds) > 2:
+        # the disagreement's edge terms of one segment at a time, recomputed in the backward pass
+        stage = torch.cat(
+            [
+                checkpoint(_disagreement, z[a:b], edges, use_reentrant=False)
+                for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+            ]
+        )
+    else:
+        stage = _disagreement(z, edges)
     if beta:
         stage = stage + beta * u_sq
     cost_per_ic = stage.mean(0) / edges.n_nodes
@@ -212,6 +253,44 @@ def closed_loop_rollout(
         energy=energy,
         r_final=order_parameter(z_final),
     )
+
+
+OWN_SAVED_STEPS = ("discrete_gradient",)
+"""Policy step methods that keep their own saved tensors inside a checkpointed segment.
+
+The discrete-gradient step's reference solver differentiates inside its forward pass (its Newton
+Jacobians come from ``torch.autograd.grad``). Inside a non-reentrant checkpoint every such call
+would unpack a dropped tensor and re-run the segment up to it (time quadratic in the segment's
+length), so this step runs under pass-through saved-tensor hooks: its saved tensors are kept as in
+plain backpropagation, and the plant step's and the cost's edge-sized terms are still recomputed."""
+
+
+def _pass_through(t: Tensor) -> Tensor:
+    return t
+
+
+def _segment(state, theta, x, n, step):
+    """``n`` steps of the generic loop; the state reached and the segment's stacked signals.
+
+    Returns ``(state, theta, x, thetas, xs, gains)`` with ``thetas``, ``xs``: the states after each
+    step ``(n, *B, N)`` and ``gains`` the plant's inputs ``(n, *B, N)``.
+    """
+    policy, plant, omega, edges, coupling, dt, method, policy_method, structure = step
+    own = policy_method in OWN_SAVED_STEPS and not is_discrete_time(policy)
+    thetas, xs, us = [], [], []
+    for _ in range(n):
+        with (
+            torch.autograd.graph.saved_tensors_hooks(_pass_through, _pass_through)
+            if own
+            else contextlib.nullcontext()
+        ):
+            state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
+        gain = plant_gain(u)
+        theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, dt, method)
+        thetas.append(theta)
+        xs.append(x)
+        us.append(gain)
+    return state, theta, x, torch.stack(thetas), torch.stack(xs), torch.stack(us)
 
 
 STAGE_CHUNK = 1 << 24
