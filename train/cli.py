@@ -8,8 +8,8 @@
     ``runs/<preset>-<policy>-<topology>-seed<seed>``.
 ``direct --resume DIR [--epochs N]``
     Continue the run in ``DIR`` from its own ``config.json``: no other flag is needed; ``--epochs``
-    (constant learning rate only), ``--threads``, ``--log-every`` and ``--checkpoint-every`` may
-    change.
+    (constant learning rate only), ``--threads``, ``--log-every``, ``--checkpoint-every`` and
+    ``--segments`` may change.
 ``rl [--preset NAME] [--out DIR] [FLAGS]`` / ``rl --resume DIR [--frames N]``
     The same for multi-agent PPO through TorchRL (:class:`~train.config.RLConfig`: ``--algo
     mappo|ippo``, ``--frames``, ...).

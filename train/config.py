@@ -263,6 +263,12 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
     ones (a guard against a late divergence)."""
     gradient: Gradient = "bptt"
     """``bptt`` (backpropagation through the rollout) or ``adjoint`` (torchdiffeq, continuous time)."""
+    segments: int = 1
+    """``bptt`` only: gradient checkpointing over time. Each training rollout is cut into this many
+    segments of consecutive steps; the forward pass keeps the states at the segment boundaries, the
+    backward pass recomputes one segment at a time, so memory holds one segment's edge-sized terms
+    instead of every step's (about ``sqrt(max_steps)`` is best), for about one more forward pass of
+    time. The gradients are plain backpropagation's up to rounding. ``1``: plain backpropagation."""
     n_train: int = 1
     """Number of training initial conditions (the authors: one)."""
     threads: int = 1
@@ -277,8 +283,18 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
         self._check_policy()
         self._check_eval(self.env)
         _check_problem(self.env)
-        _positive(self, "epochs", "n_train", "lr", "checkpoint_every", "log_every")
+        _positive(self, "epochs", "n_train", "lr", "checkpoint_every", "log_every", "segments")
         _non_negative(self, "grad_clip", "threads")
+        if self.segments > self.env.max_steps:
+            raise ConfigError(
+                f"segments must be at most max_steps={self.env.max_steps} (one step per segment), "
+                f"got {self.segments}"
+            )
+        if self.segments > 1 and self.gradient != "bptt":
+            raise ConfigError(
+                "segments > 1 (checkpointing over time) applies to gradient='bptt' only; the "
+                "adjoint method's memory does not grow with the horizon"
+            )
         if not 0 <= self.batch_size <= self.n_train:
             raise ConfigError(
                 f"batch_size must be 0 (full batch) or in 1..n_train={self.n_train}, "

@@ -76,8 +76,9 @@ METRIC_FIELDS = (
 )
 """The fields ``metrics.json`` always holds (more are added, see :func:`evaluate`)."""
 
-RESUMABLE_FIELDS = ("epochs", "threads", "log_every", "checkpoint_every")
-"""Settings that ``--resume`` may change: the run's length and what does not enter the arithmetic."""
+RESUMABLE_FIELDS = ("epochs", "threads", "log_every", "checkpoint_every", "segments")
+"""Settings that ``--resume`` may change: the run's length and what does not enter the arithmetic
+(``segments`` trades memory for time; the gradients agree to rounding)."""
 
 
 @dataclass
@@ -186,7 +187,11 @@ def rollout(
     record: bool = False,
     gradient: str = "bptt",
 ) -> Rollout:
-    """Closed-loop rollout of ``policy`` from ``(theta0, x0)`` with ``cfg``'s settings."""
+    """Closed-loop rollout of ``policy`` from ``(theta0, x0)`` with ``cfg``'s settings.
+
+    With ``gradient="bptt"`` and autograd on, ``cfg.segments > 1`` checkpoints the backward pass
+    over that many time segments (:func:`train.rollout.closed_loop_rollout`).
+    """
     env = cfg.env
     if gradient == "adjoint":
         return adjoint_rollout(
@@ -216,6 +221,7 @@ def rollout(
         cost_on=env.cost_on,
         record=record,
         policy_method=cfg.controller_step,
+        segments=cfg.segments,
     )
 
 
