@@ -1,11 +1,13 @@
-"""Gradients: BPTT through the discretised closed loop agrees with the adjoint method."""
+"""Gradients: BPTT through the discretised closed loop agrees with the adjoint method, and
+checkpointing over time segments gives plain backpropagation's gradients."""
 
 import pytest
 import torch
 
 from ph_policy import DistributedGRU
-from train.config import TrainConfig
+from train.config import ConfigError, TrainConfig
 from train.direct import build_problem, make_policy, rollout
+from train.fused_rollout import segment_bounds
 from train.rollout import adjoint_rollout, closed_loop_rollout
 
 SMALL = TrainConfig().replace(
@@ -91,3 +93,87 @@ def test_rollout_shapes_and_cost_definition():
     sin2 = torch.sin(diff).pow(2).sum(dim=(-1, -2)) / 5
     assert torch.allclose(ro.cost_per_ic, sin2.mean(0))
     assert torch.allclose(ro.energy, SMALL.env.dt * (ro.u**2).sum(-1).sum(0))
+
+
+# ------------------------------------------------------------------ checkpointing over time
+def _loop_grads(policy, problem, segments, fused=True, policy_method="euler", method="euler"):
+    """Cost and gradients of one rollout of SMALL's 20 steps (beta > 0: the gains enter too)."""
+    policy.zero_grad()
+    ro = closed_loop_rollout(
+        policy,
+        "second_order",
+        problem.train_theta0,
+        problem.train_x0,
+        problem.omega,
+        problem.edges,
+        problem.coupling,
+        SMALL.env.dt,
+        SMALL.n_steps,
+        method=method,
+        beta=1e-3,
+        policy_method=policy_method,
+        fused=fused,
+        segments=segments,
+    )
+    ro.cost.backward()
+    return ro.cost.detach(), [p.grad.clone() for p in policy.parameters()]
+
+
+def _assert_same_gradients(got, want):
+    (cost, grads), (cost_ref, grads_ref) = got, want
+    assert torch.equal(cost, cost_ref)  # the forward pass is the same arithmetic
+    assert len(grads) == len(grads_ref)
+    for g, ref in zip(grads, grads_ref, strict=True):
+        # the same gradient; only the order of the sums over the steps differs
+        torch.testing.assert_close(g, ref, rtol=1e-12, atol=1e-15)
+
+
+def test_segment_bounds():
+    assert segment_bounds(20, 1) == [0, 20]
+    assert segment_bounds(20, 3) == [0, 6, 13, 20]  # 20 steps are not divisible by 3
+    assert segment_bounds(3, 5) == [0, 1, 2, 3]  # at most one segment per step
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="segments must be an integer >= 1"):
+            segment_bounds(20, bad)
+
+
+@pytest.mark.parametrize("segments", [3, 20])
+def test_fused_checkpointed_gradients_equal_plain_backprop(segments):
+    problem = build_problem(SMALL)
+    policy = make_policy(SMALL.replace(amplitude=1.0), problem.graph)  # every fused parameter
+    _assert_same_gradients(_loop_grads(policy, problem, segments), _loop_grads(policy, problem, 1))
+
+
+@pytest.mark.parametrize(
+    "name, step",
+    [
+        ("ph", "discrete_gradient"),
+        ("ph", "rk4"),
+        ("ph", "euler"),
+        ("distributed_mlp", "euler"),
+        ("gru", "euler"),
+    ],
+)
+def test_generic_checkpointed_gradients_equal_plain_backprop(name, step):
+    problem = build_problem(SMALL)
+    policy = make_policy(SMALL.replace(policy=name, hidden=4), problem.graph)
+    kw = {"fused": False, "policy_method": step}
+    if step == "rk4":
+        kw["method"] = "rk4"  # and the plant's rk4 step
+    _assert_same_gradients(
+        _loop_grads(policy, problem, 3, **kw), _loop_grads(policy, problem, 1, **kw)
+    )
+
+
+def test_direct_rollout_passes_segments_and_config_checks():
+    problem = build_problem(SMALL)
+    policy = make_policy(SMALL, problem.graph)
+    want = _grads(policy, SMALL, problem, "bptt")
+    got = _grads(policy, SMALL.replace(segments=4), problem, "bptt")
+    torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ConfigError, match="segments must be > 0"):
+        SMALL.replace(segments=0)
+    with pytest.raises(ConfigError, match="at most max_steps=20"):
+        SMALL.replace(segments=21)
+    with pytest.raises(ConfigError, match="gradient='bptt' only"):
+        SMALL.replace(segments=2, gradient="adjoint")
