@@ -513,7 +513,7 @@ class PortHamiltonianController(nn.Module):
             self._check_y(y, xi)
             s = self.structure() if structure is None else structure
             xi_next, u, info = discrete_gradient_step(
-                self, xi, y, dt, s, tol=tol, max_iter=max_iter
+                self, xi, y, dt, s, tol=tol, max_iter=max_iter, max_halvings=max_halvings
             )
             self.step_info = info
             return xi_next, u

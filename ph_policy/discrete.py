@@ -34,6 +34,12 @@ only, and ``(G y_k)_i`` uses the neighbours' *known* outputs; so the implicit eq
 
 Solver
 ------
+For the affine Hamiltonians (``"logcosh"``, ``"quadratic"``) the step is solved by
+:mod:`ph_policy.discrete_fused`: the same equation, convergence bound, line search and
+continuation as below, with closed-form per-agent Jacobians and a closed-form implicit-function
+backward (one autograd node per step); :func:`reference_step` is the general solver described
+here, which ``"mlp"`` uses and against which the fast one is tested.
+
 Newton's method on ``F(x) = x - xi_k - dt [(J - R) gbar(xi_k, x) + G y_k]`` from ``x = xi_k`` (and,
 if that fails, continuation in the step size on the same equation; see ``_solve``), with the
 per-agent ``n x n`` Jacobian from ``n`` autograd passes and a per-agent backtracking (Armijo) line
@@ -76,7 +82,9 @@ import warnings
 import torch
 from torch import Tensor
 
-__all__ = ["discrete_gradient_step", "default_tol"]
+from .discrete_fused import dg_kind, fast_step
+
+__all__ = ["discrete_gradient_step", "reference_step", "default_tol"]
 
 
 def default_tol(dtype: torch.dtype) -> float:
@@ -227,14 +235,33 @@ def discrete_gradient_step(
     return xi_next, u, info
 
 
-def _dg_step(ctrl, xi, y, dt, structure, tol, max_iter, halvings_left):
-    jr = structure.jr
-    gy = ctrl.input_injection(y, structure)
-    jr_d, gy_d, xi_d = jr.detach(), gy.detach(), xi.detach()
-    x, jac, iters, ok = _solve(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter)
+def reference_step(ctrl, xi, y, dt, structure, tol=None, max_iter=50, max_halvings=8):
+    """The reference solver alone (autograd Jacobians, continuation, halving), for any ``H``.
+
+    :func:`discrete_gradient_step` uses it for the ``"mlp"`` Hamiltonian and whenever the fast
+    closed-form Newton of :mod:`ph_policy.discrete_fused` fails; tests compare the two.
+    Returns ``(xi_next, u, info)`` like :func:`discrete_gradient_step` (without the warning).
+    """
+    tol = default_tol(xi.dtype) if tol is None else float(tol)
+    return _dg_step(ctrl, xi, y, float(dt), structure, tol, max_iter, max_halvings, reference=True)
+
+
+def _dg_step(ctrl, xi, y, dt, structure, tol, max_iter, halvings_left, reference=False):
+    fast = not reference and dg_kind(ctrl) is not None
+    if fast:  # the closed-form solver (ph_policy.discrete_fused)
+        xi_next, u, info = fast_step(ctrl, xi, y, dt, structure, tol, max_iter)
+        if info["converged"] or halvings_left == 0:
+            return xi_next, u, info
+        iters, ok = info["iterations"], False
+    else:
+        jr = structure.jr
+        gy = ctrl.input_injection(y, structure)
+        jr_d, gy_d, xi_d = jr.detach(), gy.detach(), xi.detach()
+        x, jac, iters, ok = _solve(ctrl, xi_d, jr_d, gy_d, dt, tol, max_iter)
     if not ok and halvings_left > 0:
-        x1, u1, i1 = _dg_step(ctrl, xi, y, dt / 2, structure, tol, max_iter, halvings_left - 1)
-        x2, u2, i2 = _dg_step(ctrl, x1, y, dt / 2, structure, tol, max_iter, halvings_left - 1)
+        args = (structure, tol, max_iter, halvings_left - 1, reference)
+        x1, u1, i1 = _dg_step(ctrl, xi, y, dt / 2, *args)
+        x2, u2, i2 = _dg_step(ctrl, x1, y, dt / 2, *args)
         residual = torch.maximum(i1["residual"], i2["residual"])
         return (
             x2,

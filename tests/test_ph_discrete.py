@@ -8,6 +8,8 @@ import pytest
 import torch
 from ph_helpers import HAMS, random_controller, random_signals
 
+from ph_policy.discrete import discrete_gradient_step
+
 DTS = [0.01, 0.1, 0.5, 1.0]
 
 
@@ -139,3 +141,57 @@ def test_non_convergence_is_reported():
     assert not ctrl.step_info["converged"]
     assert ctrl.step_info["max_residual"] > ctrl.step_info["tol"]
     assert any("did not converge" in str(w.message) for w in caught)
+
+
+FAST_CASES = [("logcosh", 1, 0.1), ("logcosh_amplitude", 2, 1.0), ("quadratic", 2, 0.5)]
+FAST_CASES += [("logcosh", 3, 0.5)]  # n = 3: the batched linalg.solve instead of Cramer's rule
+
+
+@pytest.mark.parametrize(("ham", "n", "dt"), FAST_CASES)
+def test_fast_step_equals_the_reference_solver(ham, n, dt):
+    """Same solution (to the tolerance) and the same implicit-function gradient, for every input."""
+    from ph_policy.discrete import reference_step
+    from ph_policy.discrete_fused import dg_kind
+
+    ctrl = random_controller("er8", ham, seed=4, scale=1.0, state_dim=n, input_dim=2)
+    assert dg_kind(ctrl) is not None
+    xi, y = random_signals(ctrl, seed=4, batch=(3,), scale=2.0)
+    gen = torch.Generator().manual_seed(5)
+    w_x = torch.randn(xi.shape, generator=gen, dtype=torch.float64)
+    w_u = torch.randn(y.shape, generator=gen, dtype=torch.float64)
+    params = [p for p in ctrl.parameters()]
+
+    def run(step):
+        xx, yy = xi.clone().requires_grad_(True), y.clone().requires_grad_(True)
+        xi1, u, info = step(ctrl, xx, yy, dt, ctrl.structure(), tol=1e-12)
+        loss = (w_x * xi1).sum() + (w_u * u).sum() + (xi1 * xi1).sum() + (u * u).sum()
+        return xi1, u, info, torch.autograd.grad(loss, [xx, yy, *params])
+
+    fast, ref = run(discrete_gradient_step), run(reference_step)
+    assert fast[2]["converged"] and ref[2]["converged"]
+    assert fast[2]["substeps"] == 1 and fast[2]["iterations"] <= ref[2]["iterations"]
+    torch.testing.assert_close(fast[0], ref[0], rtol=0, atol=1e-10)
+    torch.testing.assert_close(fast[1], ref[1], rtol=0, atol=1e-10)
+    for a, b in zip(fast[3], ref[3], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-9)
+
+
+def test_divided_difference_slopes_are_its_derivatives():
+    """q equals the Hamiltonian's divided difference and q_z, q_z0 its partial derivatives, on
+    every branch: h = 0 exactly, |h| below the series threshold, the near and the far formula."""
+    from ph_policy.discrete_fused import divided_difference, slope_first
+    from ph_policy.hamiltonians import log_cosh_divided_difference
+
+    z0 = torch.tensor([0.3, -1.2, 2.0, 0.7, -0.4, 5.0, 0.0], dtype=torch.float64)
+    z = z0 + torch.tensor([0.0, 1e-9, -3e-5, 2e-3, 0.4, -4.0, 30.0], dtype=torch.float64)
+    q, q_z = divided_difference(z0, z, "logcosh")
+    q_z0 = slope_first(z0, z, q, "logcosh")
+    assert torch.equal(q, log_cosh_divided_difference(z0, z))
+    h = 1e-5  # central differences of the reference quotient
+    for arg, slope in ((1, q_z), (0, q_z0)):
+        plus = [z0, z]
+        minus = [z0, z]
+        plus[arg] = plus[arg] + h
+        minus[arg] = minus[arg] - h
+        fd = (log_cosh_divided_difference(*plus) - log_cosh_divided_difference(*minus)) / (2 * h)
+        torch.testing.assert_close(slope, fd, rtol=1e-7, atol=1e-9)
