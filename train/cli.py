@@ -16,6 +16,9 @@
 ``eval --run DIR``
     Re-simulate a saved run (direct or RL) on chosen initial conditions (``--n-test``,
     ``--test-seed``, ``--hold-factor``); writes ``eval.json`` and ``eval.png`` (``--out``).
+``torchrun --nproc-per-node P -m train direct ...``
+    Data-parallel direct training over ``P`` processes (:mod:`train.distributed`; several machines:
+    ``--nnodes``, ``--rdzv-endpoint``); the same updates as one process, rank 0 writes the folder.
 ``demo``
     A small run (N = 16, Watts-Strogatz; about half a minute on 2 cores) and its figure.
 ``figures``, ``results``, ``rl-results``
@@ -163,11 +166,15 @@ def main(argv: list[str] | None = None) -> int:
                 cfg, out, resume, progress = _parse_config(kind, rest, f"ph-train {kind}")
             except SystemExit as done:  # --help, or a bad flag (tyro printed why)
                 return 0 if done.code is None else int(done.code)
+            from .distributed import env_rank
             from .runio import check_device, check_out
 
+            # under torchrun only rank 0 writes the folder: the others must not find its files
+            main_rank = kind != "direct" or env_rank() == 0
             check_device(cfg.env.device)  # every check before anything is printed or written
-            check_out(out, resume)
-            print(f"run folder: {out}", file=sys.stderr)
+            if main_rank:
+                check_out(out, resume)
+                print(f"run folder: {out}", file=sys.stderr)
             if kind == "direct":
                 from .direct import train
 
@@ -176,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
                 from .rl import train_rl
 
                 _, metrics = train_rl(cfg, out=out, resume=resume, progress=progress)
-            _print_metrics(metrics)
+            if main_rank:
+                _print_metrics(metrics)
             return 0
         args = _pipeline_parser().parse_args(argv)
         if args.command == "eval":

@@ -14,6 +14,10 @@ set is drawn with ``test_seed`` (default ``seed + 10_000``). The graphs use ``en
 Output folder (:mod:`train.runio`): ``config.json``, ``env.json``, ``policy.pt``, ``checkpoint.pt``
 (model, optimizer, generator state, epoch, loss history; written atomically every
 ``checkpoint_every`` epochs, on Ctrl-C and at the end, the previous one kept) and ``metrics.json``.
+
+Data-parallel training: launched by ``torchrun`` (``WORLD_SIZE > 1``), :func:`train` splits every
+mini-batch over the processes and averages the gradients with DistributedDataParallel, so that each
+Adam step is the single process's (:mod:`train.distributed`); rank 0 writes the run folder.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from kuramoto_env import KuramotoConfig, KuramotoNetwork, new_generator
 from kuramoto_env.graphs import EdgeList
 from kuramoto_env.physics import order_parameter
 
-from . import runio
+from . import distributed, runio
 from .config import TrainConfig, run_env_config
 from .rollout import Rollout, adjoint_rollout, closed_loop_rollout, is_discrete_time
 from .runio import (
@@ -241,6 +245,11 @@ def train(
     to continue from the folder alone); it ends with the same parameters as an uninterrupted run.
     Ctrl-C writes a checkpoint at the end of the current epoch and raises :class:`Interrupted`.
     With ``cfg.keep_best`` the run ends with the parameters of its epoch of lowest training loss.
+
+    Under ``torchrun`` (``WORLD_SIZE > 1``, or a process group initialised by the caller) the
+    training is data-parallel over the initial conditions (:mod:`train.distributed`): the same
+    updates as one process; rank 0 writes ``out``, shows the bar and returns the full metrics, the
+    other ranks return the trained policy and the training fields only.
     """
     if not isinstance(cfg, TrainConfig):
         raise TypeError(f"expected a TrainConfig, got {type(cfg).__name__}")
@@ -252,14 +261,22 @@ def train(
                 f"--resume: a {cfg.lr_schedule} schedule is fixed by the run's epochs "
                 f"({old.epochs}); only a run with a constant learning rate can be extended"
             )
-    ckpt = start_run(out_path, cfg, resume, RESUMABLE_FIELDS)
-    old_threads = torch.get_num_threads()
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    ctx = distributed.setup(cfg.env.device)
     try:
-        return _train(cfg, out_path, ckpt, progress)
+        distributed.check_batches(cfg.n_train, cfg.batch_size or cfg.n_train, ctx)
+        if ctx is None:
+            ckpt = start_run(out_path, cfg, resume, RESUMABLE_FIELDS)
+        else:
+            ckpt = distributed.start_run(ctx, out_path, cfg, resume, RESUMABLE_FIELDS)
+        old_threads = torch.get_num_threads()
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        try:
+            return _train(cfg, out_path, ckpt, progress, ctx)
+        finally:
+            torch.set_num_threads(old_threads)
     finally:
-        torch.set_num_threads(old_threads)
+        distributed.teardown(ctx)
 
 
 def resume(out: str | os.PathLike, progress: bool = True, **changes) -> tuple[nn.Module, dict]:
@@ -277,9 +294,11 @@ def load_config(out: str | os.PathLike) -> TrainConfig:
     return runio.load_config(out, TrainConfig)
 
 
-def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress: bool):
+def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress: bool, ctx=None):
     from tqdm.auto import tqdm
 
+    main = ctx is None or ctx.is_main  # the process that writes the run folder and shows the bar
+    progress = progress and main
     problem = build_problem(cfg)
     policy = make_policy(cfg, problem.comm_graph)
     optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
@@ -307,9 +326,16 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         best = ckpt.get("best", best)
         if start > cfg.epochs:
             raise ValueError(f"--resume: the run is at epoch {start}, past --epochs {cfg.epochs}")
+    objective = None
+    if ctx is not None:  # after loading: DDP broadcasts rank 0's parameters (equal already)
+        objective = distributed.wrap(
+            policy,
+            lambda pol, th, xx: rollout(cfg, problem, pol, th, xx, gradient=cfg.gradient),
+            ctx,
+        )
 
     def checkpoint(epoch: int) -> None:
-        if out_path is None:
+        if out_path is None or not main:
             return
         state = {
             "model": policy.state_dict(),
@@ -345,16 +371,28 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
             for b in range(0, s, batch):
                 idx = None if order is None else order[b : b + batch].to(device)
                 th, xx = (theta0, x0) if idx is None else (theta0[idx], x0[idx])
-                ro = rollout(cfg, problem, policy, th, xx, gradient=cfg.gradient)
-                optimizer.zero_grad(set_to_none=True)
-                ro.cost.backward()
+                if objective is None:
+                    ro = rollout(cfg, problem, policy, th, xx, gradient=cfg.gradient)
+                    optimizer.zero_grad(set_to_none=True)
+                    ro.cost.backward()
+                    cost_sum, r_batch = ro.cost.detach() * th.shape[0], ro.r_final.detach().min()
+                else:  # this rank's shard; DDP averages the gradients in backward
+                    part = distributed.shard(th.shape[0], ctx)
+                    optimizer.zero_grad(set_to_none=True)
+                    shard_loss, cost_sum, r_batch = objective(
+                        th[part], xx[part], th.shape[0], ctx.world_size
+                    )
+                    shard_loss.backward()
                 if cfg.grad_clip:
                     torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
                 optimizer.step()
                 if scheduler is not None:
                     scheduler.step()
-                epoch_loss += ro.cost.detach() * th.shape[0] / s
-                r_min = torch.minimum(torch.as_tensor(r_min), ro.r_final.detach().min())
+                epoch_loss += cost_sum / s
+                r_min = torch.minimum(torch.as_tensor(r_min), r_batch)
+            stop = interrupt["stop"]
+            if ctx is not None:  # every rank takes the same decisions below
+                epoch_loss, r_min, stop = distributed.epoch_stats(ctx, epoch_loss, r_min, stop)
             losses.append(epoch_loss)
             loss = float(epoch_loss)
             if cfg.keep_best and loss < best["loss"]:  # NaN is never best
@@ -371,7 +409,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
                 break
             if progress and (epoch % cfg.log_every == 0 or epoch == cfg.epochs - 1):
                 bar.set_postfix(loss=f"{loss:.3e}", r_min=f"{float(r_min):.6f}")
-            if interrupt["stop"] and epoch + 1 < cfg.epochs:
+            if stop and epoch + 1 < cfg.epochs:
                 bar.close()
                 checkpoint(epoch + 1)
                 where = f"; checkpoint in {out_path}" if out_path is not None else ""
@@ -385,7 +423,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     if start < cfg.epochs or ckpt is None:
         checkpoint(cfg.epochs)
     seconds += time.perf_counter() - t0
-    metrics = evaluate(cfg, problem, policy)
+    metrics = evaluate(cfg, problem, policy) if main else {}
     metrics.update(
         train_seconds=seconds,
         epochs=cfg.epochs,
@@ -397,7 +435,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         metrics.update(best_epoch=best["epoch"], best_epoch_loss=best["loss"])
     if diverged is not None:
         metrics.update(diverged_epoch=diverged)
-    if out_path is not None:
+    if out_path is not None and main:
         write_json(out_path / METRICS_FILE, metrics)
     return policy, metrics
 
