@@ -35,7 +35,7 @@ for ``j`` with ``i in N_c(j)`` (= ``N_c(i)``, the graph is undirected). The forw
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
@@ -197,11 +197,14 @@ class PHStructure:
         jr: ``(N, n, n)`` blocks of ``J - (alpha I + Lambda)``.
         g: ``(E_c, n, m)`` blocks ``G_ij`` of the block-sparse ``G``, one per communication edge.
         alpha: the scalar damping ``alpha`` (a 0-d tensor).
+        cache: per-rollout constants derived from these matrices (the discrete-gradient step's,
+            see :mod:`ph_policy.discrete_fused`), filled on first use.
     """
 
     jr: Tensor
     g: Tensor
     alpha: Tensor
+    cache: dict = field(default_factory=dict, repr=False, compare=False)
 
 
 class PortHamiltonianController(nn.Module):

@@ -77,226 +77,266 @@ def _series_delta(dtype: torch.dtype) -> float:
     return torch.finfo(dtype).eps ** 0.25
 
 
-def divided_difference(z0: Tensor, z: Tensor, kind: str) -> tuple[Tensor, Tensor]:
-    """``q(z0, z)`` of eq. (DG) and its slope ``q_z = dq/dz`` (module docstring), elementwise.
+def quotient(z0: Tensor, z: Tensor, kind: str) -> Tensor:
+    """``q(z0, z)`` of eq. (DG), elementwise (``phi'(z0)`` where ``z = z0``).
 
-    ``q`` has the values of :func:`ph_policy.hamiltonians.log_cosh_divided_difference` (the same
-    formula on each branch), so this step solves the reference solver's equation. Branches that
-    no entry needs (the far quotient, exact zeros, the slope's series) are skipped.
+    The values of :func:`ph_policy.hamiltonians.log_cosh_divided_difference` (the same formula on
+    each branch), so this step solves the reference solver's equation; branches that no entry
+    needs (the far quotient, exact zeros) are skipped.
     """
     if kind == "quadratic":
-        q = 0.5 * (z0 + z)
-        return q, torch.full_like(q, 0.5)
-    d = z - z0
-    h = 0.5 * d
-    m = z - h
-    t = torch.tanh(m)
+        return 0.5 * (z0 + z)
+    h = 0.5 * (z - z0)
+    t = torch.tanh(z - h)  # tanh of the midpoint
     ah = h.abs()
     lo, hi = (float(v) for v in torch.aminmax(ah))
-    all_small, any_tiny = hi <= 0.5, lo < _series_delta(h.dtype)
-    small = None if all_small else ah <= 0.5
-    hn = h if all_small else torch.where(small, h, torch.zeros_like(h))
-    tiny = ah < _series_delta(h.dtype) if any_tiny else None
-    if any_tiny:  # exact zeros (at x = xi, or K_r. (x - xi) = 0): q = phi'(m), a safe divisor
+    small = None if hi <= 0.5 else ah <= 0.5
+    hn = h if small is None else torch.where(small, h, torch.zeros_like(h))
+    if lo == 0:  # exact zeros (at x = xi, or K_r. (x - xi) = 0): q = phi'(m), a safe divisor
         zero = ah == 0
-        h = torch.where(zero, torch.ones_like(h), h)
-        d = 2.0 * h
-    q = torch.atanh(t * torch.tanh(hn)) / h
-    if any_tiny:
-        q = torch.where(zero, t, q)
-    if not all_small:
-        far_den = torch.where(small, torch.ones_like(d), d)
+        q = torch.where(zero, t, torch.atanh(t * torch.tanh(hn)) / torch.where(zero, 1.0, h))
+    else:
+        q = torch.atanh(t * torch.tanh(hn)) / h
+    if small is not None:
+        far_den = torch.where(small, 1.0, 2.0 * h)
         q = torch.where(small, q, (log_cosh(z) - log_cosh(z0)) / far_den)
-    q_z = (torch.tanh(z) - q) / d
-    if any_tiny:
-        q_z = torch.where(tiny, _series(0.5 * (z - z0), t), q_z)
-    return q, q_z
+    return q
+
+
+def divided_difference(z0: Tensor, z: Tensor, kind: str) -> tuple[Tensor, Tensor]:
+    """``q(z0, z)`` of eq. (DG) and its slope ``q_z = dq/dz`` (module docstring), elementwise."""
+    q = quotient(z0, z, kind)
+    return q, slope(z0, z, q, kind)
+
+
+def slope(z0: Tensor, z: Tensor, q: Tensor, kind: str) -> Tensor:
+    """``q_z = dq/dz``: ``(phi'(z) - q) / (z - z0)``, the midpoint series where ``|z - z0| < 2 delta``."""
+    if kind == "quadratic":
+        return torch.full_like(q, 0.5)
+    return _slope(0.5 * (z - z0), torch.tanh(0.5 * (z0 + z)), torch.tanh(z), q)
 
 
 def slope_first(z0: Tensor, z: Tensor, q: Tensor, kind: str) -> Tensor:
-    """``q_z0 = dq/dz0``: the slope in the first argument (``q`` from :func:`divided_difference`)."""
+    """``q_z0 = dq/dz0``: the slope in the first argument (``q`` is symmetric in its arguments)."""
     if kind == "quadratic":
         return torch.full_like(q, 0.5)
-    h0 = 0.5 * (z0 - z)  # the half-difference towards the argument differentiated
-    tiny = h0.abs() < _series_delta(h0.dtype)
-    h_safe = torch.where(tiny, torch.ones_like(h0), h0)
-    out = (torch.tanh(z0) - q) / (2.0 * h_safe)
-    return torch.where(tiny, _series(h0, torch.tanh(0.5 * (z0 + z))), out)
+    return _slope(0.5 * (z0 - z), torch.tanh(0.5 * (z0 + z)), torch.tanh(z0), q)
 
 
-def _series(h: Tensor, t: Tensor) -> Tensor:
-    """Midpoint series of the slope: ``s/2 [1 - (2/3) h t + (h^2/6)(6 t^2 - 2)]``, ``s = 1 - t^2``.
+def _slope(h: Tensor, t: Tensor, tanh_end: Tensor, q: Tensor) -> Tensor:
+    """``(tanh(end) - q) / (2 h)``, or the midpoint series where ``|h| < delta``.
 
-    ``h`` is the half-difference from the fixed argument to the one differentiated, ``t`` the
-    ``tanh`` of the midpoint (``q`` is symmetric, so the same series gives both slopes).
+    ``h`` is the half-difference from the fixed argument to ``end`` (the one differentiated) and
+    ``t = tanh`` of the midpoint. Series: ``s/2 [1 - (2/3) h t + (h^2/6)(6 t^2 - 2)]``,
+    ``s = 1 - t^2`` (module docstring).
     """
+    delta = _series_delta(h.dtype)
+    tiny = h.abs() < delta
+    if not bool(tiny.any()):
+        return (tanh_end - q) / (2.0 * h)
     s = 1.0 - t * t
-    return 0.5 * s * (1.0 - (2.0 / 3.0) * h * t + (h * h / 6.0) * (6.0 * t * t - 2.0))
+    series = 0.5 * s * (1.0 - (2.0 / 3.0) * h * t + (h * h / 6.0) * (6.0 * t * t - 2.0))
+    return torch.where(tiny, series, (tanh_end - q) / torch.where(tiny, 1.0, 2.0 * h))
 
 
-def _solve_small(a: Tensor, f: Tensor) -> Tensor:
-    """``a^{-1} f`` for ``a`` ``(..., n, n)`` and ``f`` ``(..., n)``; Cramer's rule for ``n <= 2``."""
-    n = f.shape[-1]
-    if n == 1:
-        return f / a[..., 0]
-    if n == 2:  # a^{-1} = adj(a) / det(a), adj = [[a11, -a01], [-a10, a00]]
-        flat = a.reshape(*a.shape[:-2], 4)
-        adj = (flat[..., _ADJ_INDEX.to(a.device)] * _ADJ_SIGN.to(a.dtype)).view(a.shape)
-        det = (a[..., 0, :] * adj[..., :, 0]).sum(-1, keepdim=True)
-        return (adj * f.unsqueeze(-2)).sum(-1) / det
-    return torch.linalg.solve(a, f[..., None])[..., 0]
+class StepConstants:
+    """What the step needs of the parameters and ``dt``, computed once per rollout.
 
+    With ``P = c (J - R) K^T``: ``p_t = dt P^T`` (so ``dt (J - R) gbar = q @ p_t``), and the
+    Jacobian ``dF/dx = I - dt P diag(q_z) K = I + q_z @ pk`` flattened to ``n^2`` entries, with
+    ``pk[r] = -dt P_:r K_r:``; for ``n = 2`` also its adjugate ``adj(dF/dx) = I + q_z @ pk_adj``
+    (the adjugate of a ``2 x 2`` matrix is linear in it).
+    """
 
-_ADJ_INDEX = torch.tensor([3, 1, 2, 0])
-_ADJ_SIGN = torch.tensor([1.0, -1.0, -1.0, 1.0], dtype=torch.float64)
+    def __init__(self, jr, k, b, s, dt, kind):
+        n = k.shape[-1]
+        self.n, self.dt, self.kind, self.params = n, dt, kind, (jr, k, b, s)
+        self.k, self.k_t = k, k.transpose(-1, -2)
+        self.b = None if b is None else b.unsqueeze(1)
+        self.amp = None if s is None else torch.exp(s)[:, None, None]  # (N, 1, 1)
+        p = torch.bmm(jr, self.k_t)
+        if self.amp is not None:
+            p = p * self.amp
+        self.p_t = dt * p.transpose(-1, -2)
+        self.pk = (-dt * p.transpose(-1, -2).unsqueeze(-1) * k.unsqueeze(-2)).reshape(-1, n, n * n)
+        self.eye = torch.eye(n, dtype=k.dtype, device=k.device).reshape(1, 1, n * n)
+        self.pk_adj = None
+        if n == 2:
+            sign = torch.tensor([1.0, -1.0, -1.0, 1.0], dtype=k.dtype, device=k.device)
+            self.pk_adj = self.pk[..., [3, 1, 2, 0]] * sign
+
+    @staticmethod
+    def of(structure, k, b, s, dt, kind) -> StepConstants:
+        """The constants for ``structure`` (cached on it, keyed on ``dt`` and the parameters)."""
+        key = ("dg", float(dt), kind) + tuple(
+            None if t is None else (id(t), t._version) for t in (k, b, s)
+        )
+        consts = structure.cache.get(key)
+        if consts is None:
+            with torch.no_grad():
+                d = [None if t is None else t.detach() for t in (structure.jr, k, b, s)]
+                consts = StepConstants(*d, dt, kind)
+            structure.cache[key] = consts
+        return consts
+
+    def affine(self, x: Tensor) -> Tensor:
+        """``z = K x + b`` (agent-major)."""
+        return torch.bmm(x, self.k_t) if self.b is None else torch.baddbmm(self.b, x, self.k_t)
+
+    def jacobian(self, q_z: Tensor) -> Tensor:
+        """``dF/dx`` flattened, ``(N, M, n^2)``."""
+        return torch.baddbmm(self.eye, q_z, self.pk)
+
+    def solve(self, q_z: Tensor, f: Tensor, transpose: bool = False) -> Tensor:
+        """``(dF/dx)^{-1} f`` (or ``(dF/dx)^{-T} f``) at the slope ``q_z``."""
+        n = self.n
+        jac = self.jacobian(q_z)
+        if n == 1:
+            return f / jac
+        if n == 2:  # Cramer's rule: adj / det
+            adj = torch.baddbmm(self.eye, q_z, self.pk_adj).view(*jac.shape[:-1], 2, 2)
+            det = (jac[..., :2] * adj[..., :, 0]).sum(-1, keepdim=True)  # row 0 . adj col 0
+            if transpose:
+                adj = adj.transpose(-1, -2)
+            return (adj * f.unsqueeze(-2)).sum(-1) / det
+        a = jac.view(*jac.shape[:-1], n, n)
+        return torch.linalg.solve(a.transpose(-1, -2) if transpose else a, f.unsqueeze(-1))[..., 0]
 
 
 class _Problem:
-    """The per-step constants of ``F`` in the agent-major layout ``(N, M, n)``."""
+    """One step's equation ``F(x) = x - base - q @ p_t = 0`` in the agent-major layout ``(N, M, n)``."""
 
-    def __init__(self, xi, gy, jr, k, b, s, dt, kind, tol):
-        n = xi.shape[-1]
-        self.xi, self.dt, self.kind, self.tol, self.n = xi, dt, kind, tol, n
-        self.k_t = k.transpose(-1, -2)
-        self.b = None if b is None else b.unsqueeze(1)
-        p = torch.bmm(jr, self.k_t)  # (J - R) K^T
-        if s is not None:
-            p = p * torch.exp(s)[:, None, None]
-        self.p_t = dt * p.transpose(-1, -2)  # dt (J - R) gbar = q @ p_t
-        # dF/dx = I - dt sum_r q_z,r P_:r K_r: : the rows r of -dt P_:r K_r:, flattened, (N, n, n*n)
-        self.pk = (-dt * p.transpose(-1, -2).unsqueeze(-1) * k.unsqueeze(-2)).reshape(-1, n, n * n)
-        self.eye = torch.eye(n, dtype=xi.dtype, device=xi.device).reshape(1, 1, n * n)
-        self.z0 = self.affine(xi)
-        self.base = torch.add(xi, gy, alpha=dt)
-        # the parts of the convergence bound fixed over the step: |xi| and dt |G y|
-        self.fixed = torch.maximum(xi.abs(), dt * gy.abs()).amax(-1)
+    def __init__(self, c: StepConstants, xi: Tensor, gy: Tensor, tol: float):
+        self.c, self.xi, self.tol = c, xi, tol
+        self.z0 = c.affine(xi)
+        self.base = torch.add(xi, gy, alpha=c.dt)
+        self.fixed = torch.maximum(xi.abs(), c.dt * gy.abs()).amax(-1)  # fixed part of the bound
         self.rounding = 64 * torch.finfo(xi.dtype).eps
 
-    def affine(self, x: Tensor) -> Tensor:
-        if self.b is None:
-            return torch.bmm(x, self.k_t)
-        return torch.baddbmm(self.b, x, self.k_t)
+    def at(self, x: Tensor, q: Tensor | None = None) -> _Iterate:
+        """The residual at ``x`` (``q`` when known)."""
+        z = self.c.affine(x)
+        q = quotient(self.z0, z, self.c.kind) if q is None else q
+        drift = torch.bmm(q, self.c.p_t)  # dt (J - R) gbar
+        return _Iterate(self, x, z, q, x - self.base - drift, drift)
 
-    def residual(self, x: Tensor, q: Tensor, q_z: Tensor):
-        """``(F, q, q_z, jac, dt (J - R) gbar)`` at ``x`` with ``q``, ``q_z`` given there."""
-        drift = torch.bmm(q, self.p_t)  # dt (J - R) gbar
-        f = x - self.base - drift
-        jac = torch.baddbmm(self.eye, q_z, self.pk)
-        return f, q, q_z, jac.view(*jac.shape[:-1], self.n, self.n), drift
-
-    def at(self, x: Tensor):
-        return self.residual(x, *divided_difference(self.z0, self.affine(x), self.kind))
-
-    def start(self):
-        """The residual at ``x = xi`` (``q = phi'(z0)``, ``q_z = phi''(z0) / 2``)."""
-        if self.kind == "quadratic":
+    def start(self) -> _Iterate:
+        """The residual at ``x = xi`` (``q = phi'(z0)``, and ``q_z = phi''(z0) / 2``)."""
+        if self.c.kind == "quadratic":
             return self.at(self.xi)
         t = torch.tanh(self.z0)
-        return self.residual(self.xi, t, 0.5 * (1.0 - t * t))
+        it = self.at(self.xi, t)
+        it._q_z = 0.5 * (1.0 - t * t)
+        return it
 
-    def threshold(self, x, drift, jac):
+
+class _Iterate:
+    """A Newton iterate: ``x``, ``z``, ``q``, ``F``, ``drift``; the slope and error on demand."""
+
+    def __init__(self, pr, x, z, q, f, drift):
+        self.pr, self.x, self.z, self.q, self.f, self.drift = pr, x, z, q, f, drift
+        self.err = f.abs().amax(-1)  # (N, M)
+        self.emax = float(self.err.max()) if self.err.numel() else 0.0
+        self._q_z = None
+
+    @property
+    def q_z(self) -> Tensor:
+        if self._q_z is None:
+            self._q_z = slope(self.pr.z0, self.z, self.q, self.pr.c.kind)
+        return self._q_z
+
+    def merit(self) -> Tensor:
+        return (self.f * self.f).sum(-1)
+
+    def threshold(self) -> Tensor:
         """The reference solver's per-agent bound (``ph_policy.discrete._threshold``), ``(N, M)``."""
-        ax = x.abs()
-        mag = torch.maximum(self.fixed, torch.maximum(ax, drift.abs()).amax(-1))
-        floor = self.rounding * jac.abs().sum(-1).amax(-1) * ax.amax(-1)
-        return self.tol * (1.0 + mag) + floor
+        pr, n = self.pr, self.pr.c.n
+        ax = self.x.abs()
+        mag = torch.maximum(pr.fixed, torch.maximum(ax, self.drift.abs()).amax(-1))
+        jac = pr.c.jacobian(self.q_z).abs().view(*self.err.shape, n, n)
+        floor = pr.rounding * jac.sum(-1).amax(-1) * ax.amax(-1)
+        return pr.tol * (1.0 + mag) + floor
 
 
-def solve_step(xi, gy, jr, k, b, s, dt, kind, tol, max_iter):
+def solve_step(c: StepConstants, xi, gy, tol, max_iter):
     """Solve ``F(x) = 0`` (agent-major, no autograd): Newton from ``xi``, then continuation.
 
     If Newton from ``x = xi`` fails, the same equation is solved along the step sizes
     ``dt j / M``, ``j = 1..M``, each warm-started at the previous solution (``M = 4, 16, 64``), as
     the reference solver does (the solution path is smooth for a convex ``H``).
 
-    Returns ``(x, q, q_z, f, threshold, iterations, ok)`` at the last iterate; ``ok`` is ``False``
-    when some agent did not reach its bound (the caller then falls back to the reference solver).
+    Returns ``(iterate, threshold, iterations, ok)``; ``threshold`` is the bound the residual was
+    held to (``tol`` itself when every residual is below it); ``ok`` is ``False`` when some agent
+    did not reach its bound.
     """
-    pr = _Problem(xi, gy, jr, k, b, s, dt, kind, tol)
-    *out, total, ok = _newton(pr, xi, pr.start(), max_iter)
+    pr = _Problem(c, xi, gy, tol)
+    it, thr, total, ok = _newton(pr, pr.start(), max_iter)
     for m in (4, 16, 64):
         if ok:
             break
         x = xi
         for j in range(1, m + 1):
-            pj = pr if j == m else _Problem(xi, gy, jr, k, b, s, dt * j / m, kind, tol)
-            x, *out, iters, ok = _newton(pj, x, pj.start() if j == 1 else pj.at(x), max_iter)
-            out = [x, *out]
-            total += iters
+            cj = c if j == m else StepConstants(*c.params, c.dt * j / m, c.kind)
+            pj = _Problem(cj, xi, gy, tol)
+            it, thr, iters, ok = _newton(pj, pj.start() if j == 1 else pj.at(x), max_iter)
+            x, total = it.x, total + iters
             if not ok:
                 break
-    return (*out, total, ok)
+    return it, thr, total, ok
 
 
-def _newton(pr, x, parts, max_iter):
-    """Safeguarded Newton from ``x`` (``parts``: ``pr.at(x)``); ``(x, q, q_z, f, thr, it, ok)``."""
-    f, q, q_z, jac, drift = parts
+def _newton(pr: _Problem, it: _Iterate, max_iter: int):
+    """Safeguarded Newton from the iterate ``it``: ``(iterate, threshold, iterations, ok)``."""
     tol = pr.tol
-    # The bound is >= tol and exceeds sqrt(tol) only where the step's terms are larger than
-    # 1 / sqrt(tol) (1e5 in float64): below tol the iterate is accepted without forming it, above
-    # sqrt(tol) it is not formed (at worst one more iteration than needed).
+    # The bound is >= tol, and exceeds sqrt(tol) only where the step's terms are larger than
+    # 1 / sqrt(tol) (1e5 in float64): below tol an iterate is accepted without forming the bound,
+    # above sqrt(tol) it is not formed (at worst one more iteration than needed).
     coarse = tol**0.5
-    thr = None
-    for it in range(max_iter + 1):
-        err = f.abs().amax(-1)
-        emax = float(err.max()) if err.numel() else 0.0
+    for k in range(max_iter + 1):
+        if it.emax <= tol:
+            return it, None, k, True
         thr = None
-        if emax <= tol:
-            return x, q, q_z, f, pr.threshold(x, drift, jac), it, True
-        if emax <= coarse or it == max_iter:
-            thr = pr.threshold(x, drift, jac)
-            if bool((err <= thr).all()):
-                return x, q, q_z, f, thr, it, True
-        if it == max_iter:
-            break
-        direction = _solve_small(jac, f)
-        merit = (f * f).sum(-1)
-        x_new = x - direction
-        new = pr.at(x_new)
-        ok = (new[0] * new[0]).sum(-1) <= merit  # False for NaN
-        if not bool(ok.all()):
-            # agents already within their bound need no descent (they may sit at rounding level)
-            good = err <= (pr.threshold(x, drift, jac) if thr is None else thr)
-            back = _backtrack(pr, x, direction, merit, ok, new, (f, q, q_z, jac, drift), good)
-            if back is None:
-                break  # stalled: no descent for some agent
-            *new, x_new = back
-        x = x_new
-        f, q, q_z, jac, drift = new
-    thr = pr.threshold(x, drift, jac) if thr is None else thr
-    return x, q, q_z, f, thr, it, False
+        if it.emax <= coarse or k == max_iter:
+            thr = it.threshold()
+            if bool((it.err <= thr).all()):
+                return it, thr, k, True
+        if k == max_iter:
+            return it, thr, k, False
+        direction = pr.c.solve(it.q_z, it.f)
+        new = pr.at(it.x - direction)
+        if new.emax > tol:  # descent check (not needed for a converged point)
+            merit = it.merit()
+            ok = new.merit() <= merit  # False for NaN
+            if not bool(ok.all()):
+                # agents already within their bound need no descent (they may sit at rounding)
+                good = it.err <= (it.threshold() if thr is None else thr)
+                new = _backtrack(pr, it, direction, merit, ok | good, good)
+                if new is None:
+                    return it, thr, k, False  # stalled: no descent for some agent
+        it = new
+    raise AssertionError("unreachable")
 
 
-def _backtrack(pr, x, direction, merit, ok, new, old, good):
+def _backtrack(pr, it, direction, merit, done, good):
     """Per-agent Armijo backtracking for the agents whose full Newton step fails.
 
-    Returns the accepted ``(f, q, q_z, jac, drift, x)`` (converged agents keep their point), or
-    ``None`` when some agent finds no descent in 30 halvings.
+    Returns the accepted iterate (converged agents keep their point), or ``None`` when some agent
+    finds no descent in 30 halvings.
     """
-    x_new = x - direction
-    parts = list(new)
-    done = ok | good
+    x_new = it.x - direction
     step = torch.ones_like(merit)
     for _ in range(30):
         step = torch.where(done, step, 0.5 * step)
-        x_b = x - step[..., None] * direction
+        x_b = it.x - step.unsqueeze(-1) * direction
         trial = pr.at(x_b)
-        acc = ((trial[0] * trial[0]).sum(-1) <= (1.0 - 1e-4 * step) * merit) & ~done
-        x_new = torch.where(acc[..., None], x_b, x_new)
-        parts = [_select(acc, t, p) for t, p in zip(trial, parts, strict=True)]
+        acc = (trial.merit() <= (1.0 - 1e-4 * step) * merit) & ~done
+        x_new = torch.where(acc.unsqueeze(-1), x_b, x_new)
         done = done | acc
         if bool(done.all()):
             break
     if not bool(done.all()):
         return None
-    x_new = torch.where(good[..., None], x, x_new)
-    parts = [_select(good, o, p) for o, p in zip(old, parts, strict=True)]
-    return (*parts, x_new)
-
-
-def _select(mask: Tensor, a: Tensor, b: Tensor) -> Tensor:
-    """``a`` where ``mask`` (per agent and batch entry), else ``b``; any trailing dimensions."""
-    return torch.where(mask.reshape(mask.shape + (1,) * (a.dim() - mask.dim())), a, b)
+    return pr.at(torch.where(good.unsqueeze(-1), it.x, x_new))
 
 
 def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
@@ -318,46 +358,37 @@ def pullback(q: Tensor, k: Tensor, s: Tensor | None) -> Tensor:
 class DiscreteGradientStep(torch.autograd.Function):
     """The fast discrete-gradient step ``(xi, y) -> (xi', u)`` as one autograd node.
 
-    ``forward(ctx, x, q, q_z, xi, y, jr, g, k, b, s, row, col, dt, kind)`` takes the converged
-    solution ``x`` of :func:`solve_step` with its ``q`` and ``q_z`` (agent-major, detached) and
-    returns ``x`` with ``u = G^T c K^T q``; its backward is the closed-form implicit-function
-    gradient of the module docstring.
+    ``forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col)`` takes the converged
+    solution ``x`` of :func:`solve_step` with its ``q`` and ``q_z`` (agent-major, detached) and the
+    step's :class:`StepConstants`, and returns ``x`` with ``u = G^T c K^T q``; its backward is the
+    closed-form implicit-function gradient of the module docstring.
     """
 
     @staticmethod
-    def forward(ctx, x, q, q_z, xi, y, jr, g, k, b, s, row, col, dt, kind):
+    def forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col):
         gbar = pullback(q, k, s)
         u = output(gbar, g, row, col, xi.shape[0])
         ctx.save_for_backward(x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar)
-        ctx.dt, ctx.kind = dt, kind
+        ctx.consts = consts
         return x.clone(), u
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_x, g_u):
         x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar = ctx.saved_tensors
-        dt, n_agents = ctx.dt, xi.shape[0]
-        k_t = k.transpose(-1, -2)
-        z0, z = torch.bmm(xi, k_t), torch.bmm(x, k_t)
-        if b is not None:
-            z0, z = z0 + b.unsqueeze(1), z + b.unsqueeze(1)
-        q_z0 = slope_first(z0, z, q, ctx.kind)
-        amp = None if s is None else torch.exp(s)[:, None, None]
+        c = ctx.consts
+        n_agents = xi.shape[0]
+        z0, z = c.affine(xi), c.affine(x)
+        q_z0 = slope_first(z0, z, q, c.kind)
+        amp = c.amp
         lam = torch.zeros_like(x) if g_x is None else g_x
         w = None
         if g_u is not None:
             w = injection(g_u, g, row, col, n_agents)  # G lam_u
-            back = torch.bmm(torch.bmm(w, k.transpose(-1, -2)) * q_z, k)  # K^T (q_z * K w)
+            back = torch.bmm(torch.bmm(w, c.k_t) * q_z, k)  # K^T (q_z * K w)
             lam = lam + (back if amp is None else back * amp)
-        # Jf^T mu = lam with Jf = I - dt P diag(q_z) K, P = c (J - R) K^T
-        p = torch.bmm(jr, k.transpose(-1, -2))
-        if amp is not None:
-            p = p * amp
-        jf = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device) - dt * torch.matmul(
-            p.unsqueeze(1) * q_z.unsqueeze(-2), k.unsqueeze(1)
-        )
-        mu = _solve_small(jf.transpose(-1, -2), lam)
-        nu = dt * mu
+        mu = c.solve(q_z, lam, transpose=True)  # Jf^T mu = lam
+        nu = c.dt * mu
         gam = torch.bmm(nu, jr)  # (J - R)^T nu, row-vector form
         if w is not None:
             gam = gam + w
@@ -370,7 +401,7 @@ class DiscreteGradientStep(torch.autograd.Function):
                 g_g, gbar.index_select(0, row).transpose(1, 2), g_u.index_select(0, col)
             )
         g_y = _sum_into(torch.bmm(nu_row, g), col, n_agents)
-        rho = torch.bmm(gam, k.transpose(-1, -2))  # K gam
+        rho = torch.bmm(gam, c.k_t)  # K gam
         if amp is not None:
             rho = rho * amp
         rho0, rho1 = rho * q_z0, rho * q_z
@@ -381,7 +412,23 @@ class DiscreteGradientStep(torch.autograd.Function):
         g_b = None if b is None else (rho0 + rho1).sum(1)
         g_s = None if s is None else (gam * gbar).sum((1, 2))
         g_xi = torch.baddbmm(mu, rho0, k)
-        return None, None, None, g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None, None, None
+        return None, None, None, None, g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None
+
+
+def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
+    """``G y`` in the agent-major layout: ``y`` ``(N, M, m)`` -> ``(N, M, n)``."""
+    return _sum_into(torch.bmm(y.index_select(0, col), g.transpose(-1, -2)), row, n_agents)
+
+
+def output(gbar: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
+    """``u = G^T gbar`` in the agent-major layout: ``(N, M, n)`` -> ``(N, M, m)``."""
+    return _sum_into(torch.bmm(gbar.index_select(0, row), g), col, n_agents)
+
+
+def pullback(q: Tensor, k: Tensor, s: Tensor | None) -> Tensor:
+    """``gbar = c K^T q`` in the agent-major layout."""
+    gbar = torch.bmm(q, k)
+    return gbar if s is None else gbar * torch.exp(s)[:, None, None]
 
 
 def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
@@ -391,29 +438,35 @@ def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
     period (``info["converged"]`` says whether every agent reached its bound; the caller halves
     the period when not).
     """
-    kind = dg_kind(ctrl)
     h = ctrl.H
     batch = xi.shape[:-2]
-    xi_am, y_am = to_agent_major(xi), to_agent_major(y)
     jr, g, k, b, s = structure.jr, structure.g, h.K, h.b, h.log_amplitude
     row, col, n_agents = ctrl.row, ctrl.col, ctrl.n_agents
-    with torch.no_grad():
-        gy = injection(y_am, g, row, col, n_agents)
-        x, q, q_z, f, thr, iters, ok = solve_step(xi_am, gy, jr, k, b, s, dt, kind, tol, max_iter)
+    consts = StepConstants.of(structure, k, b, s, dt, dg_kind(ctrl))
+    xi_am, y_am = to_agent_major(xi), to_agent_major(y)
     needs_grad = torch.is_grad_enabled() and any(
         t is not None and t.requires_grad for t in (xi, y, jr, g, k, b, s)
     )
+    with torch.no_grad():
+        gy = injection(y_am, g, row, col, n_agents)
+        it, thr, iters, ok = solve_step(consts, xi_am.detach(), gy, tol, max_iter)
+        if needs_grad:
+            q_z = it.q_z
     if needs_grad:
         xi_next, u = DiscreteGradientStep.apply(
-            x, q, q_z, xi_am, y_am, jr, g, k, b, s, row, col, float(dt), kind
+            it.x, it.q, q_z, consts, xi_am, y_am, jr, g, k, b, s, row, col
         )
     else:
-        xi_next, u = x, output(pullback(q, k, s), g, row, col, n_agents)
-    residual = from_agent_major(f.abs().amax(-1)[..., None], batch)[..., 0]
-    threshold = from_agent_major(thr[..., None], batch)[..., 0]
+        xi_next, u = it.x, output(pullback(it.q, k, s), g, row, col, n_agents)
+    residual = it.err.transpose(0, 1).reshape(*batch, n_agents)
+    threshold = (
+        residual.new_full((), tol).expand(residual.shape)
+        if thr is None
+        else thr.transpose(0, 1).reshape(*batch, n_agents)
+    )
     info = {
         "residual": residual,
-        "max_residual": residual.max().item() if residual.numel() else 0.0,
+        "max_residual": it.emax,
         "iterations": iters,
         "substeps": 1,
         "converged": ok,
