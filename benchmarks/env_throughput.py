@@ -1,6 +1,6 @@
 """Throughput of the Kuramoto environments (prints figures; not a test).
 
-Measures, for ``N = 64`` agents on this machine:
+Measures, for ``N = 64`` agents on this machine (``--n-agents``, ``--topology``):
 
 1. the PettingZoo dict API on one network (``env.step`` with a dict of 64 actions, resetting when
    the episode ends), in env steps/s and agent-steps/s;
@@ -15,6 +15,22 @@ other jobs disturbs them alike; the medians are printed too, and the ratios are 
 process CPU time (with one thread, the time the benchmark actually ran, whatever else the machine
 was doing).
 
+Efficiency: the time per step of the TorchRL env and of the bare physics against the bytes a step
+must move at least, counted as in ``benchmarks/scale.py`` (``s`` bytes per float, ``E`` directed
+edges, batch ``B``, second-order plant, Euler)::
+
+    physics:  F = 8 * 2 E                    src, dst (int64), read once
+                + s * B * (4 E + 5 N)        theta and x gathered at both ends of every edge;
+                                             theta, x read and written, the gain read
+    TorchRL:  F + 8 * 2 W N                  the observation's gather index (N x 2W, int64)
+                + s * B * N * (obs_dim + 1)  the observation and the reward written
+
+(``W = 1 + max degree``; the reward's ``sin^2`` reuses the gathered values, the state entry is the
+written ``theta, x``). The floor time is ``F`` at the copy bandwidth that the same run measures
+(``Tensor.copy_`` of a ``--buffer-mb`` buffer, read + write bytes, best of several:
+``benchmarks/scale.py``'s measurement); ``time / floor`` is printed. With the RK4 integrator the
+count is that of one Euler step (a lower bound).
+
 Usage::
 
     .venv/bin/python benchmarks/env_throughput.py                      # default: complete graph
@@ -24,10 +40,12 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
 import torch
+from scale import bandwidths, cpu_model, load_average
 
 import kuramoto_env
 from kuramoto_env.physics import plant_step
@@ -104,6 +122,16 @@ def bench_physics(cfg: dict, batch: int, steps: int):
     return _block_timer(run_no_grad, steps)
 
 
+def floor_bytes(cfg: dict, batch: int) -> dict[str, int]:
+    """The floors ``F`` of the module docstring for the physics step and the TorchRL env step."""
+    net = kuramoto_env.KuramotoNetwork(**cfg)
+    s = torch.finfo(net.dtype).bits // 8
+    e, n = net.edges.n_edges, net.n_agents
+    physics = 8 * 2 * e + s * batch * (4 * e + 5 * n)
+    env = physics + 8 * 2 * net.width * n + s * batch * n * (net.obs_dim + 1)
+    return {"trl": env, "phys": physics}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n-agents", type=int, default=64)
@@ -116,6 +144,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     p.add_argument("--only", choices=["pettingzoo", "torchrl", "physics"], default=None)
+    p.add_argument("--buffer-mb", type=int, default=256, help="copy-bandwidth buffer")
     a = p.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -127,10 +156,12 @@ def main() -> None:
         "max_steps": 29,
     }
     n, b = a.n_agents, a.batch
+    start_load = load_average()
     print(
         f"N = {n}, topology = {a.topology}, plant = {a.plant}, integrator = {a.integrator}, "
         f"torch threads = {torch.get_num_threads()}, torch {torch.__version__}"
     )
+    print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores; load average at start {start_load}")
     timers = {}
     if a.only in (None, "pettingzoo"):
         timers["pz"] = bench_pettingzoo(cfg, a.pz_steps)
@@ -168,6 +199,18 @@ def main() -> None:
             f"TorchRL agent-steps/s / PettingZoo agent-steps/s: {ratio:,.1f}x "
             f"(CPU time: {ratio_cpu:,.1f}x)"
         )
+    floors = {k: v for k, v in floor_bytes(cfg, b).items() if k in res}
+    if floors:
+        dtype = kuramoto_env.KuramotoNetwork(**cfg).dtype
+        copy = bandwidths(torch.device("cpu"), dtype, a.buffer_mb, 100_000, a.repeats)["copy"]
+        print(f"copy bandwidth {copy / 1e9:.2f} GB/s ({a.buffer_mb} MB buffer, read + write)")
+        for k, f in floors.items():
+            t_floor = f / copy
+            print(
+                f"{names[k]:34s}floor {f / 1e6:9.2f} MB = {t_floor * 1e3:8.3f} ms; "
+                f"time / floor {res[k] / t_floor:6.1f}x (median {med[k] / t_floor:.1f}x)"
+            )
+    print(f"load average at start {start_load}; at end {load_average()}")
 
 
 if __name__ == "__main__":
