@@ -1,18 +1,24 @@
-"""Time and peak memory of one pH ``dynamics`` call and one discrete-gradient ``step``.
+"""Time and peak memory of one pH ``dynamics`` call, one Euler and one discrete-gradient ``step``.
 
 Usage::
 
     python benchmarks/policy_step.py [--sizes 64 1000 10000 100000] [--degree 10] [--batch 1]
-        [--dtype float64] [--repeats 5] [--threads N]
+        [--dtype float64] [--repeats 5] [--threads N] [--grad]
 
 For each ``N`` a sparse Erdos-Renyi communication graph of mean degree ``--degree`` is built
 (``networkx.fast_gnp_random_graph``, seed 0) and a logcosh controller (bias on, seed 0). Printed per
 ``N``: ``|E_c|`` (blocks of ``G``, self-loops included), the median wall time of ``dynamics`` (with
-the per-rollout ``structure()`` precomputed) and of ``structure()``, the median time of one
-``step(method="discrete_gradient")`` at ``dt = 0.1`` with its Newton iteration count, the time per
-edge of each, and the peak CPU memory allocated during one call (``tracemalloc`` does not see
-torch's allocator, so memory is measured with ``torch.profiler``'s ``profile_memory``: the peak of
-the running sum of allocations and frees). Everything under ``torch.no_grad()``.
+the per-rollout ``structure()`` precomputed) and of ``structure()``, of one
+``step(method="euler")``, and of one ``step(method="discrete_gradient")`` at ``dt = 0.1`` with its
+Newton iteration count and its ratio to the Euler step, the time per edge, and the peak CPU memory
+allocated during one call (``tracemalloc`` does not see torch's allocator, so memory is measured
+with ``torch.profiler``'s ``profile_memory``: the peak of the running sum of allocations and
+frees). Everything under ``torch.no_grad()``; with ``--grad``, the steps are timed forward and
+backward instead (a scalar of ``(xi', u)`` differentiated with respect to ``xi`` and every
+parameter, the structure rebuilt each time as in training).
+
+The state and input are ``N(0, 0.3^2)``: the size of a trained controller's signals, for which
+Newton takes 2-3 iterations (random parameters of a larger scale take more).
 """
 
 from __future__ import annotations
@@ -43,6 +49,13 @@ def peak_memory(fn) -> int:
     return peak
 
 
+def backward(ctrl, xi, y, method) -> None:
+    """One step forward and backward, the structure rebuilt as in a training step."""
+    x = xi.clone().requires_grad_(True)
+    xi1, u = ctrl.step(x, y, 0.1, method=method, structure=ctrl.structure())
+    ((xi1 * xi1).sum() + (u * u).sum()).backward()
+
+
 def median_time(fn, repeats: int) -> float:
     fn()  # warm-up
     times = []
@@ -61,6 +74,7 @@ def main() -> None:
     ap.add_argument("--dtype", choices=["float32", "float64"], default="float64")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--grad", action="store_true", help="time forward + backward of the steps")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -71,7 +85,7 @@ def main() -> None:
     )
     head = (
         f"{'N':>7} {'|E_c|':>9} {'dyn ms':>8} {'ns/edge':>8} {'dyn MiB':>8} {'struct ms':>9} "
-        f"{'DG ms':>8} {'iters':>5} {'ns/edge':>8} {'DG MiB':>7}"
+        f"{'Euler ms':>8} {'DG ms':>8} {'iters':>5} {'DG/Eul':>6} {'ns/edge':>8} {'DG MiB':>7}"
     )
     print(head)
     for n in args.sizes:
@@ -80,8 +94,8 @@ def main() -> None:
             graph, hamiltonian_kwargs={"bias": True}, seed=0, dtype=dtype
         )
         gen = torch.Generator().manual_seed(0)
-        xi = torch.randn(args.batch, n, ctrl.state_dim, generator=gen, dtype=dtype)
-        y = torch.randn(args.batch, n, ctrl.input_dim, generator=gen, dtype=dtype)
+        xi = 0.3 * torch.randn(args.batch, n, ctrl.state_dim, generator=gen, dtype=dtype)
+        y = 0.3 * torch.randn(args.batch, n, ctrl.input_dim, generator=gen, dtype=dtype)
         e = ctrl.n_edges
         with torch.no_grad():
             s = ctrl.structure()
@@ -92,16 +106,29 @@ def main() -> None:
             def dg(ctrl=ctrl, xi=xi, y=y, s=s):
                 return ctrl.step(xi, y, 0.1, method="discrete_gradient", structure=s)
 
+            def euler(ctrl=ctrl, xi=xi, y=y, s=s):
+                return ctrl.step(xi, y, 0.1, method="euler", structure=s)
+
             t_dyn = median_time(dyn, args.repeats)
             t_struct = median_time(ctrl.structure, args.repeats)
-            t_dg = median_time(dg, max(1, args.repeats // 2))
+            if args.grad:
+                with torch.enable_grad():
+                    t_eu = median_time(lambda c=ctrl, a=xi, b=y: backward(c, a, b, "euler"), args.repeats)
+                    t_dg = median_time(
+                        lambda c=ctrl, a=xi, b=y: backward(c, a, b, "discrete_gradient"),
+                        max(1, args.repeats // 2),
+                    )
+            else:
+                t_eu = median_time(euler, args.repeats)
+                t_dg = median_time(dg, max(1, args.repeats // 2))
             iters = ctrl.step_info["iterations"]
             m_dyn = peak_memory(dyn)
             m_dg = peak_memory(dg)
         per_edge = 1e9 / (e * args.batch)
         print(
             f"{n:>7} {e:>9} {1e3 * t_dyn:>8.3f} {t_dyn * per_edge:>8.1f} {m_dyn / 2**20:>8.2f} "
-            f"{1e3 * t_struct:>9.3f} {1e3 * t_dg:>8.2f} {iters:>5} {t_dg * per_edge:>8.1f} "
+            f"{1e3 * t_struct:>9.3f} {1e3 * t_eu:>8.3f} {1e3 * t_dg:>8.3f} {iters:>5} "
+            f"{t_dg / t_eu:>6.1f} {t_dg * per_edge:>8.1f} "
             f"{m_dg / 2**20:>7.2f}",
             flush=True,
         )

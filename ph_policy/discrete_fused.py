@@ -210,8 +210,16 @@ class _Problem:
         self.c, self.xi, self.tol = c, xi, tol
         self.z0 = c.affine(xi)
         self.base = torch.add(xi, gy, alpha=c.dt)
-        self.fixed = torch.maximum(xi.abs(), c.dt * gy.abs()).amax(-1)  # fixed part of the bound
+        self.gy = gy
         self.rounding = 64 * torch.finfo(xi.dtype).eps
+        self._fixed = None
+
+    @property
+    def fixed(self) -> Tensor:
+        """The part of the convergence bound fixed over the step, ``max(|xi|, dt |G y|)``."""
+        if self._fixed is None:
+            self._fixed = torch.maximum(self.xi.abs(), self.c.dt * self.gy.abs()).amax(-1)
+        return self._fixed
 
     def at(self, x: Tensor, q: Tensor | None = None) -> _Iterate:
         """The residual at ``x`` (``q`` when known)."""
@@ -288,20 +296,23 @@ def solve_step(c: StepConstants, xi, gy, tol, max_iter):
 def _newton(pr: _Problem, it: _Iterate, max_iter: int):
     """Safeguarded Newton from the iterate ``it``: ``(iterate, threshold, iterations, ok)``."""
     tol = pr.tol
-    # The bound is >= tol, and exceeds sqrt(tol) only where the step's terms are larger than
-    # 1 / sqrt(tol) (1e5 in float64): below tol an iterate is accepted without forming the bound,
-    # above sqrt(tol) it is not formed (at worst one more iteration than needed).
-    coarse = tol**0.5
+    # The bound is >= tol: below tol an iterate is accepted without forming it. It exceeds 1e3 tol
+    # only where the step's terms exceed about 1e3 or at the rounding floor of a stiff step, where
+    # Newton stagnates: so it is formed below 1e3 tol, when the error fell by less than 10x in the
+    # last iteration, and at the last iteration (elsewhere it cannot hold); not at the starting
+    # point, whose residual is the whole Euler increment (it would spare one iteration, rarely).
+    coarse, previous = 1e3 * tol, float("inf")
     for k in range(max_iter + 1):
         if it.emax <= tol:
             return it, None, k, True
         thr = None
-        if it.emax <= coarse or k == max_iter:
+        if (k > 0 and (it.emax <= coarse or it.emax > 0.1 * previous)) or k == max_iter:
             thr = it.threshold()
             if bool((it.err <= thr).all()):
                 return it, thr, k, True
         if k == max_iter:
             return it, thr, k, False
+        previous = it.emax
         direction = pr.c.solve(it.q_z, it.f)
         new = pr.at(it.x - direction)
         if new.emax > tol:  # descent check (not needed for a converged point)
@@ -337,6 +348,100 @@ def _backtrack(pr, it, direction, merit, done, good):
     if not bool(done.all()):
         return None
     return pr.at(torch.where(good.unsqueeze(-1), it.x, x_new))
+
+
+def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
+    """``G y`` in the agent-major layout: ``y`` ``(N, M, m)`` -> ``(N, M, n)``."""
+    return _sum_into(torch.bmm(y.index_select(0, col), g.transpose(-1, -2)), row, n_agents)
+
+
+def output(gbar: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
+    """``u = G^T gbar`` in the agent-major layout: ``(N, M, n)`` -> ``(N, M, m)``."""
+    return _sum_into(torch.bmm(gbar.index_select(0, row), g), col, n_agents)
+
+
+def pullback(q: Tensor, k: Tensor, s: Tensor | None) -> Tensor:
+    """``gbar = c K^T q`` in the agent-major layout."""
+    gbar = torch.bmm(q, k)
+    return gbar if s is None else gbar * torch.exp(s)[:, None, None]
+
+
+class DiscreteGradientStep(torch.autograd.Function):
+    """The fast discrete-gradient step ``(xi, y) -> (xi', u)`` as one autograd node.
+
+    ``forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col)`` takes the converged
+    solution ``x`` of :func:`solve_step` with its ``q`` and ``q_z`` (agent-major, detached) and the
+    step's :class:`StepConstants`, and returns ``x`` with ``u = G^T c K^T q``; its backward is the
+    closed-form implicit-function gradient of the module docstring.
+    """
+
+    @staticmethod
+    def forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col):
+        gbar = pullback(q, k, s)
+        u = output(gbar, g, row, col, xi.shape[0])
+        ctx.save_for_backward(x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar)
+        ctx.consts = consts
+        return x.clone(), u
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_x, g_u):
+        x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar = ctx.saved_tensors
+        saved = (xi, y, x, q, q_z, gbar)
+        g_xi, g_y, factors = dg_vjp(ctx.consts, saved, g_x, g_u, jr, g, k, row, col)
+        g_jr, g_g, g_k, g_b, g_s = dg_parameter_grads(factors, b is not None, s is not None, row)
+        return None, None, None, None, g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None
+
+
+def dg_vjp(c: StepConstants, saved, g_x, g_u, jr, g, k, row, col):
+    """State part of the implicit-function backward of one step (module docstring).
+
+    ``saved = (xi, y, x, q, q_z, gbar)`` of the step (agent-major); ``g_x``, ``g_u`` the cotangents
+    of ``xi_{k+1}`` and ``u_k`` (either may be ``None``). Returns ``(g_xi, g_y, factors)``;
+    ``factors`` feed :func:`dg_parameter_grads`, for one step or concatenated along the batch
+    dimension over the steps of a rollout.
+    """
+    xi, y, x, q, q_z, gbar = saved
+    n_agents = xi.shape[0]
+    q_z0 = slope_first(c.affine(xi), c.affine(x), q, c.kind)
+    amp = c.amp
+    lam = torch.zeros_like(x) if g_x is None else g_x
+    w = None
+    if g_u is not None:
+        w = injection(g_u, g, row, col, n_agents)  # G lam_u
+        back = torch.bmm(torch.bmm(w, c.k_t) * q_z, k)  # K^T (q_z * K w)
+        lam = lam + (back if amp is None else back * amp)
+    mu = c.solve(q_z, lam, transpose=True)  # Jf^T mu = lam
+    nu = c.dt * mu
+    gam = torch.bmm(nu, jr)  # (J - R)^T nu, row-vector form
+    if w is not None:
+        gam = gam + w
+    nu_row = nu.index_select(0, row)
+    g_y = _sum_into(torch.bmm(nu_row, g), col, n_agents)
+    rho = torch.bmm(gam, c.k_t)  # K gam
+    if amp is not None:
+        rho = rho * amp
+    rho0 = rho * q_z0
+    g_xi = torch.baddbmm(mu, rho0, k)
+    cq = q if amp is None else q * amp
+    g_u_col = None if g_u is None else g_u.index_select(0, col)
+    factors = (nu, gbar, nu_row, y.index_select(0, col), g_u_col, cq, gam, rho0, rho * q_z, xi, x)
+    return g_xi, g_y, factors
+
+
+def dg_parameter_grads(factors, has_bias: bool, has_amplitude: bool, row):
+    """Cotangents ``(g_jr, g_g, g_k, g_b, g_s)`` of the parameters from :func:`dg_vjp`'s factors."""
+    nu, gbar, nu_row, y_col, g_u_col, cq, gam, rho0, rho1, xi, x = factors
+    g_jr = torch.bmm(nu.transpose(1, 2), gbar)
+    g_g = torch.bmm(nu_row.transpose(1, 2), y_col)
+    if g_u_col is not None:
+        g_g = torch.baddbmm(g_g, gbar.index_select(0, row).transpose(1, 2), g_u_col)
+    g_k = torch.bmm(cq.transpose(1, 2), gam)
+    g_k = torch.baddbmm(g_k, rho0.transpose(1, 2), xi)
+    g_k = torch.baddbmm(g_k, rho1.transpose(1, 2), x)
+    g_b = (rho0 + rho1).sum(1) if has_bias else None
+    g_s = (gam * gbar).sum((1, 2)) if has_amplitude else None
+    return g_jr, g_g, g_k, g_b, g_s
 
 
 def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:

@@ -177,3 +177,58 @@ def test_direct_rollout_passes_segments_and_config_checks():
         SMALL.replace(segments=21)
     with pytest.raises(ConfigError, match="gradient='bptt' only"):
         SMALL.replace(segments=2, gradient="adjoint")
+
+
+@pytest.mark.parametrize("amplitude", [0.0, 1.0])
+def test_fused_discrete_gradient_rollout_equals_the_step_by_step_loop(amplitude):
+    """The discrete-gradient loop as one node: the same trajectory (bitwise) and gradients."""
+    cfg = SMALL.replace(
+        controller_step="discrete_gradient", amplitude=amplitude, topology="watts_strogatz"
+    )
+    cfg = cfg.replace(n_agents=8)
+    problem = build_problem(cfg)
+    policy = make_policy(cfg, problem.comm_graph)
+    outs = []
+    for fused in (True, False):
+        policy.zero_grad()
+        ro = closed_loop_rollout(
+            policy, "second_order", problem.train_theta0, problem.train_x0, problem.omega,
+            problem.edges, problem.coupling, cfg.env.dt, cfg.n_steps, beta=0.1,
+            policy_method="discrete_gradient", record=True, fused=fused,
+        )  # fmt: skip
+        (ro.cost + (ro.u * ro.u).mean()).backward()
+        grads = torch.cat([p.grad.flatten() for p in policy.parameters()])
+        outs.append((ro.theta, ro.x, ro.u, grads, policy.step_info))
+    (th_f, x_f, u_f, g_f, info_f), (th_g, x_g, u_g, g_g, info_g) = outs
+    assert torch.equal(th_f, th_g) and torch.equal(x_f, x_g) and torch.equal(u_f, u_g)
+    torch.testing.assert_close(g_f, g_g, rtol=1e-10, atol=1e-13)
+    assert info_f["converged"] and info_f["iterations"] == info_g["iterations"]
+    torch.testing.assert_close(info_f["residual"], info_g["residual"], rtol=0, atol=0)
+
+
+def test_fused_discrete_gradient_rollout_falls_back_when_a_solve_fails(monkeypatch):
+    """A step whose Newton solve fails sends the rollout to the step-by-step path (which halves
+    the period); a failure is simulated on the fused path's solver only."""
+    import train.fused_rollout as fr
+
+    cfg = SMALL.replace(controller_step="discrete_gradient")
+    problem = build_problem(cfg)
+    policy = make_policy(cfg, problem.comm_graph)
+    args = (policy, "second_order", problem.train_theta0, problem.train_x0, problem.omega)
+    args += (problem.edges, problem.coupling, cfg.env.dt, cfg.n_steps)
+    kw = {"policy_method": "discrete_gradient", "record": True}
+    reference = closed_loop_rollout(*args, fused=False, **kw)
+    calls = []
+
+    def failing(*a, **k):  # the 5th solve fails, once
+        it, thr, iters, ok = solve(*a, **k)
+        calls.append(1)
+        return it, thr, iters, ok and len(calls) != 5
+
+    solve = fr.policy_dg.solve_step
+    monkeypatch.setattr(fr.policy_dg, "solve_step", failing)
+    with pytest.raises(fr.NotConverged):
+        fr.ph_dg_rollout(policy, *args[2:4], problem.edges, problem.coupling, cfg.env.dt, 10)
+    calls[:] = [1] * 4
+    out = closed_loop_rollout(*args, **kw)  # fails in its 1st step; the loop runs all of them
+    assert len(calls) == 5 + cfg.n_steps and torch.equal(out.x, reference.x)

@@ -43,9 +43,19 @@ from torch.autograd.function import once_differentiable
 from kuramoto_env import fused as plant_fused
 from kuramoto_env.graphs import EdgeList
 from ph_policy import PortHamiltonianController
+from ph_policy import discrete_fused as policy_dg
+from ph_policy.discrete import default_tol
 from ph_policy import fused as policy_fused
 
-__all__ = ["ph_euler_rollout", "can_fuse", "segment_bounds", "check_segments"]
+__all__ = [
+    "ph_euler_rollout",
+    "ph_dg_rollout",
+    "can_fuse",
+    "can_fuse_dg",
+    "NotConverged",
+    "segment_bounds",
+    "check_segments",
+]
 
 
 def can_fuse(policy, plant: str, method: str, policy_method: str, coupling) -> bool:
@@ -247,3 +257,157 @@ def _steps(theta, x, xi, n, params, consts, signals, step_terms):
 def _add(total, part):
     """Element-wise sum of two tuples of cotangents (``None`` where a parameter is absent)."""
     return tuple(None if t is None else t + p for t, p in zip(total, part, strict=True))
+
+
+# --------------------------------------------------------------------------- discrete gradient
+class NotConverged(RuntimeError):
+    """A discrete-gradient step of :func:`ph_dg_rollout` did not converge (the caller falls back
+    to the step-by-step path, whose solver halves the period)."""
+
+
+def can_fuse_dg(policy, plant: str, method: str, policy_method: str, coupling) -> bool:
+    """Whether :func:`ph_dg_rollout` applies: as :func:`can_fuse`, with the discrete-gradient step."""
+    return (
+        isinstance(policy, PortHamiltonianController)
+        and policy_dg.dg_kind(policy) is not None
+        and policy.input_dim == 1
+        and plant == "second_order"
+        and method == "euler"
+        and policy_method == "discrete_gradient"
+        and not (isinstance(coupling, Tensor) and coupling.requires_grad)
+    )
+
+
+def ph_dg_rollout(
+    policy: PortHamiltonianController,
+    theta0: Tensor,
+    x0: Tensor,
+    edges: EdgeList,
+    coupling,
+    dt: float,
+    n_steps: int,
+    structure=None,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The closed loop with the discrete-gradient controller step, as one autograd node.
+
+    Same loop, equation, solver and tolerance as :func:`train.rollout.closed_loop_rollout` with
+    ``policy_method="discrete_gradient"`` (the solver of :mod:`ph_policy.discrete_fused`); the
+    backward is the adjoint recursion of the module docstring with the controller's
+    implicit-function vector-Jacobian product (:func:`ph_policy.discrete_fused.dg_vjp`) and the
+    parameter cotangents formed once for all steps (:func:`~ph_policy.discrete_fused.dg_parameter_grads`).
+    Returns ``(thetas, xs, gains)`` like :func:`ph_euler_rollout`; ``policy.step_info`` is the last
+    step's solver report.
+
+    Raises:
+        NotConverged: some step's Newton solve failed (the step-by-step path halves its period).
+    """
+    theta0, x0 = torch.broadcast_tensors(theta0, x0)
+    s = policy.structure() if structure is None else structure
+    h = policy.H
+    tol = default_tol(theta0.dtype)
+    c = policy_dg.StepConstants.of(s, h.K, h.b, h.log_amplitude, dt, policy_dg.dg_kind(policy))
+    keep = torch.is_grad_enabled() and any(
+        t is not None and t.requires_grad
+        for t in (theta0, x0, s.jr, s.g, h.K, h.b, h.log_amplitude)
+    )
+    weight = None if edges.unit_weights else edges.weight
+    consts = (edges.src, edges.dst, plant_fused.reverse_edges(edges), weight, coupling)
+    consts += (policy.row, policy.col, float(dt), int(n_steps), c, tol, keep, policy)
+    batch, n = theta0.shape[:-1], theta0.shape[-1]
+    xi0 = policy.initial_state(batch, device=theta0.device, dtype=theta0.dtype)
+    thetas, xs, gains = _DGRollout.apply(
+        theta0.reshape(-1, n), x0.reshape(-1, n), xi0, s.jr, s.g, h.K, h.b, h.log_amplitude, consts
+    )
+    return (
+        thetas.reshape(n_steps + 1, *batch, n),
+        xs.reshape(n_steps + 1, *batch, n),
+        gains.reshape(n_steps, *batch, n),
+    )
+
+
+class _DGRollout(torch.autograd.Function):
+    """Plant signals ``(M, N)`` (batch-major); controller state agent-major ``(N, M, n)``."""
+
+    @staticmethod
+    def forward(ctx, theta0, x0, xi0, jr, g, k, b, log_amp, consts):
+        src, dst, _, weight, coupling, row, col, dt, n_steps, c, tol, keep, policy = consts
+        n_agents = theta0.shape[-1]
+        xi = policy_fused.to_agent_major(xi0)
+        theta, x = theta0, x0
+        thetas, xs, gains, c_saved, p_saved = [theta0], [x0], [], [], []
+        it = thr = None
+        iters = 0
+        for _ in range(n_steps):
+            y = x.T.unsqueeze(-1)  # (N, M, 1)
+            gy = policy_dg.injection(y, g, row, col, n_agents)
+            it, thr, iters, ok = policy_dg.solve_step(c, xi, gy, tol, 50)
+            if not ok:
+                raise NotConverged(f"discrete-gradient step: max residual {it.emax:.3e}")
+            gbar = policy_dg.pullback(it.q, k, log_amp)
+            u = policy_dg.output(gbar, g, row, col, n_agents)
+            q = -u[..., 0].T
+            theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
+            thetas.append(theta)
+            xs.append(x)
+            gains.append(q)
+            if keep:
+                c_saved.append((xi, y, it.x, it.q, it.q_z, gbar))
+                p_saved.append(ps)
+            xi = it.x
+        if it is not None:
+            policy.step_info = _report(it, thr, iters, tol, xi0.shape[:-2])
+        ctx.c_saved, ctx.p_saved = c_saved, p_saved
+        ctx.save_for_backward(jr, g, k, b, log_amp)
+        ctx.consts = consts
+        ctx.xi_shape = xi0.shape
+        return torch.stack(thetas), torch.stack(xs), torch.stack(gains)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_thetas, g_xs, g_gains):
+        jr, g, k, b, log_amp = ctx.saved_tensors
+        _, dst, rev, weight, coupling, row, col, dt, n_steps, c, *_ = ctx.consts
+        like = ctx.p_saved[0][4]  # pull: (M, N)
+        zeros = torch.zeros((n_steps + 1, *like.shape), dtype=like.dtype, device=like.device)
+        g_thetas = zeros if g_thetas is None else g_thetas
+        g_xs = zeros if g_xs is None else g_xs
+        g_gains = zeros[:-1] if g_gains is None else g_gains
+        l_theta, l_x, l_xi = g_thetas[n_steps], g_xs[n_steps], None
+        factors = [None] * n_steps
+        for step in range(n_steps - 1, -1, -1):
+            g_th, g_x, g_q = plant_fused.euler_vjp(
+                ctx.p_saved[step], l_theta, l_x, dst, rev, weight, coupling, dt
+            )
+            g_u = -(g_q + g_gains[step]).T.unsqueeze(-1)  # (N, M, 1)
+            l_xi, g_y, factors[step] = policy_dg.dg_vjp(
+                c, ctx.c_saved[step], l_xi, g_u, jr, g, k, row, col
+            )
+            l_theta = g_th + g_thetas[step]
+            l_x = g_x + g_y[..., 0].T + g_xs[step]
+        stacked = [torch.cat(parts, dim=1) for parts in zip(*factors, strict=True)]
+        g_jr, g_g, g_k, g_b, g_s = policy_dg.dg_parameter_grads(
+            stacked, b is not None, log_amp is not None, row
+        )
+        g_xi0 = None
+        if ctx.needs_input_grad[2]:
+            g_xi0 = policy_fused.from_agent_major(l_xi, ctx.xi_shape[:-2])
+        return l_theta, l_x, g_xi0, g_jr, g_g, g_k, g_b, g_s, None
+
+
+def _report(it, thr, iters, tol, batch) -> dict:
+    """The solver report of a step (``PortHamiltonianController.step_info``), batch-major."""
+    n_agents = it.err.shape[0]
+    residual = it.err.transpose(0, 1).reshape(*batch, n_agents)
+    if thr is None:
+        threshold = residual.new_full((), tol).expand(residual.shape)
+    else:
+        threshold = thr.transpose(0, 1).reshape(*batch, n_agents)
+    return {
+        "residual": residual,
+        "max_residual": it.emax,
+        "iterations": iters,
+        "substeps": 1,
+        "converged": True,
+        "threshold": threshold,
+        "tol": tol,
+    }

@@ -52,7 +52,14 @@ from kuramoto_env.physics import (
 )
 from ph_policy import DistributedGRU, plant_gain
 
-from .fused_rollout import can_fuse, ph_euler_rollout, segment_bounds
+from .fused_rollout import (
+    NotConverged,
+    can_fuse,
+    can_fuse_dg,
+    ph_dg_rollout,
+    ph_euler_rollout,
+    segment_bounds,
+)
 
 __all__ = [
     "Rollout",
@@ -167,9 +174,11 @@ def closed_loop_rollout(
         cost_on: ``"frequency"`` (authors' code) or ``"phase"`` (paper's text).
         record: keep the whole trajectory (for evaluation and figures) instead of the last state.
         policy_method: the policy's step method (see :func:`policy_step`); default ``method``.
-        fused: run the loop through :func:`train.fused_rollout.ph_euler_rollout` when it applies
-            (:func:`train.fused_rollout.can_fuse`): same numbers, discrete-adjoint gradients in
-            one autograd node. ``False`` forces the generic step-by-step path.
+        fused: run the loop through :func:`train.fused_rollout.ph_euler_rollout` (Euler
+            controller step) or :func:`train.fused_rollout.ph_dg_rollout` (discrete-gradient
+            step, without ``segments``) when it applies (:func:`~train.fused_rollout.can_fuse`,
+            :func:`~train.fused_rollout.can_fuse_dg`): the same loop, discrete-adjoint gradients
+            in one autograd node. ``False`` forces the generic step-by-step path.
         segments: ``> 1``: gradient checkpointing over this many time segments (module docstring;
             at most ``n_steps`` are used): memory of one segment's edge-sized terms instead of all
             steps', for one more forward pass; the same gradients up to rounding. ``1``: plain
@@ -181,7 +190,17 @@ def closed_loop_rollout(
     structure = _structure(policy)
     batch = theta0.shape[:-1]
     state = policy.initial_state(batch, device=theta0.device, dtype=theta0.dtype)
-    if fused and can_fuse(policy, plant, method, policy_method, coupling):
+    signals = None
+    if fused and len(bounds) == 2 and can_fuse_dg(policy, plant, method, policy_method, coupling):
+        # The discrete-gradient loop as one autograd node (train.fused_rollout); a step whose
+        # solve fails sends the rollout to the step-by-step path, which halves that period.
+        try:
+            signals = ph_dg_rollout(policy, theta0, x0, edges, coupling, dt, n_steps, structure)
+        except NotConverged:
+            signals = None
+    if signals is not None:
+        theta_all, x_all, u_all = signals
+    elif fused and can_fuse(policy, plant, method, policy_method, coupling):
         # The same loop and numbers as below, differentiated by the discrete adjoint in one
         # autograd node (train.fused_rollout).
         theta_all, x_all, u_all = ph_euler_rollout(
