@@ -301,7 +301,9 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     progress = progress and main
     problem = build_problem(cfg)
     policy = make_policy(cfg, problem.comm_graph)
-    optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
+    # foreach: one multi-tensor update instead of a loop over the parameters (on the CPU too,
+    # where it is not the default); the same numbers as the loop
+    optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr, foreach=True)
     s = cfg.n_train
     batch = s if cfg.batch_size == 0 else cfg.batch_size
     n_updates = cfg.epochs * math.ceil(s / batch)
