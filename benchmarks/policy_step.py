@@ -113,7 +113,9 @@ def main() -> None:
             t_struct = median_time(ctrl.structure, args.repeats)
             if args.grad:
                 with torch.enable_grad():
-                    t_eu = median_time(lambda c=ctrl, a=xi, b=y: backward(c, a, b, "euler"), args.repeats)
+                    t_eu = median_time(
+                        lambda c=ctrl, a=xi, b=y: backward(c, a, b, "euler"), args.repeats
+                    )
                     t_dg = median_time(
                         lambda c=ctrl, a=xi, b=y: backward(c, a, b, "discrete_gradient"),
                         max(1, args.repeats // 2),

@@ -63,7 +63,19 @@ from torch.autograd.function import once_differentiable
 from .fused import _sum_into, from_agent_major, to_agent_major
 from .hamiltonians import LogCoshHamiltonian, QuadraticHamiltonian, log_cosh
 
-__all__ = ["DiscreteGradientStep", "dg_kind", "solve_step", "divided_difference"]
+__all__ = [
+    "DiscreteGradientStep",
+    "StepConstants",
+    "dg_kind",
+    "dg_parameter_grads",
+    "dg_vjp",
+    "divided_difference",
+    "fast_step",
+    "quotient",
+    "slope",
+    "slope_first",
+    "solve_step",
+]
 
 
 def dg_kind(controller) -> str | None:
@@ -377,6 +389,7 @@ class DiscreteGradientStep(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col):
+        """``(x, u)``: the solution (a copy) and ``u = G^T c K^T q``, agent-major."""
         gbar = pullback(q, k, s)
         u = output(gbar, g, row, col, xi.shape[0])
         ctx.save_for_backward(x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar)
@@ -386,6 +399,7 @@ class DiscreteGradientStep(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx, g_x, g_u):
+        """:func:`dg_vjp` and :func:`dg_parameter_grads` for one step."""
         x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar = ctx.saved_tensors
         saved = (xi, y, x, q, q_z, gbar)
         g_xi, g_y, factors = dg_vjp(ctx.consts, saved, g_x, g_u, jr, g, k, row, col)
@@ -442,98 +456,6 @@ def dg_parameter_grads(factors, has_bias: bool, has_amplitude: bool, row):
     g_b = (rho0 + rho1).sum(1) if has_bias else None
     g_s = (gam * gbar).sum((1, 2)) if has_amplitude else None
     return g_jr, g_g, g_k, g_b, g_s
-
-
-def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
-    """``G y`` in the agent-major layout: ``y`` ``(N, M, m)`` -> ``(N, M, n)``."""
-    return _sum_into(torch.bmm(y.index_select(0, col), g.transpose(-1, -2)), row, n_agents)
-
-
-def output(gbar: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
-    """``u = G^T gbar`` in the agent-major layout: ``(N, M, n)`` -> ``(N, M, m)``."""
-    return _sum_into(torch.bmm(gbar.index_select(0, row), g), col, n_agents)
-
-
-def pullback(q: Tensor, k: Tensor, s: Tensor | None) -> Tensor:
-    """``gbar = c K^T q`` in the agent-major layout."""
-    gbar = torch.bmm(q, k)
-    return gbar if s is None else gbar * torch.exp(s)[:, None, None]
-
-
-class DiscreteGradientStep(torch.autograd.Function):
-    """The fast discrete-gradient step ``(xi, y) -> (xi', u)`` as one autograd node.
-
-    ``forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col)`` takes the converged
-    solution ``x`` of :func:`solve_step` with its ``q`` and ``q_z`` (agent-major, detached) and the
-    step's :class:`StepConstants`, and returns ``x`` with ``u = G^T c K^T q``; its backward is the
-    closed-form implicit-function gradient of the module docstring.
-    """
-
-    @staticmethod
-    def forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col):
-        gbar = pullback(q, k, s)
-        u = output(gbar, g, row, col, xi.shape[0])
-        ctx.save_for_backward(x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar)
-        ctx.consts = consts
-        return x.clone(), u
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, g_x, g_u):
-        x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar = ctx.saved_tensors
-        c = ctx.consts
-        n_agents = xi.shape[0]
-        z0, z = c.affine(xi), c.affine(x)
-        q_z0 = slope_first(z0, z, q, c.kind)
-        amp = c.amp
-        lam = torch.zeros_like(x) if g_x is None else g_x
-        w = None
-        if g_u is not None:
-            w = injection(g_u, g, row, col, n_agents)  # G lam_u
-            back = torch.bmm(torch.bmm(w, c.k_t) * q_z, k)  # K^T (q_z * K w)
-            lam = lam + (back if amp is None else back * amp)
-        mu = c.solve(q_z, lam, transpose=True)  # Jf^T mu = lam
-        nu = c.dt * mu
-        gam = torch.bmm(nu, jr)  # (J - R)^T nu, row-vector form
-        if w is not None:
-            gam = gam + w
-        g_jr = torch.bmm(nu.transpose(1, 2), gbar)
-        y_col = y.index_select(0, col)
-        nu_row = nu.index_select(0, row)
-        g_g = torch.bmm(nu_row.transpose(1, 2), y_col)
-        if g_u is not None:
-            g_g = torch.baddbmm(
-                g_g, gbar.index_select(0, row).transpose(1, 2), g_u.index_select(0, col)
-            )
-        g_y = _sum_into(torch.bmm(nu_row, g), col, n_agents)
-        rho = torch.bmm(gam, c.k_t)  # K gam
-        if amp is not None:
-            rho = rho * amp
-        rho0, rho1 = rho * q_z0, rho * q_z
-        cq = q if amp is None else q * amp
-        g_k = torch.bmm(cq.transpose(1, 2), gam)
-        g_k = torch.baddbmm(g_k, rho0.transpose(1, 2), xi)
-        g_k = torch.baddbmm(g_k, rho1.transpose(1, 2), x)
-        g_b = None if b is None else (rho0 + rho1).sum(1)
-        g_s = None if s is None else (gam * gbar).sum((1, 2))
-        g_xi = torch.baddbmm(mu, rho0, k)
-        return None, None, None, None, g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None
-
-
-def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
-    """``G y`` in the agent-major layout: ``y`` ``(N, M, m)`` -> ``(N, M, n)``."""
-    return _sum_into(torch.bmm(y.index_select(0, col), g.transpose(-1, -2)), row, n_agents)
-
-
-def output(gbar: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
-    """``u = G^T gbar`` in the agent-major layout: ``(N, M, n)`` -> ``(N, M, m)``."""
-    return _sum_into(torch.bmm(gbar.index_select(0, row), g), col, n_agents)
-
-
-def pullback(q: Tensor, k: Tensor, s: Tensor | None) -> Tensor:
-    """``gbar = c K^T q`` in the agent-major layout."""
-    gbar = torch.bmm(q, k)
-    return gbar if s is None else gbar * torch.exp(s)[:, None, None]
 
 
 def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):

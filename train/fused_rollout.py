@@ -44,8 +44,8 @@ from kuramoto_env import fused as plant_fused
 from kuramoto_env.graphs import EdgeList
 from ph_policy import PortHamiltonianController
 from ph_policy import discrete_fused as policy_dg
-from ph_policy.discrete import default_tol
 from ph_policy import fused as policy_fused
+from ph_policy.discrete import default_tol
 
 __all__ = [
     "ph_euler_rollout",
@@ -261,8 +261,10 @@ def _add(total, part):
 
 # --------------------------------------------------------------------------- discrete gradient
 class NotConverged(RuntimeError):
-    """A discrete-gradient step of :func:`ph_dg_rollout` did not converge (the caller falls back
-    to the step-by-step path, whose solver halves the period)."""
+    """A discrete-gradient step of :func:`ph_dg_rollout` did not converge.
+
+    The caller falls back to the step-by-step path, whose solver halves the period.
+    """
 
 
 def can_fuse_dg(policy, plant: str, method: str, policy_method: str, coupling) -> bool:
