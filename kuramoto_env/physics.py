@@ -62,8 +62,15 @@ State = tuple[Tensor, ...]
 
 
 def _gather(z: Tensor, index: Tensor) -> Tensor:
-    """``z[..., index]`` via ``index_select`` (several times faster on CPU than advanced indexing)."""
-    return z.index_select(-1, index)
+    """``z[..., index]`` via ``index_select`` (several times faster on CPU than advanced indexing).
+
+    More than one batch dimension is flattened first: on the CPU ``index_select`` along the last
+    dimension of a 3-D tensor is several times slower per element than on the 2-D view of the same
+    numbers (5x for a ``(30, 1, 100000)`` trajectory); the values are the same.
+    """
+    if z.dim() <= 2:
+        return z.index_select(-1, index)
+    return z.reshape(-1, z.shape[-1]).index_select(-1, index).view(*z.shape[:-1], index.numel())
 
 
 def _weighted(edge_values: Tensor, edges: EdgeList) -> Tensor:
@@ -79,6 +86,11 @@ def edge_diff(z: Tensor, edges: EdgeList) -> Tensor:
 def neighbour_sum(edge_values: Tensor, edges: EdgeList) -> Tensor:
     """Sum per-edge values ``(*B, E)`` into their receiving node: ``(*B, N)``, ``out_i = sum_{j->i}``."""
     shape = edge_values.shape[:-1] + (edges.n_nodes,)
+    if edge_values.dim() > 2:  # flattened like _gather: the same sums, in the same order
+        flat = edge_values.reshape(-1, edge_values.shape[-1])
+        return (
+            flat.new_zeros(flat.shape[0], edges.n_nodes).index_add(-1, edges.dst, flat).view(shape)
+        )
     out = edge_values.new_zeros(shape)
     return out.index_add(-1, edges.dst, edge_values)
 

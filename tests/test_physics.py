@@ -9,8 +9,10 @@ from scipy.integrate import solve_ivp
 from kuramoto_env import critical_coupling, edge_list, make_graph, order_parameter, stage_cost
 from kuramoto_env.network import KuramotoNetwork
 from kuramoto_env.physics import (
+    edge_diff,
     edge_sin2,
     first_order_rhs,
+    neighbour_sum,
     plant_step,
     plant_step_and_cost,
     second_order_rhs,
@@ -259,3 +261,23 @@ def test_bad_plant_or_integrator():
         plant_step("second_order", z, z, z, z, e, 1.0, 0.1, "midpoint")
     with pytest.raises(ValueError, match="cost_on"):
         plant_step_and_cost("second_order", z, z, z, z, e, 1.0, 0.1, cost_on="both")
+
+
+def test_many_batch_dimensions_give_the_numbers_of_each_row():
+    # more than one batch dimension is flattened inside the gathers and neighbour sums
+    edges = edge_list(_graph(), dtype=F64)
+    gen = torch.Generator().manual_seed(0)
+    z = torch.randn(2, 3, 5, dtype=F64, generator=gen, requires_grad=True)
+    values = torch.randn(2, 3, edges.n_edges, dtype=F64, generator=gen)
+    cost = edge_sin2(z, edges)
+    sums = neighbour_sum(values, edges)
+    diffs = edge_diff(z, edges)
+    assert cost.shape == (2, 3, 5) and sums.shape == (2, 3, 5) and diffs.shape == (2, 3, 12)
+    for i in range(2):
+        for j in range(3):
+            assert torch.equal(cost[i, j], edge_sin2(z[i, j], edges))
+            assert torch.equal(sums[i, j], neighbour_sum(values[i, j], edges))
+            assert torch.equal(diffs[i, j], edge_diff(z[i, j], edges))
+    (grad,) = torch.autograd.grad(cost.sum(), z)
+    (row,) = torch.autograd.grad(edge_sin2(z[1, 2], edges).sum(), z)
+    torch.testing.assert_close(grad[1, 2], row[1, 2])
