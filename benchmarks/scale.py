@@ -455,11 +455,12 @@ def check_targets(results: list[dict], bw: dict[str, float]) -> None:
         if r["n_requested"] == 10_000 and "train" in r:
             for t in r["train"]:
                 peak = max(t["peak"], t.get("rss") or 0.0)
-                ok = t["t_epoch"] <= 2.0 and peak <= 4e9
+                fast = "met" if t["t_epoch"] <= 2.0 else "NOT met"
+                small = "met" if peak <= 4e9 else "NOT met"
                 print(
                     f"  {r['topology']} N = {r['n']:,}, segments = {t['segments']}: epoch "
-                    f"{t['t_epoch']:.2f} s, memory {fmt_bytes(peak)} (the larger of the tensor and "
-                    f"the process peak; target <= 2 s and <= 4 GB): {'met' if ok else 'NOT met'}"
+                    f"{t['t_epoch']:.2f} s (target <= 2 s: {fast}), memory {fmt_bytes(peak)} (the "
+                    f"larger of the tensor and the process peak; target <= 4 GB: {small})"
                 )
 
 
