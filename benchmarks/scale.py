@@ -316,20 +316,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
 
         def run(theta0=theta0, x0=x0):
             with torch.no_grad():
-                closed_loop_rollout(
-                    policy,
-                    env.plant,
-                    theta0,
-                    x0,
-                    problem.omega,
-                    problem.edges,
-                    problem.coupling,
-                    env.dt,
-                    args.steps,
-                    method=env.integrator,
-                    beta=env.beta,
-                    cost_on=env.cost_on,
-                )
+                train_rollout(cfg, problem, policy, theta0, x0, n_steps=args.steps)
 
         def loop(theta0=theta0, x0=x0):
             with torch.no_grad():

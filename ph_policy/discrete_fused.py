@@ -75,6 +75,7 @@ __all__ = [
     "slope",
     "slope_first",
     "solve_step",
+    "step_report",
 ]
 
 
@@ -485,13 +486,23 @@ def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
         )
     else:
         xi_next, u = it.x, output(pullback(it.q, k, s), g, row, col, n_agents)
+    info = step_report(it, thr, iters, ok, tol, batch)
+    return from_agent_major(xi_next, batch), from_agent_major(u, batch), info
+
+
+def step_report(it, thr, iters, ok, tol, batch) -> dict:
+    """The solver report of a step (``PortHamiltonianController.step_info``), batch-major.
+
+    ``threshold`` is the bound the residual was held to: ``tol`` itself where the residual is
+    below it everywhere (``thr`` is ``None``), else the per-agent bound.
+    """
+    n_agents = it.err.shape[0]
     residual = it.err.transpose(0, 1).reshape(*batch, n_agents)
-    threshold = (
-        residual.new_full((), tol).expand(residual.shape)
-        if thr is None
-        else thr.transpose(0, 1).reshape(*batch, n_agents)
-    )
-    info = {
+    if thr is None:
+        threshold = residual.new_full((), tol).expand(residual.shape)
+    else:
+        threshold = thr.transpose(0, 1).reshape(*batch, n_agents)
+    return {
         "residual": residual,
         "max_residual": it.emax,
         "iterations": iters,
@@ -500,4 +511,3 @@ def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
         "threshold": threshold,
         "tol": tol,
     }
-    return from_agent_major(xi_next, batch), from_agent_major(u, batch), info

@@ -183,11 +183,7 @@ class _Rollout(torch.autograd.Function):
         jr, g, k, b, log_amp = ctx.saved_tensors
         src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, _, bounds = ctx.consts
         params = (jr, g, k, b, log_amp)
-        shape, dtype, device = ctx.signal  # (M, N)
-        zeros = torch.zeros((n_steps + 1, *shape), dtype=dtype, device=device)
-        g_thetas = zeros if g_thetas is None else g_thetas
-        g_xs = zeros if g_xs is None else g_xs
-        g_gains = zeros[:-1] if g_gains is None else g_gains
+        g_thetas, g_xs, g_gains = _output_cotangents(g_thetas, g_xs, g_gains, n_steps, *ctx.signal)
         l_theta, l_x, l_xi = g_thetas[n_steps], g_xs[n_steps], None
         total = None
         n_seg = len(bounds) - 1
@@ -252,6 +248,14 @@ def _steps(theta, x, xi, n, params, consts, signals, step_terms):
             c_saved.append(cs)
             p_saved.append(ps)
     return theta, x, xi
+
+
+def _output_cotangents(g_thetas, g_xs, g_gains, n_steps, shape, dtype, device):
+    """The cotangents of a rollout's outputs, zeros for those autograd passes as ``None``."""
+    zeros = torch.zeros((n_steps + 1, *shape), dtype=dtype, device=device)
+    g_thetas = zeros if g_thetas is None else g_thetas
+    g_xs = zeros if g_xs is None else g_xs
+    return g_thetas, g_xs, zeros[:-1] if g_gains is None else g_gains
 
 
 def _add(total, part):
@@ -357,7 +361,7 @@ class _DGRollout(torch.autograd.Function):
                 p_saved.append(ps)
             xi = it.x
         if it is not None:
-            policy.step_info = _report(it, thr, iters, tol, xi0.shape[:-2])
+            policy.step_info = policy_dg.step_report(it, thr, iters, True, tol, xi0.shape[:-2])
         ctx.c_saved, ctx.p_saved = c_saved, p_saved
         ctx.save_for_backward(jr, g, k, b, log_amp)
         ctx.consts = consts
@@ -370,10 +374,9 @@ class _DGRollout(torch.autograd.Function):
         jr, g, k, b, log_amp = ctx.saved_tensors
         _, dst, rev, weight, coupling, row, col, dt, n_steps, c, *_ = ctx.consts
         like = ctx.p_saved[0][4]  # pull: (M, N)
-        zeros = torch.zeros((n_steps + 1, *like.shape), dtype=like.dtype, device=like.device)
-        g_thetas = zeros if g_thetas is None else g_thetas
-        g_xs = zeros if g_xs is None else g_xs
-        g_gains = zeros[:-1] if g_gains is None else g_gains
+        g_thetas, g_xs, g_gains = _output_cotangents(
+            g_thetas, g_xs, g_gains, n_steps, like.shape, like.dtype, like.device
+        )
         l_theta, l_x, l_xi = g_thetas[n_steps], g_xs[n_steps], None
         factors = [None] * n_steps
         for step in range(n_steps - 1, -1, -1):
@@ -394,22 +397,3 @@ class _DGRollout(torch.autograd.Function):
         if ctx.needs_input_grad[2]:
             g_xi0 = policy_fused.from_agent_major(l_xi, ctx.xi_shape[:-2])
         return l_theta, l_x, g_xi0, g_jr, g_g, g_k, g_b, g_s, None
-
-
-def _report(it, thr, iters, tol, batch) -> dict:
-    """The solver report of a step (``PortHamiltonianController.step_info``), batch-major."""
-    n_agents = it.err.shape[0]
-    residual = it.err.transpose(0, 1).reshape(*batch, n_agents)
-    if thr is None:
-        threshold = residual.new_full((), tol).expand(residual.shape)
-    else:
-        threshold = thr.transpose(0, 1).reshape(*batch, n_agents)
-    return {
-        "residual": residual,
-        "max_residual": it.emax,
-        "iterations": iters,
-        "substeps": 1,
-        "converged": True,
-        "threshold": threshold,
-        "tol": tol,
-    }
