@@ -25,6 +25,21 @@ Second-order "passive" plant, eq. (passive_kuramoto), state ``(theta, x)`` with 
 
     theta_i' = x_i
     x_i'     = (K u_i / N) sum_j P_ij cos(theta_j - theta_i) (x_j - x_i) + w_i,     y_i = x_i
+
+Swing-equation plant (power grid, ``plant="swing"``; the classical machine model of power-system
+stability, e.g. Kundur, "Power System Stability and Control", 1994; the second-order Kuramoto model
+with inertia and damping of Filatrella, Nielsen and Pedersen, Eur. Phys. J. B 61, 2008), state
+``(theta, x)`` with ``x = theta'``::
+
+    M_i theta_i'' + D_i theta_i' = P_i - sum_j K_ij sin(theta_i - theta_j) + u_i + w_i,   y_i = theta_i'
+
+Here the control enters **additively** (a power injection), unlike the gains of the two Kuramoto
+plants. Units (``docs/grids.md``): time in seconds; ``theta_i`` in radians, the rotor (internal EMF)
+angle in the frame rotating at the nominal frequency ``2 pi f_0``; ``x_i = theta_i'`` in rad/s, the
+deviation from the nominal angular frequency; ``P_i``, ``K_ij``, ``u_i``, ``w_i`` in per unit of the
+system base power (a positive ``u_i`` injects power and accelerates machine ``i``); ``M_i`` in
+p.u. s^2/rad, ``D_i`` in p.u. s/rad. ``K_ij`` is the weight of the coupling graph's edge ``{i, j}``;
+``omega`` carries ``P`` and ``coupling`` is a scale factor on ``K`` (1 for a grid).
 """
 
 from __future__ import annotations
@@ -42,9 +57,13 @@ from .graphs import EdgeList, LaplacianPinv
 __all__ = [
     "PLANTS",
     "INTEGRATORS",
+    "COST_SIGNALS",
     "neighbour_sum",
     "first_order_rhs",
     "second_order_rhs",
+    "swing_rhs",
+    "electrical_power",
+    "swing_storage",
     "euler_step",
     "rk4_step",
     "plant_step",
@@ -55,8 +74,9 @@ __all__ = [
     "critical_coupling",
 ]
 
-PLANTS = ("first_order", "second_order")
+PLANTS = ("first_order", "second_order", "swing")
 INTEGRATORS = ("euler", "rk4")
+COST_SIGNALS = ("phase", "frequency", "deviation")
 
 State = tuple[Tensor, ...]
 
@@ -156,6 +176,87 @@ def _second_order_parts(theta, x, u, edges, coupling, w):
     return x_dot, d_theta, d_x
 
 
+def electrical_power(theta: Tensor, edges: EdgeList, coupling: float | Tensor = 1.0) -> Tensor:
+    """Electrical power out of each node, ``P_e,i = sum_j K_ij sin(theta_i - theta_j)``, ``(*B, N)``.
+
+    ``K_ij`` is the edge weight of ``edges`` times ``coupling``. At an operating point ``theta*`` of
+    the swing plant (``x = 0``, ``u = w = 0``) the injections balance it: ``P = P_e(theta*)``.
+    """
+    return -coupling * neighbour_sum(_weighted(torch.sin(edge_diff(theta, edges)), edges), edges)
+
+
+def swing_rhs(
+    theta: Tensor,
+    x: Tensor,
+    u: Tensor,
+    power: Tensor,
+    edges: EdgeList,
+    inertia: Tensor,
+    damping: Tensor,
+    coupling: float | Tensor = 1.0,
+    w: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Right-hand side of the swing equation (module docstring; ``docs/grids.md``).
+
+    ``M_i x_i' = P_i - sum_j K_ij sin(theta_i - theta_j) - D_i x_i + u_i + w_i`` and
+    ``theta_i' = x_i``; one gather and one ``index_add`` over the edges, ``O(|E|)``.
+
+    Args:
+        theta: rotor angles ``(*B, N)`` (rad).
+        x: frequency deviations ``theta' (*B, N)`` (rad/s).
+        u: injected control power ``(*B, N)`` (p.u.; positive accelerates).
+        power: net injections ``P``, broadcastable to ``(*B, N)`` (p.u.).
+        edges: coupling graph, weights ``K_ij`` (p.u.).
+        inertia: ``M > 0``, broadcastable to ``(*B, N)`` (p.u. s^2/rad).
+        damping: ``D >= 0``, broadcastable to ``(*B, N)`` (p.u. s/rad).
+        coupling: scale factor on ``K``.
+        w: optional disturbance power, broadcastable to ``(*B, N)`` (p.u.).
+
+    Returns:
+        ``(theta', x')``, each ``(*B, N)``.
+    """
+    return x, _swing_parts(theta, x, u, power, edges, inertia, damping, coupling, w)[0]
+
+
+def _swing_parts(theta, x, u, power, edges, inertia, damping, coupling, w):
+    # returns (x', d_theta, K_ij sin(d_theta)) so a cost can reuse the edge terms
+    d_theta = edge_diff(theta, edges)
+    ws = _weighted(torch.sin(d_theta), edges)
+    accel = power + coupling * neighbour_sum(ws, edges) - damping * x + u
+    if w is not None:
+        accel = accel + w
+    return accel / inertia, d_theta, ws
+
+
+def swing_storage(
+    theta: Tensor,
+    x: Tensor,
+    theta_star: Tensor,
+    edges: EdgeList,
+    inertia: Tensor,
+    coupling: float | Tensor = 1.0,
+) -> Tensor:
+    """Storage function of the swing plant relative to an operating point ``theta*``, ``(*B,)``.
+
+    Kinetic plus potential energy (``docs/grids.md``)::
+
+        S = 1/2 sum_i M_i x_i^2
+            + sum_{i<j} K_ij [cos(t*_ij) - cos(t_ij) - sin(t*_ij) (t_ij - t*_ij)],  t_ij = theta_i - theta_j
+
+    With ``P = electrical_power(theta*)`` (``theta*`` an operating point), along every trajectory
+    ``dS/dt = -sum_i D_i x_i^2 + (u + w)^T x``: output strictly passive from ``u`` to ``y = x`` for
+    ``D > 0``. ``S`` is invariant under a common shift of all angles and ``S >= 0`` near ``theta*``
+    (where ``K_ij cos(t*_ij) >= 0``, its Hessian is a weighted Laplacian). ``O(|E|)``.
+    """
+    d = edge_diff(theta, edges)
+    d_star = edge_diff(theta_star, edges)
+    pot = torch.cos(d_star) - torch.cos(d) - torch.sin(d_star) * (d - d_star)
+    # every undirected edge appears twice in the edge list
+    potential = 0.5 * coupling * _weighted(pot, edges).sum(-1, keepdim=True)
+    kinetic = 0.5 * (inertia * x * x).sum(-1, keepdim=True)
+    return (kinetic + potential).squeeze(-1)
+
+
 def euler_step(
     f: Callable[[State], State], state: State, dt: float, k1: State | None = None
 ) -> State:
@@ -208,31 +309,50 @@ def plant_step(
     dt: float,
     method: str = "euler",
     w: Tensor | None = None,
+    *,
+    inertia: Tensor | None = None,
+    damping: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
-    """Advance the plant by one sampling period ``dt`` with the gain ``u`` held constant (ZOH).
+    """Advance the plant by one sampling period ``dt`` with the input ``u`` held constant (ZOH).
 
     Both plants report the pair ``(theta, x)``: for the second-order plant ``x`` is its state; for
     the first-order plant ``x`` is the instantaneous frequency ``theta'`` at the new phases under the
     held gain (the input ``x`` is then unused), so ``[theta, x]`` is always ``[theta, theta_dot]``.
 
+    The swing plant (``plant="swing"``, :func:`swing_rhs`) reads ``omega`` as the injections ``P``,
+    ``coupling`` as a scale factor on the edge weights ``K_ij`` (1 for a grid) and ``u`` as an
+    additive power, and needs ``inertia`` and ``damping``.
+
     Args:
-        plant: ``"first_order"`` or ``"second_order"``.
+        plant: ``"first_order"``, ``"second_order"`` or ``"swing"``.
         theta: current phases ``(*B, N)``.
-        x: current frequencies ``(*B, N)`` (second-order state; unused by the first-order plant).
-        u: gains ``(*B, N)``, held over the step.
-        omega: natural frequencies (first-order plant only; ignored by the second-order one).
+        x: current frequencies ``(*B, N)`` (second-order and swing state; unused by the first-order
+            plant).
+        u: gains ``(*B, N)`` (injected powers for the swing plant), held over the step.
+        omega: natural frequencies (first-order plant; ignored by the second-order one), or the
+            injections ``P`` of the swing plant.
         edges: coupling graph.
-        coupling: ``K / N``.
+        coupling: ``K / N`` (swing plant: the factor on ``K_ij``).
         w: optional disturbance, broadcastable to ``(*B, N)``.
         dt: step ``> 0``.
         method: ``"euler"`` (what the paper trained with) or ``"rk4"``. Euler on the second-order
             plant without a disturbance runs the fused step of :mod:`kuramoto_env.fused`: the same
             numbers in one autograd node with a closed-form backward (not twice differentiable).
+        inertia: ``M`` of the swing plant, broadcastable to ``(*B, N)`` (only for ``"swing"``).
+        damping: ``D`` of the swing plant, broadcastable to ``(*B, N)`` (only for ``"swing"``).
 
     Returns:
         ``(theta_next, x_next)``.
     """
     stepper = _stepper(method)
+    if plant == "swing":
+        _check_swing(inertia, damping)
+
+        def fs(s: State) -> State:
+            return swing_rhs(s[0], s[1], u, omega, edges, inertia, damping, coupling, w)
+
+        theta_n, x_n = stepper(fs, (theta, x), dt)
+        return theta_n, x_n
     if plant == "second_order":
         if method == "euler" and w is None and not _requires_grad(coupling):
             # Same numbers, one autograd node with a closed-form backward (kuramoto_env.fused).
@@ -253,6 +373,11 @@ def plant_step(
     raise ValueError(f"unknown plant {plant!r}; choose one of {PLANTS}")
 
 
+def _check_swing(inertia, damping) -> None:
+    if inertia is None or damping is None:
+        raise ValueError("the swing plant needs inertia and damping")
+
+
 def _requires_grad(value) -> bool:
     return isinstance(value, Tensor) and value.requires_grad
 
@@ -270,6 +395,9 @@ def plant_step_and_cost(
     w: Tensor | None = None,
     cost_on: str = "phase",
     beta: float = 0.0,
+    *,
+    inertia: Tensor | None = None,
+    damping: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """:func:`plant_step` plus the per-node stage cost at the state the step starts from.
 
@@ -279,19 +407,39 @@ def plant_step_and_cost(
     ``cost_on="phase"``, ``z = x`` for ``"frequency"``): the left-endpoint stage cost of the step
     under the held gain ``u``. The cost reuses the edge differences of the first stage of the
     integrator, so it costs a few ``O(|E|)`` operations instead of a second pass over the edges.
+    ``cost_on="deviation"`` is ``x_i^2``, the squared frequency (for the swing plant: its deviation
+    from the nominal frequency), with ``x`` the frequency passed in. ``inertia`` and ``damping``:
+    the swing plant's, as in :func:`plant_step`.
     """
     stepper = _stepper(method)
-    if cost_on not in ("phase", "frequency"):
-        raise ValueError(f"cost_on must be 'phase' or 'frequency', got {cost_on!r}")
-    if plant == "second_order":
+    if cost_on not in COST_SIGNALS:
+        raise ValueError(f"cost_on must be one of {COST_SIGNALS}, got {cost_on!r}")
+    if plant == "swing":
+        _check_swing(inertia, damping)
+        x_dot, d_theta, ws = _swing_parts(theta, x, u, omega, edges, inertia, damping, coupling, w)
+
+        def fs(s: State) -> State:
+            return swing_rhs(s[0], s[1], u, omega, edges, inertia, damping, coupling, w)
+
+        theta_n, x_n = stepper(fs, (theta, x), dt, k1=(x, x_dot))
+        if cost_on == "deviation":
+            cost = x * x
+        elif cost_on == "phase":
+            cost = neighbour_sum(ws * torch.sin(d_theta), edges)
+        else:
+            cost = edge_sin2(x, edges)
+    elif plant == "second_order":
         x_dot, d_theta, d_x = _second_order_parts(theta, x, u, edges, coupling, w)
 
         def f(s: State) -> State:
             return second_order_rhs(s[0], s[1], u, edges, coupling, w)
 
         theta_n, x_n = stepper(f, (theta, x), dt, k1=(x, x_dot))
-        s = torch.sin(d_theta if cost_on == "phase" else d_x)
-        cost = neighbour_sum(_weighted(s * s, edges), edges)
+        if cost_on == "deviation":
+            cost = x * x
+        else:
+            s = torch.sin(d_theta if cost_on == "phase" else d_x)
+            cost = neighbour_sum(_weighted(s * s, edges), edges)
     elif plant == "first_order":
         theta_dot, sin_d, ws = _first_order_parts(theta, u, omega, edges, coupling, w)
 
@@ -302,6 +450,8 @@ def plant_step_and_cost(
         x_n = first_order_rhs(theta_n, u, omega, edges, coupling, w)
         if cost_on == "phase":
             cost = neighbour_sum(ws * sin_d, edges)
+        elif cost_on == "deviation":
+            cost = x * x
         else:
             cost = edge_sin2(x, edges)
     else:
