@@ -12,6 +12,7 @@ from .controller import (
     plant_gain,
 )
 from .hamiltonians import HAMILTONIANS
+from .shared import SharedPortHamiltonianController
 from .storage import PolicyFileError, load_policy, save_policy
 
 __all__ = [
@@ -26,6 +27,7 @@ __all__ = [
     "PHStructure",
     "PolicyFileError",
     "PortHamiltonianController",
+    "SharedPortHamiltonianController",
     "ZeroGain",
     "communication_edges",
     "communication_pattern",

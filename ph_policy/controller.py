@@ -288,8 +288,17 @@ class PortHamiltonianController(nn.Module):
         self.register_buffer("row", torch.as_tensor(row, dtype=torch.long, device=device))
         self.register_buffer("col", torch.as_tensor(col, dtype=torch.long, device=device))
 
+        self.step_info: dict | None = None  # solver report of the last discrete-gradient step
         gen = torch.Generator().manual_seed(int(seed))
-        n, m, e = state_dim, input_dim, len(row)
+        self._init_parameters(gen, init_scale, hamiltonian, hamiltonian_kwargs or {}, device, dtype)
+
+    def _init_parameters(self, gen, init_scale, hamiltonian, hamiltonian_kwargs, device, dtype):
+        """Create the free parameters ``A``, ``d``, ``G`` and the Hamiltonian ``H`` from ``gen``.
+
+        The one place that decides what the free parameters are; a subclass that parametrises them
+        differently (:class:`ph_policy.shared.SharedPortHamiltonianController`) overrides it.
+        """
+        n_agents, n, m, e = self.n_agents, self.state_dim, self.input_dim, self.n_edges
 
         def randn(*shape):
             return (init_scale * torch.randn(*shape, generator=gen, dtype=dtype)).to(device)
@@ -297,7 +306,6 @@ class PortHamiltonianController(nn.Module):
         self.A = nn.Parameter(randn(n_agents, n, n))
         self.d = nn.Parameter(torch.full((n_agents, n), -2.0, dtype=dtype, device=device))
         self.G = nn.Parameter(randn(e, n, m))
-        self.step_info: dict | None = None  # solver report of the last discrete-gradient step
         self.H = make_hamiltonian(
             hamiltonian,
             n_agents,
@@ -305,7 +313,7 @@ class PortHamiltonianController(nn.Module):
             generator=gen,
             device=device,
             dtype=dtype,
-            **(hamiltonian_kwargs or {}),
+            **hamiltonian_kwargs,
         )
 
     def constructor_args(self) -> dict:

@@ -36,6 +36,7 @@ from .baselines import (
     ZeroGain,
 )
 from .controller import PortHamiltonianController, graph_from_record
+from .shared import SharedPortHamiltonianController
 
 __all__ = [
     "FORMAT",
@@ -56,6 +57,7 @@ POLICY_CLASSES: dict[str, type[nn.Module]] = {
     cls.__name__: cls
     for cls in (
         PortHamiltonianController,
+        SharedPortHamiltonianController,
         CentralisedMLP,
         DistributedMLP,
         DistributedGRU,

@@ -26,15 +26,23 @@ def hamiltonian_args(name: str) -> tuple[str, dict]:
 
 
 def random_controller(
-    graph="er8", hamiltonian="logcosh", seed=0, scale=1.0, state_dim=2, input_dim=1, **kwargs
+    graph="er8",
+    hamiltonian="logcosh",
+    seed=0,
+    scale=1.0,
+    state_dim=2,
+    input_dim=1,
+    cls=PortHamiltonianController,
+    **kwargs,
 ):
     """A float64 controller whose every parameter is redrawn ``scale * N(0, 1)`` from ``seed``.
 
-    With ``scale=None`` the constructor's (seeded) initialisation is kept.
+    With ``scale=None`` the constructor's (seeded) initialisation is kept. ``cls``: the controller
+    class (:class:`PortHamiltonianController` or :class:`SharedPortHamiltonianController`).
     """
     g = GRAPHS[graph] if isinstance(graph, str) else graph
     hamiltonian, hk = hamiltonian_args(hamiltonian)
-    ctrl = PortHamiltonianController(
+    ctrl = cls(
         g,
         state_dim=state_dim,
         input_dim=input_dim,
