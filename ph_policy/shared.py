@@ -67,7 +67,9 @@ class SharedPortHamiltonianController(PortHamiltonianController):
     ``(n,)``, ``G_self`` and ``G_nb`` ``(n, m)``, and ``H_shared``, the Hamiltonian of one agent
     (``K`` ``(1, n, n)``, optional ``b`` ``(1, n)`` and ``log_amplitude`` ``(1,)``, or the MLP's
     weights). ``A``, ``d``, ``G`` and ``H`` read as in :class:`PortHamiltonianController`
-    (per-agent / per-edge, expanded); they cannot be assigned.
+    (per-agent / per-edge, expanded); they cannot be assigned. Buffers of the graph (not stored,
+    rebuilt from it): ``edge_weight`` ``(E_c,)``, 1 on the self-loops and ``1 / sqrt(deg_i deg_j)``
+    on the links, and the mask ``is_self`` ``(E_c,)``.
 
     Args:
         adjacency: communication graph (``N x N`` array or networkx graph) with at least one link.

@@ -365,6 +365,29 @@ def test_gradients_reach_every_shared_parameter_through_closed_loop(ham, method)
         assert p.grad.abs().sum() > 0, pname
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_torchrl_rollout_trains_the_shared_weights(method):
+    """PHPolicy runs it as it runs the parent, and the rollout's gradient reaches every weight."""
+    from test_ph_torchrl import N as N_ENV
+    from test_ph_torchrl import StandIn
+    from torchrl.envs import TransformedEnv
+
+    from ph_policy.torchrl import PHPolicy
+
+    pol = Shared(nx.cycle_graph(N_ENV), seed=0, hamiltonian_kwargs={"bias": True})
+    module = PHPolicy(pol, dt=0.1, method=method)
+    base = StandIn()
+    env = TransformedEnv(base, module.make_tensordict_primer(base))
+    td = env.rollout(5, module)
+    td["next", "agents", "reward"].sum().backward()
+    for name, p in pol.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
+    xi = pol.initial_state((td.batch_size[0],))
+    for k in range(5):  # the rollout is the controller stepped by hand
+        xi, u = pol.step(xi, td["agents", "observation"][:, k, :, :1], 0.1, method=method)
+        torch.testing.assert_close(u, td["agents", "ph_output"][:, k])
+
+
 # --------------------------------------------------------------------------- files and errors
 @pytest.mark.parametrize(
     "kwargs",
