@@ -5,6 +5,8 @@ Public API (everything else may change):
 - physics and graphs: :mod:`kuramoto_env.physics` (``plant_step``, ``order_parameter``,
   ``stage_cost``, ``edge_sin2``, ``critical_coupling``), ``make_graph``, ``edge_list``,
   ``EdgeList``, ``neighbour_table``, ``validate_graph``;
+- power grids (the swing plant, ``plant="swing", grid="case39"``): :func:`load_grid`,
+  :class:`GridModel`, ``GRID_CASES`` (:mod:`kuramoto_env.power_grid`; ``docs/grids.md``);
 - configuration and core: :class:`KuramotoConfig`, :class:`KuramotoNetwork` (with
   ``sample_initial_state``), ``new_generator``, :class:`EpisodeCore` (the episode logic every
   front-end calls: seeding, resets, steps, episode ends, autoreset);
@@ -14,7 +16,8 @@ Public API (everything else may change):
   lazily so that ``import kuramoto_env`` does not import torchrl).
 
 Importing the package registers ``KuramotoSync-v0`` with Gymnasium and ``kuramoto_sync_v0`` with
-PettingZoo's registries (parallel and AEC).
+PettingZoo's registries (parallel and AEC), and the grid tasks ``GridFrequency{9,39,118}-v0`` /
+``grid_frequency{9,39,118}_v0``.
 """
 
 from . import physics
@@ -32,13 +35,16 @@ from .physics import (
     plant_step_and_cost,
     stage_cost,
 )
+from .power_grid import GRID_CASES, GridModel, load_grid
 from .registration import register_envs
 
 __all__ = [
+    "GRID_CASES",
     "TOPOLOGIES",
     "ConfigError",
     "EdgeList",
     "EpisodeCore",
+    "GridModel",
     "KuramotoConfig",
     "KuramotoGymEnv",
     "KuramotoNetwork",
@@ -48,6 +54,7 @@ __all__ = [
     "edge_list",
     "edge_sin2",
     "env",
+    "load_grid",
     "make_graph",
     "neighbour_table",
     "new_generator",

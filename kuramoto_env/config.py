@@ -21,6 +21,7 @@ import networkx as nx
 import torch
 
 from .physics import INTEGRATORS, PLANTS
+from .power_grid import GRID_CASES, check_grid_params
 
 __all__ = [
     "KuramotoConfig",
@@ -38,10 +39,10 @@ __all__ = [
 ]
 
 Topology = Literal["complete", "erdos_renyi", "square_lattice", "watts_strogatz"]
-Plant = Literal["second_order", "first_order"]
+Plant = Literal["second_order", "first_order", "swing"]
 Integrator = Literal["euler", "rk4"]
 RewardMode = Literal["local", "global"]
-CostOn = Literal["phase", "frequency"]
+CostOn = Literal["phase", "frequency", "deviation"]
 ThetaDist = Literal["normal", "uniform"]
 DType = Literal["float32", "float64"]
 
@@ -89,8 +90,20 @@ class KuramotoConfig:
     """Parameters of ``comm_topology`` (as ``graph_params``)."""
 
     plant: Plant = "second_order"
-    """``"second_order"`` (eq. (passive_kuramoto), the paper's plant) or ``"first_order"``
-    (eq. (kuramoto))."""
+    """``"second_order"`` (eq. (passive_kuramoto), the paper's plant), ``"first_order"``
+    (eq. (kuramoto)) or ``"swing"`` (the swing equation of a power grid, with ``grid``)."""
+
+    grid: str | None = None
+    """A power grid for the swing plant: ``"case9"``, ``"case39"`` (IEEE 39-bus) or ``"case118"``
+    (IEEE 118-bus), Kron-reduced to its generator buses (``docs/grids.md``). It sets ``n_agents``
+    (left at its default, or equal to the grid's number of generator buses), the coupling graph and
+    ``K_ij`` (``topology`` must stay ``"complete"``), ``P`` (carried as ``omega``), ``M`` and ``D``;
+    ``omega_std``, ``omega_seed``, ``resample_omega`` and ``coupling_scale`` are not used."""
+
+    grid_params: dict[str, Any] = field(default_factory=dict)
+    """Parameters of the grid model: ``inertia_h`` (s, default 5), ``damping_d`` (p.u., default 2),
+    ``xd_prime`` (p.u., default 0.3), all on each machine's rating, and ``comm_threshold`` (default 0:
+    the communication graph is the coupling graph; see ``kuramoto_env.power_grid.GRID_PARAMS``)."""
 
     integrator: Integrator = "euler"
     """``"euler"`` (what the paper trained with) or ``"rk4"``; the gain is held over a step."""
@@ -145,7 +158,9 @@ class KuramotoConfig:
     ``"global"``: every agent gets ``-stage_cost / N``. Summed over agents both give ``-stage_cost``."""
 
     cost_on: CostOn = "phase"
-    """Signal ``z`` of the cost: ``"phase"`` (the paper's text) or ``"frequency"`` (authors' code)."""
+    """Signal ``z`` of the cost: ``"phase"`` (the paper's text), ``"frequency"`` (authors' code), both
+    ``sum_j P_ij sin^2(z_j - z_i)``; or ``"deviation"``, ``x_i^2`` (the swing plant's squared
+    frequency deviation; the swing plant takes ``"deviation"`` or ``"frequency"``)."""
 
     beta: float = 0.0
     """Control penalty ``beta |u|^2`` of the stage cost (the authors' code used about 5e-8)."""
@@ -204,6 +219,7 @@ class KuramotoConfig:
                 }
         out["graph_params"] = dict(out["graph_params"])
         out["comm_graph_params"] = dict(out["comm_graph_params"])
+        out["grid_params"] = dict(out["grid_params"])
         return out
 
     @classmethod
@@ -262,7 +278,7 @@ class KuramotoConfig:
                 raise ConfigError(
                     f"{name} must be one of {get_args(Topology)} or a networkx.Graph, got {value!r}"
                 )
-        for name in ("graph_params", "comm_graph_params"):
+        for name in ("graph_params", "comm_graph_params", "grid_params"):
             if not isinstance(getattr(self, name), dict):
                 raise ConfigError(f"{name} must be a dict, got {getattr(self, name)!r}")
         if self.plant not in PLANTS:
@@ -279,6 +295,7 @@ class KuramotoConfig:
             raise ConfigError(
                 f"theta_dist must be one of {THETA_DISTRIBUTIONS}, got {self.theta_dist!r}"
             )
+        self._check_grid()
         if self.omega_seed is not None and self.resample_omega:
             raise ConfigError("omega_seed fixes omega: it cannot be combined with resample_omega")
         if (
@@ -340,6 +357,42 @@ class KuramotoConfig:
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, float(value))
+
+    def _check_grid(self) -> None:
+        """The swing plant and its grid: each needs the other; the grid fixes ``n_agents``."""
+        grid = self.grid
+        if grid is None:
+            if self.plant == "swing":
+                raise ConfigError(f"plant='swing' needs a grid, one of {tuple(GRID_CASES)}")
+            if self.grid_params:
+                raise ConfigError("grid_params needs a grid")
+            return
+        if not isinstance(grid, str) or grid not in GRID_CASES:
+            raise ConfigError(f"grid must be None or one of {tuple(GRID_CASES)}, got {grid!r}")
+        if self.plant != "swing":
+            raise ConfigError(f"grid={grid!r} needs plant='swing', got plant={self.plant!r}")
+        try:
+            check_grid_params(self.grid_params)
+        except ValueError as err:
+            raise ConfigError(f"grid_params: {err}") from None
+        n = GRID_CASES[grid]
+        if self.n_agents not in (n, _DEFAULT_N_AGENTS):
+            raise ConfigError(
+                f"grid={grid!r} has {n} generator buses, got n_agents={self.n_agents}"
+            )
+        object.__setattr__(self, "n_agents", n)
+        if self.topology != "complete":
+            raise ConfigError(
+                "with a grid the coupling graph is the reduced network: leave topology at 'complete'"
+            )
+        if self.cost_on == "phase":
+            raise ConfigError(
+                "the swing plant's cost is on the frequencies: cost_on='deviation' (x_i^2) or "
+                "'frequency'; the phase cost would penalise the operating point's angles"
+            )
+
+
+_DEFAULT_N_AGENTS = 64
 
 
 def _is_real(value: Any) -> bool:

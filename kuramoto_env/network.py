@@ -10,6 +10,11 @@ independent networks on the same graph.
 Everything dynamic goes through :mod:`kuramoto_env.physics`: :meth:`KuramotoNetwork.step` is
 :func:`~kuramoto_env.physics.plant_step` (eq. (kuramoto) or eq. (passive_kuramoto)), the reward is
 built from :func:`~kuramoto_env.physics.edge_sin2` (the stage cost of eq. (opt_prob)).
+
+With a power grid (``config.grid``, ``plant="swing"``) the network is the grid reduced to its
+generator buses (:func:`~kuramoto_env.power_grid.load_grid`): the coupling graph carries ``K_ij``,
+:attr:`KuramotoNetwork.grid` holds the model, ``omega`` carries the injections ``P`` (fixed, never
+drawn), the coupling factor is 1, and initial conditions are drawn around the operating point.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from torch import Tensor
 from .config import KuramotoConfig
 from .graphs import LaplacianPinv, edge_list, make_graph, neighbour_table, validate_graph
 from .physics import edge_sin2, order_parameter, plant_step, plant_step_and_cost
+from .power_grid import GridModel, load_grid
 
 __all__ = ["KuramotoNetwork", "new_generator", "entropy_seed"]
 
@@ -61,6 +67,9 @@ class KuramotoNetwork:
             padded with ``i`` (:func:`~kuramoto_env.neighbour_table`); ``W = 1 + max degree``.
         neighbour_mask: ``(N, W)`` bool, ``True`` on real entries.
         obs_dim: length of one agent's observation (see :meth:`observe`).
+        grid: the :class:`~kuramoto_env.power_grid.GridModel` of ``config.grid`` (else ``None``).
+        inertia, damping: ``M`` and ``D`` of the swing plant, ``(N,)`` in ``dtype`` (else ``None``).
+        theta_star: the grid's operating point ``(N,)`` in ``dtype`` (else ``None``).
     """
 
     def __init__(self, config: KuramotoConfig | None = None, **overrides) -> None:
@@ -72,10 +81,22 @@ class KuramotoNetwork:
         self._fixed_omega: Tensor | None = None
         self.device = torch.device(cfg.device)
         self.dtype = cfg.torch_dtype
-        self.graph = make_graph(cfg.topology, cfg.n_agents, seed=cfg.graph_seed, **cfg.graph_params)
+        self.grid: GridModel | None = None
+        self.inertia = self.damping = self.theta_star = None
+        if cfg.grid is not None:
+            self.grid = grid = load_grid(cfg.grid, **cfg.grid_params)
+            self.graph = grid.graph()
+            self.inertia, self.damping, self.theta_star = (
+                torch.as_tensor(v, device=self.device, dtype=self.dtype)
+                for v in (grid.inertia, grid.damping, grid.theta_star)
+            )
+        else:
+            self.graph = make_graph(
+                cfg.topology, cfg.n_agents, seed=cfg.graph_seed, **cfg.graph_params
+            )
         validate_graph(self.graph, require_connected=True)
         if cfg.comm_topology is None:
-            self.comm_graph = self.graph
+            self.comm_graph = self.graph if self.grid is None else self.grid.comm_graph()
         else:
             self.comm_graph = make_graph(
                 cfg.comm_topology, cfg.n_agents, seed=cfg.graph_seed, **cfg.comm_graph_params
@@ -100,6 +121,8 @@ class KuramotoNetwork:
         self._lap_pinv = LaplacianPinv(self.graph)
         degree = self.edges.degree()
         u_max = max(abs(cfg.action_low), abs(cfg.action_high))
+        if cfg.cost_on == "deviation":
+            degree = torch.full_like(degree, cfg.divergence_threshold**2)
         if cfg.reward_mode == "local":
             self._worst_cost = degree + cfg.beta * u_max**2
         else:
@@ -124,17 +147,24 @@ class KuramotoNetwork:
 
         ``K = coupling_scale * K_c(omega)`` (paper: ``K = 0.1 K_c``) unless ``config.coupling`` fixes
         ``K``; ``K_c`` is computed from ``omega`` in float64 (pass the float64 draw for the exact
-        value).
+        value). With a grid: the factor on ``K_ij``, ``config.coupling`` or 1.
         """
         cfg = self.config
+        if self.grid is not None:
+            return torch.full(omega.shape[:-1], cfg.coupling or 1.0, dtype=torch.float64)
         if cfg.coupling is not None:
             return torch.full(omega.shape[:-1], float(cfg.coupling), dtype=torch.float64)
         return cfg.coupling_scale * self.critical_coupling(omega.detach().cpu())
 
     def coupling_over_n(self, omega: Tensor) -> Tensor:
-        """The factor ``K / N`` of the physics for each network, shape ``(*B, 1)``, in ``dtype``."""
+        """The factor ``K / N`` of the physics for each network, shape ``(*B, 1)``, in ``dtype``.
+
+        With a grid: the factor on ``K_ij`` (:meth:`coupling`), not divided by ``N``.
+        """
         k = self.coupling(omega)
-        return (k / self.n_agents).to(device=self.device, dtype=self.dtype).unsqueeze(-1)
+        if self.grid is None:
+            k = k / self.n_agents
+        return k.to(device=self.device, dtype=self.dtype).unsqueeze(-1)
 
     def sample_omega(self, batch_shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
         """Natural frequencies ``omega ~ N(0, omega_std^2)``, float64 on the CPU, ``(*batch_shape, N)``.
@@ -144,6 +174,8 @@ class KuramotoNetwork:
         ``K`` from this float64 value (:meth:`coupling_over_n`).
         """
         shape = (*batch_shape, self.n_agents)
+        if self.grid is not None:  # the injections P of the grid: fixed, nothing drawn
+            return torch.as_tensor(self.grid.power, dtype=torch.float64).expand(shape).clone()
         seed = self.config.omega_seed
         if seed is not None:
             if self._fixed_omega is None:
@@ -168,7 +200,8 @@ class KuramotoNetwork:
         paper's ``(theta, x) ~ N(0, 0.1^2)``): all ``theta`` of the batch first, then all ``x``,
         each of shape ``(*batch_shape, N)``, from ``generator`` only. ``x`` is drawn for both
         plants (the first-order plant then replaces it by ``omega``, see
-        :meth:`sample_initial_state`), so both consume the generator alike.
+        :meth:`sample_initial_state`), so both consume the generator alike. With a grid the phases
+        are drawn around its operating point: ``theta(0) = theta* + draw``.
         """
         cfg = self.config
         shape = (*batch_shape, self.n_agents)
@@ -178,6 +211,8 @@ class KuramotoNetwork:
             draw = torch.rand(shape, generator=generator, dtype=torch.float64)
             theta = cfg.theta_scale * (2.0 * draw - 1.0)
         x = cfg.x_std * torch.randn(shape, generator=generator, dtype=torch.float64)
+        if self.grid is not None:
+            theta = theta + torch.as_tensor(self.grid.theta_star, dtype=torch.float64)
         return theta, x
 
     def sample_initial_state(
@@ -234,6 +269,8 @@ class KuramotoNetwork:
             cfg.dt,
             cfg.integrator,
             w,
+            inertia=self.inertia,
+            damping=self.damping,
         )
 
     def step_and_reward(
@@ -269,6 +306,8 @@ class KuramotoNetwork:
             w,
             cfg.cost_on,
             cfg.beta,
+            inertia=self.inertia,
+            damping=self.damping,
         )
         return theta_n, x_n, self.reward_from_cost(cost)
 
@@ -329,7 +368,10 @@ class KuramotoNetwork:
         (eq. (opt_prob)). The envs reward a step with this at the state the step starts from
         (see :meth:`step_and_reward`).
         """
-        cost = edge_sin2(self.cost_signal(theta, x), self.edges)
+        if self.config.cost_on == "deviation":
+            cost = x * x
+        else:
+            cost = edge_sin2(self.cost_signal(theta, x), self.edges)
         if self.config.beta:
             cost = cost + self.config.beta * u * u
         return self.reward_from_cost(cost)

@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
-__all__ = ["register_envs", "GYM_ID", "PETTINGZOO_ID", "DEFAULT_MAX_STEPS"]
+__all__ = [
+    "register_envs",
+    "GYM_ID",
+    "PETTINGZOO_ID",
+    "DEFAULT_MAX_STEPS",
+    "GRID_TASK",
+    "GRID_GYM_IDS",
+    "GRID_PETTINGZOO_IDS",
+]
 
 GYM_ID = "KuramotoSync-v0"
 PETTINGZOO_ID = "kuramoto_sync_v0"
@@ -10,9 +18,44 @@ DEFAULT_MAX_STEPS = 29
 """Episode limit: ``29 * dt = 3`` time units at ``dt = 3/29`` (the paper's ``T``); the default of
 ``KuramotoConfig.max_steps``."""
 
+GRID_TASK = {
+    "plant": "swing",
+    "cost_on": "deviation",
+    "integrator": "rk4",
+    "dt": 0.05,
+    "max_steps": 200,
+    "theta_scale": 0.05,
+    "x_std": 0.1,
+    "action_low": -10.0,
+    "action_high": 10.0,
+    "divergence_threshold": 100.0,
+}
+"""The configuration of the grid ids besides ``grid`` (``docs/grids.md``): the swing plant, cost
+``|theta'|^2``, RK4 at ``dt = 0.05`` s for 10 s, initial conditions ``theta* + N(0, 0.05^2)`` rad and
+``N(0, 0.1^2)`` rad/s, injections within +-10 p.u. (1 GW on the 100 MVA base), divergence at
+100 rad/s."""
+
+GRID_GYM_IDS = {
+    "case9": "GridFrequency9-v0",
+    "case39": "GridFrequency39-v0",
+    "case118": "GridFrequency118-v0",
+}
+"""Gymnasium ids of the grid tasks, one per grid case."""
+
+GRID_PETTINGZOO_IDS = {
+    "case9": "grid_frequency9_v0",
+    "case39": "grid_frequency39_v0",
+    "case118": "grid_frequency118_v0",
+}
+"""PettingZoo ids (parallel and AEC) of the grid tasks."""
+
 
 def register_envs() -> None:
     """Register ``kuramoto_sync_v0`` (PettingZoo, parallel and AEC) and ``KuramotoSync-v0`` (Gymnasium).
+
+    Also the grid tasks: :data:`GRID_PETTINGZOO_IDS` and :data:`GRID_GYM_IDS`, each with
+    :data:`GRID_TASK` and its ``grid`` as default keyword arguments (a keyword argument of ``make``
+    overrides them).
 
     The envs truncate their episodes themselves after ``max_steps`` (default
     :data:`DEFAULT_MAX_STEPS`), so the registries add no limit of their own: ``max_steps`` (or
@@ -26,16 +69,23 @@ def register_envs() -> None:
         "parallel": "kuramoto_env.pettingzoo_env:parallel_env",
         "aec": "kuramoto_env.pettingzoo_env:env",
     }
-    for kind, entry_point in entry_points.items():
-        try:  # the registry stores the id normalised ("kuramoto_sync-v0")
-            pettingzoo.spec(kind, PETTINGZOO_ID)
-        except PettingZooRegistryError:
-            pettingzoo.register(kind, PETTINGZOO_ID, entry_point=entry_point)
+    pz_ids = {PETTINGZOO_ID: {}}
+    pz_ids.update({v: {**GRID_TASK, "grid": case} for case, v in GRID_PETTINGZOO_IDS.items()})
+    for env_id, kwargs in pz_ids.items():
+        for kind, entry_point in entry_points.items():
+            try:  # the registry stores the id normalised ("kuramoto_sync-v0")
+                pettingzoo.spec(kind, env_id)
+            except PettingZooRegistryError:
+                pettingzoo.register(kind, env_id, entry_point=entry_point, kwargs=dict(kwargs))
     import gymnasium
 
-    if GYM_ID not in gymnasium.registry:
-        gymnasium.register(
-            id=GYM_ID,
-            entry_point="kuramoto_env.gym_env:KuramotoGymEnv",
-            vector_entry_point="kuramoto_env.gym_env:make_vector_env",
-        )
+    gym_ids = {GYM_ID: {}}
+    gym_ids.update({v: {**GRID_TASK, "grid": case} for case, v in GRID_GYM_IDS.items()})
+    for env_id, kwargs in gym_ids.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point="kuramoto_env.gym_env:KuramotoGymEnv",
+                vector_entry_point="kuramoto_env.gym_env:make_vector_env",
+                kwargs=dict(kwargs),
+            )

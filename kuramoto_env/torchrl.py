@@ -167,7 +167,7 @@ class KuramotoTorchEnv(EnvBase):
         state = td.get("state", None)
         if kwargs.get("set_state") and state is not None:
             options["theta"] = state[..., :n]
-            if self.config.plant == "second_order":
+            if self.config.plant != "first_order":
                 options["x"] = state[..., n:]
         keep = mask is not None and state is not None
         theta, x = self.core.reset_state(
