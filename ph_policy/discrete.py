@@ -84,7 +84,49 @@ from torch import Tensor
 
 from .discrete_fused import dg_kind, fast_step
 
-__all__ = ["discrete_gradient_step", "reference_step", "default_tol"]
+__all__ = ["discrete_gradient_step", "reference_step", "default_tol", "SolverRecord", "record_step"]
+
+
+class SolverRecord:
+    """Running count of a controller's discrete-gradient solves, never reset by the solver itself.
+
+    Every discrete-gradient step of a controller (the per-step path and the trainer's fused closed
+    loop) adds to ``ctrl.solver_record``: ``steps`` (periods solved), ``failed`` (periods whose
+    residual stayed above its bound, where the dissipation inequality holds only up to the
+    residual) and ``max_residual`` (the largest ``|F_i|_inf`` of any returned state). Read it
+    after a rollout with :meth:`as_dict`; start a new count with :meth:`reset`.
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new count."""
+        self.steps, self.failed, self.max_residual = 0, 0, 0.0
+
+    def add(self, max_residual: float, converged: bool, steps: int = 1) -> None:
+        """Count ``steps`` solved periods whose worst residual is ``max_residual``."""
+        self.steps += int(steps)
+        self.failed += 0 if converged else int(steps)
+        if not max_residual <= self.max_residual:  # NaN is kept: never silent
+            self.max_residual = float(max_residual)
+
+    def as_dict(self) -> dict:
+        """``{"dg_steps", "dg_failed_steps", "dg_max_residual"}`` (JSON types)."""
+        return {
+            "dg_steps": self.steps,
+            "dg_failed_steps": self.failed,
+            "dg_max_residual": self.max_residual,
+        }
+
+
+def record_step(ctrl, max_residual: float, converged: bool, steps: int = 1) -> None:
+    """Add one solve (or ``steps`` of them) to ``ctrl.solver_record``, creating it on first use."""
+    rec = getattr(ctrl, "solver_record", None)
+    if rec is None:
+        rec = SolverRecord()
+        ctrl.solver_record = rec
+    rec.add(max_residual, converged, steps)
 
 
 def default_tol(dtype: torch.dtype) -> float:
@@ -224,6 +266,7 @@ def discrete_gradient_step(
     dt = float(dt)
     tol = default_tol(xi.dtype) if tol is None else float(tol)
     xi_next, u, info = _dg_step(ctrl, xi, y, dt, structure, tol, max_iter, max_halvings)
+    record_step(ctrl, info["max_residual"], info["converged"])
     if not info["converged"]:
         warnings.warn(
             f"discrete-gradient step did not converge (max residual {info['max_residual']:.3e} > "

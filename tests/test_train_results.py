@@ -1,5 +1,5 @@
-"""The paper pipeline (train.paper): tables generated from runs' metrics with the prose kept, the
-results plan, runs trained only when missing (an interrupted one resumed), the figures."""
+"""The paper-reproduction pipeline (train.paper): runs trained only when missing (an interrupted one
+resumed), fields a policy does not read, the figures."""
 
 import json
 
@@ -10,17 +10,6 @@ from ph_policy import ConstantGain, plant_gain
 from train.config import get_preset
 from train.direct import train
 from train.paper.figures import ensure_run, fig_uncontrolled, run_dir
-from train.paper.results import PLAN, PRESET_PLANTS, write_results
-
-FAKE = {
-    "r_final_train": 0.99999,
-    "r_final_test_mean": 0.99876,
-    "r_final_test_min": 0.95,
-    "r_hold_test_mean": 0.9991,
-    "control_energy": 1234.5,
-    "train_seconds": 3.25,
-    "r_final_test_mean_fine": None,  # strict JSON: a NaN (discrete-time policy) is null
-}
 
 TINY = dict(n_agents=8, n_train=1, n_test=4, fine_check=False, hold_factor=1)
 
@@ -31,43 +20,6 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
-
-
-def test_results_tables_come_from_metrics_and_keep_the_prose(tmp_path):
-    runs = tmp_path / "runs"
-    d = run_dir(runs, "paper", "ph", "watts_strogatz")
-    d.mkdir(parents=True)
-    (d / "metrics.json").write_text(json.dumps(FAKE))
-    out = tmp_path / "results.md"
-    out.write_text(
-        "# Title\n\nHand-written prose.\n\n"
-        "<!-- BEGIN table paper second_order -->\nstale\n<!-- END table paper second_order -->\n"
-        "\nMore prose.\n"
-    )
-    write_results(runs, out, train_missing=False)
-    text = out.read_text()
-    assert "Hand-written prose." in text and "More prose." in text and "stale" not in text
-    row = next(line for line in text.splitlines() if line.startswith("| watts_strogatz | pH"))
-    assert "0.99999" in row and "0.99876" in row and "0.95000" in row and "1.23e+03" in row
-    assert row.endswith("| n/a |")
-    assert "| complete | pH (ours) | not run |" in text
-    for preset, plants in PRESET_PLANTS.items():
-        for plant in plants:
-            assert f"<!-- BEGIN table {preset} {plant} -->" in text
-    assert "<!-- BEGIN one-ic finding -->" in text
-    # Idempotent: a second pass leaves the file unchanged.
-    write_results(runs, out, train_missing=False)
-    assert out.read_text() == text
-    with pytest.raises(ValueError, match="unknown presets"):
-        write_results(runs, out, presets=["nope"], train_missing=False)
-
-
-def test_plan_covers_every_preset_topology_and_policy():
-    assert len(PLAN) == len(set(PLAN)) == 4 * 4 * (1 + 1 + 2)
-    assert PLAN[0] == ("paper", "second_order", "complete", "ph")
-    for preset, plant, topology, policy in PLAN:
-        # every entry is a valid configuration of its preset
-        get_preset(preset).replace(topology=topology, policy=policy, plant=plant)
 
 
 def test_a_finished_run_is_reused_and_an_interrupted_one_resumed(tmp_path):

@@ -21,8 +21,11 @@
     ``--nnodes``, ``--rdzv-endpoint``); the same updates as one process, rank 0 writes the folder.
 ``demo``
     A small run (N = 16, Watts-Strogatz; about half a minute on 2 cores) and its figure.
-``figures``, ``results``, ``rl-results``
-    The paper pipeline (:mod:`train.paper`): figures and tables of ``docs/``.
+``results [--runs runs/study] [--tasks NAME ...] [--workers K] [--no-train]``
+    The benchmark (:mod:`train.study`): trains every missing run of its plan, chooses the
+    references on validation, evaluates on test once and rewrites docs/results.md and its figures.
+``figures``, ``rl-results``
+    The paper-reproduction figures and the RL page (:mod:`train.paper`).
 
 Errors exit with status 2 before anything is written: a bad flag or value is reported by the parser
 (tyro) with the flag's name; a missing device, an unwritable folder or a corrupt file is one line on
@@ -127,13 +130,15 @@ def _pipeline_parser() -> argparse.ArgumentParser:
     figs.add_argument("--runs", type=Path, default=RUNS / "results")
     figs.add_argument("--out", type=Path, default=Path("docs/figures"))
     figs.add_argument("--no-progress", action="store_true")
-    res = sub.add_parser("results", help="train the results plan and write its tables")
-    res.add_argument("--runs", type=Path, default=RUNS / "results")
+    res = sub.add_parser(
+        "results", help="the benchmark (train.study): train, choose on validation, test, write"
+    )
+    res.add_argument("--runs", type=Path, default=RUNS / "study")
     res.add_argument("--out", type=Path, default=Path("docs/results.md"))
-    res.add_argument("--only", nargs="*", default=None, help="presets to train (default all)")
-    res.add_argument("--policies", nargs="*", default=None, help="policies (default all)")
-    res.add_argument("--plants", nargs="*", default=None, help="plants (default all)")
-    res.add_argument("--topologies", nargs="*", default=None, help="topologies (default all)")
+    res.add_argument("--figures", type=Path, default=Path("docs/figures"))
+    res.add_argument("--tasks", nargs="*", default=None, help="tasks (default all)")
+    res.add_argument("--workers", type=int, default=1, help="training processes (default 1)")
+    res.add_argument("--max-runs", type=int, default=None, help="train at most this many runs")
     res.add_argument("--no-train", action="store_true", help="only read existing runs")
     res.add_argument("--no-progress", action="store_true")
     rlres = sub.add_parser("rl-results", help="train the RL plan, write docs/rl.md's table")
@@ -208,19 +213,19 @@ def main(argv: list[str] | None = None) -> int:
             for path in make_figures(args.runs, args.out, progress=not args.no_progress):
                 print(f"wrote {path}")
         elif args.command == "results":
-            from .paper.results import write_results
+            from .study.plan import write_study
 
-            path = write_results(
+            for path in write_study(
                 args.runs,
                 args.out,
-                presets=args.only,
+                args.figures,
+                tasks=args.tasks,
                 train_missing=not args.no_train,
                 progress=not args.no_progress,
-                policies=args.policies,
-                plants=args.plants,
-                topologies=args.topologies,
-            )
-            print(f"wrote {path}")
+                max_runs=args.max_runs,
+                workers=args.workers,
+            ):
+                print(f"wrote {path}")
         elif args.command == "rl-results":
             from .paper.rl_results import RL_FRAMES, write_rl_results
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -425,7 +426,16 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     if start < cfg.epochs or ckpt is None:
         checkpoint(cfg.epochs)
     seconds += time.perf_counter() - t0
+    solves = _solver_record(policy)  # the training rollouts' discrete-gradient solves
     metrics = evaluate(cfg, problem, policy) if main else {}
+    metrics.update({f"training_{k}": v for k, v in solves.items()})
+    if main and solves["dg_failed_steps"]:
+        print(
+            f"warning: {solves['dg_failed_steps']} of {solves['dg_steps']} discrete-gradient "
+            f"solves of training did not converge (worst residual {solves['dg_max_residual']:.3e}); "
+            "the dissipation inequality holds only up to the residual there",
+            file=sys.stderr,
+        )
     metrics.update(
         train_seconds=seconds,
         epochs=cfg.epochs,
@@ -443,6 +453,16 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
 
 
 # --------------------------------------------------------------------------- evaluation
+def _solver_record(policy: nn.Module) -> dict:
+    """The policy's discrete-gradient solver record so far (zeros if it never solved), reset."""
+    rec = getattr(policy, "solver_record", None)
+    if rec is None:
+        return {"dg_steps": 0, "dg_failed_steps": 0, "dg_max_residual": 0.0}
+    out = rec.as_dict()
+    rec.reset()
+    return out
+
+
 @torch.no_grad()
 def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
     """The numbers of ``metrics.json`` for the current parameters.
@@ -485,6 +505,7 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
         "k_c": problem.k_c,
         "coupling_K": problem.coupling * cfg.env.n_agents,
         "n_parameters": sum(p.numel() for p in policy.parameters()),
+        **_solver_record(policy),  # the evaluation's solves (training's: training_dg_*)
     }
 
 

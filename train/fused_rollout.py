@@ -45,7 +45,7 @@ from kuramoto_env.graphs import EdgeList
 from ph_policy import PortHamiltonianController
 from ph_policy import discrete_fused as policy_dg
 from ph_policy import fused as policy_fused
-from ph_policy.discrete import default_tol
+from ph_policy.discrete import default_tol, record_step
 
 __all__ = [
     "ph_euler_rollout",
@@ -342,13 +342,14 @@ class _DGRollout(torch.autograd.Function):
         theta, x = theta0, x0
         thetas, xs, gains, c_saved, p_saved = [theta0], [x0], [], [], []
         it = thr = None
-        iters = 0
+        iters, worst = 0, 0.0
         for _ in range(n_steps):
             y = x.T.unsqueeze(-1)  # (N, M, 1)
             gy = policy_dg.injection(y, g, row, col, n_agents)
             it, thr, iters, ok = policy_dg.solve_step(c, xi, gy, tol, 50)
             if not ok:
                 raise NotConverged(f"discrete-gradient step: max residual {it.emax:.3e}")
+            worst = max(worst, float(it.emax))
             gbar = policy_dg.pullback(it.q, k, log_amp)
             u = policy_dg.output(gbar, g, row, col, n_agents)
             q = -u[..., 0].T
@@ -362,6 +363,7 @@ class _DGRollout(torch.autograd.Function):
             xi = it.x
         if it is not None:
             policy.step_info = policy_dg.step_report(it, thr, iters, True, tol, xi0.shape[:-2])
+            record_step(policy, worst, True, n_steps)
         ctx.c_saved, ctx.p_saved = c_saved, p_saved
         ctx.save_for_backward(jr, g, k, b, log_amp)
         ctx.consts = consts

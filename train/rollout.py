@@ -152,6 +152,7 @@ def closed_loop_rollout(
     policy_method: str | None = None,
     fused: bool = True,
     segments: int = 1,
+    plant_substeps: int = 1,
 ) -> Rollout:
     """Simulate the sampled-data closed loop and return the cost of eq. (opt_prob).
 
@@ -183,14 +184,23 @@ def closed_loop_rollout(
             at most ``n_steps`` are used): memory of one segment's edge-sized terms instead of all
             steps', for one more forward pass; the same gradients up to rounding. ``1``: plain
             backpropagation. Without autograd (``torch.no_grad``) it changes nothing.
+        plant_substeps: integrate the plant over each period with this many steps of ``method``
+            of length ``dt / plant_substeps``, the policy still sampled every ``dt`` with its
+            output held (zero-order hold): a more accurate plant under the same controller. ``1``:
+            one plant step per period (what training uses). ``> 1`` runs the step-by-step path.
     """
     _check_cost_on(cost_on)
+    if not (isinstance(plant_substeps, int) and plant_substeps >= 1):
+        raise ValueError(f"plant_substeps must be an integer >= 1, got {plant_substeps!r}")
     bounds = segment_bounds(n_steps, segments)
     policy_method = method if policy_method is None else policy_method
     structure = _structure(policy)
     batch = theta0.shape[:-1]
     state = policy.initial_state(batch, device=theta0.device, dtype=theta0.dtype)
     signals = None
+    fused = fused and plant_substeps == 1
+    if plant_substeps > 1 and torch.is_grad_enabled() and len(bounds) > 2:
+        raise ValueError("plant_substeps > 1 cannot be combined with segments > 1 (checkpointing)")
     if fused and len(bounds) == 2 and can_fuse_dg(policy, plant, method, policy_method, coupling):
         # The discrete-gradient loop as one autograd node (train.fused_rollout); a step whose
         # solve fails sends the rollout to the step-by-step path, which halves that period.
@@ -232,10 +242,12 @@ def closed_loop_rollout(
             xs = x0.new_empty((n_steps + 1, *x0.shape))
             us = theta0.new_empty((n_steps, *theta0.shape))
             thetas[0], xs[0] = theta0, x0
+        h = dt / plant_substeps
         for k in range(n_steps):
             state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
             gain = plant_gain(u)
-            theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, dt, method)
+            for _ in range(plant_substeps):
+                theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, h, method)
             if stacked:
                 thetas.append(theta)
                 xs.append(x)

@@ -1,5 +1,5 @@
-"""The paper pipeline: run plans, tables and figures of ``docs/``.
+"""The paper-reproduction figures (``make figures``) and the RL page (``make rl-results``).
 
-``make results``, ``make figures`` and ``make rl-results`` run it; it is built on the trainers of
-:mod:`train`, and nothing here is needed to train or to use a policy.
+Built on the trainers of :mod:`train`; nothing here is needed to train or to use a policy. The
+benchmark tables of docs/results.md are :mod:`train.study` (``make results``).
 """

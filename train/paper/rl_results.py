@@ -17,7 +17,7 @@ from pathlib import Path
 from ..config import RLConfig, get_rl_preset
 from ..rl import train_rl
 from ..runio import METRICS_FILE
-from .results import _replace_block
+from ..study.plan import _replace_block
 
 __all__ = [
     "RL_PLAN",

@@ -1,0 +1,243 @@
+"""The benchmark (train.study): disjoint splits, selection that never reads test, the accurate-plant
+check against a reference ODE solution, the row's cost equal to the trainer's, solver failures
+recorded and reported, and a tiny plan end to end."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.integrate import solve_ivp
+
+import train.direct as direct
+from kuramoto_env.physics import order_parameter
+from ph_policy import ConstantGain, DistributedMLP, plant_gain
+from ph_policy import discrete as ph_discrete
+from train.rollout import closed_loop_rollout
+from train.study import metrics as study_measure
+from train.study import plan as study_plan
+from train.study.tasks import TASKS, TEST_SEED, VALIDATION_SEED, Task, get_task, split_seed
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def _tiny(name="tiny-v1", base="effort-v1", **changes) -> Task:
+    cfg = get_task(base).config.replace(
+        n_agents=8, n_train=4, batch_size=2, epochs=2, max_steps=6, hold_factor=2, dtype="float64"
+    )
+    kw = dict(
+        name=name,
+        summary="a tiny task",
+        config=cfg,
+        topologies=("watts_strogatz",),
+        policies=("ph", "distributed_mlp"),
+        seeds=(0, 1),
+        n_val=6,
+        n_test=5,
+        gains=(0.0, 2.0, 20.0),
+    )
+    kw.update(changes)
+    return Task(**kw)
+
+
+@pytest.fixture
+def tiny(monkeypatch):
+    task = _tiny()
+    monkeypatch.setitem(TASKS, task.name, task)
+    return task
+
+
+def test_split_seeds_are_disjoint_and_draw_different_conditions():
+    for task in TASKS.values():
+        held_out = {VALIDATION_SEED, TEST_SEED}
+        assert len(held_out) == 2 and not set(task.seeds) & held_out
+        # no trainer default reaches the test seed (the default held-out seed is seed + 10000)
+        assert all(s + 10_000 != TEST_SEED for s in task.seeds)
+        cfg = task.run_config(task.topologies[0], "ph", task.seeds[0])
+        assert cfg.resolved_test_seed(cfg.env) == VALIDATION_SEED
+    assert split_seed("test") == TEST_SEED and split_seed("validation") == VALIDATION_SEED
+    with pytest.raises(ValueError, match="unknown split"):
+        split_seed("dev")
+    task = _tiny()
+    cfg = task.run_config("watts_strogatz", "ph", 0)
+    train = direct.build_problem(cfg).train_theta0
+    val = study_measure.split_problem(cfg, VALIDATION_SEED, 4).test_theta0
+    test = study_measure.split_problem(cfg, TEST_SEED, 4).test_theta0
+    for a, b in ((train, val), (train, test), (val, test)):
+        assert not torch.isclose(a[:, None], b[None]).all(-1).any()
+    with pytest.raises(Exception, match="overlap the held-out seeds"):
+        _tiny(seeds=(0, TEST_SEED))
+
+
+def test_selection_and_training_never_read_the_test_split(tiny, tmp_path, monkeypatch):
+    seen = []
+    real = direct.build_problem
+
+    def spy(cfg, n_test=None, test_seed=None):
+        seen.append(cfg.resolved_test_seed(cfg.env) if test_seed is None else test_seed)
+        return real(cfg, n_test=n_test, test_seed=test_seed)
+
+    monkeypatch.setattr(direct, "build_problem", spy)
+    monkeypatch.setattr(study_measure, "build_problem", spy)
+    # the choices: the constant gain, the runs (keep_best on the training loss), the best baseline
+    sel = study_plan.choose_constant_gain(tiny, "watts_strogatz")
+    for e in study_plan.plan_entries([tiny.name]):
+        study_plan.ensure(tmp_path, e, progress=False)
+        study_plan.validation_cost(tmp_path, e)
+    assert seen and TEST_SEED not in seen and VALIDATION_SEED in seen
+    assert float(sel["gain"]) in tiny.gains
+    costs = sel["validation_cost"]
+    assert costs[f"{sel['gain']:g}"] == min(costs.values())
+    # reading the tables is what touches test, once per policy (then cached in test.json)
+    seen.clear()
+    study_plan.verdict_table(tmp_path, [tiny])
+    assert TEST_SEED in seen
+    n = len(seen)
+    study_plan.verdict_table(tmp_path, [tiny])
+    assert len(seen) == n
+
+
+def test_row_cost_is_the_trainers_cost_and_metrics_are_consistent(tiny):
+    cfg = tiny.run_config("watts_strogatz", "distributed_mlp", 0)
+    problem = study_measure.split_problem(cfg, TEST_SEED, tiny.n_test)
+    policy = direct.make_policy(cfg, problem.comm_graph)
+    with torch.no_grad():
+        ro = direct.rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0)
+    m = study_measure.measure(cfg, policy, TEST_SEED, tiny.n_test)
+    assert m["cost"] == pytest.approx(float(ro.cost), rel=1e-12)
+    assert m["control_energy"] == pytest.approx(float(ro.energy.mean()), rel=1e-12)
+    assert m["r_frequency_T_mean"] == pytest.approx(float(order_parameter(ro.x).mean()), rel=1e-12)
+    assert 0 <= m["effort"] <= m["cost"] and m["diverged"] == 0.0
+    assert m["r_phase_T_min"] <= m["r_phase_T_mean"] <= 1.0
+    assert {"accurate_cost", "first_order_r_phase_hold_mean", "dg_failed_steps"} <= set(m)
+    # a zero gain leaves the second-order plant's frequencies where they are
+    z = study_measure.measure(cfg, ConstantGain(8, 0.0), TEST_SEED, tiny.n_test)
+    assert z["control_energy"] == 0.0 and z["effort"] == 0.0
+    assert z["u_max_abs"] == 0.0 and math.isnan(z["u_sign_flip_rate"]) is False
+
+
+@pytest.mark.parametrize("plant", ["second_order", "first_order"])
+def test_accurate_plant_check_matches_a_reference_ode_solution(plant):
+    """Sampled-data loop, gain held over each period, plant by RK4 sub-steps against solve_ivp."""
+    task = _tiny(base="effort-v1" if plant == "second_order" else "phase-v1")
+    cfg = task.run_config("watts_strogatz", "distributed_mlp", 0)
+    problem = study_measure.split_problem(cfg, TEST_SEED, 2)
+    policy = DistributedMLP(problem.comm_graph, hidden=8, seed=3, dtype=torch.float64)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.mul_(3.0)  # gains of a few units: a loop that moves
+    dt, n_steps = cfg.env.dt, 6
+    with torch.no_grad():
+        ro = closed_loop_rollout(
+            policy,
+            plant,
+            problem.test_theta0,
+            problem.test_x0,
+            problem.omega,
+            problem.edges,
+            problem.coupling,
+            dt,
+            n_steps,
+            method="rk4",
+            record=True,
+            plant_substeps=study_measure.SUBSTEPS,
+        )
+    adj = torch.zeros(8, 8, dtype=torch.float64)
+    adj[problem.edges.src, problem.edges.dst] = problem.edges.weight
+    kappa, omega = problem.coupling, problem.omega.double()
+
+    def rhs(u):
+        def f(_, s):
+            th = torch.as_tensor(s[:8])
+            diff = th[None, :] - th[:, None]  # theta_j - theta_i
+            if plant == "first_order":
+                return (omega + kappa * u * (adj * torch.sin(diff)).sum(1)).numpy()
+            x = torch.as_tensor(s[8:])
+            dx = x[None, :] - x[:, None]
+            return np.concatenate(
+                [x.numpy(), (kappa * u * (adj * torch.cos(diff) * dx).sum(1)).numpy()]
+            )
+
+        return f
+
+    for b in range(2):
+        theta, x = problem.test_theta0[b].clone(), problem.test_x0[b].clone()
+        state = policy.initial_state((), dtype=torch.float64)
+        for k in range(n_steps):
+            with torch.no_grad():
+                state, u = policy.step(state, x[:, None], dt)
+            gain = plant_gain(u).reshape(8)
+            assert torch.allclose(gain, ro.u[k, b])
+            s0 = theta.numpy() if plant == "first_order" else np.concatenate([theta, x])
+            sol = solve_ivp(rhs(gain), (0, dt), s0, rtol=1e-11, atol=1e-12)
+            end = torch.as_tensor(sol.y[:, -1])
+            theta = end[:8]
+            if plant == "first_order":
+                x = torch.as_tensor(rhs(gain)(0, end.numpy()))
+            else:
+                x = end[8:]
+            assert torch.allclose(ro.theta[k + 1, b], theta, atol=1e-8)
+            if plant == "second_order":
+                assert torch.allclose(ro.x[k + 1, b], x, atol=1e-8)
+
+
+def test_a_failed_discrete_gradient_solve_is_recorded_and_reported(
+    tiny, tmp_path, monkeypatch, capsys
+):
+    real = ph_discrete._dg_step
+
+    def failing(*args, **kwargs):
+        xi_next, u, info = real(*args, **kwargs)
+        return xi_next, u, {**info, "converged": False, "max_residual": 0.5}
+
+    def no_fused(*args, **kwargs):
+        raise direct_fused.NotConverged("forced")
+
+    import train.fused_rollout as direct_fused
+    import train.rollout as rollout_module
+
+    monkeypatch.setattr(ph_discrete, "_dg_step", failing)
+    monkeypatch.setattr(rollout_module, "ph_dg_rollout", no_fused)
+    cfg = tiny.run_config("watts_strogatz", "ph", 0).replace(epochs=1)
+    assert cfg.controller_step == "discrete_gradient"
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        direct.train(cfg, out=tmp_path / "run", progress=False)
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["training_dg_failed_steps"] == metrics["training_dg_steps"] > 0
+    assert metrics["dg_failed_steps"] > 0 and metrics["dg_max_residual"] == 0.5
+    assert "discrete-gradient solves of training did not converge" in capsys.readouterr().err
+    # the row's own evaluation counts them too
+    _, policy = direct.load_run(tmp_path / "run").config, direct.load_run(tmp_path / "run").policy
+    with pytest.warns(RuntimeWarning):
+        m = study_measure.measure(cfg, policy, TEST_SEED, 3)
+    assert m["dg_failed_steps"] == m["dg_steps"] > 0 and m["dg_max_residual"] == 0.5
+
+
+def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_path):
+    runs, out, figs = tmp_path / "runs", tmp_path / "results.md", tmp_path / "figs"
+    out.write_text(
+        "# Title\n\nHand-written prose.\n\n<!-- BEGIN verdict -->\nstale\n<!-- END verdict -->\n"
+    )
+    study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
+    text = out.read_text()
+    assert "Hand-written prose." in text and "stale" not in text
+    assert "| pH | 0 of 2 | not run" in text and "| incomplete |" in text
+    assert "| zero gain | 1 |" in text
+    written = study_plan.write_study(runs, out, figs, tasks=[tiny.name], max_runs=2)
+    assert all(p.exists() for p in written)
+    text = out.read_text()
+    assert "| pH | 1 of 2 |" in text and "| distributed MLP | 1 of 2 |" in text
+    study_plan.write_study(runs, out, figs, tasks=[tiny.name])
+    text = out.read_text()
+    assert "| pH | 2 of 2 |" in text and "| incomplete |" not in text
+    assert study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
+    assert out.read_text() == text  # idempotent: cached test figures, same page
+    with pytest.raises(Exception, match="unknown task"):
+        study_plan.write_study(runs, out, figs, tasks=["nope-v0"])

@@ -1,0 +1,540 @@
+"""The benchmark plan: train what is missing, choose on validation, read test once, write the page.
+
+``python -m train study --runs runs/study --out docs/results.md --figures docs/figures`` (``make
+results``) does, for every task of :data:`train.study.tasks.TASKS`:
+
+1. trains every run of :func:`plan_entries` whose folder lacks ``metrics.json`` (an interrupted run resumes
+   from its checkpoint): every policy on every graph and training seed by direct training, the
+   RL runs of ``task.rl``, and the effort-weight sweep of ``task.betas``;
+2. chooses the constant-gain reference on validation (:func:`choose_constant_gain`: the gain of
+   ``task.gains`` of lowest validation cost; ``selection.json``);
+3. evaluates every run and both references once on the test split (:func:`test_metrics`,
+   ``test.json`` beside the run, reused afterwards);
+4. rewrites the generated blocks of the results page (between ``<!-- BEGIN name -->`` and
+   ``<!-- END name -->``; the prose around them is kept) and its figures.
+
+Folders: ``runs/study/<task>/<topology>/<policy>/seed<k>`` (direct),
+``.../<policy>-<algo>/seed<k>`` (RL), ``.../<policy>/beta<b>-seed<k>`` (effort sweep),
+``.../zero`` and ``.../constant`` (references). ``--no-train`` only reads what exists: a missing
+run is a "not run" cell, never a number.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from ph_policy import ConstantGain
+
+from ..config import RLConfig, _shared_fields
+from ..direct import train
+from ..evaluation import load_policy_and_config
+from ..runio import CONFIG_FILE, METRICS_FILE, read_json, write_json
+from .metrics import measure
+from .tasks import TASKS, TEST_SEED, VALIDATION_SEED, Task, get_task
+
+__all__ = [
+    "Entry",
+    "plan_entries",
+    "run_dir",
+    "ensure",
+    "choose_constant_gain",
+    "test_metrics",
+    "reference_metrics",
+    "write_study",
+]
+
+TEST_FILE = "test.json"
+SELECTION_FILE = "selection.json"
+
+POLICY_NAMES = {
+    "ph": "pH",
+    "centralised_mlp": "centralised MLP",
+    "distributed_mlp": "distributed MLP",
+    "gru": "distributed GRU",
+}
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One trained model of the plan."""
+
+    task: str
+    topology: str
+    policy: str
+    seed: int
+    algo: str = "direct"
+    beta: float | None = None
+
+    @property
+    def label(self) -> str:
+        """Row label: the policy and, for RL, the algorithm."""
+        name = POLICY_NAMES[self.policy]
+        return name if self.algo == "direct" else f"{name} ({self.algo.upper()})"
+
+
+def plan_entries(tasks: list[str] | None = None) -> list[Entry]:
+    """Every run, in order of priority: direct rows, then RL rows, then the effort sweep.
+
+    Within the direct rows a graph's three seeds come before the next graph, so that a partial
+    plan completes whole rows first.
+    """
+    names = list(TASKS) if not tasks else tasks
+    out: list[Entry] = []
+    for name in names:
+        task = get_task(name)
+        out += [
+            Entry(name, topo, pol, s)
+            for topo in task.topologies
+            for s in task.seeds
+            for pol in task.policies
+        ]
+    for name in names:
+        task = get_task(name)
+        if task.rl is not None:
+            topo, pols, algos = task.rl
+            out += [Entry(name, topo, p, s, a) for a in algos for p in pols for s in task.seeds]
+    for name in names:
+        task = get_task(name)
+        base = task.config.env.beta
+        out += [
+            Entry(name, task.pareto_topology, p, s, beta=b)
+            for b in task.betas
+            if b != base
+            for p in task.pareto_policies
+            for s in task.seeds
+        ]
+    return out
+
+
+def run_dir(runs: Path, e: Entry) -> Path:
+    """The folder of one run (module docstring)."""
+    pol = e.policy if e.algo == "direct" else f"{e.policy}-{e.algo}"
+    leaf = f"seed{e.seed}" if e.beta is None else f"beta{e.beta:g}-seed{e.seed}"
+    return Path(runs) / e.task / e.topology / pol / leaf
+
+
+def entry_config(e: Entry):
+    """The trainer configuration of one entry (direct: TrainConfig; RL: RLConfig)."""
+    cfg = get_task(e.task).run_config(e.topology, e.policy, e.seed, e.beta)
+    if e.algo == "direct":
+        return cfg
+    return RLConfig(env=cfg.env, preset=cfg.preset, algo=e.algo, **_shared_fields(cfg))
+
+
+def ensure(runs: Path, e: Entry, progress: bool = True) -> Path:
+    """Train the entry if its folder has no ``metrics.json`` (resuming a checkpoint if any)."""
+    out = run_dir(runs, e)
+    if not (out / METRICS_FILE).exists():
+        cfg = entry_config(e)
+        resume = (out / CONFIG_FILE).exists()
+        if e.algo == "direct":
+            train(cfg, out=out, resume=resume, progress=progress)
+        else:
+            from ..rl import train_rl  # torchrl is imported only for RL runs
+
+            train_rl(cfg, out=out, resume=resume, progress=progress)
+    return out
+
+
+def _train_all(runs: Path, entries: list[Entry], progress: bool = False) -> None:
+    for e in entries:
+        ensure(runs, e, progress=progress)
+
+
+# --------------------------------------------------------------------------- references
+def _reference_config(task: Task, topology: str, beta: float | None = None):
+    return task.run_config(topology, "distributed_mlp", task.seeds[0], beta)
+
+
+def choose_constant_gain(task: Task, topology: str, beta: float | None = None) -> dict:
+    """The constant gain of ``task.gains`` with the lowest cost on the *validation* split.
+
+    Returns ``{"gain", "validation_cost": {gain: cost}}``. Reads no test condition.
+    """
+    cfg = _reference_config(task, topology, beta)
+    costs = {}
+    for g in task.gains:
+        m = measure(cfg, ConstantGain(cfg.env.n_agents, gain=g), VALIDATION_SEED, task.n_val)
+        costs[g] = m["cost"]
+    best = min(costs, key=lambda g: (costs[g], g))  # NaN never wins a min over finite costs
+    return {"gain": best, "validation_cost": {f"{g:g}": c for g, c in costs.items()}}
+
+
+def _cached(path: Path, compute) -> dict:
+    if path.exists():
+        return read_json(path)
+    data = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, data)
+    return data
+
+
+def reference_metrics(runs: Path, task: Task, topology: str, beta: float | None = None) -> dict:
+    """Test metrics of the zero gain and of the constant gain chosen on validation."""
+    tag = "" if beta is None else f"-beta{beta:g}"
+    base = Path(runs) / task.name / topology
+    sel = _cached(
+        base / f"constant{tag}" / SELECTION_FILE, lambda: choose_constant_gain(task, topology, beta)
+    )
+    cfg = _reference_config(task, topology, beta)
+    n = cfg.env.n_agents
+
+    def on_test(gain):
+        return lambda: {"gain": gain, **measure(cfg, ConstantGain(n, gain), TEST_SEED, task.n_test)}
+
+    zero = _cached(base / f"zero{tag}" / TEST_FILE, on_test(0.0))
+    const = _cached(base / f"constant{tag}" / TEST_FILE, on_test(float(sel["gain"])))
+    return {"zero": zero, "constant": const, "selection": sel}
+
+
+def test_metrics(runs: Path, e: Entry) -> dict | None:
+    """The entry's numbers on the test split (computed once, then read from ``test.json``).
+
+    ``None`` while the run is missing or unfinished. Also carries the run's training time and its
+    validation cost (from ``metrics.json``).
+    """
+    out = run_dir(runs, e)
+    if not (out / METRICS_FILE).exists():
+        return None
+    task = get_task(e.task)
+
+    def compute():
+        cfg, policy = load_policy_and_config(out)
+        m = measure(cfg, policy, TEST_SEED, task.n_test)
+        train_m = read_json(out / METRICS_FILE)
+        m["train_seconds"] = train_m.get("train_seconds", math.nan)
+        m["training_dg_failed_steps"] = train_m["training_dg_failed_steps"]
+        return m
+
+    return _cached(out / TEST_FILE, compute)
+
+
+def validation_cost(runs: Path, e: Entry) -> float | None:
+    """The run's own evaluation of its cost on the validation split (its ``metrics.json``)."""
+    path = run_dir(runs, e) / "validation.json"
+    if not (run_dir(runs, e) / METRICS_FILE).exists():
+        return None
+    task = get_task(e.task)
+
+    def compute():
+        cfg, policy = load_policy_and_config(run_dir(runs, e))
+        return {"cost": measure(cfg, policy, VALIDATION_SEED, task.n_val)["cost"]}
+
+    return _cached(path, compute)["cost"]
+
+
+# --------------------------------------------------------------------------- tables
+def _agg(values: list[float]) -> tuple[float, float, float]:
+    v = [x for x in values if x is not None]
+    if not v:
+        return math.nan, math.nan, math.nan
+    return sum(v) / len(v), min(v), max(v)
+
+
+def _fmt(values: list[float], digits: int = 4, spread: bool = True) -> str:
+    mean, lo, hi = _agg(values)
+    if math.isnan(mean):
+        return "n/a"
+    f = f"{{:.{digits}g}}" if abs(mean) >= 1e4 or (0 < abs(mean) < 1e-3) else f"{{:.{digits}f}}"
+    if not spread or len(values) < 2:
+        return f.format(mean)
+    return f"{f.format(mean)} [{f.format(lo)}, {f.format(hi)}]"
+
+
+def _rows(runs: Path, task: Task, topology: str) -> list[tuple[str, list[dict], int]]:
+    """``(label, per-seed test metrics, planned seeds)`` per row: references first."""
+    ref = reference_metrics(runs, task, topology)
+    gain = ref["constant"]["gain"]
+    rows = [("zero gain", [ref["zero"]], 1), (f"constant gain u = {gain:g}", [ref["constant"]], 1)]
+    kinds = [("direct", p) for p in task.policies]
+    if task.rl is not None and task.rl[0] == topology:
+        kinds += [(a, p) for a in task.rl[2] for p in task.rl[1]]
+    for algo, pol in kinds:
+        ms = [test_metrics(runs, Entry(task.name, topology, pol, s, algo)) for s in task.seeds]
+        label = Entry(task.name, topology, pol, 0, algo).label
+        rows.append((label, [m for m in ms if m is not None], len(task.seeds)))
+    return rows
+
+
+_MAIN = [
+    ("cost J", "cost", 4),
+    ("r phase T", "r_phase_T_mean", 4),
+    ("r phase 5T", "r_phase_hold_mean", 4),
+    ("worst r phase T", "r_phase_T_min", 3),
+    ("r freq T", "r_frequency_T_mean", 4),
+    ("r freq 5T", "r_frequency_hold_mean", 4),
+    ("worst r freq T", "r_frequency_T_min", 3),
+]
+_CHECKS = [
+    ("energy", "control_energy", 3),
+    ("max abs(u)", "u_max_abs", 3),
+    ("sign flips", "u_sign_flip_rate", 2),
+    ("diverged", "diverged", 2),
+    ("accurate J", "accurate_cost", 4),
+    ("accurate r phase 5T", "accurate_r_phase_hold_mean", 4),
+    ("accurate r freq 5T", "accurate_r_frequency_hold_mean", 4),
+    ("1st-order r phase 5T", "first_order_r_phase_hold_mean", 4),
+    ("1st-order r freq 5T", "first_order_r_frequency_hold_mean", 4),
+    ("DG failed / steps", None, 0),
+]
+
+
+def _table(runs: Path, task: Task, topology: str, columns) -> str:
+    rows = _rows(runs, task, topology)
+    cols = [c for c in columns if c[1] is None or any(c[1] in m for _, ms, _ in rows for m in ms)]
+    head = "| policy | seeds | " + " | ".join(c[0] for c in cols) + " |\n"
+    head += "|---" * (len(cols) + 2) + "|\n"
+    lines = []
+    for label, ms, planned in rows:
+        if not ms:
+            lines.append(
+                f"| {label} | 0 of {planned} | " + " | ".join("not run" for _ in cols) + " |"
+            )
+            continue
+        cells = []
+        for _, key, digits in cols:
+            if key is None:
+                failed = sum(m.get("dg_failed_steps", 0) for m in ms)
+                steps = sum(m.get("dg_steps", 0) for m in ms)
+                cells.append(f"{failed} / {steps}" if steps else "-")
+            else:
+                cells.append(_fmt([m.get(key) for m in ms], digits))
+        seeds = f"{len(ms)}" if planned == 1 else f"{len(ms)} of {planned}"
+        lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + " |")
+    return head + "\n".join(lines)
+
+
+def verdict(runs: Path, task: Task, topology: str) -> str:
+    """The pH controller against the best trained baseline (chosen on validation) and the best constant gain.
+
+    "lower" / "higher" only where the seed ranges of the test cost do not overlap (and, against
+    the constant gain, where pH's whole range lies on one side); otherwise "within the spread".
+    """
+    ref = reference_metrics(runs, task, topology)
+    ph = [test_metrics(runs, Entry(task.name, topology, "ph", s)) for s in task.seeds]
+    ph = [m["cost"] for m in ph if m is not None]
+    base_val = {}
+    for pol in task.policies:
+        if pol == "ph":
+            continue
+        v = [validation_cost(runs, Entry(task.name, topology, pol, s)) for s in task.seeds]
+        v = [c for c in v if c is not None]
+        if len(v) == len(task.seeds):
+            base_val[pol] = sum(v) / len(v)
+    if len(ph) < len(task.seeds) or not base_val:
+        return f"| {task.name} | {topology} | incomplete | | | | |"
+    best = min(base_val, key=base_val.get)
+    base = [test_metrics(runs, Entry(task.name, topology, best, s))["cost"] for s in task.seeds]
+    const = ref["constant"]["cost"]
+
+    def compare(a, b):
+        if max(a) < min(b):
+            return "pH lower"
+        if min(a) > max(b):
+            return "pH higher"
+        return "within the spread"
+
+    return (
+        f"| {task.name} | {topology} | {_fmt(ph, 4)} | {POLICY_NAMES[best]}: {_fmt(base, 4)} | "
+        f"{compare(ph, base)} | u = {ref['constant']['gain']:g}: {const:.4f} | "
+        f"{compare(ph, [const])} |"
+    )
+
+
+def verdict_table(runs: Path, tasks: list[Task]) -> str:
+    head = (
+        "| task | graph | pH test cost | best baseline (chosen on validation) | pH vs baseline | "
+        "best constant gain (chosen on validation) | pH vs constant |\n|---|---|---|---|---|---|---|\n"
+    )
+    return head + "\n".join(verdict(runs, t, topo) for t in tasks for topo in t.topologies)
+
+
+# --------------------------------------------------------------------------- figures
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def fig_pareto(runs: Path, task: Task, path: Path) -> Path | None:
+    """Disagreement cost against control energy on test, per policy and effort weight."""
+    if not task.betas:
+        return None
+    plt = _plt()
+    topo = task.pareto_topology
+    fig, ax = plt.subplots(figsize=(6, 4))
+    colours = {"ph": "tab:red", "distributed_mlp": "tab:blue", "centralised_mlp": "tab:green"}
+    base = task.config.env.beta
+    for pol in task.pareto_policies:
+        xs, ys, xe, ye = [], [], [], []
+        for b in task.betas:
+            ms = [
+                test_metrics(runs, Entry(task.name, topo, pol, s, beta=None if b == base else b))
+                for s in task.seeds
+            ]
+            ms = [m for m in ms if m is not None]
+            if not ms:
+                continue
+            e = [m["control_energy"] for m in ms]
+            d = [m["cost"] - m["effort"] for m in ms]
+            xs.append(sum(e) / len(e))
+            ys.append(sum(d) / len(d))
+            xe.append([xs[-1] - min(e), max(e) - xs[-1]])
+            ye.append([ys[-1] - min(d), max(d) - ys[-1]])
+        if xs:
+            ax.errorbar(
+                xs,
+                ys,
+                xerr=list(zip(*xe, strict=True)),
+                yerr=list(zip(*ye, strict=True)),
+                marker="o",
+                color=colours.get(pol, "k"),
+                label=POLICY_NAMES[pol],
+                capsize=2,
+            )
+    # the constant-gain family: one point per gain of the grid (a description, not a choice)
+    cfg = _reference_config(task, topo)
+    pts = _cached(
+        Path(runs) / task.name / topo / "constant-family" / TEST_FILE,
+        lambda: {
+            f"{g:g}": measure(cfg, ConstantGain(cfg.env.n_agents, g), TEST_SEED, task.n_test)
+            for g in task.gains
+            if g > 0
+        },
+    )
+    e = [m["control_energy"] for m in pts.values()]
+    d = [m["cost"] - m["effort"] for m in pts.values()]
+    ax.plot(e, d, "k.--", lw=0.8, label="constant gains")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("control energy int |u|^2 dt (test mean)")
+    ax.set_ylabel("disagreement part of J (test mean)")
+    ax.set_title(f"{task.name}, {topo}: effort weights {', '.join(f'{b:g}' for b in task.betas)}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fig_r_bundles(runs: Path, task: Task, path: Path) -> Path:
+    """Test-mean r(t) on the cost's signal up to 5T: one line per training seed, per policy."""
+    plt = _plt()
+    signal = task.config.env.cost_on
+    cfg = task.config
+    fig, axes = plt.subplots(1, len(task.topologies), figsize=(4.2 * len(task.topologies), 3.4))
+    axes = [axes] if len(task.topologies) == 1 else list(axes)
+    colours = ["k", "0.55", "tab:red", "tab:green", "tab:blue", "tab:purple"]
+    for ax, topo in zip(axes, task.topologies, strict=True):
+        for (label, ms, _), colour in zip(_rows(runs, task, topo), colours, strict=False):
+            for i, m in enumerate(ms):
+                r = m[f"curve_r_{signal}"]
+                t = [cfg.env.dt * k for k in range(len(r))]
+                ax.plot(t, r, color=colour, lw=1, alpha=0.8, label=label if i == 0 else None)
+        ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
+        ax.set_title(topo, fontsize=9)
+        ax.set_xlabel("t")
+        ax.set_ylabel(f"test-mean r(t) on the {signal}s")
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"{task.name}: one line per training seed", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------- the page
+def _replace_block(text: str, name: str, body: str) -> str:
+    begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
+    block = f"{begin}\n{body}\n{end}"
+    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
+    if pattern.search(text):
+        return pattern.sub(lambda _: block, text)
+    return text.rstrip() + f"\n\n{block}\n"
+
+
+def _task_block(runs: Path, task: Task, figures: Path, out: Path) -> tuple[str, list[Path]]:
+    cfg = task.config
+    parts = [task.summary, ""]
+    parts.append(
+        f"Training: {cfg.n_train} condition(s) per seed, seeds {list(task.seeds)}, {cfg.epochs} "
+        f"epochs, lr {cfg.lr:g} ({cfg.lr_schedule}), batch {cfg.batch_size or cfg.n_train}; "
+        f"validation {task.n_val} conditions (seed {VALIDATION_SEED}), test {task.n_test} "
+        f"conditions (seed {TEST_SEED}); N = {cfg.env.n_agents}, plant `{cfg.env.plant}` "
+        f"({cfg.env.integrator}), dt = {cfg.env.dt:.4g}, T = {cfg.horizon:g}, 5T = "
+        f"{cfg.horizon * cfg.hold_factor:g}, beta = {cfg.env.beta:g}; pH: epsilon = "
+        f"{cfg.epsilon:g}, step `{cfg.controller_step}`."
+    )
+    written = []
+    for topo in task.topologies:
+        parts += ["", f"**{topo}**: test split, mean [min, max] over training seeds.", ""]
+        parts.append(_table(runs, task, topo, _MAIN))
+        parts += ["", _table(runs, task, topo, _CHECKS)]
+    fig = fig_r_bundles(runs, task, figures / f"study_{task.name}_r.png")
+    written.append(fig)
+    parts += ["", f"![r(t) on the test split, {task.name}]({_rel(fig, out)})"]
+    pareto = fig_pareto(runs, task, figures / f"study_{task.name}_pareto.png")
+    if pareto is not None:
+        written.append(pareto)
+        parts += ["", f"![effort sweep, {task.name}]({_rel(pareto, out)})"]
+    return "\n".join(parts), written
+
+
+def _rel(path: Path, out: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(Path(out).resolve().parent))
+    except ValueError:
+        return str(path)
+
+
+def write_study(
+    runs: Path,
+    out: Path,
+    figures: Path,
+    tasks: list[str] | None = None,
+    train_missing: bool = True,
+    progress: bool = True,
+    max_runs: int | None = None,
+    workers: int = 1,
+) -> list[Path]:
+    """Steps 1-4 of the module docstring; returns the files written.
+
+    ``max_runs`` trains at most that many missing runs (in :func:`plan_entries`'s order) before writing;
+    ``workers > 1`` trains them in that many processes (one thread each, without progress bars).
+    """
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
+    runs, out, figures = Path(runs), Path(out), Path(figures)
+    names = list(TASKS) if not tasks else tasks
+    for name in names:
+        get_task(name)
+    if train_missing:
+        missing = [e for e in plan_entries(names) if not (run_dir(runs, e) / METRICS_FILE).exists()]
+        missing = missing if max_runs is None else missing[:max_runs]
+        if workers > 1 and len(missing) > 1:
+            import multiprocessing
+
+            ctx = multiprocessing.get_context("spawn")
+            shares = [(runs, missing[i::workers]) for i in range(workers)]
+            with ctx.Pool(workers) as pool:
+                pool.starmap(_train_all, shares)
+        else:
+            _train_all(runs, missing, progress)
+    text = out.read_text() if out.exists() else "# Results\n"
+    written = []
+    for name in names:
+        body, figs = _task_block(runs, get_task(name), figures, out)
+        text = _replace_block(text, f"task {name}", body)
+        written += figs
+    text = _replace_block(text, "verdict", verdict_table(runs, [get_task(n) for n in names]))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    return [out, *written]
