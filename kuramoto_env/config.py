@@ -31,6 +31,7 @@ __all__ = [
     "THETA_DISTRIBUTIONS",
     "Topology",
     "Plant",
+    "GridCase",
     "Integrator",
     "RewardMode",
     "CostOn",
@@ -40,6 +41,7 @@ __all__ = [
 
 Topology = Literal["complete", "erdos_renyi", "square_lattice", "watts_strogatz"]
 Plant = Literal["second_order", "first_order", "swing"]
+GridCase = Literal["case9", "case39", "case118"]
 Integrator = Literal["euler", "rk4"]
 RewardMode = Literal["local", "global"]
 CostOn = Literal["phase", "frequency", "deviation"]
@@ -93,7 +95,7 @@ class KuramotoConfig:
     """``"second_order"`` (eq. (passive_kuramoto), the paper's plant), ``"first_order"``
     (eq. (kuramoto)) or ``"swing"`` (the swing equation of a power grid, with ``grid``)."""
 
-    grid: str | None = None
+    grid: GridCase | None = None
     """A power grid for the swing plant: ``"case9"``, ``"case39"`` (IEEE 39-bus) or ``"case118"``
     (IEEE 118-bus), Kron-reduced to its generator buses (``docs/grids.md``). It sets ``n_agents``
     (left at its default, or equal to the grid's number of generator buses), the coupling graph and
@@ -393,6 +395,7 @@ class KuramotoConfig:
 
 
 _DEFAULT_N_AGENTS = 64
+assert get_args(GridCase) == tuple(GRID_CASES), "GridCase and power_grid.GRID_CASES must agree"
 
 
 def _is_real(value: Any) -> bool:
