@@ -37,12 +37,12 @@ def simulate(grid, kappa: float, delta_p: torch.Tensor, dt: float, horizon: floa
     """The response to ``P + delta_p`` from the operating point under droop ``kappa``."""
     f64 = torch.float64
     edges = edge_list(grid.graph(), dtype=f64)
-    m = torch.as_tensor(grid.inertia, dtype=f64)
-    d = torch.as_tensor(grid.damping, dtype=f64)
-    p = torch.as_tensor(grid.power, dtype=f64) + delta_p
-    gain = kappa * torch.as_tensor(grid.rating_mva, dtype=f64) / (2 * math.pi * grid.f_hz)
+    m = torch.tensor(grid.inertia, dtype=f64)
+    d = torch.tensor(grid.damping, dtype=f64)
+    p = torch.tensor(grid.power, dtype=f64) + delta_p
+    gain = kappa * torch.tensor(grid.rating_mva, dtype=f64) / (2 * math.pi * grid.f_hz)
     gain = gain / grid.base_mva
-    theta = torch.as_tensor(grid.theta_star, dtype=f64)
+    theta = torch.tensor(grid.theta_star, dtype=f64)
     x = torch.zeros_like(theta)
     steps = round(horizon / dt)
     to_hz = 1.0 / (2 * math.pi)

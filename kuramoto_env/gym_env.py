@@ -54,6 +54,9 @@ def _check_action(action: Any, shape: tuple[int, ...], low: float, high: float) 
 class KuramotoGymEnv(gym.Env):
     r"""Centralised single-agent view of one Kuramoto network (``KuramotoSync-v0``).
 
+    The grid tasks ``GridFrequency{9,39,118}-v0`` are this env with the swing plant on a power grid
+    (``docs/grids.md``): the action is then the power injected at every generator bus.
+
     ==============  ===================================================================
     Action          ``Box(action_low, action_high, (N,), float32)``: all gains ``u``;
                     clipped to the bounds; NaN/inf or a wrong shape raise ``ValueError``

@@ -87,7 +87,7 @@ class KuramotoNetwork:
             self.grid = grid = load_grid(cfg.grid, **cfg.grid_params)
             self.graph = grid.graph()
             self.inertia, self.damping, self.theta_star = (
-                torch.as_tensor(v, device=self.device, dtype=self.dtype)
+                torch.tensor(v, device=self.device, dtype=self.dtype)
                 for v in (grid.inertia, grid.damping, grid.theta_star)
             )
         else:
@@ -175,7 +175,7 @@ class KuramotoNetwork:
         """
         shape = (*batch_shape, self.n_agents)
         if self.grid is not None:  # the injections P of the grid: fixed, nothing drawn
-            return torch.as_tensor(self.grid.power, dtype=torch.float64).expand(shape).clone()
+            return torch.tensor(self.grid.power, dtype=torch.float64).expand(shape).clone()
         seed = self.config.omega_seed
         if seed is not None:
             if self._fixed_omega is None:
@@ -212,7 +212,7 @@ class KuramotoNetwork:
             theta = cfg.theta_scale * (2.0 * draw - 1.0)
         x = cfg.x_std * torch.randn(shape, generator=generator, dtype=torch.float64)
         if self.grid is not None:
-            theta = theta + torch.as_tensor(self.grid.theta_star, dtype=torch.float64)
+            theta = theta + torch.tensor(self.grid.theta_star, dtype=torch.float64)
         return theta, x
 
     def sample_initial_state(

@@ -45,7 +45,9 @@ class KuramotoParallelEnv(ParallelEnv):
 
     Dynamics: paper eq. (passive_kuramoto) (second-order plant, default) or eq. (kuramoto), stepped
     by :mod:`kuramoto_env.physics` with the gain held over each period ``dt``. A positive gain is
-    attractive (synchronising).
+    attractive (synchronising). With ``plant="swing", grid=...`` (ids ``grid_frequency{9,39,118}_v0``)
+    the network is a power grid reduced to its generator buses, one agent per bus, and the action is
+    the power ``u_i`` injected at machine ``i`` (p.u.; ``docs/grids.md``).
 
     ==================  ===========================================================================
     Agents              ``oscillator_0 .. oscillator_{N-1}``

@@ -102,6 +102,11 @@ class GridModel:
     f_hz: float
     params: dict[str, float]
 
+    def __post_init__(self) -> None:
+        for value in vars(self).values():  # shared through load_grid's cache: read-only arrays
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
     @property
     def n_nodes(self) -> int:
         """Number of generator buses ``N``."""

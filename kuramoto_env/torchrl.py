@@ -32,7 +32,8 @@ class KuramotoTorchEnv(EnvBase):
 
     Dynamics: paper eq. (passive_kuramoto) (default) or eq. (kuramoto), via
     :func:`kuramoto_env.physics.plant_step`; a positive gain is attractive. Same physics, reward,
-    observation layout and episode end as :class:`~kuramoto_env.KuramotoParallelEnv`.
+    observation layout and episode end as :class:`~kuramoto_env.KuramotoParallelEnv`. With
+    ``plant="swing", grid=...``: a power grid, the action an injected power (``docs/grids.md``).
 
     ==============================  ==============================================================
     ``("agents", "action")``        ``(B, N, 1)`` gain ``u_i``, spec ``Bounded(action_low,

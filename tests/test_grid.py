@@ -59,7 +59,9 @@ def test_loader_parameters_and_errors():
         heavy.damping, base.damping / 2
     )
     assert np.array_equal(heavy.coupling, base.coupling)
-    assert load_grid("case39") is base  # cached
+    assert load_grid("case39") is base  # cached, so read-only
+    with pytest.raises(ValueError, match="read-only"):
+        base.power[0] = 1.0
     sparse = base.comm_graph(0.5)
     assert nx.is_connected(sparse) and sparse.number_of_edges() < base.graph().number_of_edges()
     assert base.comm_graph().number_of_edges() == base.graph().number_of_edges() == 45
@@ -125,14 +127,14 @@ def test_network_constants_and_the_operating_point_at_rest():
     assert net.n_agents == 10 and net.edges.n_edges == 90
     core = EpisodeCore(net)
     core.reset(options={"theta": grid.theta_star, "x": np.zeros(10)})
-    assert torch.allclose(core.omega, torch.as_tensor(grid.power))  # omega carries P
+    assert torch.allclose(core.omega, torch.tensor(grid.power))  # omega carries P
     assert float(core.coupling) == 1.0
     for _ in range(20):
         out = core.step(torch.zeros(10, dtype=F64))
     assert float((out.theta - net.theta_star).abs().max()) < 1e-12
     assert float(out.x.abs().max()) < 1e-12 and float(out.reward.abs().max()) < 1e-20
     # the coupling graph's edge weights are K_ij and the physics' power balance holds at theta*
-    assert torch.allclose(electrical_power(net.theta_star, net.edges), torch.as_tensor(grid.power))
+    assert torch.allclose(electrical_power(net.theta_star, net.edges), torch.tensor(grid.power))
     # initial conditions are drawn around theta*
     core.reset(seed=3)
     assert float((core.theta - net.theta_star).abs().max()) < 10 * GRID_TASK["theta_scale"]
