@@ -18,11 +18,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) -m train demo --out runs/demo
 
-# The tables of docs/results.md: trains every run of the plan that runs/results lacks (long).
+# docs/results.md: the benchmark (train.study). Trains every run of its plan that runs/study lacks
+# (two processes; an interrupted run resumes), chooses the references on validation, evaluates on
+# test once, rewrites the tables and figures. About 6 hours on 2 cores from nothing.
 results: $(STAMP)
-	$(PY) -m train results --runs runs/results --out docs/results.md
+	$(PY) -m train results --runs runs/study --out docs/results.md --figures docs/figures --workers 2
 
-# Every figure under docs/figures from the runs in runs/results (missing paper runs are trained).
+# The paper-reproduction figures under docs/figures from runs/results (missing paper runs are trained).
 figures: $(STAMP)
 	$(PY) -m train figures --runs runs/results --out docs/figures
 

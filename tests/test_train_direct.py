@@ -193,7 +193,7 @@ def test_trained_ph_controller_keeps_its_structural_guarantees():
     assert torch.count_nonzero(jb - torch.diag(torch.diag(jb))) == 0
 
 
-@pytest.mark.parametrize("policy", ["centralised_mlp", "distributed_mlp", "gru"])
+@pytest.mark.parametrize("policy", ["centralised_mlp", "distributed_mlp", "gru", "shared_ph"])
 def test_baselines_train_with_the_same_trainer(policy):
     cfg = tiny_config(policy=policy, epochs=5, batch_size=0, hidden=8, lr=0.02)
     _, metrics = train(cfg, progress=False)

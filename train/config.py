@@ -43,7 +43,7 @@ __all__ = [
     "config_to_json",
 ]
 
-PolicyName = Literal["ph", "centralised_mlp", "distributed_mlp", "gru"]
+PolicyName = Literal["ph", "centralised_mlp", "distributed_mlp", "gru", "shared_ph"]
 Hamiltonian = Literal["logcosh", "quadratic"]
 AlphaBound = Literal["schur", "collatz", "exact"]
 ControllerStep = Literal["euler", "rk4", "discrete_gradient"]
@@ -53,6 +53,8 @@ Algo = Literal["mappo", "ippo"]
 
 POLICIES = get_args(PolicyName)
 """Policy names, the same for every trainer."""
+PH_POLICIES = ("ph", "shared_ph")
+"""The policies with the pH structure (they read the pH fields of :class:`PolicyConfig`)."""
 
 
 def _check_fields(cfg: Any) -> None:
@@ -116,7 +118,8 @@ class PolicyConfig:
 
     policy: PolicyName = "ph"
     """``ph`` (the pH controller, eq. Controller), ``centralised_mlp``, ``distributed_mlp`` (shared
-    weights over neighbourhoods) or ``gru`` (distributed, discrete-time)."""
+    weights over neighbourhoods), ``gru`` (distributed, discrete-time) or ``shared_ph`` (the pH
+    controller with one set of weights for every agent, which runs on any graph)."""
     epsilon: float = 0.85
     """pH controller's output strict passivity index: L2 gain <= 1/epsilon (the paper: 0.85)."""
     state_dim: int = 2
@@ -141,7 +144,7 @@ class PolicyConfig:
     def _check_policy(self) -> None:
         _positive(self, "epsilon", "state_dim", "init_scale", "hidden")
         _non_negative(self, "amplitude")
-        if self.policy == "ph" and self.amplitude and self.hamiltonian != "logcosh":
+        if self.policy in PH_POLICIES and self.amplitude and self.hamiltonian != "logcosh":
             raise ConfigError("amplitude > 0 exists for hamiltonian='logcosh' only")
 
     @property
@@ -149,7 +152,7 @@ class PolicyConfig:
         """Fields that the run's policy never reads (changing them cannot change its numbers)."""
         ph = ("epsilon", "state_dim", "hamiltonian", "alpha_bound", "bias", "amplitude")
         ph += ("init_scale", "controller_step")
-        return ("hidden",) if self.policy == "ph" else ph
+        return ("hidden",) if self.policy in PH_POLICIES else ph
 
 
 @dataclass(frozen=True)

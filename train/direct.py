@@ -157,14 +157,21 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
     """The policy named by ``cfg.policy``, built from :mod:`ph_policy` on the communication ``graph``.
 
     ``ph``: :class:`ph_policy.PortHamiltonianController` (eq. Controller; learned ``J``, ``Lambda``,
-    block-sparse ``G`` on the graph's pattern, log-cosh Hamiltonian, ``epsilon``). Baselines:
+    block-sparse ``G`` on the graph's pattern, log-cosh Hamiltonian, ``epsilon``); ``shared_ph``:
+    :class:`ph_policy.SharedPortHamiltonianController`, the same with one set of weights for every
+    agent (``G`` blocks by role, degree-normalised), which runs on any graph. Baselines:
     :class:`ph_policy.CentralisedMLP`, :class:`ph_policy.DistributedMLP` (shared weights) and
     :class:`ph_policy.DistributedGRU`, with ``cfg.hidden`` units. All are seeded with ``seed``.
     """
     env = cfg.env
     kw = {"seed": cfg.seed, "device": env.device, "dtype": env.torch_dtype}
-    if cfg.policy == "ph":
-        return ph_policy.PortHamiltonianController(
+    if cfg.policy in ("ph", "shared_ph"):
+        cls = (
+            ph_policy.PortHamiltonianController
+            if cfg.policy == "ph"
+            else ph_policy.SharedPortHamiltonianController
+        )
+        return cls(
             graph,
             state_dim=cfg.state_dim,
             epsilon=cfg.epsilon,

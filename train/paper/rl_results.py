@@ -4,9 +4,9 @@
 every run of :data:`RL_PLAN` whose folder lacks ``metrics.json`` (an interrupted run resumes from
 its checkpoint), then rewrites the generated block of the markdown file (between
 ``<!-- BEGIN rl table -->`` and ``<!-- END rl table -->``; the prose around it is kept) and the
-figure ``docs/figures/rl_learning_curves.png``. The direct-training rows are read from the direct
-trainer's ``benchmark`` runs (``runs/results/benchmark/<policy>/<topology>``, ``make results``);
-those that are missing are shown as "not run". ``--no-train`` only reads the runs.
+figure ``docs/figures/rl_learning_curves.png``. The direct-training rows are the direct trainer's
+``benchmark`` preset runs (``runs/results/benchmark/<policy>/<topology>``), trained too when
+missing; with ``--no-train`` only what exists is read (a missing row is "not run").
 """
 
 from __future__ import annotations
@@ -268,9 +268,15 @@ def write_rl_results(
     if unknown:
         raise ValueError(f"unknown topologies {sorted(unknown)}; choose from {RL_TOPOLOGIES}")
     if train_missing:
+        from .figures import ensure_run
+
         for topo, algo, policy in RL_PLAN:
             if not topologies or topo in topologies:
                 ensure_rl_run(runs, topo, algo, policy, frames, progress=progress)
+        for topo in RL_TOPOLOGIES:  # the direct rows: the benchmark preset's runs
+            if not topologies or topo in topologies:
+                for policy in dict.fromkeys(p for _, p in RL_ALGO_POLICIES):
+                    ensure_run(direct_runs, "benchmark", policy, topo, progress=progress)
     text = out.read_text() if out.exists() else "# RL baselines\n"
     text = _replace_block(text, "rl table", rl_table(runs, direct_runs))
     text = _replace_block(text, "constant gains", constant_gain_table())

@@ -78,19 +78,17 @@ class Entry:
 def plan_entries(tasks: list[str] | None = None) -> list[Entry]:
     """Every run, in order of priority: direct rows, then RL rows, then the effort sweep.
 
-    Within the direct rows a graph's three seeds come before the next graph, so that a partial
-    plan completes whole rows first.
+    The direct rows go graph by graph (every task's first graph, then every task's second, ...),
+    all seeds of a graph together, so that a partial plan completes whole tables first.
     """
     names = list(TASKS) if not tasks else tasks
     out: list[Entry] = []
-    for name in names:
-        task = get_task(name)
-        out += [
-            Entry(name, topo, pol, s)
-            for topo in task.topologies
-            for s in task.seeds
-            for pol in task.policies
-        ]
+    for i in range(max(len(get_task(n).topologies) for n in names)):
+        for name in names:
+            task = get_task(name)
+            if i < len(task.topologies):
+                topo = task.topologies[i]
+                out += [Entry(name, topo, p, s) for s in task.seeds for p in task.policies]
     for name in names:
         task = get_task(name)
         if task.rl is not None:
@@ -137,11 +135,6 @@ def ensure(runs: Path, e: Entry, progress: bool = True) -> Path:
 
             train_rl(cfg, out=out, resume=resume, progress=progress)
     return out
-
-
-def _train_all(runs: Path, entries: list[Entry], progress: bool = False) -> None:
-    for e in entries:
-        ensure(runs, e, progress=progress)
 
 
 # --------------------------------------------------------------------------- references
@@ -520,14 +513,17 @@ def write_study(
         missing = [e for e in plan_entries(names) if not (run_dir(runs, e) / METRICS_FILE).exists()]
         missing = missing if max_runs is None else missing[:max_runs]
         if workers > 1 and len(missing) > 1:
+            import functools
             import multiprocessing
 
-            ctx = multiprocessing.get_context("spawn")
-            shares = [(runs, missing[i::workers]) for i in range(workers)]
-            with ctx.Pool(workers) as pool:
-                pool.starmap(_train_all, shares)
+            # each process takes the next missing run when it is free (chunks of one)
+            job = functools.partial(ensure, runs, progress=False)
+            with multiprocessing.get_context("spawn").Pool(workers) as pool:
+                for _ in pool.imap_unordered(job, missing, chunksize=1):
+                    pass
         else:
-            _train_all(runs, missing, progress)
+            for e in missing:
+                ensure(runs, e, progress=progress)
     text = out.read_text() if out.exists() else "# Results\n"
     written = []
     for name in names:

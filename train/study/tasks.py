@@ -35,6 +35,9 @@ __all__ = [
     "split_seed",
 ]
 
+BENCHMARK_POLICIES = ("ph", "centralised_mlp", "distributed_mlp", "gru")
+"""The trained policies of every task (fixed here: a policy added to the trainers is not silently
+added to the plan)."""
 TRAIN_SEEDS = (0, 1, 2)
 """Training seeds of every row: the training conditions and the parameters' initialisation."""
 VALIDATION_SEED = 50_000
@@ -67,7 +70,7 @@ class Task:
     summary: str
     config: TrainConfig
     topologies: tuple[str, ...] = TOPOLOGIES
-    policies: tuple[str, ...] = POLICIES
+    policies: tuple[str, ...] = BENCHMARK_POLICIES
     seeds: tuple[int, ...] = TRAIN_SEEDS
     n_val: int = 256
     n_test: int = 256
@@ -78,6 +81,10 @@ class Task:
     pareto_policies: tuple[str, ...] = ("ph", "distributed_mlp")
 
     def __post_init__(self) -> None:
+        if set(self.policies) - set(POLICIES):
+            raise ConfigError(
+                f"{self.name}: unknown policies {sorted(set(self.policies) - set(POLICIES))}"
+            )
         bad = set(self.seeds) & {VALIDATION_SEED, TEST_SEED}
         if bad or VALIDATION_SEED == TEST_SEED:
             raise ConfigError(
@@ -189,6 +196,7 @@ TASKS: dict[str, Task] = {
             "so a constant gain is expected to do as well as any feedback."
         ),
         config=PRESETS["paper"].replace(omega_seed=0, preset="paper-v1"),
+        topologies=("watts_strogatz", "square_lattice", "erdos_renyi", "complete"),
         gains=(0.0, 1.0, 3.0, 10.0, 20.0, 30.0, 50.0, 100.0),
     ),
 }
