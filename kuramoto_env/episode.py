@@ -411,12 +411,8 @@ class EpisodeCore:
                 continue
             if value is None:
                 continue
-            try:
-                t = (
-                    value
-                    if isinstance(value, Tensor)
-                    else torch.as_tensor(np.asarray(value, float))
-                )
+            try:  # a copy of an array (it may be read-only, e.g. a GridModel's theta_star)
+                t = value if isinstance(value, Tensor) else torch.as_tensor(np.array(value, float))
             except (TypeError, ValueError):
                 raise ValueError(f"reset option {key!r} must be an array of numbers") from None
             if not (t.is_floating_point() or t.dtype in (torch.int32, torch.int64)):
