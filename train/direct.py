@@ -98,6 +98,9 @@ class Problem:
         k_c: critical coupling ``K_c``; ``coupling = K / N`` with ``K = coupling_scale K_c``.
         train_theta0, train_x0: ``(S, N)`` training initial conditions.
         test_theta0, test_x0: ``(n_test, N)`` held-out initial conditions (another seed).
+        inertia, damping: ``(N,)`` ``M`` and ``D`` of the swing plant (``plant="swing"``, a power
+            grid; ``omega`` then holds the injections ``P``, ``coupling`` the factor on ``K_ij``
+            and ``k_c`` is NaN); ``None`` for the Kuramoto plants.
     """
 
     network: KuramotoNetwork
@@ -111,6 +114,8 @@ class Problem:
     train_x0: Tensor
     test_theta0: Tensor
     test_x0: Tensor
+    inertia: Tensor | None = None
+    damping: Tensor | None = None
 
 
 def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | None = None):
@@ -120,19 +125,26 @@ def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | 
     the law every env of this configuration draws from: the training set continues the generator
     of ``seed`` after ``omega``, the held-out set is the first draw of ``test_seed``'s generator.
     ``n_test`` and ``test_seed`` override the configuration's (for :func:`train.evaluation`).
+    With a power grid (``plant="swing"``) ``omega`` is the grid's fixed injections ``P`` (nothing
+    drawn), the coupling is the factor on ``K_ij`` (not divided by ``N``) and the initial phases are
+    drawn around the operating point ``theta*``.
     """
     env = run_env_config(cfg)
     network = KuramotoNetwork(env)
     gen = new_generator(cfg.seed)
-    if cfg.env.omega_seed is None:
+    if network.grid is not None:
+        omega64 = network.sample_omega((), gen)  # P; the generator is not used
+        k_c, coupling = math.nan, float(network.coupling(omega64))
+    elif cfg.env.omega_seed is None:
         # omega_seed = seed: omega is the first draw of the run's generator
         omega64 = network.config.omega_std * torch.randn(
             env.n_agents, generator=gen, dtype=torch.float64
         )
     else:
         omega64 = network.sample_omega((), gen)
-    k_c = float(network.critical_coupling(omega64))
-    coupling = float(network.coupling(omega64)) / env.n_agents
+    if network.grid is None:
+        k_c = float(network.critical_coupling(omega64))
+        coupling = float(network.coupling(omega64)) / env.n_agents
     omega = network.to_physics(omega64)
     train_theta0, train_x0 = network.sample_initial_state((cfg.n_train,), gen, omega64)
     seed = cfg.resolved_test_seed(cfg.env) if test_seed is None else test_seed
@@ -150,6 +162,8 @@ def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | 
         train_x0=train_x0,
         test_theta0=test_theta0,
         test_x0=test_x0,
+        inertia=network.inertia,
+        damping=network.damping,
     )
 
 
@@ -205,6 +219,9 @@ def rollout(
     over that many time segments (:func:`train.rollout.closed_loop_rollout`).
     """
     env = cfg.env
+    swing = {}
+    if env.plant == "swing":
+        swing = {"inertia": problem.inertia, "damping": problem.damping}
     if gradient == "adjoint":
         return adjoint_rollout(
             policy,
@@ -234,6 +251,7 @@ def rollout(
         record=record,
         policy_method=cfg.controller_step,
         segments=cfg.segments,
+        **swing,
     )
 
 
@@ -484,7 +502,7 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
     tr = rollout(cfg, problem, policy, problem.train_theta0, problem.train_x0)
     n_hold = cfg.n_steps * cfg.hold_factor
     te = rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0, n_hold, record=True)
-    on_freq = cfg.env.cost_on == "frequency"
+    on_freq = cfg.env.cost_on != "phase"  # "deviation" (swing plant) is on the frequencies too
     r_phase, r_freq = order_parameter(te.theta), order_parameter(te.x)
     r = r_freq if on_freq else r_phase  # (n_hold + 1, n_test)
     r_T, r_hold = r[cfg.n_steps], r[-1]
@@ -555,16 +573,19 @@ def _fine_step_check(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> d
     if is_discrete_time(policy) or not cfg.fine_check:
         return {"r_final_test_mean_fine": math.nan, "r_hold_test_mean_fine": math.nan}
     step = "euler" if cfg.controller_step == "rk4" else cfg.controller_step
+    # the swing plant keeps its integrator: forward Euler amplifies its lightly damped modes unless
+    # dt is about 2 ms (docs/grids.md)
+    integrator = cfg.env.integrator if cfg.env.plant == "swing" else "euler"
     fine = cfg.replace(
         dt=cfg.env.dt / FINE_FACTOR,
         max_steps=cfg.n_steps * FINE_FACTOR,
-        integrator="euler",
+        integrator=integrator,
         controller_step=step,
     )
     n = cfg.n_steps * FINE_FACTOR
     theta0, x0 = problem.test_theta0[:FINE_ICS], problem.test_x0[:FINE_ICS]
     ro = rollout(fine, problem, policy, theta0, x0, n_steps=n * cfg.hold_factor, record=True)
-    z = ro.x if cfg.env.cost_on == "frequency" else ro.theta
+    z = ro.x if cfg.env.cost_on != "phase" else ro.theta
     return {
         "r_final_test_mean_fine": float(order_parameter(z[n]).mean()),
         "r_hold_test_mean_fine": float(order_parameter(z[-1]).mean()),

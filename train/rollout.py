@@ -1,4 +1,4 @@
-r"""The closed loop (Kuramoto plant + policy) as one differentiable rollout, and the paper's cost.
+r"""The closed loop (Kuramoto or swing plant + policy) as one differentiable rollout, and the paper's cost.
 
 Loop closure (sampled data, zero-order hold), for ``k = 0 .. n_steps - 1``::
 
@@ -21,6 +21,19 @@ held over ``[t_k, t_{k+1})``)::
 The ``1/N`` is the authors' normalisation; it does not change the minimiser. As ``dt -> 0`` the sum
 tends to ``(1/T) int_0^T l dt``, which :func:`adjoint_rollout` integrates exactly (up to the ODE
 solver's tolerance) over the continuous-time closed loop, with gradients by the adjoint method.
+
+Swing plant (``plant="swing"``, a power grid; ``docs/grids.md``): ``M_i theta_i'' + D_i theta_i' =
+P_i - sum_j K_ij sin(theta_i - theta_j) + u_i + w_i`` with the plant's ``inertia`` ``M`` and
+``damping`` ``D`` passed as keywords, ``omega`` read as the injections ``P`` and ``coupling`` as the
+factor on ``K_ij`` (1 for a grid). The same negative feedback: the controller's output ``u_c`` (fed
+with ``y = theta'`` in rad/s) enters as the injection ``plant_gain(u_c) = -u_c`` (p.u.), so a
+passive controller adds damping, and droop ``u = -k y`` is the controller ``u_c = k y``. Its stage
+cost is the frequency deviation (``cost_on="deviation"``, the envs' ``x_i^2``)::
+
+    J = mean_S (1 / n_steps) sum_{k=1}^{n_steps} (1/N) [ |x_k|^2 + beta |u_{k-1}|^2 ]
+
+A disturbance ``w`` (e.g. the loss of a machine's power from ``t = 0``: ``w_i = -P_g,i``) is held
+over the whole rollout. The swing plant always runs the generic step-by-step loop.
 
 Memory of backpropagation: autograd keeps every step's edge-sized terms (``|E| x B`` per step, for
 the plant step and for the disagreement of the cost), ``O(|E| B n_steps)`` in all. With
@@ -70,8 +83,9 @@ __all__ = [
     "COST_ON",
 ]
 
-COST_ON = ("frequency", "phase")
-"""The signal of the cost and of ``r``: the vocabulary of ``kuramoto_env.KuramotoConfig.cost_on``."""
+COST_ON = ("frequency", "phase", "deviation")
+"""The signal of the cost and of ``r``: the vocabulary of ``kuramoto_env.KuramotoConfig.cost_on``
+(``"deviation"``: ``sum_i x_i^2``, the swing plant's frequency-deviation cost)."""
 
 
 @dataclass
@@ -153,6 +167,10 @@ def closed_loop_rollout(
     fused: bool = True,
     segments: int = 1,
     plant_substeps: int = 1,
+    *,
+    inertia: Tensor | None = None,
+    damping: Tensor | None = None,
+    w: Tensor | None = None,
 ) -> Rollout:
     """Simulate the sampled-data closed loop and return the cost of eq. (opt_prob).
 
@@ -172,7 +190,8 @@ def closed_loop_rollout(
         n_steps: number of periods (``T = n_steps dt``).
         method: ``"euler"`` or ``"rk4"``, the plant's integrator within a period.
         beta: weight of ``|u|^2`` in the stage cost.
-        cost_on: ``"frequency"`` (authors' code) or ``"phase"`` (paper's text).
+        cost_on: ``"frequency"`` (authors' code), ``"phase"`` (paper's text) or ``"deviation"``
+            (``sum_i x_i^2``, the swing plant's; module docstring).
         record: keep the whole trajectory (for evaluation and figures) instead of the last state.
         policy_method: the policy's step method (see :func:`policy_step`); default ``method``.
         fused: run the loop through :func:`train.fused_rollout.ph_euler_rollout` (Euler
@@ -188,8 +207,15 @@ def closed_loop_rollout(
             of length ``dt / plant_substeps``, the policy still sampled every ``dt`` with its
             output held (zero-order hold): a more accurate plant under the same controller. ``1``:
             one plant step per period (what training uses). ``> 1`` runs the step-by-step path.
+        inertia: ``M`` of the swing plant, broadcastable to ``(*B, N)`` (p.u. s^2/rad); required
+            for ``plant="swing"``, refused otherwise.
+        damping: ``D`` of the swing plant, broadcastable to ``(*B, N)``
+            (p.u. s/rad), as ``inertia``.
+        w: a disturbance ``(*B, N)`` added to the plant's input, held over every step (for the
+            swing plant a power in p.u.); it runs the step-by-step path.
     """
     _check_cost_on(cost_on)
+    plant_kw = _plant_keywords(plant, inertia, damping, w)
     if not (isinstance(plant_substeps, int) and plant_substeps >= 1):
         raise ValueError(f"plant_substeps must be an integer >= 1, got {plant_substeps!r}")
     bounds = segment_bounds(n_steps, segments)
@@ -198,7 +224,7 @@ def closed_loop_rollout(
     batch = theta0.shape[:-1]
     state = policy.initial_state(batch, device=theta0.device, dtype=theta0.dtype)
     signals = None
-    fused = fused and plant_substeps == 1
+    fused = fused and plant_substeps == 1 and w is None
     if plant_substeps > 1 and torch.is_grad_enabled() and len(bounds) > 2:
         raise ValueError("plant_substeps > 1 cannot be combined with segments > 1 (checkpointing)")
     if fused and len(bounds) == 2 and can_fuse_dg(policy, plant, method, policy_method, coupling):
@@ -219,6 +245,7 @@ def closed_loop_rollout(
     elif torch.is_grad_enabled() and len(bounds) > 2:
         # Checkpointing over time: each segment's forward runs again in the backward pass.
         step = (policy, plant, omega, edges, coupling, dt, method, policy_method, structure)
+        step += (plant_kw,)
         theta, x = theta0, x0
         thetas, xs, us = [theta0[None]], [x0[None]], []
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
@@ -247,7 +274,9 @@ def closed_loop_rollout(
             state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
             gain = plant_gain(u)
             for _ in range(plant_substeps):
-                theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, h, method)
+                theta, x = plant_step(
+                    plant, theta, x, gain, omega, edges, coupling, h, method, **plant_kw
+                )
             if stacked:
                 thetas.append(theta)
                 xs.append(x)
@@ -258,9 +287,11 @@ def closed_loop_rollout(
             theta_all, x_all, u_all = torch.stack(thetas), torch.stack(xs), torch.stack(us)
         else:
             theta_all, x_all, u_all = thetas, xs, us
-    z = x_all[1:] if cost_on == "frequency" else theta_all[1:]  # (n_steps, *B, N)
+    z = x_all[1:] if cost_on != "phase" else theta_all[1:]  # (n_steps, *B, N)
     u_sq = (u_all * u_all).sum(-1)  # (n_steps, *B)
-    if torch.is_grad_enabled() and z.requires_grad and len(bounds) > 2:
+    if cost_on == "deviation":
+        stage = (z * z).sum(-1)  # sum_i x_i^2, no edge terms
+    elif torch.is_grad_enabled() and z.requires_grad and len(bounds) > 2:
         # the disagreement's edge terms of one segment at a time, recomputed in the backward pass
         stage = torch.cat(
             [
@@ -274,7 +305,7 @@ def closed_loop_rollout(
         stage = stage + beta * u_sq
     cost_per_ic = stage.mean(0) / edges.n_nodes
     energy = dt * u_sq.sum(0)
-    z_final = z[-1] if n_steps else (x0 if cost_on == "frequency" else theta0)
+    z_final = z[-1] if n_steps else (x0 if cost_on != "phase" else theta0)
     return Rollout(
         cost=cost_per_ic.mean(),
         cost_per_ic=cost_per_ic,
@@ -306,7 +337,7 @@ def _segment(state, theta, x, n, step):
     Returns ``(state, theta, x, thetas, xs, gains)`` with ``thetas``, ``xs``: the states after each
     step ``(n, *B, N)`` and ``gains`` the plant's inputs ``(n, *B, N)``.
     """
-    policy, plant, omega, edges, coupling, dt, method, policy_method, structure = step
+    policy, plant, omega, edges, coupling, dt, method, policy_method, structure, plant_kw = step
     own = policy_method in OWN_SAVED_STEPS and not is_discrete_time(policy)
     thetas, xs, us = [], [], []
     for _ in range(n):
@@ -317,11 +348,29 @@ def _segment(state, theta, x, n, step):
         ):
             state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
         gain = plant_gain(u)
-        theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, dt, method)
+        theta, x = plant_step(plant, theta, x, gain, omega, edges, coupling, dt, method, **plant_kw)
         thetas.append(theta)
         xs.append(x)
         us.append(gain)
     return state, theta, x, torch.stack(thetas), torch.stack(xs), torch.stack(us)
+
+
+def _plant_keywords(plant: str, inertia, damping, w) -> dict:
+    """The keywords of :func:`~kuramoto_env.physics.plant_step` beyond the Kuramoto plants' own.
+
+    Empty for a Kuramoto plant without ``w``, so those loops call the physics exactly as before.
+    """
+    if plant == "swing":
+        if inertia is None or damping is None:
+            raise ValueError("plant='swing' needs inertia= and damping= (the grid's M and D)")
+        kw = {"inertia": inertia, "damping": damping}
+    elif inertia is not None or damping is not None:
+        raise ValueError(f"inertia= and damping= belong to plant='swing', got plant={plant!r}")
+    else:
+        kw = {}
+    if w is not None:
+        kw["w"] = w
+    return kw
 
 
 STAGE_CHUNK = 1 << 24
@@ -396,6 +445,8 @@ def adjoint_rollout(
     from torchdiffeq import odeint_adjoint
 
     _check_cost_on(cost_on)
+    if cost_on == "deviation":
+        raise ValueError("the adjoint rollout has no cost_on='deviation'; use gradient='bptt'")
     if plant != "second_order":
         raise ValueError(
             f"the adjoint rollout supports plant='second_order' only, got {plant!r}; "
