@@ -1,0 +1,165 @@
+"""The swing plant in the trainers' closed loop and the grid tasks of train.grid."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import ph_policy
+from kuramoto_env import KuramotoConfig, KuramotoNetwork
+from kuramoto_env.physics import plant_step
+from train import direct
+from train import grid as G
+from train.config import TrainConfig
+from train.rollout import closed_loop_rollout
+from train.study.tasks import TEST_SEED, VALIDATION_SEED
+
+TINY = G.get_task("grid9-trip-v1").replace(
+    n_steps=12, n_train=4, n_validation=6, n_test=5, epochs=4
+)
+
+
+@pytest.fixture(scope="module")
+def case9():
+    return G.build(TINY)
+
+
+def _hand_cost(problem, gains, cond, beta, n_steps):
+    """The cost J of droop ``u = -k x`` computed step by step from the physics."""
+    net, dt = problem.network, problem.task.dt
+    theta, x = cond.theta0, cond.x0
+    total = torch.zeros(len(cond), dtype=torch.float64)
+    for _ in range(n_steps):
+        u = -gains * x
+        theta, x = plant_step(
+            "swing",
+            theta,
+            x,
+            u,
+            problem.power,
+            net.edges,
+            1.0,
+            dt,
+            "rk4",
+            cond.w,
+            inertia=net.inertia,
+            damping=net.damping,
+        )
+        total = total + ((x * x).sum(-1) + beta * (u * u).sum(-1)) / problem.n_agents
+    return total / n_steps
+
+
+def test_swing_cost_equals_hand_computation(case9):
+    cond = G.draw_conditions(case9, "train", 0)
+    droop = G.Droop.from_kappa(case9.grid, 20.0)
+    ro = G.grid_rollout(case9, droop, cond, n_steps=5)
+    want = _hand_cost(case9, droop.gains, cond, TINY.beta, 5)
+    torch.testing.assert_close(ro.cost_per_ic, want, rtol=1e-13, atol=0)
+    # a positive droop gain lowers the deviation that no control leaves
+    none = G.grid_rollout(case9, ph_policy.ZeroGain(3), cond, n_steps=5)
+    assert float(ro.cost) < float(none.cost)
+
+
+def test_swing_gradients_reach_the_ph_parameters(case9):
+    cond = G.draw_conditions(case9, "train", 0)
+    policy = G.make_policy(case9, "ph", seed=0)
+    G.grid_rollout(case9, policy, cond).cost.backward()
+    for name, p in policy.named_parameters():
+        assert p.grad is not None and bool(torch.isfinite(p.grad).all()), name
+    assert float(policy.G.grad.abs().sum()) > 0
+
+
+def test_rollout_keywords_belong_to_their_plant(case9):
+    net = case9.network
+    cond = G.draw_conditions(case9, "train", 0)
+    args = (cond.theta0, cond.x0, case9.power, net.edges, 1.0, 0.05, 2)
+    with pytest.raises(ValueError, match="inertia= and damping="):
+        closed_loop_rollout(ph_policy.ZeroGain(3), "swing", *args, cost_on="deviation")
+    with pytest.raises(ValueError, match="belong to plant='swing'"):
+        closed_loop_rollout(ph_policy.ZeroGain(3), "second_order", *args, inertia=net.inertia)
+
+
+def test_splits_have_their_own_seeds(case9):
+    assert G.split_seed("validation") == VALIDATION_SEED
+    assert G.split_seed("test") == TEST_SEED
+    assert G.TRAIN_SEEDS == (0, 1, 2)
+    with pytest.raises(ValueError, match="validation or test seed"):
+        G.split_seed("train", TEST_SEED)
+    a = G.draw_conditions(case9, "validation")
+    b = G.draw_conditions(case9, "test")
+    assert not torch.equal(a.theta0[:5], b.theta0)
+    # a trip takes the machine's own dispatch: w_i = -P_g,i at the drawn machine only
+    p_g = torch.tensor(case9.grid.machine_power)
+    torch.testing.assert_close(-b.w.sum(-1), p_g[b.machine])
+
+
+def test_droop_is_chosen_on_validation_without_reading_test(case9, monkeypatch):
+    real = G.draw_conditions
+
+    def guarded(problem, split, seed=0):
+        if split == "test":
+            raise AssertionError("the droop choice read the test set")
+        return real(problem, split, seed)
+
+    monkeypatch.setattr(G, "draw_conditions", guarded)
+    kappa, costs = G.choose_droop(case9, kappas=(0.0, 5.0, 50.0))
+    assert kappa == min(costs, key=costs.get)
+    val = real(case9, "validation")
+    want = float(G.metrics(case9, G.Droop.from_kappa(case9.grid, kappa), val)["cost"].mean())
+    assert costs[kappa] == pytest.approx(want, rel=1e-12)
+
+
+def test_direct_trainer_on_the_swing_plant_decreases_the_cost():
+    env = KuramotoConfig(
+        plant="swing",
+        grid="case9",
+        cost_on="deviation",
+        integrator="rk4",
+        dt=0.05,
+        max_steps=12,
+        theta_scale=0.05,
+        x_std=0.5,
+        beta=0.1,
+        seed=0,
+    )
+    cfg = TrainConfig(
+        env=env,
+        policy="ph",
+        epsilon=0.1,
+        n_train=4,
+        n_test=4,
+        epochs=4,
+        lr=2e-2,
+        hold_factor=1,
+        fine_check=False,
+    )
+    problem = direct.build_problem(cfg)
+    net = KuramotoNetwork(env)
+    torch.testing.assert_close(problem.omega, torch.tensor(net.grid.power, dtype=torch.float32))
+    assert problem.coupling == 1.0 and math.isnan(problem.k_c)
+    _, metrics = direct.train(cfg, progress=False)
+    assert metrics["losses"][-1] < metrics["losses"][0]
+
+
+def test_grid_training_decreases_the_cost(case9):
+    _, info = G.train_policy(case9, "ph", seed=0)
+    assert info["losses"][-1] < info["losses"][0]
+    assert set(info["validation"]) == {0, 1, 2, 3, 4}
+
+
+def test_closed_loop_gain_of_a_ph_loop_is_below_the_passivity_bound(case9):
+    policy = G.make_policy(case9, "ph", seed=1)
+    out = G.closed_loop_gain(case9, policy, amplitude=0.5, n_steps=20, restarts=1, iterations=3)
+    assert 0 < out["gain"] <= out["bound"]
+    assert out["bound_zero_drop"] == pytest.approx(1 / float(case9.network.damping.min()))
+
+
+def test_bad_task_and_policy_names():
+    with pytest.raises(ValueError, match="unknown grid task"):
+        G.get_task("grid39-nope")
+    with pytest.raises(ValueError, match="event must be"):
+        TINY.replace(event="storm")
+    with pytest.raises(ValueError, match="droop gains"):
+        G.Droop(torch.tensor([1.0, -1.0]))
