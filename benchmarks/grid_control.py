@@ -1,0 +1,275 @@
+"""Frequency control of a grid task (``train.grid``): references, trained controllers, the guarantee.
+
+For the task (default ``grid39-trip-v1``: IEEE 39-bus, one machine, uniform over the ten, loses its
+mechanical power at ``t = 0``, small initial angle and frequency perturbations) the script
+
+1. chooses the droop ``kappa`` on the validation set;
+2. trains the pH controller and the distributed MLP directly, one run per seed (0, 1, 2);
+3. prints the test metrics of no control, droop and the trained policies (mean over the test
+   conditions; for the trained ones mean and [min, max] over the seeds);
+4. measures the closed-loop L2 gain ``w -> y`` of each loop (``ph_policy.analysis.l2_gain`` on
+   ``train.grid.ClosedLoop``) against the passivity bound;
+5. perturbs the weights (every parameter times 10, and fresh random pH controllers at
+   ``init_scale`` 1 and 10) and simulates the test trips for ``4 T``, and the unforced loop from
+   the test perturbations (``w = 0``), where ``S + H`` must not grow.
+
+One thread, float64, CPU; about 20 minutes for the default task (its 100 epochs per run).
+
+    python benchmarks/grid_control.py
+    python benchmarks/grid_control.py --task grid39-load-v1 --epochs 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import torch
+
+import ph_policy
+from train import grid as G
+
+
+def _row(name, values, spread=None):
+    cells = []
+    for key in ("cost", "deviation", "nadir_hz", "rocof_hz_s", "effort", "first_injection"):
+        v = values[key]
+        if spread is None:
+            cells.append(f"{v:.4g}")
+        else:
+            lo, hi = spread[key]
+            cells.append(f"{v:.4g} [{lo:.4g}, {hi:.4g}]")
+    return f"| {name} | " + " | ".join(cells) + " |"
+
+
+def _test_means(problem, policy, cond, method="euler"):
+    m = G.metrics(problem, policy, cond, policy_method=method)
+    return {k: float(v.mean()) for k, v in m.items()}
+
+
+def robustness(problem, policy, cond, unforced, n_steps, method, dt=None):
+    """Finite/bounded fraction of the tripped runs, their largest deviation, and the unforced storage."""
+    forced = G.simulate(problem, policy, cond, n_steps, method, dt=dt)
+    x = forced["x"]
+    peak = x.abs().amax((0, -1))  # (S,)
+    ok = torch.isfinite(peak) & (peak < 100.0)  # the envs' divergence threshold, rad/s
+    free = G.simulate(problem, policy, unforced, n_steps, method, w=False, dt=dt)
+    s = free["storage"]
+    finite = torch.isfinite(s).all(0)
+    last = x[-1].abs().amax(-1)
+    return {
+        "bounded": float(ok.double().mean()),
+        "peak_hz": float(peak[ok].median() / (2 * math.pi)) if ok.any() else math.inf,
+        "final_hz": float(last[ok].median() / (2 * math.pi)) if ok.any() else math.inf,
+        "storage_finite": float(finite.double().mean()),
+        "storage_peak": float((s.amax(0)[finite] / s[0][finite]).median())
+        if finite.any()
+        else math.inf,
+        "storage_ratio": float((s[-1][finite] / s[0][finite]).median())
+        if finite.any()
+        else math.inf,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="grid39-trip-v1", choices=sorted(G.TASKS))
+    parser.add_argument("--epochs", type=int, default=None, help="default: the task's")
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(G.TRAIN_SEEDS))
+    parser.add_argument("--gain-iterations", type=int, default=15)
+    parser.add_argument("--robust-ics", type=int, default=64, help="test conditions for step 5")
+    parser.add_argument("--fine", type=float, default=10.0, help="step factor of the fine check")
+    parser.add_argument("--save", default=None, help="save the trained policies in this folder")
+    parser.add_argument("--json", default=None, help="also write every number to this file")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    task = G.get_task(args.task)
+    problem = G.build(task)
+    out = {"task": task.name, "seeds": args.seeds}
+
+    kappa, val_costs = G.choose_droop(problem)
+    out["droop_validation"] = val_costs
+    print(
+        f"{task.name}: {task.grid}, {problem.n_agents} machines, event {task.event}, "
+        f"T = {task.horizon:g} s at dt = {task.dt:g} s (RK4), beta = {task.beta:g}"
+    )
+    print(
+        "droop on validation (J per kappa): "
+        + ", ".join(f"{k:g}: {v:.4g}" for k, v in val_costs.items())
+        + f"; chosen kappa = {kappa:g}"
+    )
+
+    test = G.draw_conditions(problem, "test")
+    rows = {
+        "none": _test_means(problem, G.make_policy(problem, "none"), test),
+        f"droop (kappa = {kappa:g})": _test_means(
+            problem, G.make_policy(problem, "droop", kappa=kappa), test
+        ),
+    }
+    trained = {}
+    for name in ("ph", "distributed_mlp"):
+        per_seed = []
+        for seed in args.seeds:
+            policy, info = G.train_policy(problem, name, seed, epochs=args.epochs)
+            trained[(name, seed)] = policy
+            if args.save:
+                Path(args.save).mkdir(parents=True, exist_ok=True)
+                ph_policy.save_policy(policy, Path(args.save) / f"{task.name}-{name}-{seed}.pt")
+            per_seed.append(_test_means(problem, policy, test))
+            print(
+                f"  trained {name} seed {seed}: best epoch {info['best_epoch']}, "
+                f"validation J {min(info['validation'].values()):.4g}, test J "
+                f"{per_seed[-1]['cost']:.4g} ({time.perf_counter() - t0:.0f} s)"
+            )
+        keys = per_seed[0].keys()
+        mean = {k: sum(r[k] for r in per_seed) / len(per_seed) for k in keys}
+        spread = {k: (min(r[k] for r in per_seed), max(r[k] for r in per_seed)) for k in keys}
+        rows[name] = (mean, spread)
+    out["test"] = {
+        k: v if isinstance(v, dict) else {"mean": v[0], "spread": v[1]} for k, v in rows.items()
+    }
+
+    print(f"\nTest ({task.n_test} conditions; trained: mean [min, max] over seeds {args.seeds})\n")
+    print(
+        "| policy | J | int \\|theta'\\|^2 dt | nadir (Hz) | max RoCoF (Hz/s) | int \\|u\\|^2 dt "
+        "| sum u at t = 0 (p.u.) |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for name, v in rows.items():
+        print(_row(name, v) if isinstance(v, dict) else _row(name, *v))
+
+    # -------------------------------------------------------------- measured gains vs the bound
+    print(
+        f"\nClosed-loop L2 gain w -> y (rad/s per p.u.), |w| = 1 p.u. s^0.5 from the operating "
+        f"point over {task.horizon:g} s; bound 1/min D = "
+        f"{1 / float(problem.network.damping.min()):.4g} (pH and droop loops)\n"
+    )
+    print("| loop | measured gain | bound (with storage released) |")
+    print("|---|---|---|")
+    gains = {}
+    loops = [
+        ("none", G.make_policy(problem, "none")),
+        (f"droop kappa={kappa:g}", G.make_policy(problem, "droop", kappa=kappa)),
+    ]
+    loops += [(f"{n} seed {s}", p) for (n, s), p in trained.items()]
+    s0 = args.seeds[0]
+    loops += [
+        (f"ph seed {s0} x10", G.perturbed(trained[("ph", s0)], 10.0)),
+        (f"distributed_mlp seed {s0} x10", G.perturbed(trained[("distributed_mlp", s0)], 10.0)),
+    ]
+    for name, policy in loops:
+        methods = ("euler", "discrete_gradient") if name.startswith("ph") else ("euler",)
+        for method in methods:
+            g = G.closed_loop_gain(
+                problem,
+                policy,
+                amplitude=1.0,
+                iterations=args.gain_iterations,
+                policy_method=method,
+            )
+            gains[f"{name} / {method}"] = g
+            passive = not name.startswith("distributed_mlp")
+            bound = f"{g['bound']:.4g}" if passive else "none (not passive)"
+            label = f"{name} ({method} step)" if name.startswith("ph") else name
+            print(f"| {label} | {g['gain']:.4g} | {bound} |")
+    fine_dt = task.dt / args.fine
+    n_fine = round(2.0 / fine_dt)
+    for name, policy in loops[-2:]:
+        method = "discrete_gradient" if name.startswith("ph") else "euler"
+        g = G.closed_loop_gain(
+            problem,
+            policy,
+            amplitude=1.0,
+            n_steps=n_fine,
+            iterations=max(1, args.gain_iterations // 2),
+            policy_method=method,
+            dt=fine_dt,
+        )
+        gains[f"{name} / {method} / dt {fine_dt:g}"] = g
+        passive = not name.startswith("distributed_mlp")
+        bound = f"{g['bound']:.4g}" if passive else "none (not passive)"
+        print(f"| {name} ({method} step, dt = {fine_dt:g} s, 2 s) | {g['gain']:.4g} | {bound} |")
+    out["gains"] = gains
+
+    # -------------------------------------------------------------- perturbed weights
+    n = min(args.robust_ics, task.n_test)
+    sub = G.Conditions(test.theta0[:n], test.x0[:n], test.w[:n], test.machine[:n])
+    horizon = 4 * task.n_steps
+    print(
+        f"\nPerturbed weights: the {n} first test trips over {horizon * task.dt:g} s, and the same "
+        "starts without disturbance (storage S + H)\n"
+    )
+    print(
+        "| controller | step | bounded runs | median peak \\|x\\| (Hz) | median final \\|x\\| (Hz) "
+        "| unforced: S + H finite | max S+H / S+H(0) | median S+H(end)/S+H(0) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    cases = []
+    for seed in args.seeds:
+        cases.append((f"pH trained seed {seed} x10", G.perturbed(trained[("ph", seed)], 10.0)))
+    for scale in (1.0, 10.0):
+        for seed in args.seeds:
+            cases.append(
+                (
+                    f"pH random init_scale {scale:g} seed {seed}",
+                    G.make_policy(
+                        problem.__class__(task.replace(init_scale=scale), problem.network),
+                        "ph",
+                        seed=seed,
+                    ),
+                )
+            )
+    for seed in args.seeds:
+        cases.append(
+            (f"MLP trained seed {seed} x10", G.perturbed(trained[("distributed_mlp", seed)], 10.0))
+        )
+        cases.append(
+            (
+                f"MLP trained seed {seed} x(-1)",
+                G.perturbed(trained[("distributed_mlp", seed)], -1.0),
+            )
+        )
+    robust = {}
+    for name, policy in cases:
+        methods = ("euler", "discrete_gradient") if name.startswith("pH") else ("euler",)
+        for method in methods:
+            r = robustness(problem, policy, sub, sub, horizon, method)
+            robust[f"{name} / {method}"] = r
+            print(
+                f"| {name} | {method} | {r['bounded']:.0%} | {r['peak_hz']:.3g} | {r['final_hz']:.3g} "
+                f"| {r['storage_finite']:.0%} | {r['storage_peak']:.3g} | {r['storage_ratio']:.3g} |"
+            )
+    out["robustness"] = robust
+
+    fine_n = round(5.0 / fine_dt)
+    print(
+        f"\nThe same at a {args.fine:g}x finer step (dt = {fine_dt:g} s, plant RK4 and controller "
+        f"discrete-gradient, 5 s): towards the continuous-time loop of the guarantee\n"
+    )
+    print(
+        "| controller | bounded runs | median peak \\|x\\| (Hz) | median final \\|x\\| (Hz) "
+        "| unforced: S + H finite | max S+H / S+H(0) | median S+H(end)/S+H(0) |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    fine = {}
+    for name, policy in cases:
+        method = "discrete_gradient" if name.startswith("pH") else "euler"
+        r = robustness(problem, policy, sub, sub, fine_n, method, dt=fine_dt)
+        fine[name] = r
+        print(
+            f"| {name} | {r['bounded']:.0%} | {r['peak_hz']:.3g} | {r['final_hz']:.3g} "
+            f"| {r['storage_finite']:.0%} | {r['storage_peak']:.3g} | {r['storage_ratio']:.3g} |"
+        )
+    out["robustness_fine"] = fine
+    print(f"\n({time.perf_counter() - t0:.0f} s)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2, default=float)
+
+
+if __name__ == "__main__":
+    main()
