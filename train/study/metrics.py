@@ -38,7 +38,7 @@ from ..config import TrainConfig
 from ..direct import Problem, build_problem
 from ..rollout import closed_loop_rollout
 
-__all__ = ["measure", "split_problem", "SUBSTEPS", "DIVERGED"]
+__all__ = ["measure", "split_cost", "split_problem", "SUBSTEPS", "DIVERGED"]
 
 SUBSTEPS = 10
 """RK4 steps of the plant per sampling period in the accurate-plant check."""
@@ -104,6 +104,14 @@ def _cost_on_horizon(cfg, ro, edges, k: int) -> Tensor:
 def _finite_mean(v: Tensor) -> float:
     v = torch.where(torch.isfinite(v), v, torch.full_like(v, math.inf))
     return float(v.mean())
+
+
+@torch.no_grad()
+def split_cost(cfg: TrainConfig, policy: nn.Module, seed: int, n: int) -> float:
+    """The task's cost ``J`` on ``[0, T]`` alone (what selection needs), mean over the split."""
+    problem = split_problem(cfg, seed, n)
+    ro = _run(cfg, problem, policy, cfg.env.plant, cfg.n_steps, cfg.env.integrator, 1)
+    return _finite_mean(ro.cost_per_ic)
 
 
 @torch.no_grad()

@@ -32,7 +32,7 @@ from ..config import RLConfig, _shared_fields
 from ..direct import train
 from ..evaluation import load_policy_and_config
 from ..runio import CONFIG_FILE, METRICS_FILE, read_json, write_json
-from .metrics import measure
+from .metrics import measure, split_cost
 from .tasks import TASKS, TEST_SEED, VALIDATION_SEED, Task, get_task
 
 __all__ = [
@@ -150,8 +150,9 @@ def choose_constant_gain(task: Task, topology: str, beta: float | None = None) -
     cfg = _reference_config(task, topology, beta)
     costs = {}
     for g in task.gains:
-        m = measure(cfg, ConstantGain(cfg.env.n_agents, gain=g), VALIDATION_SEED, task.n_val)
-        costs[g] = m["cost"]
+        costs[g] = split_cost(
+            cfg, ConstantGain(cfg.env.n_agents, gain=g), VALIDATION_SEED, task.n_val
+        )
     best = min(costs, key=lambda g: (costs[g], g))  # NaN never wins a min over finite costs
     return {"gain": best, "validation_cost": {f"{g:g}": c for g, c in costs.items()}}
 
@@ -214,7 +215,7 @@ def validation_cost(runs: Path, e: Entry) -> float | None:
 
     def compute():
         cfg, policy = load_policy_and_config(run_dir(runs, e))
-        return {"cost": measure(cfg, policy, VALIDATION_SEED, task.n_val)["cost"]}
+        return {"cost": split_cost(cfg, policy, VALIDATION_SEED, task.n_val)}
 
     return _cached(path, compute)["cost"]
 
