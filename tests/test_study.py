@@ -228,7 +228,7 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
     study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
     text = out.read_text()
     assert "Hand-written prose." in text and "stale" not in text
-    assert "| pH | 0 of 2 | not run" in text and "| incomplete |" in text
+    assert "Not run yet (0 of 2 seeds): pH, distributed MLP." in text and "| incomplete |" in text
     assert "| zero gain | 1 |" in text
     written = study_plan.write_study(runs, out, figs, tasks=[tiny.name], max_runs=2)
     assert all(p.exists() for p in written)

@@ -115,8 +115,11 @@ def split_cost(cfg: TrainConfig, policy: nn.Module, seed: int, n: int) -> float:
 
 
 @torch.no_grad()
-def measure(cfg: TrainConfig, policy: nn.Module, seed: int, n: int) -> dict:
-    """The row's numbers of ``policy`` on the ``n`` conditions drawn by ``seed`` (module docstring)."""
+def measure(cfg: TrainConfig, policy: nn.Module, seed: int, n: int, checks: bool = True) -> dict:
+    """The row's numbers of ``policy`` on the ``n`` conditions drawn by ``seed`` (module docstring).
+
+    ``checks=False`` leaves out the accurate-plant and first-order simulations (most of the time).
+    """
     k = cfg.n_steps
     n_hold = k * cfg.hold_factor
     record = getattr(policy, "solver_record", None)
@@ -140,13 +143,14 @@ def measure(cfg: TrainConfig, policy: nn.Module, seed: int, n: int) -> dict:
         "diverged": float(diverged.double().mean()),
         **_signals(ro, k, "", curves=True),
     }
-    acc = _run(cfg, problem, policy, cfg.env.plant, n_hold, "rk4", SUBSTEPS)
-    out["accurate_cost"] = _finite_mean(_cost_on_horizon(cfg, acc, problem.edges, k)[0])
-    out |= _signals(acc, k, "accurate_")
-    if cfg.env.plant == "second_order":
-        fo = split_problem(cfg, seed, n, plant="first_order")
-        first = _run(cfg, fo, policy, "first_order", n_hold, "rk4", SUBSTEPS)
-        out |= _signals(first, k, "first_order_")
+    if checks:
+        acc = _run(cfg, problem, policy, cfg.env.plant, n_hold, "rk4", SUBSTEPS)
+        out["accurate_cost"] = _finite_mean(_cost_on_horizon(cfg, acc, problem.edges, k)[0])
+        out |= _signals(acc, k, "accurate_")
+        if cfg.env.plant == "second_order":
+            fo = split_problem(cfg, seed, n, plant="first_order")
+            first = _run(cfg, fo, policy, "first_order", n_hold, "rk4", SUBSTEPS)
+            out |= _signals(first, k, "first_order_")
     record = getattr(policy, "solver_record", None)
     out |= (
         record.as_dict()

@@ -137,6 +137,12 @@ def ensure(runs: Path, e: Entry, progress: bool = True) -> Path:
     return out
 
 
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one process per core
+
+
 # --------------------------------------------------------------------------- references
 def _reference_config(task: Task, topology: str, beta: float | None = None):
     return task.run_config(topology, "distributed_mlp", task.seeds[0], beta)
@@ -276,17 +282,15 @@ _CHECKS = [
 ]
 
 
-def _table(runs: Path, task: Task, topology: str, columns) -> str:
+def _table(runs: Path, task: Task, topology: str, columns) -> tuple[str, list[str]]:
     rows = _rows(runs, task, topology)
     cols = [c for c in columns if c[1] is None or any(c[1] in m for _, ms, _ in rows for m in ms)]
     head = "| policy | seeds | " + " | ".join(c[0] for c in cols) + " |\n"
     head += "|---" * (len(cols) + 2) + "|\n"
-    lines = []
+    lines, missing = [], []
     for label, ms, planned in rows:
         if not ms:
-            lines.append(
-                f"| {label} | 0 of {planned} | " + " | ".join("not run" for _ in cols) + " |"
-            )
+            missing.append(label)
             continue
         cells = []
         for _, key, digits in cols:
@@ -298,7 +302,7 @@ def _table(runs: Path, task: Task, topology: str, columns) -> str:
                 cells.append(_fmt([m.get(key) for m in ms], digits))
         seeds = f"{len(ms)}" if planned == 1 else f"{len(ms)} of {planned}"
         lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + " |")
-    return head + "\n".join(lines)
+    return head + "\n".join(lines), missing
 
 
 def verdict(runs: Path, task: Task, topology: str) -> str:
@@ -365,6 +369,7 @@ def fig_pareto(runs: Path, task: Task, path: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(6, 4))
     colours = {"ph": "tab:red", "distributed_mlp": "tab:blue", "centralised_mlp": "tab:green"}
     base = task.config.env.beta
+    done = set()
     for pol in task.pareto_policies:
         xs, ys, xe, ye = [], [], [], []
         for b in task.betas:
@@ -375,6 +380,7 @@ def fig_pareto(runs: Path, task: Task, path: Path) -> Path | None:
             ms = [m for m in ms if m is not None]
             if not ms:
                 continue
+            done.add(b)
             e = [m["control_energy"] for m in ms]
             d = [m["cost"] - m["effort"] for m in ms]
             xs.append(sum(e) / len(e))
@@ -397,19 +403,23 @@ def fig_pareto(runs: Path, task: Task, path: Path) -> Path | None:
     pts = _cached(
         Path(runs) / task.name / topo / "constant-family" / TEST_FILE,
         lambda: {
-            f"{g:g}": measure(cfg, ConstantGain(cfg.env.n_agents, g), TEST_SEED, task.n_test)
+            f"{g:g}": measure(
+                cfg, ConstantGain(cfg.env.n_agents, g), TEST_SEED, task.n_test, checks=False
+            )
             for g in task.gains
             if g > 0
         },
     )
-    e = [m["control_energy"] for m in pts.values()]
-    d = [m["cost"] - m["effort"] for m in pts.values()]
+    family = [pts[g] for g in sorted(pts, key=float)]  # JSON keys: sort by the gain's value
+    e = [m["control_energy"] for m in family]
+    d = [m["cost"] - m["effort"] for m in family]
     ax.plot(e, d, "k.--", lw=0.8, label="constant gains")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("control energy int |u|^2 dt (test mean)")
     ax.set_ylabel("disagreement part of J (test mean)")
-    ax.set_title(f"{task.name}, {topo}: effort weights {', '.join(f'{b:g}' for b in task.betas)}")
+    shown = ", ".join(f"{b:g}" for b in sorted(done)) or "none trained yet"
+    ax.set_title(f"{task.name}, {topo}: trained at effort weights {shown}", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -435,7 +445,9 @@ def fig_r_bundles(runs: Path, task: Task, path: Path) -> Path:
         ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
         ax.set_title(topo, fontsize=9)
         ax.set_xlabel("t")
-        ax.set_ylabel(f"test-mean r(t) on the {signal}s")
+        ax.set_ylabel(
+            f"test-mean r(t) on the {'frequencies' if signal == 'frequency' else 'phases'}"
+        )
     axes[0].legend(fontsize=7, loc="lower right")
     fig.suptitle(f"{task.name}: one line per training seed", fontsize=10)
     fig.tight_layout()
@@ -469,9 +481,12 @@ def _task_block(runs: Path, task: Task, figures: Path, out: Path) -> tuple[str, 
     )
     written = []
     for topo in task.topologies:
+        main, missing = _table(runs, task, topo, _MAIN)
+        checks, _ = _table(runs, task, topo, _CHECKS)
         parts += ["", f"**{topo}**: test split, mean [min, max] over training seeds.", ""]
-        parts.append(_table(runs, task, topo, _MAIN))
-        parts += ["", _table(runs, task, topo, _CHECKS)]
+        parts += [main, "", checks]
+        if missing:
+            parts += ["", f"Not run yet (0 of {len(task.seeds)} seeds): {', '.join(missing)}."]
     fig = fig_r_bundles(runs, task, figures / f"study_{task.name}_r.png")
     written.append(fig)
     parts += ["", f"![r(t) on the test split, {task.name}]({_rel(fig, out)})"]
@@ -525,6 +540,21 @@ def write_study(
         else:
             for e in missing:
                 ensure(runs, e, progress=progress)
+    if workers > 1:  # every run is trained: read the test split of each, in parallel
+        import functools
+        import multiprocessing
+
+        todo = [
+            e
+            for e in plan_entries(names)
+            if (run_dir(runs, e) / METRICS_FILE).exists()
+            and not (run_dir(runs, e) / TEST_FILE).exists()
+        ]
+        if todo:
+            ctx = multiprocessing.get_context("spawn")
+            with ctx.Pool(workers, initializer=_one_thread) as pool:
+                for _ in pool.imap_unordered(functools.partial(test_metrics, runs), todo):
+                    pass
     text = out.read_text() if out.exists() else "# Results\n"
     written = []
     for name in names:
