@@ -3,8 +3,8 @@
 Every node applies the same plant gain ``u`` at every step (:class:`ph_policy.ConstantGain`),
 through the direct trainer's rollout on the preset's problem: the training cost of eq. (opt_prob)
 on the training conditions, and held-out r(T) mean / min and r(hold T) on all held-out conditions
-(r on the preset's cost signal, ``env.cost_on``). These are the constant-gain figures quoted in
-docs/results.md.
+(r on the preset's cost signal, ``env.cost_on``). The constant-gain references quoted in
+docs/rl.md; the benchmark of docs/results.md chooses its own on validation (:mod:`train.study`).
 
 Usage::
 

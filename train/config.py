@@ -448,7 +448,7 @@ PRESETS: dict[str, TrainConfig] = {
         lr=1e-2,
         lr_schedule="cosine",
         keep_best=True,
-        # pH only (docs/results.md): a learned Hamiltonian amplitude (the stored energy a large
+        # pH only: a learned Hamiltonian amplitude (the stored energy a large
         # output needs), smaller initial G and A, the tighter certified Collatz bound in alpha
         # (same guarantee, less surplus damping), and the controller advanced by the
         # discrete-gradient step (dissipative at every step: no forward-Euler oscillation to
@@ -468,7 +468,7 @@ PRESETS: dict[str, TrainConfig] = {
         lr=2e-2,
         lr_schedule="cosine",
         keep_best=True,
-        # pH only: L2 gain <= 1/0.05 = 20 instead of 1.18 (docs/results.md).
+        # pH only: L2 gain <= 1/0.05 = 20 instead of 1.18 (gains of the size the task needs).
         epsilon=0.05,
     ),
     "demo": TrainConfig(
@@ -482,7 +482,8 @@ PRESETS: dict[str, TrainConfig] = {
         fine_check=False,
     ),
 }
-"""The named presets of the direct trainer; ``docs/results.md`` says why each setting."""
+"""The named presets of the direct trainer; the comments say why each setting. The benchmark of
+docs/results.md uses its own versioned tasks (:mod:`train.study.tasks`)."""
 
 
 def get_preset(name: str) -> TrainConfig:

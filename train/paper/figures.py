@@ -1,4 +1,4 @@
-"""Figures of ``docs/results.md`` and of the demo, from trained runs (the paper pipeline).
+"""Paper-reproduction figures (``make figures``) and the demo, from trained runs.
 
 * :func:`fig_uncontrolled`: the uncontrolled network's ``r(t)`` (the paper's Fig. 1): the nominal
   coupling ``u = 1`` (``K = 0.1 K_c``) on the complete graph, first-order plant (phases) and
@@ -209,7 +209,7 @@ def fig_control(runs: Path, path: Path, preset: str = "paper") -> Path:
 
 
 def make_figures(runs: Path, out: Path, progress: bool = True) -> list[Path]:
-    """All figures of ``docs/results.md``; trains the missing ``paper`` pH runs first.
+    """All paper-reproduction figures; trains the missing ``paper`` pH runs first.
 
     The ``paper_multi`` and ``benchmark`` figures are drawn from whichever of their pH runs exist
     (``make results`` trains them); a graph without a run is marked "not trained".
