@@ -49,7 +49,7 @@ from kuramoto_env.physics import plant_step, swing_storage
 from ph_policy.analysis import l2_gain, theorem2_bound
 
 from .rollout import Rollout, closed_loop_rollout, policy_step
-from .study.tasks import TEST_SEED, VALIDATION_SEED
+from .study.tasks import SPLITS, split_seed
 
 __all__ = [
     "GridTask",
@@ -78,7 +78,6 @@ __all__ = [
     "METRICS",
 ]
 
-SPLITS = ("train", "validation", "test")
 TRAIN_SEEDS = (0, 1, 2)
 """Seeds of the trained policies (training conditions and initial parameters)."""
 KAPPAS = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0)
@@ -234,17 +233,6 @@ class GridProblem:
 def build(task: GridTask) -> GridProblem:
     """The plant of ``task`` (float64, CPU)."""
     return GridProblem(task, KuramotoNetwork(task.env_config()))
-
-
-def split_seed(split: str, seed: int = 0) -> int:
-    """The seed of a split: ``seed`` for training, the benchmark's fixed seeds otherwise."""
-    if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; choose one of {SPLITS}")
-    if split == "train":
-        if seed in (VALIDATION_SEED, TEST_SEED):
-            raise ValueError(f"training seed {seed} is a validation or test seed")
-        return seed
-    return VALIDATION_SEED if split == "validation" else TEST_SEED
 
 
 def draw_conditions(problem: GridProblem, split: str, seed: int = 0) -> Conditions:

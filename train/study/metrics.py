@@ -91,8 +91,8 @@ def _signals(ro, k: int, prefix: str, curves: bool = False) -> dict:
     return out
 
 
-def _cost_on_horizon(cfg, ro, edges, k: int) -> Tensor:
-    """``J`` per condition on ``[0, T]`` from a recorded rollout (the rollout's own stage cost)."""
+def _cost_on_horizon(cfg, ro, edges, k: int) -> tuple[Tensor, Tensor]:
+    """``J`` and its effort part per condition on ``[0, T]`` from a recorded rollout."""
     from ..rollout import _disagreement
 
     z = (ro.x if cfg.env.cost_on == "frequency" else ro.theta)[1 : k + 1]

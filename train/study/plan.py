@@ -21,6 +21,7 @@ run is a "not run" cell, never a number.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -143,6 +144,17 @@ def _one_thread() -> None:
     torch.set_num_threads(1)  # one process per core
 
 
+def _in_processes(workers: int, job, items: list) -> None:
+    """``job(item)`` for every item in ``workers`` processes, each taking the next when free."""
+    if not items:
+        return
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(workers, initializer=_one_thread) as pool:
+        for _ in pool.imap_unordered(job, items, chunksize=1):
+            pass
+
+
 # --------------------------------------------------------------------------- references
 def _reference_config(task: Task, topology: str, beta: float | None = None):
     return task.run_config(topology, "distributed_mlp", task.seeds[0], beta)
@@ -194,7 +206,7 @@ def test_metrics(runs: Path, e: Entry) -> dict | None:
     """The entry's numbers on the test split (computed once, then read from ``test.json``).
 
     ``None`` while the run is missing or unfinished. Also carries the run's training time and its
-    validation cost (from ``metrics.json``).
+    training solver failures (from ``metrics.json``).
     """
     out = run_dir(runs, e)
     if not (out / METRICS_FILE).exists():
@@ -213,7 +225,10 @@ def test_metrics(runs: Path, e: Entry) -> dict | None:
 
 
 def validation_cost(runs: Path, e: Entry) -> float | None:
-    """The run's own evaluation of its cost on the validation split (its ``metrics.json``)."""
+    """The run's cost ``J`` on the validation split, computed once (``validation.json``).
+
+    ``None`` while the run is missing or unfinished.
+    """
     path = run_dir(runs, e) / "validation.json"
     if not (run_dir(runs, e) / METRICS_FILE).exists():
         return None
@@ -234,12 +249,12 @@ def _agg(values: list[float]) -> tuple[float, float, float]:
     return sum(v) / len(v), min(v), max(v)
 
 
-def _fmt(values: list[float], digits: int = 4, spread: bool = True) -> str:
+def _fmt(values: list[float], digits: int = 4) -> str:
     mean, lo, hi = _agg(values)
     if math.isnan(mean):
         return "n/a"
     f = f"{{:.{digits}g}}" if abs(mean) >= 1e4 or (0 < abs(mean) < 1e-3) else f"{{:.{digits}f}}"
-    if not spread or len(values) < 2:
+    if len(values) < 2:
         return f.format(mean)
     return f"{f.format(mean)} [{f.format(lo)}, {f.format(hi)}]"
 
@@ -529,32 +544,18 @@ def write_study(
         missing = [e for e in plan_entries(names) if not (run_dir(runs, e) / METRICS_FILE).exists()]
         missing = missing if max_runs is None else missing[:max_runs]
         if workers > 1 and len(missing) > 1:
-            import functools
-            import multiprocessing
-
-            # each process takes the next missing run when it is free (chunks of one)
-            job = functools.partial(ensure, runs, progress=False)
-            with multiprocessing.get_context("spawn").Pool(workers) as pool:
-                for _ in pool.imap_unordered(job, missing, chunksize=1):
-                    pass
+            _in_processes(workers, functools.partial(ensure, runs, progress=False), missing)
         else:
             for e in missing:
                 ensure(runs, e, progress=progress)
     if workers > 1:  # every run is trained: read the test split of each, in parallel
-        import functools
-        import multiprocessing
-
         todo = [
             e
             for e in plan_entries(names)
             if (run_dir(runs, e) / METRICS_FILE).exists()
             and not (run_dir(runs, e) / TEST_FILE).exists()
         ]
-        if todo:
-            ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(workers, initializer=_one_thread) as pool:
-                for _ in pool.imap_unordered(functools.partial(test_metrics, runs), todo):
-                    pass
+        _in_processes(workers, functools.partial(test_metrics, runs), todo)
     text = out.read_text() if out.exists() else "# Results\n"
     written = []
     for name in names:

@@ -116,11 +116,15 @@ class Task:
         )
 
 
-def split_seed(split: str) -> int | None:
-    """The seed of the held-out split ``split`` (``None`` for ``train``: the run's own seed)."""
+def split_seed(split: str, seed: int = 0) -> int:
+    """The seed of a split: the training seed ``seed`` for ``train``, the fixed seeds otherwise."""
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose one of {SPLITS}")
-    return {"train": None, "validation": VALIDATION_SEED, "test": TEST_SEED}[split]
+    if split == "train":
+        if seed in (VALIDATION_SEED, TEST_SEED):
+            raise ValueError(f"training seed {seed} is a validation or test seed")
+        return seed
+    return VALIDATION_SEED if split == "validation" else TEST_SEED
 
 
 _DIRECT = dict(
