@@ -52,21 +52,37 @@ __all__ = [
 ]
 
 
-def neighbourhood_table(adjacency) -> tuple[np.ndarray, np.ndarray]:
+def neighbourhood_table(adjacency, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Padded neighbourhood table of a communication graph, self first.
 
     Args:
         adjacency: ``N x N`` array-like or undirected networkx graph (see
             :func:`~ph_policy.communication_pattern`).
+        width: the table's width ``1 + d`` (default ``1 + d_max`` of this graph); a larger width
+            pads more (what a policy trained on a graph of higher degree needs on this one).
 
     Returns:
-        ``index`` of shape ``(N, 1 + d_max)`` (int64): row ``i`` is ``i`` then its neighbours in
+        ``index`` of shape ``(N, width)`` (int64): row ``i`` is ``i`` then its neighbours in
         ascending order, padded with ``i``; ``mask`` of the same shape, ``True`` on real entries.
+
+    Raises:
+        ValueError: a ``width`` that is not an integer, or smaller than ``1 + d_max`` (a node
+            would lose neighbours).
     """
     pattern = communication_pattern(adjacency)
     n = pattern.shape[0]
     neigh = [[j for j in np.flatnonzero(pattern[i]) if j != i] for i in range(n)]
-    width = 1 + max(len(v) for v in neigh)
+    need = 1 + max(len(v) for v in neigh)
+    if width is None:
+        width = need
+    elif isinstance(width, bool) or not isinstance(width, (int, np.integer)):
+        raise ValueError(f"width must be an integer, got {width!r}")
+    elif width < need:
+        raise ValueError(
+            f"the graph has a node with {need - 1} neighbours; a neighbourhood of width {width} "
+            f"holds at most {width - 1}"
+        )
+    width = int(width)
     index = np.repeat(np.arange(n)[:, None], width, axis=1)
     mask = np.zeros((n, width), dtype=bool)
     for i, v in enumerate(neigh):
@@ -247,9 +263,9 @@ class CentralisedMLP(_StaticPolicy):
 class _Neighbourhood(nn.Module):
     """Gather each agent's padded neighbourhood of outputs plus the mask: ``(*B, N, D (m + 1))``."""
 
-    def __init__(self, adjacency, device=None):
+    def __init__(self, adjacency, device=None, width=None):
         super().__init__()
-        index, mask = neighbourhood_table(adjacency)
+        index, mask = neighbourhood_table(adjacency, width)
         rows = np.repeat(np.arange(index.shape[0]), index.shape[1])
         self.graph = graph_record(index.shape[0], rows[mask.reshape(-1)], index[mask])
         self.register_buffer("index", torch.as_tensor(index, device=device), persistent=False)
@@ -278,6 +294,8 @@ class DistributedMLP(_StaticPolicy):
         depth: number of hidden layers.
         activation: activation class (``nn.Tanh`` by default).
         seed, device, dtype: parameter initialisation and placement.
+        width: neighbourhood width ``1 + d`` (default ``1 + d_max`` of ``adjacency``; see
+            :func:`neighbourhood_table`); :meth:`on_graph` keeps the trained one.
     """
 
     def __init__(
@@ -291,11 +309,12 @@ class DistributedMLP(_StaticPolicy):
         seed: int = 0,
         device=None,
         dtype=torch.float32,
+        width: int | None = None,
     ):
         super().__init__()
         _check_int("input_dim", input_dim)
         _check_int("hidden", hidden)
-        self.neigh = _Neighbourhood(adjacency, device=device)
+        self.neigh = _Neighbourhood(adjacency, device=device, width=width)
         self.n_agents, self.input_dim = self.neigh.index.shape[0], input_dim
         self.share_params = bool(share_params)
         self._init_kwargs = {
@@ -307,6 +326,7 @@ class DistributedMLP(_StaticPolicy):
             "activation": activation,
             "seed": int(seed),
             "dtype": dtype_name(dtype),
+            "width": self.neigh.width,
         }
         from torchrl.modules import MultiAgentMLP
 
@@ -327,6 +347,19 @@ class DistributedMLP(_StaticPolicy):
         """``u_i = MLP_i(padded neighbourhood of y)``, shape ``(*B, N, m)``."""
         return self.net(self.neigh(y))
 
+    def on_graph(self, adjacency) -> DistributedMLP:
+        """The same shared network on another communication graph (a copy of the weights).
+
+        Raises:
+            ValueError: per-agent parameters (``share_params=False``: nothing to carry to other
+                agents), or a graph with a node of more neighbours than this policy's width holds.
+        """
+        if not self.share_params:
+            raise ValueError(
+                "a DistributedMLP with per-agent parameters cannot move to another graph"
+            )
+        return _on_graph(self, adjacency)
+
 
 class DistributedGRU(_Policy):
     """Per-agent recurrent baseline: a GRU cell on each agent's padded neighbourhood of outputs.
@@ -344,6 +377,7 @@ class DistributedGRU(_Policy):
         hidden: hidden size (= ``state_dim``).
         input_dim: ``m``.
         seed, device, dtype: parameter initialisation and placement.
+        width: neighbourhood width, as for :class:`DistributedMLP`.
     """
 
     def __init__(
@@ -354,11 +388,12 @@ class DistributedGRU(_Policy):
         seed: int = 0,
         device=None,
         dtype=torch.float32,
+        width: int | None = None,
     ):
         super().__init__()
         _check_int("input_dim", input_dim)
         _check_int("hidden", hidden)
-        self.neigh = _Neighbourhood(adjacency, device=device)
+        self.neigh = _Neighbourhood(adjacency, device=device, width=width)
         self.n_agents, self.input_dim, self.state_dim = self.neigh.index.shape[0], input_dim, hidden
         self._init_kwargs = {
             "adjacency": self.neigh.graph,
@@ -366,6 +401,7 @@ class DistributedGRU(_Policy):
             "input_dim": input_dim,
             "seed": int(seed),
             "dtype": dtype_name(dtype),
+            "width": self.neigh.width,
         }
         self.cell = nn.GRUCell(
             self.neigh.width * (input_dim + 1), hidden, device=device, dtype=dtype
@@ -396,6 +432,23 @@ class DistributedGRU(_Policy):
             *batch, self.state_dim
         )
         return h, self.head(h)
+
+    def on_graph(self, adjacency) -> DistributedGRU:
+        """The same shared cell on another communication graph (a copy of the weights).
+
+        Raises:
+            ValueError: a graph with a node of more neighbours than this policy's width holds.
+        """
+        return _on_graph(self, adjacency)
+
+
+def _on_graph(policy: _Policy, adjacency) -> _Policy:
+    """``policy``'s architecture on ``adjacency`` at the same width, with a copy of its weights."""
+    kwargs = {k: v for k, v in policy._init_kwargs.items() if k not in ("adjacency", "dtype")}
+    p = next(policy.parameters())
+    new = type(policy)(adjacency, device=p.device, dtype=p.dtype, **kwargs)
+    new.load_state_dict(policy.state_dict())
+    return new
 
 
 class ConstantGain(_StaticPolicy):

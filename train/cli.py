@@ -141,6 +141,17 @@ def _pipeline_parser() -> argparse.ArgumentParser:
     res.add_argument("--max-runs", type=int, default=None, help="train at most this many runs")
     res.add_argument("--no-train", action="store_true", help="only read existing runs")
     res.add_argument("--no-progress", action="store_true")
+    rob = sub.add_parser(
+        "robustness", help="stress scenarios of a benchmark task's trained controllers"
+    )
+    rob.add_argument("--task", default="paper-v1", help="benchmark task (default paper-v1)")
+    rob.add_argument("--topologies", nargs="*", default=None, help="graphs (default all)")
+    rob.add_argument("--runs", type=Path, default=RUNS / "study")
+    rob.add_argument("--out", type=Path, default=Path("docs/robustness.md"))
+    rob.add_argument("--figures", type=Path, default=Path("docs/figures"))
+    rob.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    rob.add_argument("--conditions", type=int, default=64, help="test conditions per scenario")
+    rob.add_argument("--gain-iterations", type=int, default=20, help="Adam steps per gain")
     rlres = sub.add_parser("rl-results", help="train the RL plan, write docs/rl.md's table")
     rlres.add_argument("--runs", type=Path, default=RUNS / "rl")
     rlres.add_argument("--direct-runs", type=Path, default=RUNS / "results")
@@ -223,6 +234,22 @@ def main(argv: list[str] | None = None) -> int:
                 train_missing=not args.no_train,
                 progress=not args.no_progress,
                 max_runs=args.max_runs,
+                workers=args.workers,
+            ):
+                print(f"wrote {path}")
+        elif args.command == "robustness":
+            from .study.robustness import Budget, write_robustness
+
+            if args.conditions < 1 or args.gain_iterations < 0:
+                raise ValueError("--conditions must be >= 1 and --gain-iterations >= 0")
+            budget = Budget(n_conditions=args.conditions, gain_iterations=args.gain_iterations)
+            for path in write_robustness(
+                args.runs,
+                args.out,
+                args.figures,
+                task_name=args.task,
+                topologies=args.topologies,
+                budget=budget,
                 workers=args.workers,
             ):
                 print(f"wrote {path}")

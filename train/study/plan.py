@@ -44,6 +44,7 @@ __all__ = [
     "choose_constant_gain",
     "test_metrics",
     "reference_metrics",
+    "selected_gain",
     "write_study",
 ]
 
@@ -55,6 +56,7 @@ POLICY_NAMES = {
     "centralised_mlp": "centralised MLP",
     "distributed_mlp": "distributed MLP",
     "gru": "distributed GRU",
+    "shared_ph": "shared pH",
 }
 
 
@@ -184,13 +186,23 @@ def _cached(path: Path, compute) -> dict:
     return data
 
 
+def _selection(runs: Path, task: Task, topology: str, beta: float | None = None) -> dict:
+    """:func:`choose_constant_gain`, computed once (``constant/selection.json``)."""
+    tag = "" if beta is None else f"-beta{beta:g}"
+    path = Path(runs) / task.name / topology / f"constant{tag}" / SELECTION_FILE
+    return _cached(path, lambda: choose_constant_gain(task, topology, beta))
+
+
+def selected_gain(runs: Path, task: Task, topology: str, beta: float | None = None) -> float:
+    """The constant gain chosen on validation for a graph of a task (computed once, then read)."""
+    return float(_selection(runs, task, topology, beta)["gain"])
+
+
 def reference_metrics(runs: Path, task: Task, topology: str, beta: float | None = None) -> dict:
     """Test metrics of the zero gain and of the constant gain chosen on validation."""
     tag = "" if beta is None else f"-beta{beta:g}"
     base = Path(runs) / task.name / topology
-    sel = _cached(
-        base / f"constant{tag}" / SELECTION_FILE, lambda: choose_constant_gain(task, topology, beta)
-    )
+    sel = _selection(runs, task, topology, beta)
     cfg = _reference_config(task, topology, beta)
     n = cfg.env.n_agents
 
