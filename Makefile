@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint results figures rl-results bench clean
+.PHONY: demo test lint results robustness figures rl-results bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,12 @@ demo: $(STAMP)
 # test once, rewrites the tables and figures. About 6 hours on 2 cores from nothing.
 results: $(STAMP)
 	$(PY) -m train results --runs runs/study --out docs/results.md --figures docs/figures --workers 2
+
+# docs/robustness.md: stress scenarios of the benchmark's trained controllers (train.study.robustness);
+# reuses the runs of `make results` under runs/study and trains the missing ones.
+robustness: $(STAMP)
+	$(PY) -m train robustness --task paper-v1 --runs runs/study --workers 2
+	$(PY) -m train robustness --task effort-v1 --topologies watts_strogatz --runs runs/study --workers 2
 
 # The paper-reproduction figures under docs/figures from runs/results (missing paper runs are trained).
 figures: $(STAMP)

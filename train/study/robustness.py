@@ -316,16 +316,35 @@ IO_STEPS = ("euler", "discrete_gradient")
 """The pH controller's steps whose ``y -> u`` gain is measured."""
 
 
+def _stiffness(policy: nn.Module) -> float:
+    """``max |lambda|`` of the pH controller's linearisation ``d xi'/d xi`` at ``xi = 0, y = 0``.
+
+    Forward Euler is stable on a linear mode ``lambda < 0`` only if ``dt |lambda| < 2``; beyond it
+    the step multiplies that mode by ``1 - dt lambda < -1`` at every period.
+    """
+    pol = copy.deepcopy(policy).double()
+    n, m = pol.n_agents, pol.state_dim
+    y = torch.zeros(n, pol.input_dim, dtype=torch.float64)
+    with torch.no_grad():
+        structure = pol.structure()
+
+    def f(z: Tensor) -> Tensor:
+        return pol.dynamics(z.view(n, m), y, structure)[0].reshape(-1)
+
+    jac = torch.autograd.functional.jacobian(f, torch.zeros(n * m, dtype=torch.float64))
+    return float(torch.linalg.eigvals(jac).abs().max())
+
+
 def _io_gains(cfg, policy: nn.Module, budget: Budget) -> dict:
     """``{"io_<step>": ratio * epsilon}`` of the pH controller's ``y -> u`` map, for both steps.
 
     Theorem 2 (continuous time) and its discrete-gradient counterpart give ``<= 1`` for any
-    weights; forward Euler only approaches it as ``dt -> 0``. Empty for a policy without
-    ``epsilon``.
+    weights; forward Euler only approaches it as ``dt -> 0``. With ``"dt_lambda_max"``, ``dt``
+    times :func:`_stiffness`. Empty for a policy without ``epsilon``.
     """
     if not hasattr(policy, "epsilon"):
         return {}
-    out = {}
+    out = {"dt_lambda_max": cfg.env.dt * _stiffness(policy)}
     for method in IO_STEPS:
         est = l2_gain(
             policy,
@@ -674,8 +693,9 @@ def fig_levels(task: Task, graphs: dict[str, dict], path: Path) -> Path:
 
 def _io_table(graphs: dict[str, dict]) -> str:
     """The pH controller's ``y -> u`` gain times ``epsilon``: worst over seeds, both steps."""
-    lines = ["| graph | weights | " + " | ".join(f"{m} step" for m in IO_STEPS) + " |"]
-    lines.append("|" + "---|" * (len(IO_STEPS) + 2))
+    lines = ["| graph | weights | " + " | ".join(f"{m} step" for m in IO_STEPS)]
+    lines[0] += " | dt max abs lambda |"
+    lines.append("|" + "---|" * (len(IO_STEPS) + 3))
     for topo, rows in graphs.items():
         row = rows.get("ph")
         if row is None:
@@ -685,6 +705,7 @@ def _io_table(graphs: dict[str, dict]) -> str:
         for label, scenario, i in cases:
             cells = [per_seed[i] for per_seed in row[scenario]]
             worst = [max(c.get(f"io_{m}", math.nan) for c in cells) for m in IO_STEPS]
+            worst.append(max(c.get("dt_lambda_max", math.nan) for c in cells))
             lines.append(f"| {topo} | {label} | " + " | ".join(f"{v:.4g}" for v in worst) + " |")
     return "\n".join(lines)
 
