@@ -1,6 +1,6 @@
 """The benchmark plan: train what is missing, choose on validation, read test once, write the page.
 
-``python -m train study --runs runs/study --out docs/results.md --figures docs/figures`` (``make
+``python -m train results --runs runs/study --out docs/results.md --figures docs/figures`` (``make
 results``) does, for every task of :data:`train.study.tasks.TASKS`:
 
 1. trains every run of :func:`plan_entries` whose folder lacks ``metrics.json`` (an interrupted run resumes
@@ -394,7 +394,12 @@ def fig_pareto(runs: Path, task: Task, path: Path) -> Path | None:
     plt = _plt()
     topo = task.pareto_topology
     fig, ax = plt.subplots(figsize=(6, 4))
-    colours = {"ph": "tab:red", "distributed_mlp": "tab:blue", "centralised_mlp": "tab:green"}
+    colours = {
+        "ph": "tab:red",
+        "distributed_mlp": "tab:blue",
+        "centralised_mlp": "tab:green",
+        "gru": "tab:orange",
+    }
     base = task.config.env.beta
     done = set()
     for pol in task.pareto_policies:

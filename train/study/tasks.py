@@ -78,7 +78,7 @@ class Task:
     rl: tuple[str, tuple[str, ...], tuple[str, ...]] | None = None
     betas: tuple[float, ...] = ()
     pareto_topology: str = "watts_strogatz"
-    pareto_policies: tuple[str, ...] = ("ph", "distributed_mlp")
+    pareto_policies: tuple[str, ...] = BENCHMARK_POLICIES
 
     def __post_init__(self) -> None:
         if set(self.policies) - set(POLICIES):
