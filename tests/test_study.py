@@ -222,22 +222,25 @@ def test_a_failed_discrete_gradient_solve_is_recorded_and_reported(
 
 def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_path):
     runs, out, figs = tmp_path / "runs", tmp_path / "results.md", tmp_path / "figs"
+    tables = tmp_path / study_plan.TABLES_PAGE
     out.write_text(
         "# Title\n\nHand-written prose.\n\n<!-- BEGIN verdict -->\nstale\n<!-- END verdict -->\n"
     )
     study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
-    text = out.read_text()
-    assert "Hand-written prose." in text and "stale" not in text
-    assert "Not run yet (0 of 2 seeds): pH, distributed MLP." in text and "| incomplete |" in text
-    assert "| zero gain | 1 |" in text
+    text, full = out.read_text(), tables.read_text()
+    assert "Hand-written prose." in text and "stale" not in text and "| incomplete |" in text
+    assert "| pH | not run |" in text and "| zero gain | " in text
+    assert "Not run yet (0 of 2 seeds): pH, distributed MLP." in full
+    assert "| zero gain | 1 |" in full
     written = study_plan.write_study(runs, out, figs, tasks=[tiny.name], max_runs=2)
-    assert all(p.exists() for p in written)
-    text = out.read_text()
-    assert "| pH | 1 of 2 |" in text and "| distributed MLP | 1 of 2 |" in text
+    assert all(p.exists() for p in written) and tables in written
+    full = tables.read_text()
+    assert "| pH | 1 of 2 |" in full and "| distributed MLP | 1 of 2 |" in full
     study_plan.write_study(runs, out, figs, tasks=[tiny.name])
-    text = out.read_text()
-    assert "| pH | 2 of 2 |" in text and "| incomplete |" not in text
+    text, full = out.read_text(), tables.read_text()
+    assert "| pH | 2 of 2 |" in full and "| incomplete |" not in text
+    assert "not run" not in text.split("<!-- BEGIN task tiny-v1 -->")[1]
     assert study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
-    assert out.read_text() == text  # idempotent: cached test figures, same page
+    assert out.read_text() == text and tables.read_text() == full  # idempotent
     with pytest.raises(Exception, match="unknown task"):
         study_plan.write_study(runs, out, figs, tasks=["nope-v0"])
