@@ -74,6 +74,88 @@ def robustness(problem, policy, cond, unforced, n_steps, method, dt=None):
     }
 
 
+_COLOURS = {"none": "0.5", "droop": "k", "ph": "tab:red", "distributed_mlp": "tab:blue"}
+_LABELS = {"none": "no control", "droop": "droop", "ph": "pH", "distributed_mlp": "distributed MLP"}
+
+
+def figures(problem, test, kappa, trained, seeds, folder: Path) -> list[Path]:
+    """Frequency after the first test trip per policy, and test-mean nadir against effort.
+
+    The droop family is drawn at every ``kappa`` of ``train.grid.KAPPAS`` (a description of the
+    family; ``kappa`` itself was chosen on validation).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    task = problem.task
+    folder.mkdir(parents=True, exist_ok=True)
+    first = G.Conditions(test.theta0[:1], test.x0[:1], test.w[:1], test.machine[:1])
+    loops = [("none", None, G.make_policy(problem, "none"))]
+    loops.append(("droop", None, G.make_policy(problem, "droop", kappa=kappa)))
+    loops += [
+        (name, seed, trained[(name, seed)]) for name in ("ph", "distributed_mlp") for seed in seeds
+    ]
+    m = problem.network.inertia
+    fig, (ax_coi, ax_max) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for name, seed, policy in loops:
+        with torch.no_grad():
+            x = G.grid_rollout(problem, policy, first, None, record=True).x[:, 0]  # (n + 1, N)
+        t = task.dt * torch.arange(x.shape[0])
+        coi = (x * m).sum(-1) / m.sum() / (2 * math.pi)
+        label = _LABELS[name] if seed in (None, seeds[0]) else None
+        if name == "droop":
+            label = f"droop (kappa = {kappa:g})"
+        kw = dict(color=_COLOURS[name], lw=1.2 if seed is None else 0.8, label=label)
+        ax_coi.plot(t, coi, **kw)
+        ax_max.plot(t, x.abs().amax(-1) / (2 * math.pi), **kw)
+    ax_coi.set_ylabel("centre-of-inertia frequency deviation (Hz)")
+    ax_max.set_ylabel("largest machine |frequency deviation| (Hz)")
+    for ax in (ax_coi, ax_max):
+        ax.set_xlabel("t (s)")
+    ax_coi.legend(fontsize=7)
+    fig.suptitle(
+        f"{task.name}: the first test trip (machine {int(test.machine[0])}); trained: every seed"
+    )
+    fig.tight_layout()
+    trip = folder / f"grid_{task.name}_trip.png"
+    fig.savefig(trip, dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    family = [
+        (k, _test_means(problem, G.make_policy(problem, "droop", kappa=k), test)) for k in G.KAPPAS
+    ]
+    ax.plot(
+        [v["effort"] for _, v in family],
+        [v["nadir_hz"] for _, v in family],
+        "k.--",
+        lw=0.8,
+        label="droop, every kappa",
+    )
+    ax.plot([], [], " ", label=f"(kappa = {kappa:g} chosen on validation)")
+    for name in ("ph", "distributed_mlp"):
+        pts = [_test_means(problem, trained[(name, seed)], test) for seed in seeds]
+        ax.plot(
+            [p["effort"] for p in pts],
+            [p["nadir_hz"] for p in pts],
+            "o",
+            color=_COLOURS[name],
+            label=f"{_LABELS[name]} (one point per seed)",
+        )
+    ax.set_xscale("symlog", linthresh=1e-3)
+    ax.set_xlabel("test-mean control effort  int |u|^2 dt  (p.u.^2 s)")
+    ax.set_ylabel("test-mean frequency nadir (Hz)")
+    ax.set_title(task.name)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    nadir = folder / f"grid_{task.name}_nadir_effort.png"
+    fig.savefig(nadir, dpi=110)
+    plt.close(fig)
+    return [trip, nadir]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="grid39-trip-v1", choices=sorted(G.TASKS))
@@ -84,6 +166,9 @@ def main() -> None:
     parser.add_argument("--fine", type=float, default=10.0, help="step factor of the fine check")
     parser.add_argument("--save", default=None, help="save the trained policies in this folder")
     parser.add_argument("--json", default=None, help="also write every number to this file")
+    parser.add_argument(
+        "--figures", default=None, help="write the trip and nadir-effort figures to this folder"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     t0 = time.perf_counter()
@@ -141,6 +226,10 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for name, v in rows.items():
         print(_row(name, v) if isinstance(v, dict) else _row(name, *v))
+
+    if args.figures:
+        for path in figures(problem, test, kappa, trained, args.seeds, Path(args.figures)):
+            print(f"wrote {path}")
 
     # -------------------------------------------------------------- measured gains vs the bound
     print(
