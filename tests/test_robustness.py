@@ -24,13 +24,7 @@ from train.rollout import closed_loop_rollout
 from train.study import robustness as rob
 from train.study.tasks import TASKS, TEST_SEED, Task, get_task
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _cfg(**changes):

@@ -70,11 +70,12 @@ from ph_policy.analysis import l2_gain
 from ..direct import build_problem
 from ..evaluation import load_policy_and_config
 from ..rollout import _structure, policy_step
-from ..runio import METRICS_FILE, read_json, write_json
+from ..runio import METRICS_FILE, read_json
 from .metrics import DIVERGED
 from .plan import (
     POLICY_NAMES,
     Entry,
+    _cached,
     _in_processes,
     _reference_config,
     _rel,
@@ -474,15 +475,6 @@ def transfer_rows(runs: Path, task: Task, budget: Budget = Budget()) -> dict:
 
 
 # --------------------------------------------------------------------------- the study
-def _cache(path: Path, compute) -> dict:
-    if path.exists():
-        return read_json(path)
-    data = compute()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_json(path, data)
-    return data
-
-
 def _study_dir(runs: Path, task: Task) -> Path:
     return Path(runs) / "robustness" / task.name
 
@@ -492,9 +484,9 @@ def _job(runs: Path, task_name: str, budget: Budget, item: str) -> None:
     task = get_task(task_name)
     base = _study_dir(runs, task)
     if item == "transfer":
-        _cache(base / "transfer.json", lambda: transfer_rows(runs, task, budget))
+        _cached(base / "transfer.json", lambda: transfer_rows(runs, task, budget))
     else:
-        _cache(base / f"{item}.json", lambda: scenario_rows(runs, task, item, budget))
+        _cached(base / f"{item}.json", lambda: scenario_rows(runs, task, item, budget))
 
 
 def _agg(cells: list[dict], key: str) -> tuple[float, float, float]:
