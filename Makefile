@@ -27,8 +27,9 @@ results: $(STAMP)
 # docs/robustness.md: stress scenarios of the benchmark's trained controllers (train.study.robustness);
 # reuses the runs of `make results` under runs/study and trains the missing ones.
 robustness: $(STAMP)
-	$(PY) -m train robustness --task paper-v1 --runs runs/study --workers 2
-	$(PY) -m train robustness --task effort-v1 --topologies watts_strogatz --runs runs/study --workers 2
+	$(PY) -m train robustness --task paper-v1 --topologies watts_strogatz square_lattice --runs runs/study --workers 2
+	$(PY) -m train robustness --task paper-v1 --topologies erdos_renyi complete --perturbed-io-steps euler --runs runs/study --workers 2
+	$(PY) -m train robustness --task effort-v1 --topologies watts_strogatz --gain-iterations 8 --gain-restarts 2 --runs runs/study --workers 2
 
 # The paper-reproduction figures under docs/figures from runs/results (missing paper runs are trained).
 figures: $(STAMP)

@@ -152,6 +152,14 @@ def _pipeline_parser() -> argparse.ArgumentParser:
     rob.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     rob.add_argument("--conditions", type=int, default=64, help="test conditions per scenario")
     rob.add_argument("--gain-iterations", type=int, default=20, help="Adam steps per gain")
+    rob.add_argument("--gain-restarts", type=int, default=3, help="restarts per gain")
+    rob.add_argument(
+        "--perturbed-io-steps",
+        nargs="*",
+        default=None,
+        choices=("euler", "discrete_gradient"),
+        help="pH steps whose y -> u gain is measured for perturbed weights (default both)",
+    )
     rlres = sub.add_parser("rl-results", help="train the RL plan, write docs/rl.md's table")
     rlres.add_argument("--runs", type=Path, default=RUNS / "rl")
     rlres.add_argument("--direct-runs", type=Path, default=RUNS / "results")
@@ -240,9 +248,20 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "robustness":
             from .study.robustness import Budget, write_robustness
 
-            if args.conditions < 1 or args.gain_iterations < 0:
-                raise ValueError("--conditions must be >= 1 and --gain-iterations >= 0")
-            budget = Budget(n_conditions=args.conditions, gain_iterations=args.gain_iterations)
+            if args.conditions < 1 or args.gain_iterations < 0 or args.gain_restarts < 1:
+                raise ValueError(
+                    "--conditions and --gain-restarts must be >= 1, --gain-iterations >= 0"
+                )
+            budget = Budget(
+                n_conditions=args.conditions,
+                gain_restarts=args.gain_restarts,
+                gain_iterations=args.gain_iterations,
+                **(
+                    {}
+                    if args.perturbed_io_steps is None
+                    else {"perturbed_io_steps": tuple(args.perturbed_io_steps)}
+                ),
+            )
             for path in write_robustness(
                 args.runs,
                 args.out,

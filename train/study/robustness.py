@@ -128,6 +128,10 @@ SCENARIOS = {
     "weights": PERTURB,
 }
 """Every scenario of :func:`scenario_rows` with its levels."""
+IO_STEPS = ("euler", "discrete_gradient")
+"""The pH controller's steps whose ``y -> u`` gain is measured."""
+
+
 _SCENARIO_INDEX = {name: i for i, name in enumerate(SCENARIOS)}
 _REFERENCES = ("zero", "constant")
 _NAMES = {**POLICY_NAMES, "zero": "zero gain", "constant": "constant gain"}
@@ -142,12 +146,16 @@ class Budget:
         gain_restarts, gain_iterations: of :func:`ph_policy.analysis.l2_gain` for each closed
             loop (``worst``) and each perturbed loop (``weights``).
         curve_level: index of the level of ``pulse`` whose mean ``r(t)`` is stored (the figure).
+        perturbed_io_steps: the steps of :data:`IO_STEPS` whose ``y -> u`` gain is measured for
+            perturbed pH weights (the trained weights get both). The discrete-gradient solve on
+            strongly perturbed weights needs many period halvings and dominates the study's time.
     """
 
     n_conditions: int = 64
     gain_restarts: int = 3
     gain_iterations: int = 20
     curve_level: int = 1
+    perturbed_io_steps: tuple[str, ...] = IO_STEPS
 
 
 # --------------------------------------------------------------------------- simulation
@@ -313,10 +321,6 @@ def _loop_gain(cfg, problem, policy, amplitude: float, budget: Budget, iteration
     )
 
 
-IO_STEPS = ("euler", "discrete_gradient")
-"""The pH controller's steps whose ``y -> u`` gain is measured."""
-
-
 def _stiffness(policy: nn.Module) -> float:
     """``max |lambda|`` of the pH controller's linearisation ``d xi'/d xi`` at ``xi = 0, y = 0``.
 
@@ -336,7 +340,7 @@ def _stiffness(policy: nn.Module) -> float:
     return float(torch.linalg.eigvals(jac).abs().max())
 
 
-def _io_gains(cfg, policy: nn.Module, budget: Budget) -> dict:
+def _io_gains(cfg, policy: nn.Module, budget: Budget, steps: tuple[str, ...] = IO_STEPS) -> dict:
     """``{"io_<step>": ratio * epsilon}`` of the pH controller's ``y -> u`` map, for both steps.
 
     Theorem 2 (continuous time) and its discrete-gradient counterpart give ``<= 1`` for any
@@ -346,7 +350,7 @@ def _io_gains(cfg, policy: nn.Module, budget: Budget) -> dict:
     if not hasattr(policy, "epsilon"):
         return {}
     out = {"dt_lambda_max": cfg.env.dt * _stiffness(policy)}
-    for method in IO_STEPS:
+    for method in steps:
         est = l2_gain(
             policy,
             cfg.n_steps,
@@ -405,7 +409,7 @@ def _scenario_cells(cfg, problem, policy, budget: Budget, trained: bool) -> dict
         moved = perturb_weights(policy, s, _generator("weights", i))
         cell = _summary(*run(moved, steps))
         cell["gain"] = _loop_gain(cfg, problem, moved, 1.0, budget).ratio
-        cells.append({**cell, **_io_gains(cfg, moved, budget)})
+        cells.append({**cell, **_io_gains(cfg, moved, budget, budget.perturbed_io_steps)})
     out["weights"] = cells
     return out
 
@@ -698,7 +702,8 @@ def _io_table(graphs: dict[str, dict]) -> str:
             cells = [per_seed[i] for per_seed in row[scenario]]
             worst = [max(c.get(f"io_{m}", math.nan) for c in cells) for m in IO_STEPS]
             worst.append(max(c.get("dt_lambda_max", math.nan) for c in cells))
-            lines.append(f"| {topo} | {label} | " + " | ".join(f"{v:.4g}" for v in worst) + " |")
+            text = ["not measured" if math.isnan(v) else f"{v:.4g}" for v in worst]
+            lines.append(f"| {topo} | {label} | " + " | ".join(text) + " |")
     return "\n".join(lines)
 
 
@@ -715,7 +720,9 @@ def write_robustness(
 
     ``topologies``: the task's graphs to stress (default all; the transfer targets are always the
     task's other graphs). The generated blocks of ``out`` (``<!-- BEGIN robustness <task> ...
-    -->``) are replaced, the prose around them kept. Returns the files written.
+    -->``) are replaced, the prose around them kept; they show every graph of the task whose
+    scenarios are cached, so that graphs can be run by separate calls (with different budgets).
+    Returns the files written.
     """
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
@@ -744,7 +751,10 @@ def write_robustness(
     for item in items:
         job(item)
     base = _study_dir(runs, task)
-    graphs = {t: read_json(base / f"{t}.json") for t in topologies}
+    # every graph of the task whose scenarios exist (this call's and earlier calls')
+    graphs = {
+        t: read_json(base / f"{t}.json") for t in task.topologies if (base / f"{t}.json").exists()
+    }
     transfer = read_json(base / "transfer.json")
     written = [
         fig_pulse(task, graphs, figures / f"robustness_{task.name}_pulse.png", budget),
