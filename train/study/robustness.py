@@ -504,9 +504,10 @@ def _fmt(cells: list[dict], key: str, digits: int = 4) -> str:
     mean, lo, hi = _agg(cells, key)
     if math.isnan(mean):
         return "-"
+    spec = f".{digits}f" if key.startswith("r_") or key == "diverged" else f".{digits}g"
     if len(cells) == 1 or lo == hi:
-        return f"{mean:.{digits}g}"
-    return f"{mean:.{digits}g} [{lo:.{digits}g}, {hi:.{digits}g}]"
+        return f"{mean:{spec}}"
+    return f"{mean:{spec}} [{lo:{spec}}, {hi:{spec}}]"
 
 
 _COLUMNS = (
@@ -518,12 +519,10 @@ _COLUMNS = (
 )
 
 
-def _scenario_table(rows: dict, scenario: str, level: int, gain: bool, io: bool) -> str:
+def _scenario_table(rows: dict, scenario: str, level: int, gain: bool) -> str:
     cols = list(_COLUMNS)
     if gain:
         cols.append(("closed-loop gain", "gain"))
-    if io:
-        cols.append(("pH y->u gain x epsilon", "io_gain_times_epsilon"))
     head = "| policy | " + " | ".join(c for c, _ in cols) + " |"
     lines = [head, "|" + "---|" * (len(cols) + 1)]
     for name, row in rows.items():
@@ -552,11 +551,7 @@ def _scenario_blocks(task: Task, graphs: dict[str, dict]) -> str:
             parts += [f"#### {title}", ""]
             for topo, rows in graphs.items():
                 parts += [f"*{topo}*", ""]
-                parts.append(
-                    _scenario_table(
-                        rows, scenario, i, scenario in ("worst", "weights"), scenario == "weights"
-                    )
-                )
+                parts.append(_scenario_table(rows, scenario, i, scenario in ("worst", "weights")))
                 parts.append("")
     return "\n".join(parts).rstrip()
 
@@ -574,7 +569,7 @@ def _transfer_table(transfer: dict) -> str:
             elif c:
                 r = _fmt(c, "r_frequency")
                 div = _agg(c, "diverged")[0]
-                row.append(r + (f" (diverged {div:.2g})" if div > 0 else ""))
+                row.append(r + (f" (diverged {div:.2f})" if div > 0 else ""))
             else:
                 row.append("-")
         lines.append(f"| {target} | " + " | ".join(row) + " |")
@@ -672,6 +667,8 @@ def fig_levels(task: Task, graphs: dict[str, dict], path: Path) -> Path:
                     lw=0,
                 )
             ax.set_xscale("log")
+            ax.set_xticks(levels, [f"{v:g}" for v in levels])
+            ax.minorticks_off()
             if key == "gain":
                 ax.set_yscale("log")
             ax.set_xlabel(xlabel, fontsize=8)
