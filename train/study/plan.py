@@ -545,7 +545,10 @@ def _compact_table(runs: Path, task: Task) -> str:
                 for label, ms, _ in rows
                 if label == key or (key == "constant gain" and label.startswith(key))
             ]
-            if not found or not found[0][1]:
+            if not found:  # not in this graph's plan
+                cells += ["-", ""]
+                continue
+            if not found[0][1]:
                 cells += ["not run", ""]
                 continue
             label, ms = found[0]
