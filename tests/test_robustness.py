@@ -20,7 +20,7 @@ from ph_policy import (
 )
 from ph_policy.analysis import l2_gain
 from train.direct import build_problem
-from train.rollout import closed_loop_rollout
+from train.study import metrics as study_measure
 from train.study import robustness as rob
 from train.study.tasks import TASKS, TEST_SEED, Task, get_task
 
@@ -38,21 +38,7 @@ def test_stressed_rollout_without_stress_is_the_trainers_loop():
     problem = build_problem(cfg, n_test=3, test_seed=TEST_SEED)
     policy = DistributedMLP(problem.comm_graph, seed=3, dtype=torch.float64)
     theta, x = rob.stressed_rollout(cfg, problem, policy, cfg.n_steps)
-    env = cfg.env
-    ro = closed_loop_rollout(
-        policy,
-        env.plant,
-        problem.test_theta0,
-        problem.test_x0,
-        problem.omega,
-        problem.edges,
-        problem.coupling,
-        env.dt,
-        cfg.n_steps,
-        method=env.integrator,
-        record=True,
-        policy_method=cfg.controller_step,
-    )
+    ro = study_measure._run(cfg, problem, policy, cfg.env.plant, cfg.n_steps, cfg.env.integrator, 1)
     torch.testing.assert_close(theta, ro.theta, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(x, ro.x, rtol=1e-12, atol=1e-12)
 
