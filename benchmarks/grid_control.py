@@ -116,7 +116,8 @@ def figures(problem, test, kappa, trained, seeds, folder: Path) -> list[Path]:
         ax.set_xlabel("t (s)")
     ax_coi.legend(fontsize=7)
     fig.suptitle(
-        f"{task.name}: the first test trip (machine {int(test.machine[0])}); trained: every seed"
+        f"{task.name}: the first test condition ({task.event} at machine {int(test.machine[0])}); "
+        "trained: every seed"
     )
     fig.tight_layout()
     trip = folder / f"grid_{task.name}_trip.png"
