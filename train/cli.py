@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
             ):
                 print(f"wrote {path}")
         elif args.command == "robustness":
-            from .study.robustness import Budget, write_robustness
+            from .study.robustness import IO_STEPS, Budget, write_robustness
 
             if args.conditions < 1 or args.gain_iterations < 0 or args.gain_restarts < 1:
                 raise ValueError(
@@ -256,11 +256,7 @@ def main(argv: list[str] | None = None) -> int:
                 n_conditions=args.conditions,
                 gain_restarts=args.gain_restarts,
                 gain_iterations=args.gain_iterations,
-                **(
-                    {}
-                    if args.perturbed_io_steps is None
-                    else {"perturbed_io_steps": tuple(args.perturbed_io_steps)}
-                ),
+                perturbed_io_steps=tuple(args.perturbed_io_steps or IO_STEPS),
             )
             for path in write_robustness(
                 args.runs,

@@ -77,6 +77,7 @@ from .plan import (
     Entry,
     _cached,
     _in_processes,
+    _plt,
     _reference_config,
     _rel,
     _replace_block,
@@ -84,6 +85,7 @@ from .plan import (
     run_dir,
     selected_gain,
 )
+from .plan import _agg as _agg_values
 from .tasks import TEST_SEED, Task, get_task
 
 __all__ = [
@@ -494,10 +496,8 @@ def _job(runs: Path, task_name: str, budget: Budget, item: str) -> None:
 
 
 def _agg(cells: list[dict], key: str) -> tuple[float, float, float]:
-    vals = [c[key] for c in cells if key in c]
-    if not vals:
-        return (math.nan,) * 3
-    return sum(vals) / len(vals), min(vals), max(vals)
+    """Mean, min and max of ``key`` over the cells that have it (NaN when none does)."""
+    return _agg_values([c.get(key) for c in cells])
 
 
 def _fmt(cells: list[dict], key: str, digits: int = 4) -> str:
@@ -574,15 +574,6 @@ def _transfer_table(transfer: dict) -> str:
                 row.append("-")
         lines.append(f"| {target} | " + " | ".join(row) + " |")
     return "\n".join(lines)
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 _COLOURS = {
