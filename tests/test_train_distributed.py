@@ -1,6 +1,7 @@
 """Data-parallel training (train.distributed): two gloo processes make one process's updates."""
 
 import socket
+import time
 
 import pytest
 import torch
@@ -26,6 +27,7 @@ CFG = TrainConfig().replace(
     checkpoint_every=2,
 )
 WORLD = 2
+WORKER_TIMEOUT_S = 300
 
 
 def _free_port() -> int:
@@ -78,11 +80,21 @@ def _worker(rank: int, port: int, folder: str) -> None:
 
 
 def test_two_processes_make_the_single_process_updates(tmp_path):
-    # the reference first: the forked workers then inherit every import (seconds each)
     single, metrics = train(CFG, out=tmp_path / "single", progress=False)
-    mp.start_processes(
-        _worker, args=(_free_port(), str(tmp_path)), nprocs=WORLD, start_method="fork"
+    # spawned, not forked: a child forked from a parent whose OpenMP pool has run can hang
+    workers = mp.start_processes(
+        _worker,
+        args=(_free_port(), str(tmp_path)),
+        nprocs=WORLD,
+        start_method="spawn",
+        join=False,
     )
+    deadline = time.monotonic() + WORKER_TIMEOUT_S
+    while not workers.join(timeout=1.0):
+        if time.monotonic() > deadline:
+            for process in workers.processes:
+                process.kill()
+            pytest.fail(f"the {WORLD} workers did not finish within {WORKER_TIMEOUT_S} s")
     out = tmp_path / "dp"
     results = [torch.load(tmp_path / f"rank{r}.pt") for r in range(WORLD)]
     for rank in range(WORLD):
