@@ -91,7 +91,7 @@ def figures(problem, test, kappa, trained, seeds, folder: Path) -> list[Path]:
 
     task = problem.task
     folder.mkdir(parents=True, exist_ok=True)
-    first = G.Conditions(test.theta0[:1], test.x0[:1], test.w[:1], test.machine[:1])
+    first = test.head(1)
     loops = [("none", None, G.make_policy(problem, "none"))]
     loops.append(("droop", None, G.make_policy(problem, "droop", kappa=kappa)))
     loops += [
@@ -287,7 +287,7 @@ def main() -> None:
 
     # -------------------------------------------------------------- perturbed weights
     n = min(args.robust_ics, task.n_test)
-    sub = G.Conditions(test.theta0[:n], test.x0[:n], test.w[:n], test.machine[:n])
+    sub = test.head(n)
     horizon = 4 * task.n_steps
     print(
         f"\nPerturbed weights: the {n} first test trips over {horizon * task.dt:g} s, and the same "

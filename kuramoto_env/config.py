@@ -29,6 +29,8 @@ __all__ = [
     "REWARD_MODES",
     "COST_SIGNALS",
     "THETA_DISTRIBUTIONS",
+    "GRID_EVENTS",
+    "GridEvent",
     "Topology",
     "Plant",
     "GridCase",
@@ -42,6 +44,7 @@ __all__ = [
 Topology = Literal["complete", "erdos_renyi", "square_lattice", "watts_strogatz"]
 Plant = Literal["second_order", "first_order", "swing"]
 GridCase = Literal["case9", "case39", "case118"]
+GridEvent = Literal["none", "trip", "load"]
 Integrator = Literal["euler", "rk4"]
 RewardMode = Literal["local", "global"]
 CostOn = Literal["phase", "frequency", "deviation"]
@@ -51,6 +54,7 @@ DType = Literal["float32", "float64"]
 REWARD_MODES = get_args(RewardMode)
 COST_SIGNALS = get_args(CostOn)
 THETA_DISTRIBUTIONS = get_args(ThetaDist)
+GRID_EVENTS = get_args(GridEvent)
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -101,6 +105,20 @@ class KuramotoConfig:
     (left at its default, or equal to the grid's number of generator buses), the coupling graph and
     ``K_ij`` (``topology`` must stay ``"complete"``), ``P`` (carried as ``omega``), ``M`` and ``D``;
     ``omega_std``, ``omega_seed``, ``resample_omega`` and ``coupling_scale`` are not used."""
+
+    grid_event: GridEvent = "none"
+    """A disturbance every network of a grid draws at each reset and keeps for the episode, added
+    to its injections ``P`` (so to ``omega``): ``"trip"``, one machine, uniform over those with
+    ``P_g > 0``, loses its mechanical power (``P_i - P_g,i``; it stays connected with its
+    inertia); ``"load"``, a load step of ``U(load_step_low, load_step_high)`` p.u. at a uniformly
+    drawn machine's bus. ``"none"``: the injections of the power flow. Drawn before the initial
+    state, in the order of ``train.grid.draw_conditions`` (``docs/grids.md``)."""
+
+    load_step_low: float = 1.0
+    """Smallest load step of ``grid_event="load"`` (p.u. of the system base)."""
+
+    load_step_high: float = 5.0
+    """Largest load step of ``grid_event="load"`` (p.u.)."""
 
     grid_params: dict[str, Any] = field(default_factory=dict)
     """Parameters of the grid model: ``inertia_h`` (s, default 5), ``damping_d`` (p.u., default 2),
@@ -355,6 +373,8 @@ class KuramotoConfig:
             "beta",
             "divergence_threshold",
             "coupling",
+            "load_step_low",
+            "load_step_high",
         ):
             value = getattr(self, name)
             if value is not None:
@@ -363,11 +383,20 @@ class KuramotoConfig:
     def _check_grid(self) -> None:
         """The swing plant and its grid: each needs the other; the grid fixes ``n_agents``."""
         grid = self.grid
+        if self.grid_event not in GRID_EVENTS:
+            raise ConfigError(f"grid_event must be one of {GRID_EVENTS}, got {self.grid_event!r}")
+        low, high = self.load_step_low, self.load_step_high
+        if not (_is_real(low) and _is_real(high) and 0 < low <= high < math.inf):
+            raise ConfigError(
+                f"need 0 < load_step_low <= load_step_high (finite), got {low!r}, {high!r}"
+            )
         if grid is None:
             if self.plant == "swing":
                 raise ConfigError(f"plant='swing' needs a grid, one of {tuple(GRID_CASES)}")
             if self.grid_params:
                 raise ConfigError("grid_params needs a grid")
+            if self.grid_event != "none":
+                raise ConfigError(f"grid_event={self.grid_event!r} needs a grid")
             return
         if not isinstance(grid, str) or grid not in GRID_CASES:
             raise ConfigError(f"grid must be None or one of {tuple(GRID_CASES)}, got {grid!r}")

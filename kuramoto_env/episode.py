@@ -17,7 +17,8 @@ global RNG) and then cast and moved, in this order:
 1. ``seed(s)``: a new generator ``new_generator(s)``, then ``omega (*B, N)`` for every network
    (nothing with ``omega_seed``: the fixed ``omega``);
 2. a reset of ``k`` networks (all ``B`` by default; batch order): a new ``omega (k, N)`` if
-   ``resample_omega``, then ``theta(0) (k, N)``, then ``x(0) (k, N)`` (also for the first-order
+   ``resample_omega`` (with a grid's ``grid_event``: the event, which sets ``omega = P + w``),
+   then ``theta(0) (k, N)``, then ``x(0) (k, N)`` (also for the first-order
    plant, whose ``x(0)`` is then ``omega``), the law of
    :meth:`~kuramoto_env.KuramotoNetwork.draw_initial_state` (shapes ``(N,)`` for batch shape
    ``()``); reset options replace drawn values, they never change what is drawn;
@@ -192,7 +193,12 @@ class EpisodeCore:
             zeros = self.omega.new_zeros(self.omega.shape)
             return (zeros if theta is None else theta), (zeros if x is None else x)
         shape = (len(index),) if self.batch_shape else ()
-        omega64 = net.sample_omega(shape, self.generator) if cfg.resample_omega else None
+        if cfg.grid_event != "none":  # a grid's event: drawn at every reset, held
+            omega64 = net.sample_event_omega(shape, self.generator)
+        elif cfg.resample_omega:
+            omega64 = net.sample_omega(shape, self.generator)
+        else:
+            omega64 = None
         theta64, x64 = net.draw_initial_state(shape, self.generator)
         if "omega" in given:
             omega_rows = self._rows(given["omega"], index)

@@ -186,6 +186,32 @@ class KuramotoNetwork:
             return self._fixed_omega.expand(shape).clone()
         return self.config.omega_std * torch.randn(shape, generator=generator, dtype=torch.float64)
 
+    def sample_event_omega(
+        self, batch_shape: tuple[int, ...], generator: torch.Generator
+    ) -> Tensor:
+        """The injections ``P + w`` under one drawn ``config.grid_event`` per network, float64, CPU.
+
+        ``(*batch_shape, N)``. ``"trip"``: the machine uniform over those with ``P_g > 0``,
+        ``w_i = -P_g,i``; ``"load"``: the machine uniform over all, then the step
+        ``U(load_step_low, load_step_high)``, ``w_i = -step`` (p.u.). Drawn from ``generator`` in
+        that order (the order of ``train.grid.draw_conditions``).
+        """
+        cfg, grid = self.config, self.grid
+        if grid is None or cfg.grid_event == "none":
+            raise ValueError("sample_event_omega needs a grid and a grid_event")
+        power = torch.tensor(grid.power, dtype=torch.float64)
+        if cfg.grid_event == "trip":
+            produced = torch.tensor(grid.machine_power, dtype=torch.float64)
+            producers = torch.nonzero(produced > 0).squeeze(-1)
+            machine = producers[torch.randint(len(producers), batch_shape, generator=generator)]
+            size = produced[machine]
+        else:
+            machine = torch.randint(self.n_agents, batch_shape, generator=generator)
+            draw = torch.rand(batch_shape, generator=generator, dtype=torch.float64)
+            size = cfg.load_step_low + (cfg.load_step_high - cfg.load_step_low) * draw
+        w = -size[..., None] * torch.nn.functional.one_hot(machine, self.n_agents)
+        return power + w
+
     def to_physics(self, value: Tensor) -> Tensor:
         """``value`` on the network's device in its dtype."""
         return value.to(device=self.device, dtype=self.dtype)

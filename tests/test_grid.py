@@ -17,7 +17,13 @@ from kuramoto_env.episode import EpisodeCore
 from kuramoto_env.network import KuramotoNetwork
 from kuramoto_env.physics import electrical_power, swing_storage
 from kuramoto_env.power_grid import GRID_CASES, GRID_PARAMS, grid_from_pandapower, load_grid
-from kuramoto_env.registration import GRID_GYM_IDS, GRID_PETTINGZOO_IDS, GRID_TASK
+from kuramoto_env.registration import (
+    GRID_GYM_IDS,
+    GRID_PETTINGZOO_IDS,
+    GRID_TASK,
+    GRID_TRIP_GYM_IDS,
+    GRID_TRIP_PETTINGZOO_IDS,
+)
 
 F64 = torch.float64
 
@@ -218,3 +224,53 @@ def test_comm_threshold_sets_a_sparser_communication_graph():
     assert nx.is_connected(net.comm_graph)
     assert net.comm_graph.number_of_edges() < 200
     assert net.obs_dim == 2 * (1 + max(d for _, d in net.comm_graph.degree))
+
+
+@pytest.mark.parametrize("event", ["trip", "load"])
+def test_env_events_follow_the_grid_tasks_law(event):
+    """A reset of the TorchRL env seeded as a task's split draws exactly that split's conditions."""
+    from kuramoto_env.torchrl import KuramotoTorchEnv
+    from train import grid as G
+
+    task = G.get_task(f"grid39-{event}-v1").replace(n_train=6)
+    problem = G.build(task)
+    cond = G.draw_conditions(problem, "train", 1)
+    env = KuramotoTorchEnv(task.n_train, task.env_config(seed=G.split_seed("train", 1)))
+    state = env.reset()["state"]
+    n = problem.n_agents
+    assert torch.equal(state[:, :n], cond.theta0) and torch.equal(state[:, n:], cond.x0)
+    # the event, held as omega = P + w
+    torch.testing.assert_close(env.omega, problem.power + cond.w, rtol=0, atol=0)
+    # every reset draws a new event; the physics sees it: the mean frequency falls
+    first = env.omega.clone()
+    td = env.reset()
+    assert not torch.equal(env.omega, first)
+    for _ in range(10):
+        td["agents", "action"] = torch.zeros(task.n_train, n, 1, dtype=torch.float64)
+        td = env.step(td)["next"]
+    assert bool((td["state"][:, n:].mean(-1) < 0).all())
+
+
+def test_registered_trip_ids_are_the_trip_tasks():
+    from train import grid as G
+
+    for case, gym_id in GRID_TRIP_GYM_IDS.items():
+        env = gym.make(gym_id)
+        cfg = env.unwrapped.config
+        task = G.get_task(f"grid{case[4:]}-trip-v1")
+        assert cfg == task.env_config(seed=cfg.seed)
+    check_env(gym.make("GridTrip39-v0").unwrapped, skip_render_check=True)
+    par = pettingzoo.make("parallel", GRID_TRIP_PETTINGZOO_IDS["case39"], max_steps=8)
+    with pytest.warns(UserWarning, match="ignored"):
+        parallel_api_test(par, num_cycles=8)
+
+
+def test_grid_event_configuration_errors():
+    with pytest.raises(ConfigError, match="needs a grid"):
+        KuramotoConfig(grid_event="trip")
+    with pytest.raises(ConfigError, match="grid_event must be one of"):
+        KuramotoConfig(grid="case9", plant="swing", grid_event="blackout")
+    with pytest.raises(ConfigError, match="load_step_low <= load_step_high"):
+        KuramotoConfig(grid="case9", plant="swing", load_step_low=3.0, load_step_high=1.0)
+    with pytest.raises(ConfigError, match="load_step_low <= load_step_high"):
+        KuramotoConfig(grid="case9", plant="swing", load_step_low="1")

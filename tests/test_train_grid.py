@@ -163,3 +163,50 @@ def test_bad_task_and_policy_names():
         TINY.replace(event="storm")
     with pytest.raises(ValueError, match="droop gains"):
         G.Droop(torch.tensor([1.0, -1.0]))
+
+
+def test_a_fluctuating_load_enters_period_by_period(case9):
+    task = TINY.replace(event="fluctuation", name="grid9-fluct-test")
+    problem = G.build(task)
+    cond = G.draw_conditions(problem, "test")
+    assert bool(((cond.freq_hz >= task.freq_low) & (cond.freq_hz <= task.freq_high)).all())
+    amplitude = -cond.w.sum(-1)  # one bus per condition
+    assert bool(((amplitude >= task.load_low) & (amplitude <= task.load_high)).all())
+    w = cond.disturbance(task.n_steps, task.dt)  # (n, S, N)
+    k = 7
+    want = cond.w * torch.sin(2 * math.pi * cond.freq_hz * k * task.dt + cond.phase)[:, None]
+    torch.testing.assert_close(w[k], want, rtol=1e-14, atol=0)
+    # the trainer's loop and the closed-loop system see the same disturbance at every period
+    policy = G.make_policy(problem, "ph", seed=0)
+    ro = G.grid_rollout(problem, policy, cond, record=True)
+    sim = G.simulate(problem, policy, cond, task.n_steps)
+    torch.testing.assert_close(sim["x"], ro.x, rtol=1e-10, atol=1e-12)
+    # a zero-mean fluctuation differs from holding its first value
+    first = G.Conditions(cond.theta0, cond.x0, w[0], cond.machine)
+    held = G.grid_rollout(problem, policy, first, record=True)
+    assert not torch.allclose(held.x, ro.x)
+
+
+def test_a_constant_sequence_equals_the_held_disturbance(case9):
+    net = case9.network
+    cond = G.draw_conditions(case9, "train", 0)
+    policy = G.make_policy(case9, "distributed_mlp", seed=0)
+    n = 6
+    args = (policy, "swing", cond.theta0, cond.x0, case9.power, net.edges, 1.0, 0.05, n)
+    kw = dict(method="rk4", cost_on="deviation", inertia=net.inertia, damping=net.damping)
+    held = closed_loop_rollout(*args, w=cond.w, **kw)
+    seq = closed_loop_rollout(*args, w=cond.w.expand(n, *cond.w.shape), **kw)
+    assert torch.equal(held.x, seq.x) and torch.equal(held.cost_per_ic, seq.cost_per_ic)
+    with pytest.raises(ValueError, match=r"shape \(n_steps, \*B, N\)"):
+        closed_loop_rollout(*args, w=cond.w.expand(n + 1, *cond.w.shape), **kw)
+    with pytest.raises(ValueError, match="segments > 1"):
+        closed_loop_rollout(*args, w=cond.w.expand(n, *cond.w.shape), segments=2, **kw)
+
+
+def test_only_producing_machines_trip():
+    problem = G.build(G.get_task("grid118-trip-v1").replace(n_test=64))
+    cond = G.draw_conditions(problem, "test")
+    power = torch.tensor(problem.grid.machine_power)
+    assert bool((power == 0).any())  # case118 has synchronous condensers
+    assert bool((power[cond.machine] > 0).all())
+    torch.testing.assert_close(-cond.w.sum(-1), power[cond.machine].double())

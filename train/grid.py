@@ -13,7 +13,8 @@ RK4 for the plant at ``dt`` with ``u`` held over the step (zero-order hold).
 Tasks (:data:`TASKS`, named and versioned; a change of any number makes a new version). Each initial
 condition comes with its own disturbance, held from ``t = 0``:
 
-- ``trip``: machine ``i`` (uniform over the machines) loses its mechanical power, ``w_i = -P_g,i``
+- ``trip``: machine ``i`` (uniform over the machines with ``P_g,i > 0``) loses its mechanical
+  power, ``w_i = -P_g,i``
   (it stays connected with its inertia, as in ``benchmarks/grid_droop.py``);
 - ``load``: a load step of ``U(load_low, load_high)`` p.u. at machine ``i``'s bus, ``w_i = -step``;
 
@@ -59,6 +60,7 @@ __all__ = [
     "TRAIN_SEEDS",
     "KAPPAS",
     "POLICIES",
+    "EVENTS",
     "Droop",
     "GridProblem",
     "Conditions",
@@ -83,6 +85,8 @@ TRAIN_SEEDS = (0, 1, 2)
 KAPPAS = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0)
 """The droop values tried on validation: ``kappa = 1 / R`` (``R`` the droop in p.u. of rating)."""
 POLICIES = ("none", "droop", "ph", "distributed_mlp")
+EVENTS = ("trip", "load", "fluctuation")
+"""The disturbance of each condition (module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -92,8 +96,10 @@ class GridTask:
     Attributes:
         name: the versioned name (``grid39-trip-v1``).
         grid: ``"case9"``, ``"case39"`` or ``"case118"``.
-        event: ``"trip"`` or ``"load"``.
-        load_low, load_high: the load step's range (p.u.; ``event="load"``).
+        event: ``"trip"``, ``"load"`` or ``"fluctuation"``.
+        load_low, load_high: the range of the load step (``event="load"``) or of the fluctuation's
+            amplitude (``event="fluctuation"``), p.u.
+        freq_low, freq_high: the range of the fluctuation's frequency (Hz).
         theta_std: std of the initial angle perturbation around ``theta*`` (rad).
         x_std: std of the initial frequency deviation (rad/s).
         dt: sampling period (s); ``n_steps``: periods (``T = n_steps dt``).
@@ -112,6 +118,8 @@ class GridTask:
     event: str = "trip"
     load_low: float = 1.0
     load_high: float = 5.0
+    freq_low: float = 0.2
+    freq_high: float = 2.0
     theta_std: float = 0.02
     x_std: float = 0.05
     dt: float = 0.05
@@ -128,8 +136,12 @@ class GridTask:
     lr: float = 1e-2
 
     def __post_init__(self) -> None:
-        if self.event not in ("trip", "load"):
-            raise ValueError(f"event must be 'trip' or 'load', got {self.event!r}")
+        if self.event not in EVENTS:
+            raise ValueError(f"event must be one of {EVENTS}, got {self.event!r}")
+        if not 0 < self.freq_low <= self.freq_high:
+            raise ValueError(
+                f"need 0 < freq_low <= freq_high, got {self.freq_low}, {self.freq_high}"
+            )
         if not 0 < self.load_low <= self.load_high:
             raise ValueError(
                 f"need 0 < load_low <= load_high, got {self.load_low}, {self.load_high}"
@@ -155,10 +167,18 @@ class GridTask:
         return replace(self, **changes)
 
     def env_config(self, seed: int = 0) -> KuramotoConfig:
-        """The ``kuramoto_env`` configuration of the task's plant (any front-end takes it)."""
+        """The ``kuramoto_env`` configuration of the task's plant (any front-end takes it).
+
+        A ``trip`` or ``load`` task's envs draw its event at every reset with the law of
+        :func:`draw_conditions` (``grid_event``); a ``fluctuation`` has no env counterpart (the
+        envs' ``noise_std`` is a white disturbance instead), so its envs run without the event.
+        """
         return KuramotoConfig(
             plant="swing",
             grid=self.grid,
+            grid_event=self.event if self.event in ("trip", "load") else "none",
+            load_step_low=self.load_low,
+            load_step_high=self.load_high,
             grid_params={"comm_threshold": self.comm_threshold},
             cost_on="deviation",
             integrator="rk4",
@@ -178,6 +198,8 @@ class GridTask:
 TASKS: dict[str, GridTask] = {
     "grid39-trip-v1": GridTask("grid39-trip-v1", "case39", event="trip"),
     "grid39-load-v1": GridTask("grid39-load-v1", "case39", event="load"),
+    "grid39-fluct-v1": GridTask("grid39-fluct-v1", "case39", event="fluctuation"),
+    "grid118-trip-v1": GridTask("grid118-trip-v1", "case118", event="trip"),
     "grid9-trip-v1": GridTask("grid9-trip-v1", "case9", event="trip", comm_threshold=0.0),
 }
 """The grid tasks by name (module docstring)."""
@@ -194,17 +216,37 @@ def get_task(name: str) -> GridTask:
 class Conditions:
     """Initial conditions and their disturbances.
 
-    ``theta0``, ``x0`` (rad, rad/s) and ``w`` (p.u., held from ``t = 0``), each ``(S, N)``; the
-    event's machine ``machine``, ``(S,)``.
+    ``theta0``, ``x0`` (rad, rad/s) and ``w`` (p.u.), each ``(S, N)``; the event's machine
+    ``machine``, ``(S,)``. ``w`` is held from ``t = 0`` unless ``freq_hz`` and ``phase`` (``(S,)``)
+    are given (``fluctuation``): then ``w`` is the amplitude and the disturbance of period ``k`` is
+    ``w sin(2 pi freq_hz k dt + phase)`` (:meth:`disturbance`).
     """
 
     theta0: Tensor
     x0: Tensor
     w: Tensor
     machine: Tensor
+    freq_hz: Tensor | None = None
+    phase: Tensor | None = None
 
     def __len__(self) -> int:
         return self.theta0.shape[0]
+
+    def head(self, n: int) -> Conditions:
+        """The first ``n`` conditions."""
+        fields = (getattr(self, f) for f in _CONDITION_FIELDS)
+        return Conditions(*(None if t is None else t[:n] for t in fields))
+
+    def disturbance(self, n_steps: int, dt: float) -> Tensor:
+        """``w`` of every period: ``(S, N)`` when held, ``(n_steps, S, N)`` when it fluctuates."""
+        if self.freq_hz is None:
+            return self.w
+        t = dt * torch.arange(n_steps, dtype=self.w.dtype)[:, None]  # (n_steps, 1)
+        wave = torch.sin(2 * math.pi * self.freq_hz * t + self.phase)  # (n_steps, S)
+        return wave[..., None] * self.w
+
+
+_CONDITION_FIELDS = ("theta0", "x0", "w", "machine", "freq_hz", "phase")
 
 
 @dataclass
@@ -238,17 +280,23 @@ def build(task: GridTask) -> GridProblem:
 def draw_conditions(problem: GridProblem, split: str, seed: int = 0) -> Conditions:
     """The conditions of a split, from their own generator (module docstring).
 
-    Draw order: the event's machine, then (``load``) the step sizes, then the angles, then the
-    frequencies. ``seed`` is the training seed (ignored for validation and test).
+    Draw order: the event's machine, then (``load``, ``fluctuation``) the sizes, then the angles,
+    then the frequencies, then (``fluctuation``) the frequencies and phases of the fluctuations.
+    ``seed`` is the training seed (ignored for validation and test).
     """
     task = problem.task
     n = {"train": task.n_train, "validation": task.n_validation, "test": task.n_test}[split]
     gen = new_generator(split_seed(split, seed))
     n_agents = problem.n_agents
-    machine = torch.randint(n_agents, (n,), generator=gen)
     if task.event == "trip":
-        size = torch.tensor(problem.grid.machine_power, dtype=torch.float64)[machine]
+        # only a machine that produces power can trip (case118's synchronous condensers do not);
+        # on a grid where every machine produces (case9, case39) this is uniform over them all
+        power = torch.tensor(problem.grid.machine_power, dtype=torch.float64)
+        producers = torch.nonzero(power > 0).squeeze(-1)
+        machine = producers[torch.randint(len(producers), (n,), generator=gen)]
+        size = power[machine]
     else:
+        machine = torch.randint(n_agents, (n,), generator=gen)
         draw = torch.rand(n, generator=gen, dtype=torch.float64)
         size = task.load_low + (task.load_high - task.load_low) * draw
     w = torch.zeros(n, n_agents, dtype=torch.float64)
@@ -256,7 +304,11 @@ def draw_conditions(problem: GridProblem, split: str, seed: int = 0) -> Conditio
     theta = task.theta_std * torch.randn(n, n_agents, generator=gen, dtype=torch.float64)
     theta = theta + torch.tensor(problem.grid.theta_star, dtype=torch.float64)
     x = task.x_std * torch.randn(n, n_agents, generator=gen, dtype=torch.float64)
-    return Conditions(theta, x, w, machine)
+    if task.event != "fluctuation":
+        return Conditions(theta, x, w, machine)
+    draw = torch.rand(2, n, generator=gen, dtype=torch.float64)
+    freq = task.freq_low + (task.freq_high - task.freq_low) * draw[0]
+    return Conditions(theta, x, w, machine, freq, 2 * math.pi * draw[1])
 
 
 class Droop(nn.Module):
@@ -358,7 +410,7 @@ def grid_rollout(
         policy_method=policy_method,
         inertia=net.inertia,
         damping=net.damping,
-        w=cond.w,
+        w=cond.disturbance(task.n_steps if n_steps is None else n_steps, task.dt),
     )
 
 
@@ -604,13 +656,13 @@ def simulate(
     loop = ClosedLoop(problem, policy, policy_method)
     state = loop.initial_state((len(cond),))
     state = torch.cat([cond.theta0[..., None], cond.x0[..., None], state[..., 2:]], dim=-1)
-    dist = (cond.w if w else torch.zeros_like(cond.w))[..., None]
+    dt = problem.task.dt if dt is None else dt
+    dist = cond.disturbance(n_steps, dt) if w else torch.zeros_like(cond.w)
+    dist = dist[..., None]
     structure = loop.structure()
     xs, ss = [state[..., 1]], [storage(problem, policy, state)]
-    for _ in range(n_steps):
-        state, _ = loop.step(
-            state, dist, problem.task.dt if dt is None else dt, structure=structure
-        )
+    for k in range(n_steps):
+        state, _ = loop.step(state, dist[k] if dist.dim() == 4 else dist, dt, structure=structure)
         xs.append(state[..., 1])
         ss.append(storage(problem, policy, state))
     return {"x": torch.stack(xs), "storage": torch.stack(ss)}

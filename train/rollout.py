@@ -211,10 +211,22 @@ def closed_loop_rollout(
             for ``plant="swing"``, refused otherwise.
         damping: ``D`` of the swing plant, broadcastable to ``(*B, N)``
             (p.u. s/rad), as ``inertia``.
-        w: a disturbance ``(*B, N)`` added to the plant's input, held over every step (for the
-            swing plant a power in p.u.); it runs the step-by-step path.
+        w: a disturbance added to the plant's input (for the swing plant a power in p.u.):
+            ``(*B, N)`` held over every step, or ``(n_steps, *B, N)``, ``w[k]`` held over period
+            ``k`` (zero-order hold, as ``u``); it runs the step-by-step path, without ``segments``
+            when it varies in time.
     """
     _check_cost_on(cost_on)
+    w_seq = None
+    if w is not None and w.dim() == theta0.dim() + 1:
+        if tuple(w.shape) != (n_steps, *theta0.shape):
+            raise ValueError(
+                f"a time-varying w must have shape (n_steps, *B, N) = "
+                f"{(n_steps, *theta0.shape)}, got {tuple(w.shape)}"
+            )
+        if segments > 1:
+            raise ValueError("a time-varying w cannot be combined with segments > 1")
+        w_seq, w = w, (w[0] if n_steps else w.new_zeros(theta0.shape))
     plant_kw = _plant_keywords(plant, inertia, damping, w)
     if not (isinstance(plant_substeps, int) and plant_substeps >= 1):
         raise ValueError(f"plant_substeps must be an integer >= 1, got {plant_substeps!r}")
@@ -273,6 +285,8 @@ def closed_loop_rollout(
         for k in range(n_steps):
             state, u = policy_step(policy, state, x.unsqueeze(-1), dt, policy_method, structure)
             gain = plant_gain(u)
+            if w_seq is not None:
+                plant_kw["w"] = w_seq[k]
             for _ in range(plant_substeps):
                 theta, x = plant_step(
                     plant, theta, x, gain, omega, edges, coupling, h, method, **plant_kw
