@@ -11,12 +11,15 @@ receives ``u = plant_gain(u_c) = -u_c`` (negative feedback; droop ``u = -k y`` i
 RK4 for the plant at ``dt`` with ``u`` held over the step (zero-order hold).
 
 Tasks (:data:`TASKS`, named and versioned; a change of any number makes a new version). Each initial
-condition comes with its own disturbance, held from ``t = 0``:
+condition comes with its own disturbance from ``t = 0``:
 
 - ``trip``: machine ``i`` (uniform over the machines with ``P_g,i > 0``) loses its mechanical
-  power, ``w_i = -P_g,i``
-  (it stays connected with its inertia, as in ``benchmarks/grid_droop.py``);
-- ``load``: a load step of ``U(load_low, load_high)`` p.u. at machine ``i``'s bus, ``w_i = -step``;
+  power, ``w_i = -P_g,i``, held (it stays connected with its inertia, as in
+  ``benchmarks/grid_droop.py``);
+- ``load``: a load step of ``U(load_low, load_high)`` p.u. at machine ``i``'s bus, ``w_i = -step``, held;
+- ``fluctuation``: a sustained sinusoidal load at machine ``i``'s bus, amplitude ``a ~ U(load_low,
+  load_high)`` p.u., frequency ``f ~ U(freq_low, freq_high)`` Hz and phase ``phi ~ U(0, 2 pi)``:
+  ``w_i(t_k) = -a sin(2 pi f t_k + phi)``, held over each period (zero mean: no net power to make up);
 
 plus ``theta(0) = theta* + N(0, theta_std^2)`` rad and ``x(0) ~ N(0, x_std^2)`` rad/s. The training
 set of seed ``s`` is drawn with seed ``s`` (the benchmark's seeds 0, 1, 2), the validation set with
@@ -71,6 +74,9 @@ __all__ = [
     "metrics",
     "choose_droop",
     "train_policy",
+    "train_policy_rl",
+    "rl_config",
+    "RL_ALGOS",
     "perturbed",
     "ClosedLoop",
     "closed_loop_gain",
@@ -508,6 +514,60 @@ def train_policy(
             progress(epoch, losses[-1])
     policy.load_state_dict(best[2])
     return policy, {"losses": losses, "validation": record, "best_epoch": best[1]}
+
+
+RL_ALGOS = ("mappo", "ippo")
+"""The RL trainers of :func:`train_policy_rl` (``train.rl``)."""
+
+
+def rl_config(task: GridTask, name: str, seed: int, frames: int, algo: str = "mappo", **ppo):
+    """The :class:`~train.config.RLConfig` of an RL run of ``name`` on the task's env.
+
+    The env is :meth:`GridTask.env_config` seeded with the training seed, so every reset draws a
+    new event with the law of the training set (``trip`` and ``load`` tasks only); the policy is
+    the one :func:`make_policy` builds (``epsilon``, ``init_scale``, ``hidden`` of the task).
+    Rewards are the env's local ones, scaled so that an episode's summed return is ``-N J`` (the
+    task's cost); ``ppo`` overrides PPO's settings (``lr``, ``init_log_std``, ...).
+    """
+    from .config import RLConfig
+
+    if task.event not in ("trip", "load"):
+        raise ValueError(f"RL needs an event the envs draw (trip or load), got {task.event!r}")
+    if algo not in RL_ALGOS:
+        raise ValueError(f"algo must be one of {RL_ALGOS}, got {algo!r}")
+    if name not in ("ph", "distributed_mlp"):
+        raise ValueError(f"RL trains 'ph' or 'distributed_mlp', got {name!r}")
+    settings = {"num_envs": 32, "minibatch_envs": 8, "lr": task.lr, "init_log_std": -1.0}
+    settings.update(ppo)
+    return RLConfig(
+        env=task.env_config(seed=split_seed("train", seed)),
+        preset=task.name,
+        policy=name,
+        algo=algo,
+        epsilon=task.epsilon,
+        state_dim=2,
+        init_scale=task.init_scale,
+        hidden=task.hidden,
+        frames=frames,
+        n_test=16,
+        curve_ics=16,
+        eval_every=10**6,
+        fine_check=False,
+        **settings,
+    )
+
+
+def train_policy_rl(
+    problem: GridProblem, name: str, seed: int, frames: int, algo: str = "mappo", **ppo
+) -> tuple[nn.Module, dict]:
+    """RL training (``train.rl.train_rl``) of ``name`` on the task's env; the trained policy.
+
+    Returns the deterministic policy (the Gaussian's mean) after the last batch and the run's
+    metrics. Reads no validation or test condition.
+    """
+    from .rl import train_rl
+
+    return train_rl(rl_config(problem.task, name, seed, frames, algo, **ppo), progress=False)
 
 
 def perturbed(policy: nn.Module, factor: float) -> nn.Module:

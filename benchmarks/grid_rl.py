@@ -1,0 +1,117 @@
+"""Grid frequency control trained by RL: MAPPO (or IPPO) on the task's env, read on its test split.
+
+For a ``trip`` or ``load`` task of ``train.grid`` the script
+
+1. chooses the droop ``kappa`` on the validation set (as ``benchmarks/grid_control.py``);
+2. trains each policy by PPO through TorchRL (``train.grid.train_policy_rl``), one run per seed:
+   the env (``kuramoto_env``'s TorchRL env with ``grid_event``) draws a new event at every reset
+   with the law of the training set; the policy after the last batch is kept (no choice on test);
+3. prints the test metrics of no control, droop and the RL-trained policies (mean over the test
+   conditions; trained: mean and [min, max] over the seeds), the same columns as
+   ``benchmarks/grid_control.py``, whose directly trained rows they sit beside in docs/grids.md;
+4. measures the closed-loop L2 gain ``w -> y`` of each RL-trained pH loop against the passivity
+   bound.
+
+One thread, float64, CPU.
+
+    python benchmarks/grid_rl.py                       # grid39-trip-v1, pH, seeds 0-2
+    python benchmarks/grid_rl.py --policies ph distributed_mlp --frames 640000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+from grid_control import _row, _test_means
+
+from train import grid as G
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    events = sorted(k for k, t in G.TASKS.items() if t.event in ("trip", "load"))
+    parser.add_argument("--task", default="grid39-trip-v1", choices=events)
+    parser.add_argument("--policies", nargs="+", default=["ph"], choices=["ph", "distributed_mlp"])
+    parser.add_argument("--algo", default="mappo", choices=G.RL_ALGOS)
+    parser.add_argument("--frames", type=int, default=320_000, help="frames per run")
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(G.TRAIN_SEEDS))
+    parser.add_argument("--gain-iterations", type=int, default=15)
+    parser.add_argument("--json", default=None, help="also write every number to this file")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    task = G.get_task(args.task)
+    problem = G.build(task)
+    out = {"task": task.name, "algo": args.algo, "frames": args.frames, "seeds": args.seeds}
+
+    kappa, val_costs = G.choose_droop(problem)
+    out["droop_validation"] = val_costs
+    print(
+        f"{task.name}: {task.grid}, {problem.n_agents} machines, event {task.event}; "
+        f"{args.algo}, {args.frames} frames per run; droop chosen on validation: kappa = {kappa:g}"
+    )
+    test = G.draw_conditions(problem, "test")
+    rows = {
+        "none": _test_means(problem, G.make_policy(problem, "none"), test),
+        f"droop (kappa = {kappa:g})": _test_means(
+            problem, G.make_policy(problem, "droop", kappa=kappa), test
+        ),
+    }
+    trained = {}
+    for name in args.policies:
+        per_seed = []
+        for seed in args.seeds:
+            s0 = time.perf_counter()
+            policy, metrics = G.train_policy_rl(problem, name, seed, args.frames, args.algo)
+            trained[(name, seed)] = policy
+            per_seed.append(_test_means(problem, policy, test))
+            print(
+                f"  {args.algo} {name} seed {seed}: test J {per_seed[-1]['cost']:.4g} "
+                f"({metrics['frames']} frames, {time.perf_counter() - s0:.0f} s)"
+            )
+        keys = per_seed[0].keys()
+        mean = {k: sum(p[k] for p in per_seed) / len(per_seed) for k in keys}
+        spread = {k: (min(p[k] for p in per_seed), max(p[k] for p in per_seed)) for k in keys}
+        rows[f"{name} ({args.algo})"] = (mean, spread, per_seed)
+    out["test"] = {k: (v if isinstance(v, dict) else v[2]) for k, v in rows.items()}
+
+    print(f"\nTest ({task.n_test} conditions; trained: mean [min, max] over seeds {args.seeds})\n")
+    print(
+        "| policy | J | int \\|theta'\\|^2 dt | nadir (Hz) | max RoCoF (Hz/s) "
+        "| int \\|u\\|^2 dt | sum u at t = 0 (p.u.) |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for label, v in rows.items():
+        print(_row(label, v) if isinstance(v, dict) else _row(label, v[0], v[1]))
+
+    if "ph" in args.policies:
+        print(
+            f"\nClosed-loop L2 gain w -> y of the RL-trained pH loops (|w| = 1 p.u. s^0.5 over "
+            f"{task.horizon:g} s; 3 restarts x {args.gain_iterations} Adam steps, a lower bound)\n"
+        )
+        print("| loop | measured gain | bound (with storage released) |")
+        print("|---|---|---|")
+        gains = {}
+        for seed in args.seeds:
+            for method in ("euler", "discrete_gradient"):
+                g = G.closed_loop_gain(
+                    problem,
+                    trained[("ph", seed)],
+                    iterations=args.gain_iterations,
+                    policy_method=method,
+                )
+                gains[f"ph seed {seed} ({method} step)"] = g
+                print(f"| ph seed {seed} ({method} step) | {g['gain']:.4g} | {g['bound']:.4g} |")
+        out["gains"] = gains
+    out["seconds"] = time.perf_counter() - t0
+    print(f"\n{out['seconds']:.0f} s in all")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
