@@ -4,7 +4,8 @@ For the task (default ``grid39-trip-v1``: IEEE 39-bus, one machine, uniform over
 mechanical power at ``t = 0``, small initial angle and frequency perturbations) the script
 
 1. chooses the droop ``kappa`` on the validation set;
-2. trains the pH controller and the distributed MLP directly, one run per seed (0, 1, 2);
+2. trains the pH controller and the distributed MLP directly, one run per seed (0, 1, 2), with
+   Adam's learning rate chosen on validation from ``--lrs`` with the first seed;
 3. prints the test metrics of no control, droop and the trained policies (mean over the test
    conditions; for the trained ones mean and [min, max] over the seeds);
 4. measures the closed-loop L2 gain ``w -> y`` of each loop (``ph_policy.analysis.l2_gain`` on
@@ -162,6 +163,9 @@ def main() -> None:
     parser.add_argument("--task", default="grid39-trip-v1", choices=sorted(G.TASKS))
     parser.add_argument("--epochs", type=int, default=None, help="default: the task's")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(G.TRAIN_SEEDS))
+    parser.add_argument(
+        "--lrs", type=float, nargs="+", default=list(G.LRS), help="Adam's lr, chosen on validation"
+    )
     parser.add_argument("--gain-iterations", type=int, default=15)
     parser.add_argument("--robust-ics", type=int, default=64, help="test conditions for step 5")
     parser.add_argument("--fine", type=float, default=10.0, help="step factor of the fine check")
@@ -197,10 +201,22 @@ def main() -> None:
         ),
     }
     trained = {}
+    out["lr_validation"] = {}
     for name in ("ph", "distributed_mlp"):
+        first = args.seeds[0]
+        lr, lr_costs, chosen = G.choose_lr(problem, name, args.lrs, args.epochs, seed=first)
+        out["lr_validation"][name] = {"chosen": lr, "costs": lr_costs}
+        print(
+            f"  {name}: lr on validation (seed {first}; J of the kept epoch) "
+            + ", ".join(f"{k:g}: {v:.4g}" for k, v in lr_costs.items())
+            + f"; chosen lr = {lr:g}"
+        )
         per_seed = []
         for seed in args.seeds:
-            policy, info = G.train_policy(problem, name, seed, epochs=args.epochs)
+            if seed == first:
+                policy, info = chosen
+            else:
+                policy, info = G.train_policy(problem, name, seed, epochs=args.epochs, lr=lr)
             trained[(name, seed)] = policy
             if args.save:
                 Path(args.save).mkdir(parents=True, exist_ok=True)

@@ -3,9 +3,11 @@
 For a ``trip`` or ``load`` task of ``train.grid`` the script
 
 1. chooses the droop ``kappa`` on the validation set (as ``benchmarks/grid_control.py``);
-2. trains each policy by PPO through TorchRL (``train.grid.train_policy_rl``), one run per seed:
-   the env (``kuramoto_env``'s TorchRL env with ``grid_event``) draws a new event at every reset
-   with the law of the training set; the policy after the last batch is kept (no choice on test);
+2. trains each policy by PPO through TorchRL (``train.grid.train_policy_rl``): the env
+   (``kuramoto_env``'s TorchRL env with ``grid_event``) draws a new event at every reset with the
+   law of the training set, and the policy after the last batch is kept. PPO's learning rate and
+   initial exploration scale are chosen on validation from ``--lrs`` x ``--log-stds`` with the
+   first seed; the other seeds are then trained with the chosen pair;
 3. prints the test metrics of no control, droop and the RL-trained policies (mean over the test
    conditions; trained: mean and [min, max] over the seeds), the same columns as
    ``benchmarks/grid_control.py``, whose directly trained rows they sit beside in docs/grids.md;
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -39,6 +42,10 @@ def main() -> None:
     parser.add_argument("--algo", default="mappo", choices=G.RL_ALGOS)
     parser.add_argument("--frames", type=int, default=320_000, help="frames per run")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(G.TRAIN_SEEDS))
+    parser.add_argument("--lrs", type=float, nargs="+", default=[1e-3, 3e-3, 1e-2])
+    parser.add_argument(
+        "--log-stds", type=float, nargs="+", default=[-1.0, -2.3], help="initial log std of u"
+    )
     parser.add_argument("--gain-iterations", type=int, default=15)
     parser.add_argument("--json", default=None, help="also write every number to this file")
     args = parser.parse_args()
@@ -61,12 +68,37 @@ def main() -> None:
             problem, G.make_policy(problem, "droop", kappa=kappa), test
         ),
     }
-    trained = {}
+    val = G.draw_conditions(problem, "validation")
+    trained, out["selection"] = {}, {}
     for name in args.policies:
+        first, runs = args.seeds[0], {}
+        for lr in args.lrs:
+            for log_std in args.log_stds:
+                s0 = time.perf_counter()
+                run = G.train_policy_rl(
+                    problem, name, first, args.frames, args.algo, lr=lr, init_log_std=log_std
+                )
+                v = float(G.metrics(problem, run[0], val)["cost"].mean())
+                runs[(lr, log_std)] = (v if math.isfinite(v) else math.inf, run)
+                print(
+                    f"  {args.algo} {name} seed {first}, lr {lr:g}, log std {log_std:g}: "
+                    f"validation J {v:.4g} ({time.perf_counter() - s0:.0f} s)"
+                )
+        lr, log_std = min(runs, key=lambda k: runs[k][0])
+        out["selection"][name] = {
+            "chosen": {"lr": lr, "init_log_std": log_std},
+            "validation": {f"lr={k[0]:g}, log_std={k[1]:g}": v[0] for k, v in runs.items()},
+        }
+        print(f"  chosen on validation: lr {lr:g}, log std {log_std:g}")
         per_seed = []
         for seed in args.seeds:
             s0 = time.perf_counter()
-            policy, metrics = G.train_policy_rl(problem, name, seed, args.frames, args.algo)
+            if seed == first:
+                policy, metrics = runs[(lr, log_std)][1]
+            else:
+                policy, metrics = G.train_policy_rl(
+                    problem, name, seed, args.frames, args.algo, lr=lr, init_log_std=log_std
+                )
             trained[(name, seed)] = policy
             per_seed.append(_test_means(problem, policy, test))
             print(

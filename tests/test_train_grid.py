@@ -210,3 +210,22 @@ def test_only_producing_machines_trip():
     assert bool((power == 0).any())  # case118 has synchronous condensers
     assert bool((power[cond.machine] > 0).all())
     torch.testing.assert_close(-cond.w.sum(-1), power[cond.machine].double())
+
+
+def test_the_learning_rate_is_chosen_on_validation(case9, monkeypatch):
+    real = G.draw_conditions
+
+    def guarded(problem, split, seed=0):
+        if split == "test":
+            raise AssertionError("the learning-rate choice read the test set")
+        return real(problem, split, seed)
+
+    monkeypatch.setattr(G, "draw_conditions", guarded)
+    lr, costs, (policy, info) = G.choose_lr(case9, "ph", lrs=(1e-3, 3e-2), epochs=3)
+    assert set(costs) == {1e-3, 3e-2} and lr == min(costs, key=costs.get)
+    assert costs[lr] == info["best_validation"] == min(info["validation"].values())
+    again, _ = G.train_policy(case9, "ph", 0, epochs=3, lr=lr)  # the chosen run is seed 0's
+    for p, q in zip(policy.parameters(), again.parameters(), strict=True):
+        assert torch.equal(p, q)
+    with pytest.raises(ValueError, match="lr must be"):
+        G.train_policy(case9, "ph", 0, epochs=1, lr=0.0)

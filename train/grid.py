@@ -74,6 +74,8 @@ __all__ = [
     "metrics",
     "choose_droop",
     "train_policy",
+    "choose_lr",
+    "LRS",
     "train_policy_rl",
     "rl_config",
     "RL_ALGOS",
@@ -88,6 +90,8 @@ __all__ = [
 
 TRAIN_SEEDS = (0, 1, 2)
 """Seeds of the trained policies (training conditions and initial parameters)."""
+LRS = (1e-2, 3e-2, 1e-1)
+"""Adam's learning rates tried on validation for each trained policy (:func:`choose_lr`)."""
 KAPPAS = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0)
 """The droop values tried on validation: ``kappa = 1 / R`` (``R`` the droop in p.u. of rating)."""
 POLICIES = ("none", "droop", "ph", "distributed_mlp")
@@ -476,20 +480,25 @@ def train_policy(
     seed: int,
     epochs: int | None = None,
     progress=None,
+    lr: float | None = None,
 ) -> tuple[nn.Module, dict]:
     """Direct training of ``ph`` or ``distributed_mlp`` on the training set of ``seed``.
 
     Adam (cosine schedule, full batch) on ``J`` by backpropagation through the rollout
     (:func:`grid_rollout`); the run ends with the parameters of the epoch of lowest validation cost
-    (evaluated every ``max(1, epochs // 10)`` epochs and at the end). Returns the policy and
-    ``{"losses", "validation", "best_epoch"}``.
+    (evaluated every ``max(1, epochs // 10)`` epochs and at the end). ``lr``: Adam's initial
+    learning rate (default the task's). Returns the policy and
+    ``{"losses", "validation", "best_epoch", "best_validation"}``.
     """
     task = problem.task
     epochs = task.epochs if epochs is None else epochs
+    lr = task.lr if lr is None else lr
+    if not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
+        raise ValueError(f"lr must be a finite number > 0, got {lr!r}")
     policy = make_policy(problem, name, seed=seed)
     train_set = draw_conditions(problem, "train", seed)
     val = draw_conditions(problem, "validation")
-    opt = torch.optim.Adam(policy.parameters(), lr=task.lr)
+    opt = torch.optim.Adam(policy.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
     every = max(1, epochs // 10)
     losses, record = [], {}
@@ -513,7 +522,27 @@ def train_policy(
         if progress is not None:
             progress(epoch, losses[-1])
     policy.load_state_dict(best[2])
-    return policy, {"losses": losses, "validation": record, "best_epoch": best[1]}
+    info = {"losses": losses, "validation": record, "best_epoch": best[1]}
+    return policy, {**info, "best_validation": best[0]}
+
+
+def choose_lr(
+    problem: GridProblem,
+    name: str,
+    lrs=LRS,
+    epochs: int | None = None,
+    seed: int = TRAIN_SEEDS[0],
+) -> tuple[float, dict[float, float], tuple[nn.Module, dict]]:
+    """Adam's learning rate of ``name`` chosen on validation: one run of ``seed`` per ``lr``.
+
+    Returns the ``lr`` of the lowest validation cost of the kept epoch, every ``lr``'s cost, and
+    the chosen run (``(policy, info)`` of :func:`train_policy`, so that seed need not be trained
+    again). Reads no test condition.
+    """
+    runs = {float(lr): train_policy(problem, name, seed, epochs, lr=lr) for lr in lrs}
+    costs = {lr: run[1]["best_validation"] for lr, run in runs.items()}
+    best = min(costs, key=costs.get)
+    return best, costs, runs[best]
 
 
 RL_ALGOS = ("mappo", "ippo")
