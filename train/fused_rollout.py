@@ -136,6 +136,7 @@ def ph_euler_rollout(
             t is not None and t.requires_grad for t in (theta0, x0, s.jr, s.g, h.K, h.b, log_amp)
         ),
         tuple(bounds),
+        policy_fused.BlockOps(s.g, policy.row, policy.col, policy.n_agents),
     )
     batch = theta0.shape[:-1]
     n = theta0.shape[-1]
@@ -154,7 +155,7 @@ class _Rollout(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, theta0, x0, xi0, jr, g, k, b, log_amp, consts):
-        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, keep, bounds = consts
+        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, keep, bounds, _ = consts
         params = (jr, g, k, b, log_amp)
         xi = policy_fused.to_agent_major(xi0)
         # keep: every step's terms (one segment), or only the states at the segment starts
@@ -181,7 +182,7 @@ class _Rollout(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, g_thetas, g_xs, g_gains):
         jr, g, k, b, log_amp = ctx.saved_tensors
-        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, _, bounds = ctx.consts
+        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, _, bounds, ops = ctx.consts
         params = (jr, g, k, b, log_amp)
         g_thetas, g_xs, g_gains = _output_cotangents(g_thetas, g_xs, g_gains, n_steps, *ctx.signal)
         l_theta, l_x, l_xi = g_thetas[n_steps], g_xs[n_steps], None
@@ -202,7 +203,7 @@ class _Rollout(torch.autograd.Function):
                 )
                 g_u = -(g_q + g_gains[step]).T
                 l_xi, g_y, factors[i] = policy_fused.euler_vjp(
-                    c_saved[i], l_xi, g_u, jr, g, k, log_amp, row, col, dt, kind
+                    c_saved[i], l_xi, g_u, jr, g, k, log_amp, row, col, dt, kind, ops
                 )
                 l_theta = g_th + g_thetas[step]
                 l_x = g_x + g_y.T + g_xs[step]
@@ -214,7 +215,7 @@ class _Rollout(torch.autograd.Function):
                 for parts in zip(*factors, strict=True)
             ]
             del factors
-            part = policy_fused.parameter_grads(saved, stacked, ctx.has_bias, row)
+            part = policy_fused.parameter_grads(saved, stacked, ctx.has_bias, ops)
             del saved, stacked
             total = part if total is None else _add(total, part)
         g_jr, g_g, g_k, g_b, g_s = total
@@ -235,9 +236,11 @@ def _steps(theta, x, xi, n, params, consts, signals, step_terms):
     thetas, xs, gains = (None, None, None) if signals is None else signals
     c_saved, p_saved = step_terms
     src, dst, rev, weight, coupling, row, col, dt = consts[:8]
-    kind = consts[9]
+    kind, ops = consts[9], consts[-1]
     for _ in range(n):
-        xi, u, cs = policy_fused.euler_forward(xi, x.T, jr, g, k, b, log_amp, row, col, dt, kind)
+        xi, u, cs = policy_fused.euler_forward(
+            xi, x.T, jr, g, k, b, log_amp, row, col, dt, kind, ops
+        )
         q = -u.T
         theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
         if thetas is not None:
