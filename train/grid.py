@@ -90,7 +90,7 @@ __all__ = [
 
 TRAIN_SEEDS = (0, 1, 2)
 """Seeds of the trained policies (training conditions and initial parameters)."""
-LRS = (1e-2, 3e-2, 1e-1)
+LRS = (1e-2, 3e-2, 1e-1, 3e-1)
 """Adam's learning rates tried on validation for each trained policy (:func:`choose_lr`)."""
 KAPPAS = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0)
 """The droop values tried on validation: ``kappa = 1 / R`` (``R`` the droop in p.u. of rating)."""
