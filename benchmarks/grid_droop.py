@@ -19,6 +19,7 @@ at once (no governor or turbine lag), so the mean frequency falls monotonically 
 
     python benchmarks/grid_droop.py                       # case39, loss of machine 8 (830 MW, bus 37)
     python benchmarks/grid_droop.py --event load --load 5 --machine 3
+    python benchmarks/grid_droop.py --machine-data published   # case39's published H and x'_d
 """
 
 from __future__ import annotations
@@ -82,9 +83,15 @@ def main() -> None:
     parser.add_argument("--kappa", type=float, nargs="+", default=[0.0, 5.0, 10.0, 20.0, 50.0])
     parser.add_argument("--dt", type=float, default=0.01)
     parser.add_argument("--horizon", type=float, default=20.0)
+    parser.add_argument(
+        "--machine-data",
+        default="uniform",
+        choices=["uniform", "published"],
+        help="machine H and x'_d: the documented defaults or the case's published data (case39)",
+    )
     args = parser.parse_args()
 
-    grid = load_grid(args.grid)
+    grid = load_grid(args.grid, machine_data=args.machine_data)
     if not 0 <= args.machine < grid.n_nodes:
         parser.error(f"--machine must be in [0, {grid.n_nodes - 1}] for {args.grid}")
     delta = torch.zeros(grid.n_nodes, dtype=torch.float64)
@@ -102,7 +109,11 @@ def main() -> None:
     total_d = float(grid.damping.sum())
     print(
         f"{args.grid}: {grid.n_nodes} machines, {what}; RK4 dt = {args.dt} s, T = {args.horizon} s; "
-        f"default H = {grid.params['inertia_h']} s, d = {grid.params['damping_d']} p.u."
+        + (
+            f"default H = {grid.params['inertia_h']} s, d = {grid.params['damping_d']} p.u."
+            if args.machine_data == "uniform"
+            else f"published H and x'_d, d = {grid.params['damping_d']} p.u."
+        )
     )
     print(
         "kappa (1/R) | nadir mean (Hz) | nadir any (Hz) | final mean (Hz) | max RoCoF (Hz/s) | "

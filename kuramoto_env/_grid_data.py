@@ -1,8 +1,9 @@
 """Reduced networks of the bundled grid cases (generated; do not edit).
 
 Written by ``python -m kuramoto_env.make_grid_data`` with pandapower 3.5.6,
-at the default ``xd_prime = 0.3`` (``kuramoto_env.power_grid``); the
-tests compare them with a fresh reduction.
+at the default ``xd_prime = 0.3`` (``kuramoto_env.power_grid``) and,
+as ``<case>:published``, with the published machine reactances; the tests compare them
+with a fresh reduction.
 """
 
 import base64
@@ -23,6 +24,7 @@ def _i(text: str) -> np.ndarray:
 _DATA = {
     "case9": {
         "gen_bus": _i("AAAAAAAAAAABAAAAAAAAAAIAAAAAAAAA"),
+        "bus_number": _i("AQAAAAAAAAACAAAAAAAAAAMAAAAAAAAA"),
         "rating_mva": _f("AAAAAABAb0AAAAAAAMByQAAAAAAA4HBA"),
         "emf": _f("wMBxOh6F8D8xyaNJhnDwP2OKJqCxAfA/"),
         "theta_star": _f("a1fa2glvtT9S3VWpCf/UPwhJ4z+2wsY/"),
@@ -36,6 +38,10 @@ _DATA = {
         "gen_bus": _i(
             "HQAAAAAAAAAeAAAAAAAAAB8AAAAAAAAAIAAAAAAAAAAhAAAAAAAAACIAAAAAAAAAIwAAAAAAAAAkAAAA"
             "AAAAACUAAAAAAAAAJgAAAAAAAAA="
+        ),
+        "bus_number": _i(
+            "HgAAAAAAAAAfAAAAAAAAACAAAAAAAAAAIQAAAAAAAAAiAAAAAAAAACMAAAAAAAAAJAAAAAAAAAAlAAAA"
+            "AAAAACYAAAAAAAAAJwAAAAAAAAA="
         ),
         "rating_mva": _f(
             "AAAAAABAkEAAAAAAADCEQAAAAAAAqIZAAAAAAABghEAAAAAAAMB/QAAAAAAAeIVAAAAAAAAggkAAAAAA"
@@ -75,6 +81,16 @@ _DATA = {
             "AAAAAFYAAAAAAAAAWAAAAAAAAABZAAAAAAAAAFoAAAAAAAAAWwAAAAAAAABiAAAAAAAAAGMAAAAAAAAA"
             "ZgAAAAAAAABnAAAAAAAAAGgAAAAAAAAAagAAAAAAAABtAAAAAAAAAG4AAAAAAAAAbwAAAAAAAABwAAAA"
             "AAAAAHMAAAAAAAAA"
+        ),
+        "bus_number": _i(
+            "AQAAAAAAAAAEAAAAAAAAAAYAAAAAAAAACAAAAAAAAAAKAAAAAAAAAAwAAAAAAAAADwAAAAAAAAASAAAA"
+            "AAAAABMAAAAAAAAAGAAAAAAAAAAZAAAAAAAAABoAAAAAAAAAGwAAAAAAAAAfAAAAAAAAACAAAAAAAAAA"
+            "IgAAAAAAAAAkAAAAAAAAACgAAAAAAAAAKgAAAAAAAAAuAAAAAAAAADEAAAAAAAAANgAAAAAAAAA3AAAA"
+            "AAAAADgAAAAAAAAAOwAAAAAAAAA9AAAAAAAAAD4AAAAAAAAAQQAAAAAAAABCAAAAAAAAAEUAAAAAAAAA"
+            "RgAAAAAAAABIAAAAAAAAAEkAAAAAAAAASgAAAAAAAABMAAAAAAAAAE0AAAAAAAAAUAAAAAAAAABVAAAA"
+            "AAAAAFcAAAAAAAAAWQAAAAAAAABaAAAAAAAAAFsAAAAAAAAAXAAAAAAAAABjAAAAAAAAAGQAAAAAAAAA"
+            "ZwAAAAAAAABoAAAAAAAAAGkAAAAAAAAAawAAAAAAAABuAAAAAAAAAG8AAAAAAAAAcAAAAAAAAABxAAAA"
+            "AAAAAHQAAAAAAAAA"
         ),
         "rating_mva": _f(
             "AAAAAAAAWUAAAAAAAABZQAAAAAAAAFlAAAAAAAAAWUAAAAAAADCBQAAAAAAAIGdAAAAAAAAAWUAAAAAA"
@@ -310,6 +326,43 @@ _DATA = {
             "CnkbvMb14T+AW0CWohUyP+5vRGGft30/BM1HPmFJMD9VnPERLsV6P7LlqqJHtY0/"
         ),
         "conductance_ratio": 0.2663181792218846,
+        "base_mva": 100.0,
+        "f_hz": 60.0,
+    },
+    "case39:published": {
+        "gen_bus": _i(
+            "HQAAAAAAAAAeAAAAAAAAAB8AAAAAAAAAIAAAAAAAAAAhAAAAAAAAACIAAAAAAAAAIwAAAAAAAAAkAAAA"
+            "AAAAACUAAAAAAAAAJgAAAAAAAAA="
+        ),
+        "bus_number": _i(
+            "HgAAAAAAAAAfAAAAAAAAACAAAAAAAAAAIQAAAAAAAAAiAAAAAAAAACMAAAAAAAAAJAAAAAAAAAAlAAAA"
+            "AAAAACYAAAAAAAAAJwAAAAAAAAA="
+        ),
+        "rating_mva": _f(
+            "AAAAAABAkEAAAAAAADCEQAAAAAAAqIZAAAAAAABghEAAAAAAAMB/QAAAAAAAeIVAAAAAAAAggkAAAAAA"
+            "AKCBQAAAAAAACItAAAAAAAAwkUA="
+        ),
+        "emf": _f(
+            "3QF0fC6a8T/iSWP3hMnzPyyVauGWaPI/9Vi7VaVJ8T9l2BHG/Fj2P7ePszpSDfM/APCdk7w68j+pswNw"
+            "3hzxP9ZVXS0JLvI/6s+8glCU8D8="
+        ),
+        "theta_star": _f(
+            "ywa6xcl7r79G1kwyCJPZP5Vcn8BbndM/1bIUze9V0D9JKIK6Ts3dP2P0ufja0tI/nPryojec0z9TlHJ1"
+            "dWbQP+6OTtUkFN8/i8IKE8RFyb8="
+        ),
+        "machine_power": _f(
+            "AAAAAAAABEDJsb57Zh0bQAAAAAAAABpASOF6FK5HGUBSuB6F61EUQAAAAAAAABpAZmZmZmZmFkCamZmZ"
+            "mZkVQJqZmZmZmSBAAAAAAAAAJEA="
+        ),
+        "coupling_upper": _f(
+            "2Pjbk0OZ8D+MNyRil/zzP1j79eolYvI/VIfn7iNg3z/gvpMbzKDyP7gM54ivUu4/OFP5/BlICUAGk5B2"
+            "eF/7P7U+TQGjFBRAsgpyikSrAUAsL/AiMfTlP3jB7iXwntI/SLqXpt1B5j829B+RJR3iP075yPJnzeE/"
+            "pJt4he7D3D+27mhE1i4IQKpUU1F5tu0/SAca+/9U2T+c73zyVBzuP1THPKXDgeg/YpbStcud5T/dKvNG"
+            "hzbiPyLLyhJ1PQhAkdUxVVodBUDy5QBngjv+Pyivwt/vm/g/JA6eMv3A5T+otsduMb3oP/55QExamvY/"
+            "tlZZT5sL6j+ytAdOuTLlP4rNaWVUitI/AvGwazHj1D+s5BpqkijjP4YuzqOlNRBA7u2U8bcL5j9Qj6xK"
+            "HxfpP+ZnCoOl6vY/i4ThNl7x4T8N925FFGvkP9YokSN3pvI/2CR5EVss9T8UUiWhYg0EQJkh0aqKGfg/"
+        ),
+        "conductance_ratio": 0.7316217717728565,
         "base_mva": 100.0,
         "f_hz": 60.0,
     },

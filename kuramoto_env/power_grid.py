@@ -27,7 +27,8 @@ Motter, "Comparative analysis of existing models for power-grid synchronization"
    take at the operating point, so that ``theta*`` (with ``theta' = 0``) is an exact equilibrium;
 5. ``M_i = 2 H_i S_i / (2 pi f_0 S_base)`` and ``D_i = d_i S_i / (2 pi f_0 S_base)`` from the inertia
    constant ``H_i`` (s) and the damping ``d_i`` (p.u. power per p.u. speed) on the machine's rating
-   ``S_i`` (documented defaults: pandapower's cases carry no dynamic data).
+   ``S_i`` (documented defaults: pandapower's cases carry no dynamic data; for case39 the published
+   ``H`` and ``x'_d`` of :data:`PUBLISHED_MACHINES` on request, ``machine_data="published"``).
 
 pandapower is an optional dependency (``pip install ph-kuramoto[grid]``); importing this module does
 not import it, :func:`load_grid` does.
@@ -46,6 +47,7 @@ import numpy as np
 __all__ = [
     "GRID_CASES",
     "GRID_PARAMS",
+    "PUBLISHED_MACHINES",
     "GridModel",
     "load_grid",
     "grid_from_pandapower",
@@ -55,11 +57,43 @@ __all__ = [
 GRID_CASES = {"case9": 3, "case39": 10, "case118": 54}
 """The bundled pandapower cases the loader accepts, with their number of generator buses (agents)."""
 
-GRID_PARAMS = {"inertia_h": 5.0, "damping_d": 2.0, "xd_prime": 0.3, "comm_threshold": 0.0}
+GRID_PARAMS = {
+    "inertia_h": 5.0,
+    "damping_d": 2.0,
+    "xd_prime": 0.3,
+    "comm_threshold": 0.0,
+    "machine_data": "uniform",
+}
 """Loader parameters (``KuramotoConfig.grid_params``) and their defaults: the inertia constant ``H``
 (s) and damping ``d`` (p.u. power per p.u. speed) of every machine, and its transient reactance
 ``x'_d`` (p.u.), all on the machine's own rating; ``comm_threshold``: the communication graph keeps
-the couplings ``K_ij >= comm_threshold * max K`` (0: every coupling) and a maximum spanning tree."""
+the couplings ``K_ij >= comm_threshold * max K`` (0: every coupling) and a maximum spanning tree;
+``machine_data``: ``"uniform"`` (``inertia_h`` and ``xd_prime`` for every machine) or
+``"published"`` (each machine's own ``H`` and ``x'_d`` from :data:`PUBLISHED_MACHINES`, where a
+case has them; ``damping_d`` still applies)."""
+
+PUBLISHED_MACHINES = {
+    "case39": {
+        30: (42.0, 0.031),
+        31: (30.3, 0.0697),
+        32: (35.8, 0.0531),
+        33: (28.6, 0.0436),
+        34: (26.0, 0.132),
+        35: (34.8, 0.05),
+        36: (26.4, 0.049),
+        37: (24.3, 0.057),
+        38: (34.5, 0.057),
+        39: (500.0, 0.006),
+    },
+}
+"""Published machine data by bus number: ``(H, x'_d)`` on the system base (100 MVA; s, p.u.).
+
+case39: the New England system's classical-machine data of Athay, Podmore and Virmani, "A
+practical method for the direct analysis of transient stability", IEEE Trans. Power App. Syst.
+PAS-98 (1979), as tabulated by M. A. Pai, "Energy Function Analysis for Power System Stability"
+(Kluwer, 1989); the same values, as ``M = 2H`` and ``x'_d`` on 1000 MVA, are in the IEEE 39-bus
+case of the PSAT and ANDES simulators. The bus-39 machine stands for the rest of the US-Canada
+interconnection (hence ``H = 500 s``). These sources give no damping (``D = 0``)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,7 +207,21 @@ def check_grid_params(params: dict[str, Any]) -> dict[str, float]:
             f"unknown grid parameter(s) {unknown}; valid parameters are {sorted(GRID_PARAMS)}"
         )
     out = {**GRID_PARAMS, **params}
+    if out["machine_data"] not in ("uniform", "published"):
+        raise ValueError(
+            "grid parameter machine_data must be 'uniform' or 'published', "
+            f"got {out['machine_data']!r}"
+        )
+    if out["machine_data"] == "published":
+        for name in ("inertia_h", "xd_prime"):
+            if name in params and params[name] != GRID_PARAMS[name]:
+                raise ValueError(
+                    f"grid parameter {name} cannot be combined with machine_data='published' "
+                    "(the published data give every machine's H and x'_d)"
+                )
     for name, value in out.items():
+        if name == "machine_data":
+            continue
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"grid parameter {name} must be a number, got {value!r}")
         value = float(value)
@@ -223,6 +271,10 @@ def load_grid(case: str, source: str = "auto", **params: float) -> GridModel:
     if source not in ("auto", "bundled", "pandapower"):
         raise ValueError(f"source must be 'auto', 'bundled' or 'pandapower', got {source!r}")
     checked = check_grid_params(params)
+    if checked["machine_data"] == "published" and case not in PUBLISHED_MACHINES:
+        raise ValueError(
+            f"no published machine data for {case!r}; cases with them: {tuple(PUBLISHED_MACHINES)}"
+        )
     default_xd = checked["xd_prime"] == GRID_PARAMS["xd_prime"]
     if source == "bundled" and not default_xd:
         raise ValueError(
@@ -239,7 +291,8 @@ def _load_cached(case: str, source: str, params: tuple[tuple[str, float], ...]) 
     if source == "bundled":
         from ._grid_data import reduced
 
-        return _model(case, reduced(case), par)
+        key = case if par["machine_data"] == "uniform" else f"{case}:published"
+        return _model(case, reduced(key), par)
     pandapower = _import_pandapower()
     net = getattr(pandapower.networks, case)()
     model = grid_from_pandapower(net, name=case, **par)
@@ -263,14 +316,32 @@ def grid_from_pandapower(net: Any, name: str = "grid", **params: float) -> GridM
         **params: loader parameters, :data:`GRID_PARAMS`.
     """
     par = check_grid_params(params)
-    return _model(name, reduce_network(net, par["xd_prime"], name), par)
+    published = _published(name, par)
+    return _model(name, reduce_network(net, par["xd_prime"], name, published), par)
 
 
-def reduce_network(net: Any, xd_prime: float, name: str = "grid") -> dict[str, Any]:
+def _published(name: str, par: dict) -> dict | None:
+    """The published machine table of ``name`` when ``machine_data='published'`` (else ``None``)."""
+    if par["machine_data"] != "published":
+        return None
+    if name not in PUBLISHED_MACHINES:
+        raise ValueError(
+            f"no published machine data for {name!r}; cases with them: {tuple(PUBLISHED_MACHINES)}"
+        )
+    return PUBLISHED_MACHINES[name]
+
+
+def reduce_network(
+    net: Any, xd_prime: float, name: str = "grid", published: dict | None = None
+) -> dict[str, Any]:
     """Steps 1 to 4 of the module docstring: the reduced network of ``net`` at ``x'_d = xd_prime``.
 
-    Returns plain arrays: ``gen_bus``, ``rating_mva``, ``emf`` (``|E|``), ``theta_star``,
-    ``machine_power``, ``coupling`` (``(N, N)``), and ``conductance_ratio``, ``base_mva``, ``f_hz``.
+    ``published``: a table of :data:`PUBLISHED_MACHINES` (bus number -> ``(H, x'_d)``, system base),
+    whose reactances then replace ``xd_prime``; every machine's bus must be in it.
+
+    Returns plain arrays: ``gen_bus``, ``bus_number`` (the case's own numbering, pandapower's bus
+    ``name``), ``rating_mva``, ``emf`` (``|E|``), ``theta_star``, ``machine_power``, ``coupling``
+    (``(N, N)``), and ``conductance_ratio``, ``base_mva``, ``f_hz``.
     """
     pandapower = _import_pandapower()
     pandapower.runpp(net, numba=False)
@@ -320,8 +391,15 @@ def reduce_network(net: Any, xd_prime: float, name: str = "grid") -> dict[str, A
     rating = np.array([machines[b][2] for b in buses])
     gen_bus = np.array([machines[b][3] for b in buses], dtype=np.int64)
 
+    bus_number = np.array([_bus_number(net, b) for b in gen_bus], dtype=np.int64)
     v_gen = volt[buses]
-    xd = xd_prime * s_base / rating  # machine base -> system base
+    if published is None:
+        xd = xd_prime * s_base / rating  # machine base -> system base
+    else:
+        missing = sorted(set(bus_number.tolist()) - set(published))
+        if missing:
+            raise ValueError(f"{name}: no published data for the machines at buses {missing}")
+        xd = np.array([published[int(b)][1] for b in bus_number])  # already on the system base
     emf = v_gen + 1j * xd * np.conj(s_gen / v_gen)
     inc = np.zeros((n_bus, n))
     inc[buses, np.arange(n)] = 1.0
@@ -339,6 +417,7 @@ def reduce_network(net: Any, xd_prime: float, name: str = "grid") -> dict[str, A
     nz = off & (b_red != 0)
     return {
         "gen_bus": gen_bus,
+        "bus_number": bus_number,
         "rating_mva": rating,
         "emf": mag,
         "theta_star": np.angle(emf),
@@ -351,14 +430,24 @@ def reduce_network(net: Any, xd_prime: float, name: str = "grid") -> dict[str, A
 
 
 def _model(name: str, red: dict[str, Any], par: dict[str, float]) -> GridModel:
-    """Step 4's injections and step 5's machine constants on a reduced network."""
+    """Step 4's injections and step 5's machine constants on a reduced network.
+
+    With ``machine_data='published'`` every machine's ``H`` (system base) comes from
+    :data:`PUBLISHED_MACHINES`: ``M_i = 2 H_i / (2 pi f_0)``.
+    """
     theta_star, coupling = red["theta_star"], red["coupling"]
     power = (coupling * np.sin(theta_star[:, None] - theta_star[None, :])).sum(1)
     scale = red["rating_mva"] / (2.0 * math.pi * red["f_hz"] * red["base_mva"])
+    published = _published(name, par)
+    if published is None:
+        inertia = 2.0 * par["inertia_h"] * scale
+    else:
+        h_system = np.array([published[int(b)][0] for b in red["bus_number"]])
+        inertia = 2.0 * h_system / (2.0 * math.pi * red["f_hz"])
     return GridModel(
         name=name,
         gen_bus=red["gen_bus"],
-        inertia=2.0 * par["inertia_h"] * scale,
+        inertia=inertia,
         damping=par["damping_d"] * scale,
         power=power,
         theta_star=theta_star,
@@ -373,6 +462,14 @@ def _model(name: str, red: dict[str, Any], par: dict[str, float]) -> GridModel:
     )
 
 
+def _bus_number(net: Any, bus: int) -> int:
+    """The case's own number of pandapower bus ``bus`` (its ``name``; the index + 1 without one)."""
+    try:
+        return int(net.bus.at[bus, "name"])
+    except (KeyError, TypeError, ValueError):
+        return int(bus) + 1
+
+
 def _rating(table: Any, idx: Any, s: tuple[float, float], s_base: float) -> float:
     """A machine's rating (MVA): ``sn_mva``, else ``max_p_mw``, else its power-flow ``|S|``, else the base."""
     for col in ("sn_mva", "max_p_mw"):
@@ -384,7 +481,7 @@ def _rating(table: Any, idx: Any, s: tuple[float, float], s_base: float) -> floa
     return apparent if apparent > 0 else s_base
 
 
-_ARRAYS = ("gen_bus", "rating_mva", "emf", "theta_star", "machine_power")
+_ARRAYS = ("gen_bus", "bus_number", "rating_mva", "emf", "theta_star", "machine_power")
 
 
 def write_bundled(path: str) -> None:
@@ -400,8 +497,9 @@ def write_bundled(path: str) -> None:
         '"""Reduced networks of the bundled grid cases (generated; do not edit).',
         "",
         f"Written by ``python -m kuramoto_env.make_grid_data`` with pandapower {pandapower.__version__},",
-        f"at the default ``xd_prime = {GRID_PARAMS['xd_prime']}`` (``kuramoto_env.power_grid``); the",
-        "tests compare them with a fresh reduction.",
+        f"at the default ``xd_prime = {GRID_PARAMS['xd_prime']}`` (``kuramoto_env.power_grid``) and,",
+        "as ``<case>:published``, with the published machine reactances; the tests compare them",
+        "with a fresh reduction.",
         '"""',
         "",
         "import base64",
@@ -427,11 +525,14 @@ def write_bundled(path: str) -> None:
         chunks = textwrap.wrap(text, 80)
         return [f"{kind}(", *(f'            "{c}"' for c in chunks), "        ),"]
 
-    for case in GRID_CASES:
-        red = reduce_network(getattr(pandapower.networks, case)(), GRID_PARAMS["xd_prime"], case)
-        lines.append(f'    "{case}": {{')
+    keys = [(case, case, None) for case in GRID_CASES]
+    keys += [(f"{case}:published", case, table) for case, table in PUBLISHED_MACHINES.items()]
+    for key_name, case, table in keys:
+        net = getattr(pandapower.networks, case)()
+        red = reduce_network(net, GRID_PARAMS["xd_prime"], case, table)
+        lines.append(f'    "{key_name}": {{')
         for key in _ARRAYS:
-            kind = "_i" if key == "gen_bus" else "_f"
+            kind = "_i" if key in ("gen_bus", "bus_number") else "_f"
             body = encoded(red[key].astype("<i8" if kind == "_i" else "<f8"), kind)
             lines.append(f'        "{key}": {body[0]}')
             lines.extend(body[1:])

@@ -274,3 +274,40 @@ def test_grid_event_configuration_errors():
         KuramotoConfig(grid="case9", plant="swing", load_step_low=3.0, load_step_high=1.0)
     with pytest.raises(ConfigError, match="load_step_low <= load_step_high"):
         KuramotoConfig(grid="case9", plant="swing", load_step_low="1")
+
+
+def test_published_machine_data_of_case39():
+    from kuramoto_env.power_grid import PUBLISHED_MACHINES
+
+    uniform = load_grid("case39")
+    grid = load_grid("case39", machine_data="published")
+    table = PUBLISHED_MACHINES["case39"]
+    assert sorted(grid.gen_bus + 1) == sorted(table)  # pandapower bus k is bus number k + 1
+    h = np.array([table[int(b) + 1][0] for b in grid.gen_bus])
+    np.testing.assert_allclose(grid.inertia, 2 * h / (2 * np.pi * grid.f_hz), rtol=1e-15)
+    np.testing.assert_array_equal(grid.damping, uniform.damping)  # damping_d still applies
+    # theta* stays an equilibrium of the new reduction, whose couplings differ
+    p = (grid.coupling * np.sin(grid.theta_star[:, None] - grid.theta_star[None, :])).sum(1)
+    np.testing.assert_allclose(p, grid.power, atol=1e-12)
+    assert not np.allclose(grid.coupling, uniform.coupling)
+    cfg = KuramotoConfig(grid="case39", grid_params={"machine_data": "published"}, **GRID_TASK)
+    np.testing.assert_allclose(KuramotoNetwork(cfg).inertia.numpy(), grid.inertia)
+
+
+def test_published_bundle_equals_pandapower():
+    pytest.importorskip("pandapower.networks")
+    a = load_grid("case39", source="bundled", machine_data="published")
+    b = load_grid("case39", source="pandapower", machine_data="published")
+    for key in ("coupling", "theta_star", "power", "inertia", "emf"):
+        np.testing.assert_allclose(getattr(a, key), getattr(b, key), rtol=1e-12, atol=1e-12)
+
+
+def test_machine_data_errors():
+    with pytest.raises(ValueError, match="no published machine data for 'case118'"):
+        load_grid("case118", machine_data="published")
+    with pytest.raises(ValueError, match="inertia_h cannot be combined"):
+        load_grid("case39", machine_data="published", inertia_h=4.0)
+    with pytest.raises(ValueError, match="machine_data must be 'uniform' or 'published'"):
+        load_grid("case39", machine_data="athay")
+    with pytest.raises(ConfigError, match="machine_data"):
+        KuramotoConfig(grid="case39", grid_params={"machine_data": 1}, **GRID_TASK)
