@@ -60,11 +60,12 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from .fused import _sum_into, from_agent_major, to_agent_major
+from .fused import BlockOps, _sum_into, from_agent_major, to_agent_major
 from .hamiltonians import LogCoshHamiltonian, QuadraticHamiltonian, log_cosh
 
 __all__ = [
     "DiscreteGradientStep",
+    "block_ops",
     "StepConstants",
     "dg_kind",
     "dg_parameter_grads",
@@ -363,13 +364,27 @@ def _backtrack(pr, it, direction, merit, done, good):
     return pr.at(torch.where(good.unsqueeze(-1), it.x, x_new))
 
 
-def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
-    """``G y`` in the agent-major layout: ``y`` ``(N, M, m)`` -> ``(N, M, n)``."""
+def block_ops(g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> BlockOps | None:
+    """The sparse products with ``G`` (:class:`~ph_policy.fused.BlockOps`) for ``m = 1``, else ``None``."""
+    return BlockOps.of(g, row, col, n_agents) if g.shape[-1] == 1 else None
+
+
+def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int, ops=None) -> Tensor:
+    """``G y`` in the agent-major layout: ``y`` ``(N, M, m)`` -> ``(N, M, n)``.
+
+    ``ops``: the :func:`block_ops` of ``g`` (sparse products; built here for ``m = 1`` if ``None``).
+    """
+    ops = block_ops(g, row, col, n_agents) if ops is None else ops
+    if ops is not None:
+        return ops.inj(y[..., 0].contiguous())
     return _sum_into(torch.bmm(y.index_select(0, col), g.transpose(-1, -2)), row, n_agents)
 
 
-def output(gbar: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> Tensor:
-    """``u = G^T gbar`` in the agent-major layout: ``(N, M, n)`` -> ``(N, M, m)``."""
+def output(gbar: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int, ops=None) -> Tensor:
+    """``u = G^T gbar`` in the agent-major layout: ``(N, M, n)`` -> ``(N, M, m)`` (``ops``: as above)."""
+    ops = block_ops(g, row, col, n_agents) if ops is None else ops
+    if ops is not None:
+        return ops.out(gbar).unsqueeze(-1)
     return _sum_into(torch.bmm(gbar.index_select(0, row), g), col, n_agents)
 
 
@@ -392,9 +407,10 @@ class DiscreteGradientStep(torch.autograd.Function):
     def forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col):
         """``(x, u)``: the solution (a copy) and ``u = G^T c K^T q``, agent-major."""
         gbar = pullback(q, k, s)
-        u = output(gbar, g, row, col, xi.shape[0])
+        ops = block_ops(g, row, col, xi.shape[0])
+        u = output(gbar, g, row, col, xi.shape[0], ops)
         ctx.save_for_backward(x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar)
-        ctx.consts = consts
+        ctx.consts, ctx.ops = consts, ops
         return x.clone(), u
 
     @staticmethod
@@ -403,27 +419,31 @@ class DiscreteGradientStep(torch.autograd.Function):
         """:func:`dg_vjp` and :func:`dg_parameter_grads` for one step."""
         x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar = ctx.saved_tensors
         saved = (xi, y, x, q, q_z, gbar)
-        g_xi, g_y, factors = dg_vjp(ctx.consts, saved, g_x, g_u, jr, g, k, row, col)
-        g_jr, g_g, g_k, g_b, g_s = dg_parameter_grads(factors, b is not None, s is not None, row)
+        ops = ctx.ops
+        g_xi, g_y, factors = dg_vjp(ctx.consts, saved, g_x, g_u, jr, g, k, row, col, ops)
+        g_jr, g_g, g_k, g_b, g_s = dg_parameter_grads(
+            factors, b is not None, s is not None, row, col, ops
+        )
         return None, None, None, None, g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None
 
 
-def dg_vjp(c: StepConstants, saved, g_x, g_u, jr, g, k, row, col):
+def dg_vjp(c: StepConstants, saved, g_x, g_u, jr, g, k, row, col, ops=None):
     """State part of the implicit-function backward of one step (module docstring).
 
     ``saved = (xi, y, x, q, q_z, gbar)`` of the step (agent-major); ``g_x``, ``g_u`` the cotangents
     of ``xi_{k+1}`` and ``u_k`` (either may be ``None``). Returns ``(g_xi, g_y, factors)``;
     ``factors`` feed :func:`dg_parameter_grads`, for one step or concatenated along the batch
-    dimension over the steps of a rollout.
+    dimension over the steps of a rollout. ``ops``: as in :func:`injection`.
     """
     xi, y, x, q, q_z, gbar = saved
     n_agents = xi.shape[0]
+    ops = block_ops(g, row, col, n_agents) if ops is None else ops
     q_z0 = slope_first(c.affine(xi), c.affine(x), q, c.kind)
     amp = c.amp
     lam = torch.zeros_like(x) if g_x is None else g_x
     w = None
     if g_u is not None:
-        w = injection(g_u, g, row, col, n_agents)  # G lam_u
+        w = injection(g_u, g, row, col, n_agents, ops)  # G lam_u
         back = torch.bmm(torch.bmm(w, c.k_t) * q_z, k)  # K^T (q_z * K w)
         lam = lam + (back if amp is None else back * amp)
     mu = c.solve(q_z, lam, transpose=True)  # Jf^T mu = lam
@@ -431,26 +451,34 @@ def dg_vjp(c: StepConstants, saved, g_x, g_u, jr, g, k, row, col):
     gam = torch.bmm(nu, jr)  # (J - R)^T nu, row-vector form
     if w is not None:
         gam = gam + w
-    nu_row = nu.index_select(0, row)
-    g_y = _sum_into(torch.bmm(nu_row, g), col, n_agents)
+    g_y = output(nu, g, row, col, n_agents, ops)
     rho = torch.bmm(gam, c.k_t)  # K gam
     if amp is not None:
         rho = rho * amp
     rho0 = rho * q_z0
     g_xi = torch.baddbmm(mu, rho0, k)
     cq = q if amp is None else q * amp
-    g_u_col = None if g_u is None else g_u.index_select(0, col)
-    factors = (nu, gbar, nu_row, y.index_select(0, col), g_u_col, cq, gam, rho0, rho * q_z, xi, x)
+    factors = (nu, gbar, y, g_u, cq, gam, rho0, rho * q_z, xi, x)
     return g_xi, g_y, factors
 
 
-def dg_parameter_grads(factors, has_bias: bool, has_amplitude: bool, row):
-    """Cotangents ``(g_jr, g_g, g_k, g_b, g_s)`` of the parameters from :func:`dg_vjp`'s factors."""
-    nu, gbar, nu_row, y_col, g_u_col, cq, gam, rho0, rho1, xi, x = factors
+def dg_parameter_grads(factors, has_bias: bool, has_amplitude: bool, row, col, ops=None):
+    """Cotangents ``(g_jr, g_g, g_k, g_b, g_s)`` of the parameters from :func:`dg_vjp`'s factors.
+
+    ``ops``: the :func:`block_ops` of the blocks (``None`` for ``m > 1``: gathered products).
+    """
+    nu, gbar, y, g_u, cq, gam, rho0, rho1, xi, x = factors
     g_jr = torch.bmm(nu.transpose(1, 2), gbar)
-    g_g = torch.bmm(nu_row.transpose(1, 2), y_col)
-    if g_u_col is not None:
-        g_g = torch.baddbmm(g_g, gbar.index_select(0, row).transpose(1, 2), g_u_col)
+    if ops is not None:
+        g_g = ops.outer(nu, y[..., 0])
+        if g_u is not None:
+            g_g = g_g + ops.outer(gbar, g_u[..., 0])
+    else:
+        g_g = torch.bmm(nu.index_select(0, row).transpose(1, 2), y.index_select(0, col))
+        if g_u is not None:
+            g_g = torch.baddbmm(
+                g_g, gbar.index_select(0, row).transpose(1, 2), g_u.index_select(0, col)
+            )
     g_k = torch.bmm(cq.transpose(1, 2), gam)
     g_k = torch.baddbmm(g_k, rho0.transpose(1, 2), xi)
     g_k = torch.baddbmm(g_k, rho1.transpose(1, 2), x)
@@ -475,8 +503,9 @@ def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
     needs_grad = torch.is_grad_enabled() and any(
         t is not None and t.requires_grad for t in (xi, y, jr, g, k, b, s)
     )
+    ops = block_ops(g, row, col, n_agents)
     with torch.no_grad():
-        gy = injection(y_am, g, row, col, n_agents)
+        gy = injection(y_am, g, row, col, n_agents, ops)
         it, thr, iters, ok = solve_step(consts, xi_am.detach(), gy, tol, max_iter)
         if needs_grad:
             q_z = it.q_z
@@ -485,7 +514,7 @@ def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
             it.x, it.q, q_z, consts, xi_am, y_am, jr, g, k, b, s, row, col
         )
     else:
-        xi_next, u = it.x, output(pullback(it.q, k, s), g, row, col, n_agents)
+        xi_next, u = it.x, output(pullback(it.q, k, s), g, row, col, n_agents, ops)
     info = step_report(it, thr, iters, ok, tol, batch)
     return from_agent_major(xi_next, batch), from_agent_major(u, batch), info
 

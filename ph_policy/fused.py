@@ -155,6 +155,23 @@ class BlockOps:
       of ``g_e`` of a term ``a . G b``).
     """
 
+    _last: tuple | None = None
+
+    @classmethod
+    def of(cls, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> BlockOps:
+        """The operators of ``g``, reused while the same unchanged ``g`` comes back.
+
+        A structure computed once per rollout hands the same ``g`` to every step, which then
+        builds its CSR matrices once (the last ``g`` seen is remembered, by identity and version).
+        """
+        last = cls._last
+        key = (id(g), g._version, id(row), id(col), n_agents)
+        if last is not None and last[0] == key and last[1]() is g:
+            return last[2]
+        ops = cls(g, row, col, n_agents)
+        cls._last = (key, weakref.ref(g), ops)
+        return ops
+
     def __init__(self, g: Tensor, row: Tensor, col: Tensor, n_agents: int):
         n = g.shape[1]
         p = self.pattern = BlockPattern.of(row, col, n, n_agents)
@@ -199,7 +216,7 @@ def euler_forward(xi, y, jr, g, k, b, s, row, col, dt, kind, ops=None):
     sparse product (``ops``: the :class:`BlockOps` of ``g``, built here if ``None``).
     """
     n_agents = xi.shape[0]
-    ops = BlockOps(g, row, col, n_agents) if ops is None else ops
+    ops = BlockOps.of(g, row, col, n_agents) if ops is None else ops
     k_t = k.transpose(-1, -2)
     z = torch.bmm(xi, k_t) if b is None else torch.baddbmm(b.unsqueeze(1), xi, k_t)
     t = torch.tanh(z) if kind == "logcosh" else z
@@ -221,7 +238,7 @@ def euler_vjp(saved, g_xi_next, g_u, jr, g, k, s, row, col, dt, kind, ops=None):
     rollout calls once for all its steps. ``ops``: as in :func:`euler_forward`.
     """
     xi, t, grad, y = saved
-    ops = BlockOps(g, row, col, xi.shape[0]) if ops is None else ops
+    ops = BlockOps.of(g, row, col, xi.shape[0]) if ops is None else ops
     if g_xi_next is None:
         g_xi_next = torch.zeros_like(grad)
     sx = dt * g_xi_next
@@ -268,7 +285,7 @@ class AffineEulerStep(torch.autograd.Function):
         batch = xi.shape[:-2]
         xi_am = to_agent_major(xi)
         y_am = to_agent_major(y)[..., 0]
-        ops = BlockOps(g, row, col, xi_am.shape[0])
+        ops = BlockOps.of(g, row, col, xi_am.shape[0])
         xi_next, u, saved = euler_forward(xi_am, y_am, jr, g, k, b, s, row, col, dt, kind, ops)
         ctx.ops = ops
         ctx.save_for_backward(*saved, jr, g, k, s, row, col)

@@ -322,6 +322,7 @@ def ph_dg_rollout(
     weight = None if edges.unit_weights else edges.weight
     consts = (edges.src, edges.dst, plant_fused.reverse_edges(edges), weight, coupling)
     consts += (policy.row, policy.col, float(dt), int(n_steps), c, tol, keep, policy)
+    consts += (policy_dg.block_ops(s.g, policy.row, policy.col, policy.n_agents),)
     batch, n = theta0.shape[:-1], theta0.shape[-1]
     xi0 = policy.initial_state(batch, device=theta0.device, dtype=theta0.dtype)
     thetas, xs, gains = _DGRollout.apply(
@@ -339,7 +340,7 @@ class _DGRollout(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, theta0, x0, xi0, jr, g, k, b, log_amp, consts):
-        src, dst, _, weight, coupling, row, col, dt, n_steps, c, tol, keep, policy = consts
+        src, dst, _, weight, coupling, row, col, dt, n_steps, c, tol, keep, policy, ops = consts
         n_agents = theta0.shape[-1]
         xi = policy_fused.to_agent_major(xi0)
         theta, x = theta0, x0
@@ -348,13 +349,13 @@ class _DGRollout(torch.autograd.Function):
         iters, worst = 0, 0.0
         for _ in range(n_steps):
             y = x.T.unsqueeze(-1)  # (N, M, 1)
-            gy = policy_dg.injection(y, g, row, col, n_agents)
+            gy = policy_dg.injection(y, g, row, col, n_agents, ops)
             it, thr, iters, ok = policy_dg.solve_step(c, xi, gy, tol, 50)
             if not ok:
                 raise NotConverged(f"discrete-gradient step: max residual {it.emax:.3e}")
             worst = max(worst, float(it.emax))
             gbar = policy_dg.pullback(it.q, k, log_amp)
-            u = policy_dg.output(gbar, g, row, col, n_agents)
+            u = policy_dg.output(gbar, g, row, col, n_agents, ops)
             q = -u[..., 0].T
             theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
             thetas.append(theta)
@@ -377,7 +378,7 @@ class _DGRollout(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, g_thetas, g_xs, g_gains):
         jr, g, k, b, log_amp = ctx.saved_tensors
-        _, dst, rev, weight, coupling, row, col, dt, n_steps, c, *_ = ctx.consts
+        _, dst, rev, weight, coupling, row, col, dt, n_steps, c, *_, ops = ctx.consts
         like = ctx.p_saved[0][4]  # pull: (M, N)
         g_thetas, g_xs, g_gains = _output_cotangents(
             g_thetas, g_xs, g_gains, n_steps, like.shape, like.dtype, like.device
@@ -390,13 +391,13 @@ class _DGRollout(torch.autograd.Function):
             )
             g_u = -(g_q + g_gains[step]).T.unsqueeze(-1)  # (N, M, 1)
             l_xi, g_y, factors[step] = policy_dg.dg_vjp(
-                c, ctx.c_saved[step], l_xi, g_u, jr, g, k, row, col
+                c, ctx.c_saved[step], l_xi, g_u, jr, g, k, row, col, ops
             )
             l_theta = g_th + g_thetas[step]
             l_x = g_x + g_y[..., 0].T + g_xs[step]
         stacked = [torch.cat(parts, dim=1) for parts in zip(*factors, strict=True)]
         g_jr, g_g, g_k, g_b, g_s = policy_dg.dg_parameter_grads(
-            stacked, b is not None, log_amp is not None, row
+            stacked, b is not None, log_amp is not None, row, col, ops
         )
         g_xi0 = None
         if ctx.needs_input_grad[2]:
