@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .fused import AffineEulerStep, fused_kind
+from .fused import AffineEulerStep, fused_kind, structure_ops
 from .hamiltonians import HAMILTONIANS, make_hamiltonian
 
 __all__ = [
@@ -512,8 +512,20 @@ class PortHamiltonianController(nn.Module):
                 self._check_y(y, xi)
                 s = self.structure() if structure is None else structure
                 h = self.H
+                ops = structure_ops(s, self.row, self.col, self.n_agents)
                 return AffineEulerStep.apply(
-                    xi, y, s.jr, s.g, h.K, h.b, h.log_amplitude, self.row, self.col, float(dt), kind
+                    xi,
+                    y,
+                    s.jr,
+                    s.g,
+                    h.K,
+                    h.b,
+                    h.log_amplitude,
+                    self.row,
+                    self.col,
+                    float(dt),
+                    kind,
+                    ops,
                 )
             xi_dot, u = self.dynamics(xi, y, structure)
             return xi + dt * xi_dot, u

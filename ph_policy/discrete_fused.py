@@ -60,7 +60,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from .fused import BlockOps, _sum_into, from_agent_major, to_agent_major
+from .fused import BlockOps, _sum_into, from_agent_major, structure_ops, to_agent_major
 from .hamiltonians import LogCoshHamiltonian, QuadraticHamiltonian, log_cosh
 
 __all__ = [
@@ -366,7 +366,7 @@ def _backtrack(pr, it, direction, merit, done, good):
 
 def block_ops(g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> BlockOps | None:
     """The sparse products with ``G`` (:class:`~ph_policy.fused.BlockOps`) for ``m = 1``, else ``None``."""
-    return BlockOps.of(g, row, col, n_agents) if g.shape[-1] == 1 else None
+    return BlockOps(g, row, col, n_agents) if g.shape[-1] == 1 else None
 
 
 def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int, ops=None) -> Tensor:
@@ -404,10 +404,13 @@ class DiscreteGradientStep(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col):
-        """``(x, u)``: the solution (a copy) and ``u = G^T c K^T q``, agent-major."""
+    def forward(ctx, x, q, q_z, consts, xi, y, jr, g, k, b, s, row, col, ops=None):
+        """``(x, u)``: the solution (a copy) and ``u = G^T c K^T q``, agent-major.
+
+        ``ops``: the :func:`block_ops` of ``g`` (built here if ``None``).
+        """
         gbar = pullback(q, k, s)
-        ops = block_ops(g, row, col, xi.shape[0])
+        ops = block_ops(g, row, col, xi.shape[0]) if ops is None else ops
         u = output(gbar, g, row, col, xi.shape[0], ops)
         ctx.save_for_backward(x, xi, y, jr, g, k, b, s, row, col, q, q_z, gbar)
         ctx.consts, ctx.ops = consts, ops
@@ -424,7 +427,7 @@ class DiscreteGradientStep(torch.autograd.Function):
         g_jr, g_g, g_k, g_b, g_s = dg_parameter_grads(
             factors, b is not None, s is not None, row, col, ops
         )
-        return None, None, None, None, g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None
+        return None, None, None, None, g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None, None
 
 
 def dg_vjp(c: StepConstants, saved, g_x, g_u, jr, g, k, row, col, ops=None):
@@ -503,7 +506,7 @@ def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
     needs_grad = torch.is_grad_enabled() and any(
         t is not None and t.requires_grad for t in (xi, y, jr, g, k, b, s)
     )
-    ops = block_ops(g, row, col, n_agents)
+    ops = structure_ops(structure, row, col, n_agents) if g.shape[-1] == 1 else None
     with torch.no_grad():
         gy = injection(y_am, g, row, col, n_agents, ops)
         it, thr, iters, ok = solve_step(consts, xi_am.detach(), gy, tol, max_iter)
@@ -511,7 +514,7 @@ def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
             q_z = it.q_z
     if needs_grad:
         xi_next, u = DiscreteGradientStep.apply(
-            it.x, it.q, q_z, consts, xi_am, y_am, jr, g, k, b, s, row, col
+            it.x, it.q, q_z, consts, xi_am, y_am, jr, g, k, b, s, row, col, ops
         )
     else:
         xi_next, u = it.x, output(pullback(it.q, k, s), g, row, col, n_agents, ops)

@@ -51,6 +51,7 @@ __all__ = [
     "AffineEulerStep",
     "BlockOps",
     "BlockPattern",
+    "structure_ops",
     "FUSED_KINDS",
     "fused_kind",
     "euler_forward",
@@ -127,7 +128,7 @@ class BlockPattern:
     @classmethod
     def of(cls, row: Tensor, col: Tensor, n: int, n_agents: int) -> BlockPattern:
         """The pattern of ``(row, col)``, from the cache when these tensors were seen before."""
-        key = (id(row), id(col), n, n_agents, row.device)
+        key = (id(row), id(col), row._version, col._version, n, n_agents, row.device)
         hit = cls._cache.get(key)
         if hit is not None and hit[0]() is row and hit[1]() is col:
             return hit[2]
@@ -154,23 +155,6 @@ class BlockOps:
     - :meth:`outer`: ``sum_M a_row(e) b_col(e)`` for every block, ``(E_c, n, 1)`` (the cotangent
       of ``g_e`` of a term ``a . G b``).
     """
-
-    _last: tuple | None = None
-
-    @classmethod
-    def of(cls, g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> BlockOps:
-        """The operators of ``g``, reused while the same unchanged ``g`` comes back.
-
-        A structure computed once per rollout hands the same ``g`` to every step, which then
-        builds its CSR matrices once (the last ``g`` seen is remembered, by identity and version).
-        """
-        last = cls._last
-        key = (id(g), g._version, id(row), id(col), n_agents)
-        if last is not None and last[0] == key and last[1]() is g:
-            return last[2]
-        ops = cls(g, row, col, n_agents)
-        cls._last = (key, weakref.ref(g), ops)
-        return ops
 
     def __init__(self, g: Tensor, row: Tensor, col: Tensor, n_agents: int):
         n = g.shape[1]
@@ -201,6 +185,21 @@ class BlockOps:
         return out.view(-1, n, 1)
 
 
+def structure_ops(structure, row: Tensor, col: Tensor, n_agents: int) -> BlockOps:
+    """The :class:`BlockOps` of a controller's ``structure`` (``PHStructure``), built on first use.
+
+    Kept in ``structure.cache``, keyed on ``g``'s version counter (``g`` may be the parameter
+    itself, changed in place between steps): every step of a rollout that shares the structure
+    shares the CSR matrices too.
+    """
+    g = structure.g
+    key = ("block_ops", id(g), g._version, id(row), id(col))
+    ops = structure.cache.get(key)
+    if ops is None:
+        ops = structure.cache[key] = BlockOps(g, row, col, n_agents)
+    return ops
+
+
 def _amplitude(s: Tensor | None) -> Tensor | None:
     """``c = exp(s)`` shaped ``(N, 1, 1)`` for the agent-major layout, or ``None``."""
     return None if s is None else torch.exp(s)[:, None, None]
@@ -216,7 +215,7 @@ def euler_forward(xi, y, jr, g, k, b, s, row, col, dt, kind, ops=None):
     sparse product (``ops``: the :class:`BlockOps` of ``g``, built here if ``None``).
     """
     n_agents = xi.shape[0]
-    ops = BlockOps.of(g, row, col, n_agents) if ops is None else ops
+    ops = BlockOps(g, row, col, n_agents) if ops is None else ops
     k_t = k.transpose(-1, -2)
     z = torch.bmm(xi, k_t) if b is None else torch.baddbmm(b.unsqueeze(1), xi, k_t)
     t = torch.tanh(z) if kind == "logcosh" else z
@@ -238,7 +237,7 @@ def euler_vjp(saved, g_xi_next, g_u, jr, g, k, s, row, col, dt, kind, ops=None):
     rollout calls once for all its steps. ``ops``: as in :func:`euler_forward`.
     """
     xi, t, grad, y = saved
-    ops = BlockOps.of(g, row, col, xi.shape[0]) if ops is None else ops
+    ops = BlockOps(g, row, col, xi.shape[0]) if ops is None else ops
     if g_xi_next is None:
         g_xi_next = torch.zeros_like(grad)
     sx = dt * g_xi_next
@@ -280,12 +279,15 @@ class AffineEulerStep(torch.autograd.Function):
     """One Euler step ``(xi, y) -> (xi', u)`` of eq. (Controller); see the module docstring."""
 
     @staticmethod
-    def forward(ctx, xi, y, jr, g, k, b, s, row, col, dt, kind):
-        """``xi``: (*B, N, n), ``y``: (*B, N, 1) -> ``xi'`` (*B, N, n), ``u`` (*B, N, 1)."""
+    def forward(ctx, xi, y, jr, g, k, b, s, row, col, dt, kind, ops=None):
+        """``xi``: (*B, N, n), ``y``: (*B, N, 1) -> ``xi'`` (*B, N, n), ``u`` (*B, N, 1).
+
+        ``ops``: the :class:`BlockOps` of ``g`` (:func:`structure_ops`), built here if ``None``.
+        """
         batch = xi.shape[:-2]
         xi_am = to_agent_major(xi)
         y_am = to_agent_major(y)[..., 0]
-        ops = BlockOps.of(g, row, col, xi_am.shape[0])
+        ops = BlockOps(g, row, col, xi_am.shape[0]) if ops is None else ops
         xi_next, u, saved = euler_forward(xi_am, y_am, jr, g, k, b, s, row, col, dt, kind, ops)
         ctx.ops = ops
         ctx.save_for_backward(*saved, jr, g, k, s, row, col)
@@ -308,4 +310,4 @@ class AffineEulerStep(torch.autograd.Function):
         g_jr, g_g, g_k, g_b, g_s = parameter_grads(saved, factors, ctx.has_bias, ops)
         g_y = from_agent_major(g_y.unsqueeze(-1), ctx.batch) if ctx.needs_input_grad[1] else None
         g_xi = from_agent_major(g_xi, ctx.batch)
-        return g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None, None, None
+        return g_xi, g_y, g_jr, g_g, g_k, g_b, g_s, None, None, None, None, None

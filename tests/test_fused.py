@@ -177,3 +177,34 @@ def test_fused_rollout_without_gradients_keeps_no_per_step_terms(monkeypatch):
     loud = closed_loop_rollout(*args, record=True)
     assert kept == [0, 12]
     assert torch.equal(quiet.x, loud.x.detach()) and torch.equal(quiet.u, loud.u.detach())
+
+
+def test_block_operators_equal_the_dense_G():
+    """The CSR products of BlockOps are G^T a, G y and the per-block sum a_row b_col of dense G."""
+    from ph_policy.fused import BlockOps, structure_ops
+
+    ctrl = PortHamiltonianController(_graph(n=9), state_dim=3, seed=1, dtype=F64)
+    n_agents, n, m = ctrl.n_agents, 3, 4
+    s = ctrl.structure()
+    dense = torch.zeros(n_agents, n, n_agents, dtype=F64)  # G as (N n, N): block (row, col)
+    dense[ctrl.row, :, ctrl.col] = s.g.detach()[..., 0]
+    dense = dense.reshape(n_agents * n, n_agents)
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(n_agents, m, n, generator=gen, dtype=F64)
+    y = torch.randn(n_agents, m, generator=gen, dtype=F64)
+    ops = BlockOps(s.g, ctrl.row, ctrl.col, n_agents)
+    a_flat = a.transpose(1, 2).reshape(n_agents * n, m)
+    torch.testing.assert_close(ops.out(a), dense.T @ a_flat, rtol=1e-13, atol=1e-13)
+    torch.testing.assert_close(
+        ops.inj(y), (dense @ y).view(n_agents, n, m).transpose(1, 2), rtol=1e-13, atol=1e-13
+    )
+    outer = (a_flat @ y.T).view(n_agents, n, n_agents)[ctrl.row, :, ctrl.col]  # (E_c, n)
+    torch.testing.assert_close(ops.outer(a, y)[..., 0], outer, rtol=1e-13, atol=1e-13)
+    # one set of operators per structure and version of G: an in-place change of G is seen
+    assert structure_ops(s, ctrl.row, ctrl.col, n_agents) is structure_ops(
+        s, ctrl.row, ctrl.col, n_agents
+    )
+    first = structure_ops(s, ctrl.row, ctrl.col, n_agents).out(a)
+    with torch.no_grad():
+        ctrl.G.mul_(2.0)
+    torch.testing.assert_close(structure_ops(s, ctrl.row, ctrl.col, n_agents).out(a), 2 * first)

@@ -167,7 +167,8 @@ def test_in_place_changes_of_the_shared_weights_are_seen(method):
         for a, b in zip(after, want, strict=True):
             torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
         if method == "discrete_gradient":
-            assert len(s.cache) == 2  # one entry per parameter version
+            dg = [key for key in s.cache if key[0] == "dg"]
+            assert len(dg) == 2  # one entry per parameter version
         ctrl.G_nb.mul_(-2.0)
         ctrl.A_shared.add_(0.5)
         ctrl.d_shared.sub_(0.5)

@@ -136,7 +136,7 @@ def ph_euler_rollout(
             t is not None and t.requires_grad for t in (theta0, x0, s.jr, s.g, h.K, h.b, log_amp)
         ),
         tuple(bounds),
-        policy_fused.BlockOps(s.g, policy.row, policy.col, policy.n_agents),
+        policy_fused.structure_ops(s, policy.row, policy.col, policy.n_agents),
     )
     batch = theta0.shape[:-1]
     n = theta0.shape[-1]
@@ -322,7 +322,7 @@ def ph_dg_rollout(
     weight = None if edges.unit_weights else edges.weight
     consts = (edges.src, edges.dst, plant_fused.reverse_edges(edges), weight, coupling)
     consts += (policy.row, policy.col, float(dt), int(n_steps), c, tol, keep, policy)
-    consts += (policy_dg.block_ops(s.g, policy.row, policy.col, policy.n_agents),)
+    consts += (policy_fused.structure_ops(s, policy.row, policy.col, policy.n_agents),)
     batch, n = theta0.shape[:-1], theta0.shape[-1]
     xi0 = policy.initial_state(batch, device=theta0.device, dtype=theta0.dtype)
     thetas, xs, gains = _DGRollout.apply(
