@@ -373,6 +373,7 @@ def main() -> None:
     out["robustness_fine"] = fine
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2, default=float)
 

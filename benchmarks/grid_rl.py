@@ -142,6 +142,7 @@ def main() -> None:
     out["seconds"] = time.perf_counter() - t0
     print(f"\n{out['seconds']:.0f} s in all")
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=1, default=str))
 
 
