@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -175,6 +176,7 @@ def main() -> None:
         "--figures", default=None, help="write the trip and nadir-effort figures to this folder"
     )
     args = parser.parse_args()
+    sys.stdout.reconfigure(line_buffering=True)  # every table line as it is measured
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     task = G.get_task(args.task)

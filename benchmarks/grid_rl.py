@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -49,6 +50,7 @@ def main() -> None:
     parser.add_argument("--gain-iterations", type=int, default=15)
     parser.add_argument("--json", default=None, help="also write every number to this file")
     args = parser.parse_args()
+    sys.stdout.reconfigure(line_buffering=True)  # every line as it is measured
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     task = G.get_task(args.task)
