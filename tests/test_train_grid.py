@@ -95,15 +95,21 @@ def test_splits_have_their_own_seeds(case9):
     torch.testing.assert_close(-b.w.sum(-1), p_g[b.machine])
 
 
-def test_droop_is_chosen_on_validation_without_reading_test(case9, monkeypatch):
+def _forbid_test_split(monkeypatch, what: str):
+    """Make ``train.grid.draw_conditions`` fail on the test split; return the real function."""
     real = G.draw_conditions
 
     def guarded(problem, split, seed=0):
         if split == "test":
-            raise AssertionError("the droop choice read the test set")
+            raise AssertionError(f"the {what} read the test set")
         return real(problem, split, seed)
 
     monkeypatch.setattr(G, "draw_conditions", guarded)
+    return real
+
+
+def test_droop_is_chosen_on_validation_without_reading_test(case9, monkeypatch):
+    real = _forbid_test_split(monkeypatch, "droop choice")
     kappa, costs = G.choose_droop(case9, kappas=(0.0, 5.0, 50.0))
     assert kappa == min(costs, key=costs.get)
     val = real(case9, "validation")
@@ -213,14 +219,7 @@ def test_only_producing_machines_trip():
 
 
 def test_the_learning_rate_is_chosen_on_validation(case9, monkeypatch):
-    real = G.draw_conditions
-
-    def guarded(problem, split, seed=0):
-        if split == "test":
-            raise AssertionError("the learning-rate choice read the test set")
-        return real(problem, split, seed)
-
-    monkeypatch.setattr(G, "draw_conditions", guarded)
+    _forbid_test_split(monkeypatch, "learning-rate choice")
     lr, costs, (policy, info) = G.choose_lr(case9, "ph", lrs=(1e-3, 3e-2), epochs=3)
     assert set(costs) == {1e-3, 3e-2} and lr == min(costs, key=costs.get)
     assert costs[lr] == info["best_validation"] == min(info["validation"].values())
