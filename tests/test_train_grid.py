@@ -228,3 +228,13 @@ def test_the_learning_rate_is_chosen_on_validation(case9, monkeypatch):
         assert torch.equal(p, q)
     with pytest.raises(ValueError, match="lr must be"):
         G.train_policy(case9, "ph", 0, epochs=1, lr=0.0)
+
+
+def test_the_published_data_task_uses_the_published_machines():
+    from kuramoto_env.power_grid import load_grid
+
+    problem = G.build(G.get_task("grid39pub-trip-v1").replace(n_test=4))
+    want = load_grid("case39", machine_data="published").inertia
+    torch.testing.assert_close(problem.network.inertia, torch.tensor(want), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="machine_data must be"):
+        G.get_task("grid39-trip-v1").replace(machine_data="athay")

@@ -106,6 +106,8 @@ class GridTask:
     Attributes:
         name: the versioned name (``grid39-trip-v1``).
         grid: ``"case9"``, ``"case39"`` or ``"case118"``.
+        machine_data: ``"uniform"`` (the documented defaults) or ``"published"`` (each machine's
+            own ``H`` and ``x'_d``, case39; ``kuramoto_env.power_grid.PUBLISHED_MACHINES``).
         event: ``"trip"``, ``"load"`` or ``"fluctuation"``.
         load_low, load_high: the range of the load step (``event="load"``) or of the fluctuation's
             amplitude (``event="fluctuation"``), p.u.
@@ -126,6 +128,7 @@ class GridTask:
     name: str
     grid: str
     event: str = "trip"
+    machine_data: str = "uniform"
     load_low: float = 1.0
     load_high: float = 5.0
     freq_low: float = 0.2
@@ -146,6 +149,10 @@ class GridTask:
     lr: float = 1e-2
 
     def __post_init__(self) -> None:
+        if self.machine_data not in ("uniform", "published"):
+            raise ValueError(
+                f"machine_data must be 'uniform' or 'published', got {self.machine_data!r}"
+            )
         if self.event not in EVENTS:
             raise ValueError(f"event must be one of {EVENTS}, got {self.event!r}")
         if not 0 < self.freq_low <= self.freq_high:
@@ -176,6 +183,12 @@ class GridTask:
         """A copy with ``changes`` (for tests and quick runs; a changed task is another task)."""
         return replace(self, **changes)
 
+    def _grid_params(self) -> dict:
+        params = {"comm_threshold": self.comm_threshold}
+        if self.machine_data != "uniform":
+            params["machine_data"] = self.machine_data
+        return params
+
     def env_config(self, seed: int = 0) -> KuramotoConfig:
         """The ``kuramoto_env`` configuration of the task's plant (any front-end takes it).
 
@@ -189,7 +202,7 @@ class GridTask:
             grid_event=self.event if self.event in ("trip", "load") else "none",
             load_step_low=self.load_low,
             load_step_high=self.load_high,
-            grid_params={"comm_threshold": self.comm_threshold},
+            grid_params=self._grid_params(),
             cost_on="deviation",
             integrator="rk4",
             dt=self.dt,
@@ -209,6 +222,7 @@ TASKS: dict[str, GridTask] = {
     "grid39-trip-v1": GridTask("grid39-trip-v1", "case39", event="trip"),
     "grid39-load-v1": GridTask("grid39-load-v1", "case39", event="load"),
     "grid39-fluct-v1": GridTask("grid39-fluct-v1", "case39", event="fluctuation"),
+    "grid39pub-trip-v1": GridTask("grid39pub-trip-v1", "case39", machine_data="published"),
     "grid118-trip-v1": GridTask("grid118-trip-v1", "case118", event="trip"),
     "grid9-trip-v1": GridTask("grid9-trip-v1", "case9", event="trip", comm_threshold=0.0),
 }
