@@ -32,6 +32,7 @@ import torch
 from kuramoto_env import load_grid
 from kuramoto_env.graphs import edge_list
 from kuramoto_env.physics import plant_step
+from kuramoto_env.power_grid import MACHINE_DATA
 
 
 def simulate(grid, kappa: float, delta_p: torch.Tensor, dt: float, horizon: float) -> dict:
@@ -86,7 +87,7 @@ def main() -> None:
     parser.add_argument(
         "--machine-data",
         default="uniform",
-        choices=["uniform", "published"],
+        choices=MACHINE_DATA,
         help="machine H and x'_d: the documented defaults or the case's published data (case39)",
     )
     args = parser.parse_args()

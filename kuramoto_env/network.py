@@ -28,7 +28,7 @@ from .graphs import LaplacianPinv, edge_list, make_graph, neighbour_table, valid
 from .physics import edge_sin2, order_parameter, plant_step, plant_step_and_cost
 from .power_grid import GridModel, load_grid
 
-__all__ = ["KuramotoNetwork", "new_generator", "entropy_seed"]
+__all__ = ["KuramotoNetwork", "new_generator", "entropy_seed", "draw_grid_event"]
 
 
 def entropy_seed() -> int:
@@ -191,26 +191,16 @@ class KuramotoNetwork:
     ) -> Tensor:
         """The injections ``P + w`` under one drawn ``config.grid_event`` per network, float64, CPU.
 
-        ``(*batch_shape, N)``. ``"trip"``: the machine uniform over those with ``P_g > 0``,
-        ``w_i = -P_g,i``; ``"load"``: the machine uniform over all, then the step
-        ``U(load_step_low, load_step_high)``, ``w_i = -step`` (p.u.). Drawn from ``generator`` in
-        that order (the order of ``train.grid.draw_conditions``).
+        ``(*batch_shape, N)``; the law of :func:`draw_grid_event` with ``load_step_low`` and
+        ``load_step_high``.
         """
         cfg, grid = self.config, self.grid
         if grid is None or cfg.grid_event == "none":
             raise ValueError("sample_event_omega needs a grid and a grid_event")
-        power = torch.tensor(grid.power, dtype=torch.float64)
-        if cfg.grid_event == "trip":
-            produced = torch.tensor(grid.machine_power, dtype=torch.float64)
-            producers = torch.nonzero(produced > 0).squeeze(-1)
-            machine = producers[torch.randint(len(producers), batch_shape, generator=generator)]
-            size = produced[machine]
-        else:
-            machine = torch.randint(self.n_agents, batch_shape, generator=generator)
-            draw = torch.rand(batch_shape, generator=generator, dtype=torch.float64)
-            size = cfg.load_step_low + (cfg.load_step_high - cfg.load_step_low) * draw
-        w = -size[..., None] * torch.nn.functional.one_hot(machine, self.n_agents)
-        return power + w
+        _, w = draw_grid_event(
+            grid, cfg.grid_event, batch_shape, generator, cfg.load_step_low, cfg.load_step_high
+        )
+        return torch.tensor(grid.power, dtype=torch.float64) + w
 
     def to_physics(self, value: Tensor) -> Tensor:
         """``value`` on the network's device in its dtype."""
@@ -427,3 +417,34 @@ class KuramotoNetwork:
     def order_parameter(z: Tensor) -> Tensor:
         """``r(z)`` over the last dimension (:func:`~kuramoto_env.physics.order_parameter`)."""
         return order_parameter(z)
+
+
+def draw_grid_event(
+    grid: GridModel,
+    event: str,
+    batch_shape: tuple[int, ...],
+    generator: torch.Generator,
+    load_low: float = 1.0,
+    load_high: float = 5.0,
+) -> tuple[Tensor, Tensor]:
+    """One event per network of a grid: ``(machine (*batch_shape,), w (*batch_shape, N))``, float64.
+
+    ``"trip"``: the machine uniform over those with ``P_g > 0``, ``w_i = -P_g,i``; ``"load"``: the
+    machine uniform over all, then the step ``U(load_low, load_high)``, ``w_i = -step`` (p.u.).
+    Drawn from ``generator`` (CPU) in that order. The envs' ``grid_event`` and the grid tasks'
+    conditions (``train.grid.draw_conditions``) both draw with it.
+    """
+    n_agents = len(grid.power)
+    if event == "trip":
+        produced = torch.tensor(grid.machine_power, dtype=torch.float64)
+        producers = torch.nonzero(produced > 0).squeeze(-1)
+        machine = producers[torch.randint(len(producers), batch_shape, generator=generator)]
+        size = produced[machine]
+    elif event == "load":
+        machine = torch.randint(n_agents, batch_shape, generator=generator)
+        draw = torch.rand(batch_shape, generator=generator, dtype=torch.float64)
+        size = load_low + (load_high - load_low) * draw
+    else:
+        raise ValueError(f"event must be 'trip' or 'load', got {event!r}")
+    w = -size[..., None] * torch.nn.functional.one_hot(machine, n_agents)
+    return machine, w

@@ -48,6 +48,7 @@ __all__ = [
     "GRID_CASES",
     "GRID_PARAMS",
     "PUBLISHED_MACHINES",
+    "MACHINE_DATA",
     "GridModel",
     "load_grid",
     "grid_from_pandapower",
@@ -71,6 +72,9 @@ the couplings ``K_ij >= comm_threshold * max K`` (0: every coupling) and a maxim
 ``machine_data``: ``"uniform"`` (``inertia_h`` and ``xd_prime`` for every machine) or
 ``"published"`` (each machine's own ``H`` and ``x'_d`` from :data:`PUBLISHED_MACHINES`, where a
 case has them; ``damping_d`` still applies)."""
+
+MACHINE_DATA = ("uniform", "published")
+"""The values of the loader parameter ``machine_data`` (:data:`GRID_PARAMS`)."""
 
 PUBLISHED_MACHINES = {
     "case39": {
@@ -207,9 +211,9 @@ def check_grid_params(params: dict[str, Any]) -> dict[str, float]:
             f"unknown grid parameter(s) {unknown}; valid parameters are {sorted(GRID_PARAMS)}"
         )
     out = {**GRID_PARAMS, **params}
-    if out["machine_data"] not in ("uniform", "published"):
+    if out["machine_data"] not in MACHINE_DATA:
         raise ValueError(
-            "grid parameter machine_data must be 'uniform' or 'published', "
+            f"grid parameter machine_data must be {' or '.join(map(repr, MACHINE_DATA))}, "
             f"got {out['machine_data']!r}"
         )
     if out["machine_data"] == "published":
@@ -271,10 +275,7 @@ def load_grid(case: str, source: str = "auto", **params: float) -> GridModel:
     if source not in ("auto", "bundled", "pandapower"):
         raise ValueError(f"source must be 'auto', 'bundled' or 'pandapower', got {source!r}")
     checked = check_grid_params(params)
-    if checked["machine_data"] == "published" and case not in PUBLISHED_MACHINES:
-        raise ValueError(
-            f"no published machine data for {case!r}; cases with them: {tuple(PUBLISHED_MACHINES)}"
-        )
+    _published(case, checked)  # a clear error before any bundled lookup
     default_xd = checked["xd_prime"] == GRID_PARAMS["xd_prime"]
     if source == "bundled" and not default_xd:
         raise ValueError(

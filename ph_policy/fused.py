@@ -116,7 +116,7 @@ class BlockPattern:
         r = torch.arange(n, device=device)
         rows_g = (row[:, None] * n + r).reshape(-1)  # entry e n + r of the blocks, flattened
         cols_g = col.repeat_interleave(n)
-        self.n, self.n_agents, self.n_entries = n, n_agents, rows_g.numel()
+        self.n, self.n_agents = n, n_agents
         wide = n_agents * n
         self.g_order = torch.argsort(rows_g * n_agents + cols_g)
         self.g_crow = _row_pointers(rows_g, wide)

@@ -42,14 +42,17 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import torch
 from torch import Tensor, nn
 
 import ph_policy
 from kuramoto_env import KuramotoConfig, KuramotoNetwork, new_generator
+from kuramoto_env.config import GRID_EVENTS
+from kuramoto_env.network import draw_grid_event
 from kuramoto_env.physics import plant_step, swing_storage
+from kuramoto_env.power_grid import MACHINE_DATA
 from ph_policy.analysis import l2_gain, theorem2_bound
 
 from .rollout import Rollout, closed_loop_rollout, policy_step
@@ -97,6 +100,8 @@ KAPPAS = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0)
 POLICIES = ("none", "droop", "ph", "distributed_mlp")
 EVENTS = ("trip", "load", "fluctuation")
 """The disturbance of each condition (module docstring)."""
+ENV_EVENTS = tuple(e for e in GRID_EVENTS if e != "none")
+"""The events the envs draw themselves (``KuramotoConfig.grid_event``): all but the fluctuation."""
 
 
 @dataclass(frozen=True)
@@ -149,10 +154,9 @@ class GridTask:
     lr: float = 1e-2
 
     def __post_init__(self) -> None:
-        if self.machine_data not in ("uniform", "published"):
-            raise ValueError(
-                f"machine_data must be 'uniform' or 'published', got {self.machine_data!r}"
-            )
+        if self.machine_data not in MACHINE_DATA:
+            choices = " or ".join(map(repr, MACHINE_DATA))
+            raise ValueError(f"machine_data must be {choices}, got {self.machine_data!r}")
         if self.event not in EVENTS:
             raise ValueError(f"event must be one of {EVENTS}, got {self.event!r}")
         if not 0 < self.freq_low <= self.freq_high:
@@ -199,7 +203,7 @@ class GridTask:
         return KuramotoConfig(
             plant="swing",
             grid=self.grid,
-            grid_event=self.event if self.event in ("trip", "load") else "none",
+            grid_event=self.event if self.event in ENV_EVENTS else "none",
             load_step_low=self.load_low,
             load_step_high=self.load_high,
             grid_params=self._grid_params(),
@@ -258,8 +262,8 @@ class Conditions:
 
     def head(self, n: int) -> Conditions:
         """The first ``n`` conditions."""
-        fields = (getattr(self, f) for f in _CONDITION_FIELDS)
-        return Conditions(*(None if t is None else t[:n] for t in fields))
+        values = (getattr(self, f.name) for f in fields(self))
+        return Conditions(*(None if t is None else t[:n] for t in values))
 
     def disturbance(self, n_steps: int, dt: float) -> Tensor:
         """``w`` of every period: ``(S, N)`` when held, ``(n_steps, S, N)`` when it fluctuates."""
@@ -268,9 +272,6 @@ class Conditions:
         t = dt * torch.arange(n_steps, dtype=self.w.dtype)[:, None]  # (n_steps, 1)
         wave = torch.sin(2 * math.pi * self.freq_hz * t + self.phase)  # (n_steps, S)
         return wave[..., None] * self.w
-
-
-_CONDITION_FIELDS = ("theta0", "x0", "w", "machine", "freq_hz", "phase")
 
 
 @dataclass
@@ -312,19 +313,9 @@ def draw_conditions(problem: GridProblem, split: str, seed: int = 0) -> Conditio
     n = {"train": task.n_train, "validation": task.n_validation, "test": task.n_test}[split]
     gen = new_generator(split_seed(split, seed))
     n_agents = problem.n_agents
-    if task.event == "trip":
-        # only a machine that produces power can trip (case118's synchronous condensers do not);
-        # on a grid where every machine produces (case9, case39) this is uniform over them all
-        power = torch.tensor(problem.grid.machine_power, dtype=torch.float64)
-        producers = torch.nonzero(power > 0).squeeze(-1)
-        machine = producers[torch.randint(len(producers), (n,), generator=gen)]
-        size = power[machine]
-    else:
-        machine = torch.randint(n_agents, (n,), generator=gen)
-        draw = torch.rand(n, generator=gen, dtype=torch.float64)
-        size = task.load_low + (task.load_high - task.load_low) * draw
-    w = torch.zeros(n, n_agents, dtype=torch.float64)
-    w[torch.arange(n), machine] = -size
+    # a fluctuation's amplitude has the law of a load step; only producing machines trip
+    event = "trip" if task.event == "trip" else "load"
+    machine, w = draw_grid_event(problem.grid, event, (n,), gen, task.load_low, task.load_high)
     theta = task.theta_std * torch.randn(n, n_agents, generator=gen, dtype=torch.float64)
     theta = theta + torch.tensor(problem.grid.theta_star, dtype=torch.float64)
     x = task.x_std * torch.randn(n, n_agents, generator=gen, dtype=torch.float64)
@@ -574,8 +565,8 @@ def rl_config(task: GridTask, name: str, seed: int, frames: int, algo: str = "ma
     """
     from .config import RLConfig
 
-    if task.event not in ("trip", "load"):
-        raise ValueError(f"RL needs an event the envs draw (trip or load), got {task.event!r}")
+    if task.event not in ENV_EVENTS:
+        raise ValueError(f"RL needs an event the envs draw {ENV_EVENTS}, got {task.event!r}")
     if algo not in RL_ALGOS:
         raise ValueError(f"algo must be one of {RL_ALGOS}, got {algo!r}")
     if name not in ("ph", "distributed_mlp"):
