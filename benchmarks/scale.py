@@ -10,9 +10,16 @@ For every ``N`` of ``--sizes`` and every graph of ``--topologies``:
   (64, 1,000 -> 1,024, 10,000, 100,000 -> 99,856 = 316^2).
 
 The graph goes to :class:`kuramoto_env.KuramotoNetwork` (coupling and communication graph, the
-paper preset's plant, ``dt``, ``K = 0.1 K_c``) and the controller is the direct trainer's
+paper preset's plant and ``dt``) and the controller is the direct trainer's
 (:func:`train.direct.make_policy` of the ``paper`` preset: logcosh, ``n = 2``, bias, Schur bound of
-``alpha``). Measured, each figure the best of ``--repeats``:
+``alpha``). The coupling per edge is held fixed as ``N`` grows: ``K / N = --kappa`` (0.02; the paper's
+rule ``K = 0.1 K_c`` gives 0.022 at ``N = 64`` on these graphs). ``--paper-coupling`` takes the paper's
+rule at every ``N`` instead; on sparse graphs ``K_c`` grows with ``N`` (``K / N`` = 0.059 at
+``N = 10,000`` on Erdos-Renyi, 1.28 on the lattice), the forward-Euler loop with the untrained
+controller diverges (``|x|`` of 1e2 to 1e6 within 30 steps) and the timings are those of the sines
+and cosines of huge arguments (about 8x slower per element than of arguments below ``1e3``).
+The largest ``|x|`` at the end of each timed rollout is printed, so a diverged loop is never timed
+unknowingly. Measured, each figure the best of ``--repeats``:
 
 1. set-up: the graph, the network, ``K_c`` (first call), the controller: seconds;
 2. closed-loop rollouts without autograd (``torch.no_grad()``): ``train.rollout.closed_loop_rollout``
@@ -286,6 +293,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
     graph, n, added = make_graph(topology, n_req, args.degree, args.seed)
     res.update(n=n, added_edges=added, t_graph=time.perf_counter() - t0)
     steps = args.train_steps
+    coupling = {} if args.paper_coupling else {"coupling": args.kappa * n}
     cfg = get_preset("paper").replace(
         topology=graph,
         n_agents=n,
@@ -294,6 +302,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
         dtype=args.dtype,
         device=str(device),
         seed=args.seed,
+        **coupling,
     )
     t0 = time.perf_counter()
     problem = build_problem(cfg, n_test=1)  # network, K_c (first call), initial conditions
@@ -306,6 +315,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
     policy = make_policy(cfg, problem.comm_graph)
     res["t_policy"] = time.perf_counter() - t0
     res["edges"] = problem.edges.n_edges
+    res["kappa"] = float(problem.coupling)
     res["blocks"] = policy.n_edges
     env = cfg.env
     gen = new_generator(args.seed + 1)
@@ -326,6 +336,8 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
 
         best, med = best_time(run, args.repeats, device)
         loop_best, _ = best_time(loop, args.repeats, device)
+        with torch.no_grad():
+            x_end = train_rollout(cfg, problem, policy, theta0, x0, n_steps=args.steps).x
         floor = floor_bytes(problem, policy, batch)
         res["rollout"].append(
             {
@@ -334,6 +346,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
                 "t_step_median": med / args.steps,
                 "t_loop_step": loop_best / args.steps,
                 "floor_bytes": floor,
+                "max_abs_x": float(x_end.abs().max()),
             }
         )
         del theta0, x0
@@ -395,7 +408,7 @@ def print_tables(results: list[dict], bw: dict[str, float], args) -> None:
     )
     print(
         f"{'graph':<15} {'N':>8} {'B':>6} {'ms/step':>10} {'median':>10} {'net-steps/s':>12} "
-        f"{'loop ms':>10} {'F(B) MB':>9} {'floor ms':>9} {'time/floor':>10}"
+        f"{'loop ms':>10} {'F(B) MB':>9} {'floor ms':>9} {'time/floor':>10} {'max|x(T)|':>10}"
     )
     for r in results:
         for ro in r["rollout"]:
@@ -404,7 +417,7 @@ def print_tables(results: list[dict], bw: dict[str, float], args) -> None:
                 f"{r['topology']:<15} {r['n']:>8,} {ro['batch']:>6} {1e3 * ro['t_step']:>10.3f} "
                 f"{1e3 * ro['t_step_median']:>10.3f} {ro['batch'] / ro['t_step']:>12,.0f} "
                 f"{1e3 * ro['t_loop_step']:>10.3f} {ro['floor_bytes'] / 1e6:>9.2f} "
-                f"{1e3 * floor_t:>9.3f} {ro['t_step'] / floor_t:>10.1f}"
+                f"{1e3 * floor_t:>9.3f} {ro['t_step'] / floor_t:>10.1f} {ro['max_abs_x']:>10.3g}"
             )
     trained = [r for r in results if "train" in r]
     if trained:
@@ -506,6 +519,10 @@ def main() -> None:
     p.add_argument("--segments", type=int, default=6, help="checkpointing segments (if any)")
     p.add_argument("--buffer-mb", type=int, default=256)
     p.add_argument("--gather-n", type=int, default=100_000)
+    p.add_argument("--kappa", type=float, default=0.02, help="coupling per edge K / N")
+    p.add_argument(
+        "--paper-coupling", action="store_true", help="K = 0.1 K_c at every N instead of --kappa"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")

@@ -3,8 +3,8 @@
 Public API (everything else may change):
 
 - physics and graphs: :mod:`kuramoto_env.physics` (``plant_step``, ``order_parameter``,
-  ``stage_cost``, ``edge_sin2``, ``critical_coupling``), ``make_graph``, ``edge_list``,
-  ``EdgeList``, ``neighbour_table``, ``validate_graph``;
+  ``stage_cost``, ``edge_sin2``, ``disagreement``, ``critical_coupling``), ``make_graph``,
+  ``edge_list``, ``EdgeList``, ``neighbour_table``, ``validate_graph``;
 - power grids (the swing plant, ``plant="swing", grid="case39"``): :func:`load_grid`,
   :class:`GridModel`, ``GRID_CASES`` (:mod:`kuramoto_env.power_grid`; ``docs/grids.md``);
 - configuration and core: :class:`KuramotoConfig`, :class:`KuramotoNetwork` (with
@@ -29,6 +29,7 @@ from .network import KuramotoNetwork, new_generator
 from .pettingzoo_env import KuramotoParallelEnv, env, parallel_env
 from .physics import (
     critical_coupling,
+    disagreement,
     edge_sin2,
     order_parameter,
     plant_step,
@@ -52,6 +53,7 @@ __all__ = [
     "KuramotoVectorEnv",
     "critical_coupling",
     "edge_list",
+    "disagreement",
     "edge_sin2",
     "env",
     "load_grid",

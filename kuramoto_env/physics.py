@@ -50,8 +50,9 @@ import networkx as nx
 import numpy as np
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
-from .fused import second_order_euler
+from .fused import reverse_edges, second_order_euler
 from .graphs import EdgeList, LaplacianPinv
 
 __all__ = [
@@ -70,6 +71,7 @@ __all__ = [
     "plant_step_and_cost",
     "order_parameter",
     "edge_sin2",
+    "disagreement",
     "stage_cost",
     "critical_coupling",
 ]
@@ -474,6 +476,48 @@ def edge_sin2(z: Tensor, edges: EdgeList) -> Tensor:
     """Per-node disagreement ``sum_j P_ij sin^2(z_j - z_i)``, shape ``(*B, N)``."""
     s = torch.sin(edge_diff(z, edges))
     return neighbour_sum(_weighted(s * s, edges), edges)
+
+
+class _Disagreement(torch.autograd.Function):
+    """``sum_ij P_ij sin^2(z_j - z_i)`` per row, saving only ``z`` (see :func:`disagreement`)."""
+
+    @staticmethod
+    def forward(ctx, z, edges):
+        """The node sums of :func:`edge_sin2`, bitwise."""
+        ctx.save_for_backward(z)
+        ctx.edges = edges
+        return edge_sin2(z, edges).sum(-1)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g):
+        """``dJ/dz_k = -2 sum_{e : dst(e) = k} P_e sin(2 d_e)``, times each row's cotangent."""
+        (z,) = ctx.saved_tensors
+        edges = ctx.edges
+        v = _weighted(torch.sin(2.0 * edge_diff(z, edges)), edges)
+        return neighbour_sum(v, edges) * (-2.0 * g).unsqueeze(-1), None
+
+
+def disagreement(z: Tensor, edges: EdgeList) -> Tensor:
+    r"""Disagreement ``J(z) = sum_ij P_ij sin^2(z_j - z_i)`` of eq. (opt_prob) per row, ``(*B,)``.
+
+    The same numbers as ``edge_sin2(z, edges).sum(-1)`` (bitwise: the forward is that function),
+    with a closed-form backward pass that keeps nothing edge-sized. Autograd through
+    :func:`edge_sin2` saves two ``(*B, E)`` tensors (the differences and their sines); here only
+    ``z`` is saved and the backward recomputes the differences once. With
+    ``d_e = z_src(e) - z_dst(e)``::
+
+        dJ/dz_k = sum_e P_e sin(2 d_e) (1[src(e) = k] - 1[dst(e) = k])
+                = -2 sum_{e : dst(e) = k} P_e sin(2 d_e)
+
+    because every undirected edge appears in both directions with the same weight (the reversed
+    twin of ``e`` has ``-d_e``); :func:`kuramoto_env.fused.reverse_edges` checks that once per edge
+    list. The backward pass is not itself differentiable (a second derivative raises an error).
+    """
+    if not (torch.is_grad_enabled() and z.requires_grad):
+        return edge_sin2(z, edges).sum(-1)
+    reverse_edges(edges)  # the closed form needs a symmetric edge list (raises otherwise)
+    return _Disagreement.apply(z, edges)
 
 
 def stage_cost(z: Tensor, u: Tensor, edges: EdgeList, beta: float = 0.0) -> Tensor:

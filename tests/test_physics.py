@@ -7,8 +7,10 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from kuramoto_env import critical_coupling, edge_list, make_graph, order_parameter, stage_cost
+from kuramoto_env.graphs import EdgeList
 from kuramoto_env.network import KuramotoNetwork
 from kuramoto_env.physics import (
+    disagreement,
     edge_diff,
     edge_sin2,
     first_order_rhs,
@@ -281,3 +283,33 @@ def test_many_batch_dimensions_give_the_numbers_of_each_row():
     (grad,) = torch.autograd.grad(cost.sum(), z)
     (row,) = torch.autograd.grad(edge_sin2(z[1, 2], edges).sum(), z)
     torch.testing.assert_close(grad[1, 2], row[1, 2])
+
+
+@pytest.mark.parametrize("unit", [False, True])
+def test_disagreement_closed_form_backward_equals_autograd(unit):
+    # bitwise the forward of edge_sin2(...).sum(-1); the hand-written backward equals autograd's
+    g = _graph()
+    if unit:
+        nx.set_edge_attributes(g, 1.0, "weight")
+    edges = edge_list(g, dtype=F64)
+    assert edges.unit_weights == unit
+    gen = torch.Generator().manual_seed(3)
+    z = (2.0 * torch.randn(4, 3, 5, dtype=F64, generator=gen)).requires_grad_()
+    cot = torch.randn(4, 3, dtype=F64, generator=gen)
+    value = disagreement(z, edges)
+    reference = edge_sin2(z, edges).sum(-1)
+    assert torch.equal(value, reference)
+    (grad,) = torch.autograd.grad(value, z, cot)
+    (expected,) = torch.autograd.grad(reference, z, cot)
+    torch.testing.assert_close(grad, expected, rtol=1e-12, atol=1e-12)
+    assert torch.autograd.gradcheck(
+        lambda v: disagreement(v, edges), (z[0].detach().requires_grad_(),)
+    )
+
+
+def test_disagreement_refuses_an_edge_list_without_reversed_twins():
+    one_way = EdgeList(
+        src=torch.tensor([0, 1]), dst=torch.tensor([1, 2]), weight=torch.ones(2), n_nodes=3
+    )
+    with pytest.raises(ValueError, match="reverse twin"):
+        disagreement(torch.zeros(3, requires_grad=True), one_way)

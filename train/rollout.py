@@ -35,16 +35,17 @@ cost is the frequency deviation (``cost_on="deviation"``, the envs' ``x_i^2``)::
 A disturbance ``w`` (e.g. the loss of a machine's power from ``t = 0``: ``w_i = -P_g,i``) is held
 over the whole rollout. The swing plant always runs the generic step-by-step loop.
 
-Memory of backpropagation: autograd keeps every step's edge-sized terms (``|E| x B`` per step, for
-the plant step and for the disagreement of the cost), ``O(|E| B n_steps)`` in all. With
+Memory of backpropagation: autograd keeps every step's edge-sized terms (``|E| x B`` per step) of
+the plant step, ``O(|E| B n_steps)`` in all. The cost's disagreement term keeps only the per-node
+trajectory (:func:`kuramoto_env.physics.disagreement`, a closed-form backward pass). With
 ``segments = S > 1`` (gradient checkpointing over time) the rollout is cut into ``S`` segments of
 consecutive steps (:func:`train.fused_rollout.segment_bounds`); the forward pass keeps only the
 states at the segment boundaries and the per-node trajectory, and the backward pass recomputes one
 segment's forward at a time, so the edge-sized terms of one segment are alive at once:
 ``O(|E| B n_steps / S)`` plus ``S`` boundary states, for about one more forward pass of time. The
-fused Euler loop does this inside its discrete adjoint (:mod:`train.fused_rollout`); the generic
-loop and the cost's disagreement term through :func:`torch.utils.checkpoint.checkpoint`
-(non-reentrant). The gradients are those of plain backpropagation, up to the order of the sums.
+fused Euler loop does this inside its discrete adjoint (:mod:`train.fused_rollout`), the generic
+loop through :func:`torch.utils.checkpoint.checkpoint` (non-reentrant). The gradients are those
+of plain backpropagation, up to the order of the sums.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ from torch.utils.checkpoint import checkpoint
 
 from kuramoto_env.graphs import EdgeList
 from kuramoto_env.physics import (
+    disagreement,
     edge_sin2,
     order_parameter,
     plant_step,
@@ -305,15 +307,7 @@ def closed_loop_rollout(
     u_sq = (u_all * u_all).sum(-1)  # (n_steps, *B)
     if cost_on == "deviation":
         stage = (z * z).sum(-1)  # sum_i x_i^2, no edge terms
-    elif torch.is_grad_enabled() and z.requires_grad and len(bounds) > 2:
-        # the disagreement's edge terms of one segment at a time, recomputed in the backward pass
-        stage = torch.cat(
-            [
-                checkpoint(_disagreement, z[a:b], edges, use_reentrant=False)
-                for a, b in zip(bounds[:-1], bounds[1:], strict=True)
-            ]
-        )
-    else:
+    else:  # keeps only z for the backward pass, so no segments are needed
         stage = _disagreement(z, edges)
     if beta:
         stage = stage + beta * u_sq
@@ -401,8 +395,8 @@ def _disagreement(z: Tensor, edges: EdgeList) -> Tensor:
     per_step = z[0].numel() // z.shape[-1] * edges.n_edges  # B x |E| edge terms
     chunk = max(1, STAGE_CHUNK // max(1, per_step))
     if chunk >= len(z):
-        return edge_sin2(z, edges).sum(-1)
-    return torch.cat([edge_sin2(part, edges).sum(-1) for part in z.split(chunk)])
+        return disagreement(z, edges)
+    return torch.cat([disagreement(part, edges) for part in z.split(chunk)])
 
 
 class _ClosedLoopODE(nn.Module):
