@@ -381,8 +381,13 @@ def _plant_keywords(plant: str, inertia, damping, w) -> dict:
     return kw
 
 
-STAGE_CHUNK = 1 << 24
-"""Edge terms per chunk of :func:`_disagreement` (64 MiB in float32)."""
+STAGE_CHUNK = 1 << 20
+"""Edge terms per chunk of :func:`_disagreement` (4 MiB per intermediate in float32).
+
+Small on purpose: glibc's ``malloc`` serves blocks above its mmap threshold (at most 32 MiB) with
+fresh pages from the kernel on every allocation, and touching them costs page faults: the
+disagreement of a 30-step trajectory of a million edges took 16.5 ms per step in chunks of
+``2^24`` terms and 6 ms in chunks of ``2^20`` (``docs/performance.md``)."""
 
 
 def _disagreement(z: Tensor, edges: EdgeList) -> Tensor:
