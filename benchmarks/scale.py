@@ -65,6 +65,7 @@ Usage::
     .venv/bin/python benchmarks/scale.py --sizes 64 1000 --repeats 2      # a quick check
     .venv/bin/python benchmarks/scale.py --figure docs/figures/scale.png --json scale.json
     .venv/bin/python benchmarks/scale.py --device cuda --dtype float32
+    .venv/bin/python benchmarks/scale.py --heap-malloc      # glibc: no fresh mmap per large block
 """
 
 from __future__ import annotations
@@ -152,6 +153,25 @@ def _malloc_trim() -> None:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):
         pass
+
+
+def heap_only_malloc() -> bool:
+    """glibc: serve every block from the heap (``mallopt(M_MMAP_MAX, 0)``), never by a fresh mmap.
+
+    By default glibc maps blocks above its mmap threshold (at most 32 MiB) afresh at every
+    allocation and unmaps them at every free, so each large intermediate costs page faults. This
+    is the same as starting the process with ``MALLOC_MMAP_MAX_=0``. ``False`` where the C library
+    has no ``mallopt``.
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_max = -1, -4
+        ok = libc.mallopt(m_mmap_max, 0) == 1
+        return ok and libc.mallopt(m_trim_threshold, 1 << 30) == 1  # keep up to 1 GiB free
+    except (OSError, AttributeError):
+        return False
 
 
 @contextlib.contextmanager
@@ -523,6 +543,11 @@ def main() -> None:
     p.add_argument(
         "--paper-coupling", action="store_true", help="K = 0.1 K_c at every N instead of --kappa"
     )
+    p.add_argument(
+        "--heap-malloc",
+        action="store_true",
+        help="glibc: never mmap large blocks (as MALLOC_MMAP_MAX_=0; see heap_only_malloc)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
@@ -536,6 +561,8 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     dtype = getattr(torch, args.dtype)
+    if args.heap_malloc and not heap_only_malloc():
+        p.error("--heap-malloc: this C library has no mallopt")
     start_load = load_average()
     print("command: " + " ".join([os.path.basename(sys.executable), *sys.argv]))
     print(
@@ -544,6 +571,9 @@ def main() -> None:
         + f", {args.dtype}"
     )
     print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores")
+    heap = args.heap_malloc or os.environ.get("MALLOC_MMAP_MAX_") == "0"
+    malloc = "heap only (no mmap of large blocks)" if heap else "C library default"
+    print(f"malloc: {malloc}")
     print(f"load average at start: {start_load}")
     bw = bandwidths(device, dtype, args.buffer_mb, args.gather_n, args.repeats)
     print(
@@ -582,6 +612,7 @@ def main() -> None:
             "cpu": cpu_model(),
             "load_start": start_load,
             "load_end": end_load,
+            "malloc": malloc,
         }
         with open(args.json, "w") as f:
             json.dump({"meta": meta, "bandwidth": bw, "results": results}, f, indent=1)
