@@ -244,6 +244,17 @@ def test_tiny_run_writes_the_run_folder(tmp_path, algo):
     assert evaluate(tcfg, problem, loaded)["r_final_test_mean"] == m["r_final_test_mean"]
 
 
+def test_training_solves_are_counted_apart_from_the_evaluation():
+    # the discrete-gradient solves of collection are training_dg_*, the final evaluation's dg_*
+    cfg = tiny(controller_step="discrete_gradient")
+    policy, m = train_rl(cfg, progress=False)
+    assert m["training_dg_steps"] > 0 and m["training_dg_failed_steps"] == 0
+    tcfg = cfg.direct_config()
+    policy.solver_record.reset()
+    again = evaluate(tcfg, build_problem(tcfg), policy)
+    assert again["dg_steps"] == m["dg_steps"] > 0
+
+
 @pytest.mark.parametrize("name", ["centralised_mlp", "distributed_mlp", "gru"])
 def test_tiny_run_baselines(name):
     policy, m = train_rl(tiny(policy=name), progress=False)

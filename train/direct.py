@@ -454,13 +454,8 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     solves = _solver_record(policy)  # the training rollouts' discrete-gradient solves
     metrics = evaluate(cfg, problem, policy) if main else {}
     metrics.update({f"training_{k}": v for k, v in solves.items()})
-    if main and solves["dg_failed_steps"]:
-        print(
-            f"warning: {solves['dg_failed_steps']} of {solves['dg_steps']} discrete-gradient "
-            f"solves of training did not converge (worst residual {solves['dg_max_residual']:.3e}); "
-            "the dissipation inequality holds only up to the residual there",
-            file=sys.stderr,
-        )
+    if main:
+        _warn_failed_solves(solves)
     metrics.update(
         train_seconds=seconds,
         epochs=cfg.epochs,
@@ -478,6 +473,17 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
 
 
 # --------------------------------------------------------------------------- evaluation
+def _warn_failed_solves(solves: dict) -> None:
+    """Print a warning to stderr if some of training's discrete-gradient solves failed."""
+    if solves["dg_failed_steps"]:
+        print(
+            f"warning: {solves['dg_failed_steps']} of {solves['dg_steps']} discrete-gradient "
+            f"solves of training did not converge (worst residual {solves['dg_max_residual']:.3e}); "
+            "the dissipation inequality holds only up to the residual there",
+            file=sys.stderr,
+        )
+
+
 def _solver_record(policy: nn.Module) -> dict:
     """The policy's discrete-gradient solver record so far (zeros if it never solved), reset."""
     rec = getattr(policy, "solver_record", None)

@@ -67,7 +67,14 @@ from kuramoto_env.torchrl import KuramotoTorchEnv
 
 from . import runio
 from .config import RLConfig, run_env_config
-from .direct import build_problem, evaluate, make_policy, rollout
+from .direct import (
+    _solver_record,
+    _warn_failed_solves,
+    build_problem,
+    evaluate,
+    make_policy,
+    rollout,
+)
 from .runio import (
     METRICS_FILE,
     POLICY_FILE,
@@ -467,9 +474,12 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
     if start < total or ckpt is None:
         checkpoint(total)
     seconds += time.perf_counter() - t0
+    solves = _solver_record(policy)  # collection's and learning-curve evaluations' solves
     metrics = evaluate(tcfg, problem, policy)
     for key in _DIRECT_TRAINING_ONLY:  # RL has no fixed training set
         metrics.pop(key, None)
+    metrics.update({f"training_{k}": v for k, v in solves.items()})
+    _warn_failed_solves(solves)
     metrics.update(
         train_seconds=seconds,
         epochs=total,

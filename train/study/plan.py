@@ -218,7 +218,7 @@ def test_metrics(runs: Path, e: Entry) -> dict | None:
     """The entry's numbers on the test split (computed once, then read from ``test.json``).
 
     ``None`` while the run is missing or unfinished. Also carries the run's training time and its
-    training solver failures (from ``metrics.json``).
+    training solver failures (from ``metrics.json``; ``None`` where the trainer does not count them).
     """
     out = run_dir(runs, e)
     if not (out / METRICS_FILE).exists():
@@ -230,7 +230,8 @@ def test_metrics(runs: Path, e: Entry) -> dict | None:
         m = measure(cfg, policy, TEST_SEED, task.n_test)
         train_m = read_json(out / METRICS_FILE)
         m["train_seconds"] = train_m.get("train_seconds", math.nan)
-        m["training_dg_failed_steps"] = train_m["training_dg_failed_steps"]
+        # the direct trainer counts its failed solves; the RL trainer does not (None)
+        m["training_dg_failed_steps"] = train_m.get("training_dg_failed_steps")
         return m
 
     return _cached(out / TEST_FILE, compute)
