@@ -244,3 +244,25 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
     assert out.read_text() == text and tables.read_text() == full  # idempotent
     with pytest.raises(Exception, match="unknown task"):
         study_plan.write_study(runs, out, figs, tasks=["nope-v0"])
+
+
+def test_effort_sweep_table_has_each_weights_own_constant_gain(tmp_path, monkeypatch):
+    base = get_task("effort-v1").config.env.beta
+    task = _tiny(name="tiny-sweep-v1", betas=(1e-4, base), pareto_policies=("ph",))
+    monkeypatch.setitem(TASKS, task.name, task)
+    sweep = [e for e in study_plan.plan_entries([task.name]) if e.beta is not None]
+    assert [(e.policy, e.beta, e.seed) for e in sweep] == [("ph", 1e-4, 0), ("ph", 1e-4, 1)]
+    assert study_plan.sweep_table(tmp_path, task).count("not run") == 2
+    for e in sweep:
+        study_plan.ensure(tmp_path, e, progress=False)
+    table = study_plan.sweep_table(tmp_path, task)
+    low, high = table.splitlines()[2:]
+    assert low.startswith("| 0.0001 |") and "not run" not in low and "not run" in high
+    for beta in (1e-4, None):  # each weight's gain is the validation minimum at that weight
+        sel = study_plan._selection(tmp_path, task, "watts_strogatz", beta)
+        costs = sel["validation_cost"]
+        assert costs[f"{sel['gain']:g}"] == min(costs.values())
+        assert f"u = {sel['gain']:g}: " in (low if beta else high)
+    low_costs = study_plan._selection(tmp_path, task, "watts_strogatz", 1e-4)["validation_cost"]
+    base_costs = study_plan._selection(tmp_path, task, "watts_strogatz")["validation_cost"]
+    assert low_costs["0"] == base_costs["0"] and low_costs["20"] < base_costs["20"]  # effort term

@@ -45,6 +45,7 @@ __all__ = [
     "test_metrics",
     "reference_metrics",
     "selected_gain",
+    "sweep_table",
     "write_study",
 ]
 
@@ -561,6 +562,33 @@ def _compact_table(runs: Path, task: Task) -> str:
     return "\n".join(lines)
 
 
+def sweep_table(runs: Path, task: Task) -> str:
+    """Test cost ``J`` at every effort weight of the sweep (``task.betas``, on ``pareto_topology``).
+
+    Per weight: the zero gain, the constant gain chosen on validation *at that weight*, and every
+    policy trained at that weight (mean [min, max] over the training seeds; "not run" while a
+    policy has no finished seed); ``"-"`` for a task without a sweep.
+    """
+    if not task.betas:
+        return "-"
+    topo, base = task.pareto_topology, task.config.env.beta
+    pols = task.pareto_policies
+    head = "| beta | zero gain | constant gain (chosen on validation) | "
+    head += " | ".join(POLICY_NAMES[p] for p in pols) + " |\n" + "|---" * (3 + len(pols)) + "|\n"
+    lines = []
+    for b in task.betas:
+        beta = None if b == base else b
+        ref = reference_metrics(runs, task, topo, beta)
+        cells = [f"{ref['zero']['cost']:.4f}"]
+        cells.append(f"u = {ref['constant']['gain']:g}: {ref['constant']['cost']:.4f}")
+        for pol in pols:
+            ms = [test_metrics(runs, Entry(task.name, topo, pol, s, beta=beta)) for s in task.seeds]
+            ms = [m["cost"] for m in ms if m is not None]
+            cells.append(_fmt(ms, 4) if ms else "not run")
+        lines.append(f"| {b:g} | " + " | ".join(cells) + " |")
+    return head + "\n".join(lines)
+
+
 def _task_block(runs: Path, task: Task, figures: Path, out: Path) -> tuple[str, list[Path]]:
     parts = [task.summary, "", _compact_table(runs, task)]
     written = []
@@ -570,7 +598,14 @@ def _task_block(runs: Path, task: Task, figures: Path, out: Path) -> tuple[str, 
     pareto = fig_pareto(runs, task, figures / f"study_{task.name}_pareto.png")
     if pareto is not None:
         written.append(pareto)
-        parts += ["", f"![effort sweep, {task.name}]({_rel(pareto, out)})"]
+        parts += [
+            "",
+            f"Effort sweep ({task.pareto_topology}): test cost `J` at each effort weight `beta`.",
+            "",
+            sweep_table(runs, task),
+            "",
+            f"![effort sweep, {task.name}]({_rel(pareto, out)})",
+        ]
     return "\n".join(parts), written
 
 
