@@ -119,11 +119,14 @@ class BlockPattern:
         self.n, self.n_agents = n, n_agents
         wide = n_agents * n
         self.g_order = torch.argsort(rows_g * n_agents + cols_g)
-        self.g_crow = _row_pointers(rows_g, wide)
-        self.g_cols = cols_g[self.g_order]
         self.t_order = torch.argsort(cols_g * wide + rows_g)
-        self.t_crow = _row_pointers(cols_g, n_agents)
-        self.t_cols = rows_g[self.t_order]
+        # int32 indices where they fit: with int64 ones the CPU product (MKL) converts both index
+        # arrays at every call (at 2.2 M entries that conversion took longer than the product)
+        idx = torch.int32 if max(rows_g.numel(), wide) < 2**31 - 1 else torch.int64
+        self.g_crow = _row_pointers(rows_g, wide).to(idx)
+        self.g_cols = cols_g.index_select(0, self.g_order).to(idx)
+        self.t_crow = _row_pointers(cols_g, n_agents).to(idx)
+        self.t_cols = rows_g.index_select(0, self.t_order).to(idx)
 
     @classmethod
     def of(cls, row: Tensor, col: Tensor, n: int, n_agents: int) -> BlockPattern:
@@ -161,8 +164,8 @@ class BlockOps:
         p = self.pattern = BlockPattern.of(row, col, n, n_agents)
         values = g.detach().reshape(-1)
         wide = n_agents * n
-        self.g = _csr(p.g_crow, p.g_cols, values[p.g_order], (wide, n_agents))
-        self.gt = _csr(p.t_crow, p.t_cols, values[p.t_order], (n_agents, wide))
+        self.g = _csr(p.g_crow, p.g_cols, values.index_select(0, p.g_order), (wide, n_agents))
+        self.gt = _csr(p.t_crow, p.t_cols, values.index_select(0, p.t_order), (n_agents, wide))
 
     def out(self, a: Tensor) -> Tensor:
         """``G^T a``: ``a`` ``(N, M, n)`` -> ``(N, M)``."""
@@ -180,8 +183,7 @@ class BlockOps:
         n_agents, m, n = a.shape
         dense = a.transpose(1, 2).reshape(n_agents * n, m)
         sampled = torch.sparse.sampled_addmm(self.g, dense, b.T, beta=0.0).values()
-        out = torch.empty_like(sampled)
-        out[p.g_order] = sampled
+        out = torch.empty_like(sampled).index_copy_(0, p.g_order, sampled)
         return out.view(-1, n, 1)
 
 
