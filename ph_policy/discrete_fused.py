@@ -364,9 +364,19 @@ def _backtrack(pr, it, direction, merit, done, good):
     return pr.at(torch.where(good.unsqueeze(-1), it.x, x_new))
 
 
-def block_ops(g: Tensor, row: Tensor, col: Tensor, n_agents: int) -> BlockOps | None:
-    """The sparse products with ``G`` (:class:`~ph_policy.fused.BlockOps`) for ``m = 1``, else ``None``."""
-    return BlockOps(g, row, col, n_agents) if g.shape[-1] == 1 else None
+def block_ops(
+    g: Tensor, row: Tensor, col: Tensor, n_agents: int, structure=None
+) -> BlockOps | None:
+    """The sparse products with ``G`` (:class:`~ph_policy.fused.BlockOps`) for ``m = 1``, else ``None``.
+
+    ``structure``: the controller's ``PHStructure`` of ``g``, whose cached products are returned
+    (:func:`~ph_policy.fused.structure_ops`); ``None``: built here.
+    """
+    if g.shape[-1] != 1:
+        return None
+    if structure is not None:
+        return structure_ops(structure, row, col, n_agents)
+    return BlockOps(g, row, col, n_agents)
 
 
 def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int, ops=None) -> Tensor:
@@ -506,7 +516,7 @@ def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
     needs_grad = torch.is_grad_enabled() and any(
         t is not None and t.requires_grad for t in (xi, y, jr, g, k, b, s)
     )
-    ops = structure_ops(structure, row, col, n_agents) if g.shape[-1] == 1 else None
+    ops = block_ops(g, row, col, n_agents, structure)
     with torch.no_grad():
         gy = injection(y_am, g, row, col, n_agents, ops)
         it, thr, iters, ok = solve_step(consts, xi_am.detach(), gy, tol, max_iter)

@@ -231,7 +231,7 @@ def test_metrics(runs: Path, e: Entry) -> dict | None:
         m = measure(cfg, policy, TEST_SEED, task.n_test)
         train_m = read_json(out / METRICS_FILE)
         m["train_seconds"] = train_m.get("train_seconds", math.nan)
-        # the direct trainer counts its failed solves; the RL trainer does not (None)
+        # None for runs whose trainer did not yet record training's solves (older RL runs)
         m["training_dg_failed_steps"] = train_m.get("training_dg_failed_steps")
         return m
 
