@@ -44,6 +44,7 @@ rl-results: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/env_throughput.py --threads 1
 	$(PY) benchmarks/policy_step.py
+	$(PY) benchmarks/kernels.py --profile
 	$(PY) benchmarks/discrete_inequality.py
 	$(PY) benchmarks/train_speed.py
 	$(PY) benchmarks/rl_throughput.py

@@ -16,8 +16,9 @@ paper preset's plant and ``dt``) and the controller is the direct trainer's
 rule ``K = 0.1 K_c`` gives 0.022 at ``N = 64`` on these graphs). ``--paper-coupling`` takes the paper's
 rule at every ``N`` instead; on sparse graphs ``K_c`` grows with ``N`` (``K / N`` = 0.059 at
 ``N = 10,000`` on Erdos-Renyi, 1.28 on the lattice), the forward-Euler loop with the untrained
-controller diverges (``|x|`` of 1e2 to 1e6 within 30 steps) and the timings are those of the sines
-and cosines of huge arguments (about 8x slower per element than of arguments below ``1e3``).
+controller diverges (``|x|`` of 559 to 3.6e9 on Erdos-Renyi, up to 8e28 on the lattice, within 30
+steps) and the timings are those of the sines and cosines of huge arguments (about 6x slower per
+element than of arguments below ``1e3``: ``benchmarks/kernels.py``).
 The largest ``|x|`` at the end of each timed rollout is printed, so a diverged loop is never timed
 unknowingly. Measured, each figure the best of ``--repeats``:
 

@@ -121,7 +121,7 @@ class BlockPattern:
         self.g_order = torch.argsort(rows_g * n_agents + cols_g)
         self.t_order = torch.argsort(cols_g * wide + rows_g)
         # int32 indices where they fit: with int64 ones the CPU product (MKL) converts both index
-        # arrays at every call (at 2.2 M entries that conversion took longer than the product)
+        # arrays at every call (benchmarks/kernels.py)
         idx = torch.int32 if max(rows_g.numel(), wide) < 2**31 - 1 else torch.int64
         self.g_crow = _row_pointers(rows_g, wide).to(idx)
         self.g_cols = cols_g.index_select(0, self.g_order).to(idx)

@@ -386,8 +386,8 @@ STAGE_CHUNK = 1 << 20
 
 Small on purpose: glibc's ``malloc`` serves blocks above its mmap threshold (at most 32 MiB) with
 fresh pages from the kernel on every allocation, and touching them costs page faults: the
-disagreement of a 30-step trajectory of a million edges took 16.5 ms per step in chunks of
-``2^24`` terms and 6 ms in chunks of ``2^20`` (``docs/performance.md``)."""
+disagreement of a 30-step trajectory of a million edges took 16.9 ms per step in chunks of
+``2^24`` terms and 6.4 ms in chunks of ``2^20`` (``benchmarks/kernels.py``)."""
 
 
 def _disagreement(z: Tensor, edges: EdgeList) -> Tensor:

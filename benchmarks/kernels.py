@@ -1,0 +1,143 @@
+"""Micro-benchmarks behind docs/performance.md's "What moved these figures" (prints its figures).
+
+One thread by default, float32, on the ``scale.py`` Erdos-Renyi graph (mean degree 10, seed 0) of
+``--n`` nodes (100,000: a million directed edges):
+
+1. ``sin`` / ``cos``: nanoseconds per element of ``torch.sin`` on ``8 x 100,000`` values of
+   magnitude about 1, ``1e3`` and ``1e5`` (a diverging loop's phase differences reach the last);
+2. the cost's disagreement (``train.rollout._disagreement``) on a ``(30, 1, N)`` trajectory, ms per
+   step, in chunks of ``2^24`` and of ``2^20`` edge terms (``train.rollout.STAGE_CHUNK``; the numbers
+   are checked to be bitwise equal);
+3. the controller's sparse product ``G^T a`` (``ph_policy.fused.BlockOps.out``'s CSR matrix, ``N x
+   2N``, the blocks of the graph's communication pattern) with int64 and with int32 indices;
+4. with ``--profile``: ``torch.profiler`` over the 30 steps of ``train.rollout.closed_loop_rollout``
+   (the ``scale.py`` closed loop at ``B = 1``), the share of the time of each operation.
+
+    .venv/bin/python benchmarks/kernels.py
+    .venv/bin/python benchmarks/kernels.py --n 10000 --profile
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import warnings
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from scale import cpu_model, erdos_renyi, load_average  # noqa: E402
+
+import train.rollout as rollout_module  # noqa: E402
+from kuramoto_env import edge_list, new_generator  # noqa: E402
+from ph_policy.fused import BlockOps  # noqa: E402
+from train.config import get_preset  # noqa: E402
+from train.direct import build_problem, make_policy  # noqa: E402
+from train.direct import rollout as train_rollout  # noqa: E402
+
+
+def best_ms(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1e3 * min(times)
+
+
+def trig(repeats: int) -> None:
+    gen = torch.Generator().manual_seed(0)
+    base = torch.randn(8, 100_000, generator=gen)
+    print("\n1. torch.sin, float32, 800,000 elements (ns per element)")
+    for scale in (1.0, 1e3, 1e5):
+        z = base * scale
+        ms = best_ms(lambda z=z: torch.sin(z), repeats)
+        print(f"   magnitude {scale:>8g}: {1e6 * ms / z.numel():6.2f} ns")
+
+
+def disagreement_chunks(edges, n: int, repeats: int) -> None:
+    z = 0.3 * torch.randn(30, 1, n, generator=torch.Generator().manual_seed(1))
+    print(f"\n2. the cost's disagreement on a (30, 1, {n:,}) trajectory, {edges.n_edges:,} edges")
+    saved = rollout_module.STAGE_CHUNK
+    reference = None
+    try:
+        for bits in (24, 20):
+            rollout_module.STAGE_CHUNK = 1 << bits
+            ms = best_ms(lambda: rollout_module._disagreement(z, edges), repeats)
+            value = rollout_module._disagreement(z, edges)
+            same = "" if reference is None else f", bitwise equal: {torch.equal(value, reference)}"
+            reference = value if reference is None else reference
+            print(f"   chunks of 2^{bits} edge terms: {ms / 30:7.2f} ms per step{same}")
+    finally:
+        rollout_module.STAGE_CHUNK = saved
+
+
+def csr_indices(policy, repeats: int) -> None:
+    s = policy.structure()
+    ops = BlockOps(s.g, policy.row, policy.col, policy.n_agents)
+    gt = ops.gt
+    n = policy.n_agents
+    a = torch.randn(gt.shape[1], 1, generator=torch.Generator().manual_seed(2))
+    print(f"\n3. G^T a, CSR {gt.shape[0]:,} x {gt.shape[1]:,} with {gt.values().numel():,} entries")
+    for dtype in (torch.int64, torch.int32):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            m = torch.sparse_csr_tensor(
+                gt.crow_indices().to(dtype), gt.col_indices().to(dtype), gt.values(), gt.shape
+            )
+        ms = best_ms(lambda m=m: m @ a, repeats)
+        print(f"   {str(dtype).split('.')[-1]} indices: {ms:7.3f} ms per product (N = {n:,})")
+
+
+def profile(cfg, problem, policy) -> None:
+    from torch.profiler import profile as torch_profile
+
+    theta0, x0 = problem.network.sample_initial_state(
+        (1,), new_generator(1), problem.omega.double().cpu()
+    )
+
+    def run():
+        with torch.no_grad():
+            train_rollout(cfg, problem, policy, theta0, x0, n_steps=30)
+
+    run()
+    with torch_profile() as prof:
+        run()
+    events = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
+    total = sum(e.self_cpu_time_total for e in events)
+    print(f"\n4. closed_loop_rollout, 30 steps, B = 1: {total / 30 / 1e3:.2f} ms per step profiled")
+    for e in events[:10]:
+        print(f"   {e.key:<28} {100 * e.self_cpu_time_total / total:5.1f} %  ({e.count} calls)")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=100_000, help="nodes of the Erdos-Renyi graph")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--profile", action="store_true", help="also profile the closed loop")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    print("command: " + " ".join([os.path.basename(sys.executable), *sys.argv]))
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); CPU: {cpu_model()}")
+    print(f"load average at start: {load_average()}")
+    graph, _ = erdos_renyi(args.n, 10.0, 0)
+    edges = edge_list(graph)
+    trig(args.repeats)
+    disagreement_chunks(edges, args.n, max(1, args.repeats // 2))
+    cfg = get_preset("paper").replace(
+        topology=graph, n_agents=args.n, max_steps=30, n_train=1, seed=0, coupling=0.02 * args.n
+    )
+    problem = build_problem(cfg, n_test=1)
+    policy = make_policy(cfg, problem.comm_graph)
+    csr_indices(policy, args.repeats)
+    if args.profile:
+        profile(cfg, problem, policy)
+    print(f"\nload average at end: {load_average()}")
+
+
+if __name__ == "__main__":
+    main()
