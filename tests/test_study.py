@@ -11,6 +11,7 @@ import torch
 from scipy.integrate import solve_ivp
 
 import train.direct as direct
+from kuramoto_env import ConfigError
 from kuramoto_env.physics import order_parameter
 from ph_policy import ConstantGain, DistributedMLP, plant_gain
 from ph_policy import discrete as ph_discrete
@@ -82,16 +83,20 @@ def test_selection_and_training_never_read_the_test_split(tiny, tmp_path, monkey
 
     def spy(cfg, n_test=None, test_seed=None):
         seen.append(cfg.resolved_test_seed(cfg.env) if test_seed is None else test_seed)
+        if cfg.n_val:  # the validation set of keep_best
+            seen.append(cfg.resolved_val_seed())
         return real(cfg, n_test=n_test, test_seed=test_seed)
 
     monkeypatch.setattr(direct, "build_problem", spy)
     monkeypatch.setattr(study_measure, "build_problem", spy)
-    # the choices: the constant gain, the runs (keep_best on the training loss), the best baseline
+    # the choices: the constant gain, the runs (keep_best on validation), the best baseline
     sel = study_plan.choose_constant_gain(tiny, "watts_strogatz")
     for e in study_plan.plan_entries([tiny.name]):
         study_plan.ensure(tmp_path, e, progress=False)
         study_plan.validation_cost(tmp_path, e)
     assert seen and TEST_SEED not in seen and VALIDATION_SEED in seen
+    run = json.loads((study_plan.run_dir(tmp_path, e) / "metrics.json").read_text())
+    assert "best_validation_cost" in run  # keep_best chose on the validation split
     assert float(sel["gain"]) in tiny.gains
     costs = sel["validation_cost"]
     assert costs[f"{sel['gain']:g}"] == min(costs.values())
@@ -220,7 +225,7 @@ def test_a_failed_discrete_gradient_solve_is_recorded_and_reported(
     assert m["dg_failed_steps"] == m["dg_steps"] > 0 and m["dg_max_residual"] == 0.5
 
 
-def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_path):
+def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_path, monkeypatch):
     runs, out, figs = tmp_path / "runs", tmp_path / "results.md", tmp_path / "figs"
     tables = tmp_path / study_plan.TABLES_PAGE
     out.write_text(
@@ -244,6 +249,13 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
     assert out.read_text() == text and tables.read_text() == full  # idempotent
     with pytest.raises(Exception, match="unknown task"):
         study_plan.write_study(runs, out, figs, tasks=["nope-v0"])
+    # a run of other settings (an older plan's) is refused by name, never read or reused
+    e = study_plan.plan_entries([tiny.name])[0]
+    monkeypatch.setitem(TASKS, tiny.name, _tiny(n_val=7))
+    with pytest.raises(ConfigError, match=r"other settings than the plan's.*'n_val'"):
+        study_plan.test_metrics(runs, e)
+    with pytest.raises(ConfigError, match="move the folder away"):
+        study_plan.ensure(runs, e, progress=False)
 
 
 def test_effort_sweep_table_has_each_weights_own_constant_gain(tmp_path, monkeypatch):

@@ -76,12 +76,18 @@ def test_cli_refuses_a_folder_holding_another_run(tmp_path: Path, capsys):
     assert "env" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+@pytest.mark.parametrize("schedule", ["constant", "cosine", "cosine+validation"])
 def test_resume_after_interruption_gives_identical_parameters(
     tmp_path: Path, monkeypatch, schedule
 ):
-    cosine = schedule == "cosine"
-    cfg = tiny_config(lr_schedule=schedule, grad_clip=1.0 if cosine else 0.0, keep_best=cosine)
+    cosine = schedule != "constant"
+    val = dict(n_val=8, val_every=3) if "validation" in schedule else {}
+    cfg = tiny_config(
+        lr_schedule="cosine" if cosine else "constant",
+        grad_clip=1.0 if cosine else 0.0,
+        keep_best=cosine,
+        **val,
+    )
     ref, _ = train(cfg, out=tmp_path / "ref", progress=False)
 
     # Interrupt the second run right after its second checkpoint (epoch 4 of 6).
@@ -109,6 +115,9 @@ def test_resume_after_interruption_gives_identical_parameters(
         assert torch.equal(a, b), name
     ref_metrics = json.loads((tmp_path / "ref" / "metrics.json").read_text())
     assert metrics["losses"] == ref_metrics["losses"]
+    if val:  # the checks at epochs 0 and 3 before the cut, 6 (the last) after it
+        assert metrics["validation_costs"] == ref_metrics["validation_costs"]
+        assert [e for e, _ in metrics["validation_costs"]] == [0, 3, 6]
     # And the run can be reloaded from disk with the same parameters.
     loaded = load_run(tmp_path / "cut").policy
     for (name, a), (_, b) in zip(
@@ -131,6 +140,27 @@ def test_keep_best_ends_with_the_parameters_of_the_lowest_loss_epoch():
     assert last_metrics["losses"] == losses  # same training, only the returned parameters differ
     if best != len(losses) - 1:
         assert last_metrics["final_loss"] != pytest.approx(losses[best], rel=1e-9)
+
+
+def test_keep_best_on_validation_keeps_the_lowest_validation_cost_and_never_reads_test():
+    from train.study.metrics import split_cost
+
+    cfg = tiny_config(epochs=9, lr=0.5, dtype="float64", keep_best=True, n_val=12, val_every=2)
+    policy, metrics = train(cfg, progress=False)
+    checks = metrics["validation_costs"]
+    assert [e for e, _ in checks] == [0, 2, 4, 6, 8, 9]  # every val_every epochs and the last
+    epoch, cost = min(checks, key=lambda c: c[1])
+    assert metrics["best_epoch"] == epoch and metrics["best_validation_cost"] == cost
+    # the returned parameters are the chosen ones: the benchmark's cost of the split agrees
+    assert split_cost(cfg, policy, cfg.resolved_val_seed(), 12) == pytest.approx(cost, rel=1e-12)
+    # the choice does not depend on the held-out (test) set
+    other, other_metrics = train(cfg.replace(test_seed=777, n_test=3), progress=False)
+    assert other_metrics["validation_costs"] == checks
+    for a, b in zip(policy.parameters(), other.parameters(), strict=True):
+        assert torch.equal(a, b)
+    # ... but it does on the validation set
+    _, moved = train(cfg.replace(val_seed=555), progress=False)
+    assert moved["validation_costs"] != checks
 
 
 def _diverge_at(monkeypatch, epoch: int, steps_per_epoch: int) -> None:

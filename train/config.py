@@ -262,8 +262,19 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
     grad_clip: float = 0.0
     """Clip the gradient's global norm to this value before each Adam step; 0 = no clipping."""
     keep_best: bool = False
-    """End with the parameters that the epoch of lowest training loss started from, not the last
-    ones (a guard against a late divergence)."""
+    """End with the best parameters of the run, not the last ones: with ``n_val > 0`` those of
+    lowest validation cost among the checks every ``val_every`` epochs (and the last parameters);
+    with ``n_val = 0`` those the epoch of lowest training loss started from (a guard against a late
+    divergence)."""
+    n_val: int = 0
+    """Validation initial conditions (drawn with ``val_seed``) on which ``keep_best`` chooses; 0:
+    none (``keep_best`` then reads the training loss)."""
+    val_seed: int | None = None
+    """Seed of the validation set; ``None``: ``seed + 20_000``. It may equal ``test_seed`` (then
+    ``metrics.json`` reports the selection set, as the benchmark's runs do: :mod:`train.study`)."""
+    val_every: int = 10
+    """With ``keep_best`` and ``n_val > 0``: the validation cost ``J`` is computed every this many
+    epochs (from the parameters the epoch starts from) and at the end."""
     gradient: Gradient = "bptt"
     """``bptt`` (backpropagation through the rollout) or ``adjoint`` (torchdiffeq, continuous time)."""
     segments: int = 1
@@ -286,8 +297,21 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
         self._check_policy()
         self._check_eval(self.env)
         _check_problem(self.env)
-        _positive(self, "epochs", "n_train", "lr", "checkpoint_every", "log_every", "segments")
-        _non_negative(self, "grad_clip", "threads")
+        _positive(
+            self,
+            "epochs",
+            "n_train",
+            "lr",
+            "checkpoint_every",
+            "log_every",
+            "segments",
+            "val_every",
+        )
+        _non_negative(self, "grad_clip", "threads", "n_val")
+        if self.n_val and self.resolved_val_seed() == self.env.seed:
+            raise ConfigError(
+                "val_seed must differ from seed: the validation set needs another seed"
+            )
         if self.segments > self.env.max_steps:
             raise ConfigError(
                 f"segments must be at most max_steps={self.env.max_steps} (one step per segment), "
@@ -312,6 +336,10 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
                 )
             if self.env.plant != "second_order":
                 raise ConfigError("gradient='adjoint' supports plant='second_order' only")
+
+    def resolved_val_seed(self) -> int:
+        """The validation seed actually used."""
+        return self.env.seed + 20_000 if self.val_seed is None else self.val_seed
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,8 @@ of ``metrics.json``).
 Randomness: one ``torch.Generator`` per purpose, never the global RNG. ``env.seed`` draws ``omega``
 (unless ``env.omega_seed`` fixes it) and then the training initial conditions, and initialises the
 parameters; ``seed + 1`` drives the mini-batch shuffling (its state is checkpointed); the held-out
-set is drawn with ``test_seed`` (default ``seed + 10_000``). The graphs use ``env.graph_seed``.
+set is drawn with ``test_seed`` (default ``seed + 10_000``), the validation set of ``keep_best``
+with ``val_seed`` (default ``seed + 20_000``). The graphs use ``env.graph_seed``.
 
 Output folder (:mod:`train.runio`): ``config.json``, ``env.json``, ``policy.pt``, ``checkpoint.pt``
 (model, optimizer, generator state, epoch, loss history; written atomically every
@@ -98,6 +99,8 @@ class Problem:
         k_c: critical coupling ``K_c``; ``coupling = K / N`` with ``K = coupling_scale K_c``.
         train_theta0, train_x0: ``(S, N)`` training initial conditions.
         test_theta0, test_x0: ``(n_test, N)`` held-out initial conditions (another seed).
+        val_theta0, val_x0: ``(n_val, N)`` validation initial conditions (``val_seed``), or
+            ``None`` when ``n_val = 0``.
         inertia, damping: ``(N,)`` ``M`` and ``D`` of the swing plant (``plant="swing"``, a power
             grid; ``omega`` then holds the injections ``P``, ``coupling`` the factor on ``K_ij``
             and ``k_c`` is NaN); ``None`` for the Kuramoto plants.
@@ -114,16 +117,19 @@ class Problem:
     train_x0: Tensor
     test_theta0: Tensor
     test_x0: Tensor
+    val_theta0: Tensor | None = None
+    val_x0: Tensor | None = None
     inertia: Tensor | None = None
     damping: Tensor | None = None
 
 
 def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | None = None):
-    """The network of ``run_env_config(cfg)``, ``omega``, ``K`` and both sets of initial conditions.
+    """The network of ``run_env_config(cfg)``, ``omega``, ``K`` and the sets of initial conditions.
 
     The initial conditions come from :meth:`kuramoto_env.KuramotoNetwork.sample_initial_state`,
     the law every env of this configuration draws from: the training set continues the generator
-    of ``seed`` after ``omega``, the held-out set is the first draw of ``test_seed``'s generator.
+    of ``seed`` after ``omega``, the held-out set is the first draw of ``test_seed``'s generator
+    and the validation set (``n_val > 0``) the first draw of ``val_seed``'s.
     ``n_test`` and ``test_seed`` override the configuration's (for :func:`train.evaluation`).
     With a power grid (``plant="swing"``) ``omega`` is the grid's fixed injections ``P`` (nothing
     drawn), the coupling is the factor on ``K_ij`` (not divided by ``N``) and the initial phases are
@@ -150,6 +156,10 @@ def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | 
     seed = cfg.resolved_test_seed(cfg.env) if test_seed is None else test_seed
     n = cfg.n_test if n_test is None else n_test
     test_theta0, test_x0 = network.sample_initial_state((n,), new_generator(seed), omega64)
+    val_theta0 = val_x0 = None
+    if cfg.n_val:
+        val_gen = new_generator(cfg.resolved_val_seed())
+        val_theta0, val_x0 = network.sample_initial_state((cfg.n_val,), val_gen, omega64)
     return Problem(
         network=network,
         graph=network.graph,
@@ -162,6 +172,8 @@ def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | 
         train_x0=train_x0,
         test_theta0=test_theta0,
         test_x0=test_x0,
+        val_theta0=val_theta0,
+        val_x0=val_x0,
         inertia=network.inertia,
         damping=network.damping,
     )
@@ -270,7 +282,9 @@ def train(
     before anything is written. ``resume`` continues the run found in ``out`` (use :func:`resume`
     to continue from the folder alone); it ends with the same parameters as an uninterrupted run.
     Ctrl-C writes a checkpoint at the end of the current epoch and raises :class:`Interrupted`.
-    With ``cfg.keep_best`` the run ends with the parameters of its epoch of lowest training loss.
+    With ``cfg.keep_best`` the run ends with its best parameters: of lowest validation cost when
+    ``cfg.n_val > 0`` (checked every ``cfg.val_every`` epochs and at the end; the choice reads no
+    held-out condition unless ``val_seed`` equals ``test_seed``), else of lowest training loss.
 
     Under ``torchrun`` (``WORLD_SIZE > 1``, or a process group initialised by the caller) the
     training is data-parallel over the initial conditions (:mod:`train.distributed`): the same
@@ -341,9 +355,12 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     params = [p for p in policy.parameters() if p.requires_grad]
     shuffle = torch.Generator().manual_seed(cfg.seed + 1)
     start, losses, seconds = 0, [], 0.0
-    # keep_best: the parameters an epoch started from, for the epoch of lowest loss; with
-    # mini-batches the epoch's loss is the mean over its steps (exact for full-batch training)
+    # keep_best: the parameters an epoch started from, for the epoch of lowest loss (validation
+    # cost with n_val > 0; else the training loss: with mini-batches the mean over the epoch's
+    # steps, exact for full-batch training). "epoch" counts the epochs of updates they had.
+    on_val = cfg.keep_best and problem.val_theta0 is not None
     best = {"loss": math.inf, "epoch": -1, "model": None}
+    val_costs: list[list[float]] = []  # [epoch, validation cost] of every check
     if ckpt is not None:
         policy.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
@@ -352,6 +369,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         shuffle.set_state(ckpt["shuffle_generator"])
         start, losses, seconds = ckpt["epoch"], list(ckpt["losses"]), ckpt["train_seconds"]
         best = ckpt.get("best", best)
+        val_costs = [list(v) for v in ckpt.get("val_costs", [])]
         if start > cfg.epochs:
             raise ValueError(f"--resume: the run is at epoch {start}, past --epochs {cfg.epochs}")
     objective = None
@@ -361,6 +379,20 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
             lambda pol, th, xx: rollout(cfg, problem, pol, th, xx, gradient=cfg.gradient),
             ctx,
         )
+
+    def validate(epoch: int) -> None:
+        """The validation cost of the current parameters; keep them if they are the best."""
+        nonlocal best
+        with torch.no_grad():
+            ro = rollout(cfg, problem, policy, problem.val_theta0, problem.val_x0)
+        cost = ro.cost_per_ic
+        cost = float(
+            torch.where(torch.isfinite(cost), cost, torch.full_like(cost, math.inf)).mean()
+        )
+        val_costs.append([epoch, cost])
+        if cost < best["loss"]:  # NaN and inf are never best
+            state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+            best = {"loss": cost, "epoch": epoch, "model": state}
 
     def checkpoint(epoch: int) -> None:
         if out_path is None or not main:
@@ -374,6 +406,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
             "losses": [float(v) for v in losses],
             "train_seconds": seconds + time.perf_counter() - t0,
             "best": best,
+            "val_costs": val_costs,
         }
         save_checkpoint(out_path, state)
         ph_policy.save_policy(policy, out_path / POLICY_FILE)
@@ -392,7 +425,9 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     device = cfg.env.device
     with deferred_interrupt() as interrupt:
         for epoch in bar:
-            if cfg.keep_best:
+            if on_val and epoch % cfg.val_every == 0:
+                validate(epoch)
+            elif cfg.keep_best and not on_val:
                 at_start = {k: v.detach().clone() for k, v in policy.state_dict().items()}
             order = torch.randperm(s, generator=shuffle) if batch < s else None
             epoch_loss, r_min = 0.0, 1.0
@@ -423,7 +458,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
                 epoch_loss, r_min, stop = distributed.epoch_stats(ctx, epoch_loss, r_min, stop)
             losses.append(epoch_loss)
             loss = float(epoch_loss)
-            if cfg.keep_best and loss < best["loss"]:  # NaN is never best
+            if cfg.keep_best and not on_val and loss < best["loss"]:  # NaN is never best
                 best = {"loss": loss, "epoch": epoch, "model": at_start}
             if not math.isfinite(loss):
                 # the parameters are no longer finite: no later epoch can recover, so stop here
@@ -446,6 +481,8 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
                 checkpoint(epoch + 1)
     bar.close()
     losses[:] = [float(v) for v in losses]
+    if on_val and diverged is None and (not val_costs or val_costs[-1][0] < cfg.epochs):
+        validate(cfg.epochs)  # the last parameters
     if cfg.keep_best and best["model"] is not None:
         policy.load_state_dict(best["model"])
     if start < cfg.epochs or ckpt is None:
@@ -463,7 +500,11 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         last_epoch_loss=losses[-1] if losses else math.nan,
         losses=losses,
     )
-    if cfg.keep_best:
+    if on_val:
+        metrics.update(
+            best_epoch=best["epoch"], best_validation_cost=best["loss"], validation_costs=val_costs
+        )
+    elif cfg.keep_best:
         metrics.update(best_epoch=best["epoch"], best_epoch_loss=best["loss"])
     if diverged is not None:
         metrics.update(diverged_epoch=diverged)

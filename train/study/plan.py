@@ -21,15 +21,17 @@ run is a "not run" cell, never a number.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from kuramoto_env import ConfigError
 from ph_policy import ConstantGain
 
-from ..config import RLConfig, _shared_fields
+from ..config import RLConfig, _shared_fields, config_from_json
 from ..direct import train
 from ..evaluation import load_policy_and_config
 from ..runio import CONFIG_FILE, METRICS_FILE, read_json, write_json
@@ -41,6 +43,7 @@ __all__ = [
     "plan_entries",
     "run_dir",
     "ensure",
+    "check_run",
     "choose_constant_gain",
     "test_metrics",
     "reference_metrics",
@@ -126,11 +129,38 @@ def entry_config(e: Entry):
     return RLConfig(env=cfg.env, preset=cfg.preset, algo=e.algo, **_shared_fields(cfg))
 
 
-def ensure(runs: Path, e: Entry, progress: bool = True) -> Path:
-    """Train the entry if its folder has no ``metrics.json`` (resuming a checkpoint if any)."""
+def check_run(runs: Path, e: Entry) -> Path:
+    """The entry's folder, checked against the plan.
+
+    A ``config.json`` that is not the plan's configuration of the entry (a run of other settings,
+    e.g. an older plan's) is an error naming the differing fields: such a run is never silently
+    trained on or read.
+    """
     out = run_dir(runs, e)
-    if not (out / METRICS_FILE).exists():
+    if (out / CONFIG_FILE).exists():
         cfg = entry_config(e)
+        old = config_from_json(read_json(out / CONFIG_FILE), source=str(out / CONFIG_FILE))
+        if old != cfg:
+            names = [
+                f.name
+                for f in dataclasses.fields(cfg)
+                if getattr(old, f.name, None) != getattr(cfg, f.name)
+            ]
+            raise ConfigError(
+                f"{out}: trained with other settings than the plan's (differs in {names}); "
+                "move the folder away to train it again"
+            )
+    return out
+
+
+def ensure(runs: Path, e: Entry, progress: bool = True) -> Path:
+    """Train the entry if its folder has no ``metrics.json`` (resuming a checkpoint if any).
+
+    The folder is checked first (:func:`check_run`).
+    """
+    out = check_run(runs, e)
+    cfg = entry_config(e)
+    if not (out / METRICS_FILE).exists():
         resume = (out / CONFIG_FILE).exists()
         if e.algo == "direct":
             train(cfg, out=out, resume=resume, progress=progress)
@@ -221,7 +251,7 @@ def test_metrics(runs: Path, e: Entry) -> dict | None:
     ``None`` while the run is missing or unfinished. Also carries the run's training time and its
     training solver failures (from ``metrics.json``; ``None`` where the trainer does not count them).
     """
-    out = run_dir(runs, e)
+    out = check_run(runs, e)
     if not (out / METRICS_FILE).exists():
         return None
     task = get_task(e.task)

@@ -102,9 +102,12 @@ class Task:
         """The configuration of one training run: its held-out set is the *validation* split.
 
         ``metrics.json`` of a run therefore reports validation figures; the test split is
-        evaluated separately (:func:`train.study.plan.test_metrics`).
+        evaluated separately (:func:`train.study.plan.test_metrics`). With ``keep_best`` the run
+        keeps the parameters of lowest cost on the validation split (``n_val``, ``val_seed``).
         """
         changes = {"topology": topology, "policy": policy, "seed": seed}
+        if self.config.keep_best:  # keep_best chooses on the validation split
+            changes.update(n_val=self.n_val, val_seed=VALIDATION_SEED)
         if beta is not None:
             changes["beta"] = beta
         return self.config.replace(
