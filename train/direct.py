@@ -466,7 +466,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
                     raise FloatingPointError(
                         f"training diverged: the loss is {loss} at epoch {epoch} "
                         f"({cfg.policy} on {cfg.env.topology}); try a smaller lr or --grad-clip"
-                        + ("" if cfg.keep_best else ", or --keep-best True")
+                        + ("" if cfg.keep_best else ", or --keep-best")
                     )
                 diverged = epoch
                 break
