@@ -20,7 +20,7 @@ demo: $(STAMP)
 
 # docs/results.md: the benchmark (train.study). Trains every run of its plan that runs/study lacks
 # (two processes; an interrupted run resumes), chooses the references on validation, evaluates on
-# test once, rewrites the tables and figures. About 3 hours on 2 cores from nothing.
+# test once, rewrites the tables and figures. About 2 hours on 2 cores from nothing.
 results: $(STAMP)
 	$(PY) -m train results --runs runs/study --out docs/results.md --figures docs/figures --workers 2
 
