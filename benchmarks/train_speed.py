@@ -11,6 +11,12 @@ whole budget).
     python benchmarks/train_speed.py --full     # every preset's full budget
     python benchmarks/train_speed.py --presets paper --repeat 3
     python benchmarks/train_speed.py --paper-epochs 5 --epochs 2 --n-agents 16   # a quick check
+    python benchmarks/train_speed.py --presets paper --profile   # where an epoch's time goes
+
+``--profile`` adds, per preset, ``torch.profiler`` over ``--profile-epochs`` training steps (the
+trainer's rollout on its training conditions, backward, Adam; after one warm-up step): the time
+per step, the number of operator calls per step, their mean self time, and the operators of
+largest self time.
 """
 
 from __future__ import annotations
@@ -21,7 +27,42 @@ import time
 import torch
 
 from train.config import POLICIES, get_preset
-from train.direct import train
+from train.direct import build_problem, make_policy, rollout, train
+
+
+def profile_steps(cfg, steps: int) -> None:
+    """``torch.profiler`` over ``steps`` full-batch training steps of ``cfg`` (module docstring)."""
+    from torch.profiler import profile
+
+    problem = build_problem(cfg)
+    policy = make_policy(cfg, problem.comm_graph)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr, foreach=True)
+    theta0, x0 = problem.train_theta0, problem.train_x0
+
+    def step():
+        ro = rollout(cfg, problem, policy, theta0, x0, gradient=cfg.gradient)
+        optimizer.zero_grad(set_to_none=True)
+        ro.cost.backward()
+        optimizer.step()
+
+    step()
+    t0 = time.perf_counter()
+    with profile() as prof:
+        for _ in range(steps):
+            step()
+    wall = (time.perf_counter() - t0) / steps
+    events = [e for e in prof.key_averages() if not e.key.startswith("ProfilerStep")]
+    total = sum(e.self_cpu_time_total for e in events)
+    calls = sum(e.count for e in events)
+    print(
+        f"  profile of {cfg.preset}: {1e3 * wall:.2f} ms per step under the profiler, "
+        f"{calls / steps:.0f} operator calls per step, {total / calls:.2f} us self time per call"
+    )
+    for e in sorted(events, key=lambda e: -e.self_cpu_time_total)[:12]:
+        print(
+            f"    {e.key:<40} {100 * e.self_cpu_time_total / total:5.1f} %  "
+            f"{e.count / steps:6.1f} calls per step"
+        )
 
 
 def main() -> None:
@@ -37,6 +78,8 @@ def main() -> None:
     parser.add_argument("--topology", default="watts_strogatz")
     parser.add_argument("--policy", default="ph", choices=POLICIES)
     parser.add_argument("--n-agents", type=int, default=None, help="default: each preset's")
+    parser.add_argument("--profile", action="store_true", help="also profile training steps")
+    parser.add_argument("--profile-epochs", type=int, default=20, help="steps profiled")
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {args.threads} thread(s), topology {args.topology}")
     print(
@@ -64,6 +107,13 @@ def main() -> None:
                 f"{m['r_final_train']:>11.6f}",
                 flush=True,
             )
+        if args.profile:
+            old = torch.get_num_threads()
+            torch.set_num_threads(args.threads)
+            try:
+                profile_steps(cfg.replace(batch_size=0), args.profile_epochs)
+            finally:
+                torch.set_num_threads(old)
 
 
 if __name__ == "__main__":
