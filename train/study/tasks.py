@@ -6,8 +6,8 @@ run on, its training seeds and the seeds of its validation and test sets. A vers
 once results are published under it: a changed problem gets a new version.
 
 Splits. Every initial condition of a split is drawn from the task's initial-condition law by the
-generator of one seed: training conditions from the training seed (``0, 1, 2``: one per trained
-model, which also initialises its parameters), validation conditions from :data:`VALIDATION_SEED`,
+generator of one seed: training conditions from the training seed (``0, 1, 2`` by default: one
+per trained model, which also initialises its parameters), validation conditions from :data:`VALIDATION_SEED`,
 test conditions from :data:`TEST_SEED`. The network (graph, ``omega``, ``K``) is fixed per task
 (``omega_seed``), so the seeds draw only initial conditions and parameters. Every choice of the
 benchmark (the constant gain's value, a run's ``keep_best`` epoch, the effort weight of a point of
@@ -39,7 +39,8 @@ BENCHMARK_POLICIES = ("ph", "centralised_mlp", "distributed_mlp", "gru")
 """The trained policies of every task (fixed here: a policy added to the trainers is not silently
 added to the plan)."""
 TRAIN_SEEDS = (0, 1, 2)
-"""Training seeds of every row: the training conditions and the parameters' initialisation."""
+"""Default training seeds of a row (a task may have more): the training conditions and the
+parameters' initialisation."""
 VALIDATION_SEED = 50_000
 """Seed of every task's validation conditions (selection only)."""
 TEST_SEED = 90_000
@@ -204,6 +205,8 @@ TASKS: dict[str, Task] = {
         ),
         config=PRESETS["paper"].replace(omega_seed=0, preset="paper-v1"),
         topologies=("watts_strogatz", "square_lattice", "erdos_renyi", "complete"),
+        # five seeds: its runs are cheap, and its pH rows amplify rounding differences
+        seeds=(0, 1, 2, 3, 4),
         gains=(0.0, 1.0, 3.0, 10.0, 20.0, 30.0, 50.0, 100.0),
     ),
 }
