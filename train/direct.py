@@ -65,6 +65,7 @@ __all__ = [
     "train",
     "resume",
     "evaluate",
+    "finite_mean",
     "load_run",
     "METRIC_FIELDS",
     "RESUMABLE_FIELDS",
@@ -385,14 +386,10 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         nonlocal best
         with torch.no_grad():
             ro = rollout(cfg, problem, policy, problem.val_theta0, problem.val_x0)
-        cost = ro.cost_per_ic
-        cost = float(
-            torch.where(torch.isfinite(cost), cost, torch.full_like(cost, math.inf)).mean()
-        )
+        cost = finite_mean(ro.cost_per_ic)
         val_costs.append([epoch, cost])
         if cost < best["loss"]:  # NaN and inf are never best
-            state = {k: v.detach().clone() for k, v in policy.state_dict().items()}
-            best = {"loss": cost, "epoch": epoch, "model": state}
+            best = {"loss": cost, "epoch": epoch, "model": _snapshot(policy)}
 
     def checkpoint(epoch: int) -> None:
         if out_path is None or not main:
@@ -428,7 +425,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
             if on_val and epoch % cfg.val_every == 0:
                 validate(epoch)
             elif cfg.keep_best and not on_val:
-                at_start = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+                at_start = _snapshot(policy)
             order = torch.randperm(s, generator=shuffle) if batch < s else None
             epoch_loss, r_min = 0.0, 1.0
             for b in range(0, s, batch):
@@ -513,7 +510,21 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     return policy, metrics
 
 
+def _snapshot(policy: nn.Module) -> dict:
+    """A detached copy of ``policy``'s parameters and buffers (for ``keep_best``)."""
+    return {k: v.detach().clone() for k, v in policy.state_dict().items()}
+
+
 # --------------------------------------------------------------------------- evaluation
+def finite_mean(v: Tensor) -> float:
+    """The mean of ``v`` with every non-finite entry counted as ``inf``.
+
+    A diverged condition makes the mean infinite, never NaN, so it is never chosen as the lowest.
+    """
+    v = torch.where(torch.isfinite(v), v, torch.full_like(v, math.inf))
+    return float(v.mean())
+
+
 def _warn_failed_solves(solves: dict) -> None:
     """Print a warning to stderr if some of training's discrete-gradient solves failed."""
     if solves["dg_failed_steps"]:

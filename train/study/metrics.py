@@ -35,7 +35,7 @@ from torch import Tensor, nn
 from kuramoto_env.physics import order_parameter
 
 from ..config import TrainConfig
-from ..direct import Problem, build_problem
+from ..direct import Problem, build_problem, finite_mean
 from ..rollout import closed_loop_rollout
 
 __all__ = ["measure", "split_cost", "split_problem", "SUBSTEPS", "DIVERGED"]
@@ -101,17 +101,12 @@ def _cost_on_horizon(cfg, ro, edges, k: int) -> tuple[Tensor, Tensor]:
     return stage.mean(0) / edges.n_nodes, cfg.env.beta * u_sq.mean(0) / edges.n_nodes
 
 
-def _finite_mean(v: Tensor) -> float:
-    v = torch.where(torch.isfinite(v), v, torch.full_like(v, math.inf))
-    return float(v.mean())
-
-
 @torch.no_grad()
 def split_cost(cfg: TrainConfig, policy: nn.Module, seed: int, n: int) -> float:
     """The task's cost ``J`` on ``[0, T]`` alone (what selection needs), mean over the split."""
     problem = split_problem(cfg, seed, n)
     ro = _run(cfg, problem, policy, cfg.env.plant, cfg.n_steps, cfg.env.integrator, 1)
-    return _finite_mean(ro.cost_per_ic)
+    return finite_mean(ro.cost_per_ic)
 
 
 @torch.no_grad()
@@ -135,9 +130,9 @@ def measure(cfg: TrainConfig, policy: nn.Module, seed: int, n: int, checks: bool
     out = {
         "n": n,
         "seed": seed,
-        "cost": _finite_mean(cost),
-        "effort": _finite_mean(effort),
-        "control_energy": _finite_mean(cfg.env.dt * (u * u).sum(-1).sum(0)),
+        "cost": finite_mean(cost),
+        "effort": finite_mean(effort),
+        "control_energy": finite_mean(cfg.env.dt * (u * u).sum(-1).sum(0)),
         "u_max_abs": float(u.abs().max()),
         "u_sign_flip_rate": float(flips),
         "diverged": float(diverged.double().mean()),
@@ -145,7 +140,7 @@ def measure(cfg: TrainConfig, policy: nn.Module, seed: int, n: int, checks: bool
     }
     if checks:
         acc = _run(cfg, problem, policy, cfg.env.plant, n_hold, "rk4", SUBSTEPS)
-        out["accurate_cost"] = _finite_mean(_cost_on_horizon(cfg, acc, problem.edges, k)[0])
+        out["accurate_cost"] = finite_mean(_cost_on_horizon(cfg, acc, problem.edges, k)[0])
         out |= _signals(acc, k, "accurate_")
         if cfg.env.plant == "second_order":
             fo = split_problem(cfg, seed, n, plant="first_order")

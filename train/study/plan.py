@@ -159,8 +159,8 @@ def ensure(runs: Path, e: Entry, progress: bool = True) -> Path:
     The folder is checked first (:func:`check_run`).
     """
     out = check_run(runs, e)
-    cfg = entry_config(e)
     if not (out / METRICS_FILE).exists():
+        cfg = entry_config(e)
         resume = (out / CONFIG_FILE).exists()
         if e.algo == "direct":
             train(cfg, out=out, resume=resume, progress=progress)

@@ -6,13 +6,13 @@ run on, its training seeds and the seeds of its validation and test sets. A vers
 once results are published under it: a changed problem gets a new version.
 
 Splits. Every initial condition of a split is drawn from the task's initial-condition law by the
-generator of one seed: training conditions from the training seed (``0, 1, 2`` by default: one
-per trained model, which also initialises its parameters), validation conditions from :data:`VALIDATION_SEED`,
-test conditions from :data:`TEST_SEED`. The network (graph, ``omega``, ``K``) is fixed per task
-(``omega_seed``), so the seeds draw only initial conditions and parameters. Every choice of the
-benchmark (the constant gain's value, a run's ``keep_best`` epoch, the effort weight of a point of
-the Pareto figure) is made on training or validation data; the test set is read once per policy, by
-:func:`train.study.plan.test_metrics`, for the tables.
+generator of one seed: training conditions from the training seed (``0, 1, 2`` by default: one per
+trained model, which also initialises its parameters), validation conditions from
+:data:`VALIDATION_SEED`, test conditions from :data:`TEST_SEED`. The network (graph, ``omega``,
+``K``) is fixed per task (``omega_seed``), so the seeds draw only initial conditions and parameters.
+Every choice of the benchmark (the constant gain's value, a run's ``keep_best`` epoch, the effort
+weight of a point of the Pareto figure) is made on training or validation data; the test set is read
+once per policy, by :func:`train.study.plan.test_metrics`, for the tables.
 """
 
 from __future__ import annotations
