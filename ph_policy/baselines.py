@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .controller import communication_pattern, dtype_name, graph_record
+from .controller import communication_edges, dtype_name, graph_record
 
 __all__ = [
     "CentralisedMLP",
@@ -69,10 +69,12 @@ def neighbourhood_table(adjacency, width: int | None = None) -> tuple[np.ndarray
         ValueError: a ``width`` that is not an integer, or smaller than ``1 + d_max`` (a node
             would lose neighbours).
     """
-    pattern = communication_pattern(adjacency)
-    n = pattern.shape[0]
-    neigh = [[j for j in np.flatnonzero(pattern[i]) if j != i] for i in range(n)]
-    need = 1 + max(len(v) for v in neigh)
+    # from the sparse links: O(N + |E|), no N x N pattern (a graph of 10^5 nodes is fine)
+    n, row, col = communication_edges(adjacency)
+    off = row != col
+    row, col = row[off], col[off]  # row-major: each row's neighbours in ascending order
+    degree = np.bincount(row, minlength=n)
+    need = 1 + int(degree.max(initial=0))
     if width is None:
         width = need
     elif isinstance(width, bool) or not isinstance(width, (int, np.integer)):
@@ -83,11 +85,12 @@ def neighbourhood_table(adjacency, width: int | None = None) -> tuple[np.ndarray
             f"holds at most {width - 1}"
         )
     width = int(width)
+    slot = 1 + np.arange(row.size) - (np.cumsum(degree) - degree)[row]
     index = np.repeat(np.arange(n)[:, None], width, axis=1)
     mask = np.zeros((n, width), dtype=bool)
-    for i, v in enumerate(neigh):
-        index[i, 1 : 1 + len(v)] = v
-        mask[i, : 1 + len(v)] = True
+    mask[:, 0] = True
+    index[row, slot] = col
+    mask[row, slot] = True
     return index, mask
 
 

@@ -79,6 +79,35 @@ def test_neighbourhood_table_self_first():
     np.testing.assert_array_equal(mask[2], [True, True, False, False])
 
 
+@pytest.mark.parametrize(
+    "graph",
+    [
+        nx.watts_strogatz_graph(30, 4, 0.3, seed=1),
+        nx.erdos_renyi_graph(25, 0.2, seed=2),
+        nx.star_graph(6),
+        nx.complete_graph(5),
+    ],
+    ids=["watts_strogatz", "erdos_renyi", "star", "complete"],
+)
+@pytest.mark.parametrize("as_array", [False, True])
+def test_neighbourhood_table_lists_each_neighbourhood_self_first(graph, as_array):
+    # The table is built from the sparse links; row i must be i, then exactly the neighbours of i
+    # of the dense pattern in ascending order, padded with i, at the default and a larger width.
+    dense = nx.to_numpy_array(graph, nodelist=sorted(graph.nodes)) != 0
+    adjacency = dense.astype(float) if as_array else graph
+    need = 1 + int(dense.sum(1).max())
+    for width in (None, need + 2):
+        index, mask = neighbourhood_table(adjacency, width)
+        assert index.shape == mask.shape == (len(dense), need if width is None else width)
+        for i, links in enumerate(dense):
+            real = [i, *np.flatnonzero(links)]
+            np.testing.assert_array_equal(index[i, : len(real)], real)
+            assert mask[i, : len(real)].all() and not mask[i, len(real) :].any()
+            assert (index[i, len(real) :] == i).all()
+    with pytest.raises(ValueError, match="neighbours"):
+        neighbourhood_table(adjacency, need - 1)
+
+
 @pytest.mark.parametrize("kind", ["dmlp_shared", "dmlp", "gru"])
 def test_distributed_locality(kind):
     pol = make(kind)
