@@ -15,7 +15,10 @@ allocated during one call (``tracemalloc`` does not see torch's allocator, so me
 with ``torch.profiler``'s ``profile_memory``: the peak of the running sum of allocations and
 frees). Everything under ``torch.no_grad()``; with ``--grad``, the steps are timed forward and
 backward instead (a scalar of ``(xi', u)`` differentiated with respect to ``xi`` and every
-parameter, the structure rebuilt each time as in training).
+parameter, the structure rebuilt each time as in training). The last column is one call of the
+TorchRL module :class:`ph_policy.torchrl.PHPolicy` around the controller (Euler step, without
+autograd, as a collector calls it: observation and state read from a ``TensorDict``, action and
+next state written).
 
 The state and input are ``N(0, 0.3^2)``: the size of a trained controller's signals, for which
 Newton takes 2-3 iterations (random parameters of a larger scale take more).
@@ -29,9 +32,11 @@ import time
 
 import networkx as nx
 import torch
+from tensordict import TensorDict
 from torch.profiler import ProfilerActivity, profile
 
 from ph_policy import PortHamiltonianController
+from ph_policy.torchrl import PHPolicy
 
 
 def peak_memory(fn) -> int:
@@ -85,7 +90,8 @@ def main() -> None:
     )
     head = (
         f"{'N':>7} {'|E_c|':>9} {'dyn ms':>8} {'ns/edge':>8} {'dyn MiB':>8} {'struct ms':>9} "
-        f"{'Euler ms':>8} {'DG ms':>8} {'iters':>5} {'DG/Eul':>6} {'ns/edge':>8} {'DG MiB':>7}"
+        f"{'Euler ms':>8} {'DG ms':>8} {'iters':>5} {'DG/Eul':>6} {'ns/edge':>8} {'DG MiB':>7} "
+        f"{'TorchRL ms':>10}"
     )
     print(head)
     for n in args.sizes:
@@ -109,6 +115,13 @@ def main() -> None:
             def euler(ctrl=ctrl, xi=xi, y=y, s=s):
                 return ctrl.step(xi, y, 0.1, method="euler", structure=s)
 
+            module = PHPolicy(ctrl, dt=0.1)
+            obs = torch.cat([y, torch.zeros_like(y)], -1)
+            td = TensorDict({"agents": {"observation": obs, "ph_state": xi}}, [args.batch])
+
+            def collect(module=module, td=td):
+                return module(td.clone(False))
+
             t_dyn = median_time(dyn, args.repeats)
             t_struct = median_time(ctrl.structure, args.repeats)
             if args.grad:
@@ -124,6 +137,7 @@ def main() -> None:
                 t_eu = median_time(euler, args.repeats)
                 t_dg = median_time(dg, max(1, args.repeats // 2))
             iters = ctrl.step_info["iterations"]
+            t_mod = median_time(collect, args.repeats)
             m_dyn = peak_memory(dyn)
             m_dg = peak_memory(dg)
         per_edge = 1e9 / (e * args.batch)
@@ -131,7 +145,7 @@ def main() -> None:
             f"{n:>7} {e:>9} {1e3 * t_dyn:>8.3f} {t_dyn * per_edge:>8.1f} {m_dyn / 2**20:>8.2f} "
             f"{1e3 * t_struct:>9.3f} {1e3 * t_eu:>8.3f} {1e3 * t_dg:>8.3f} {iters:>5} "
             f"{t_dg / t_eu:>6.1f} {t_dg * per_edge:>8.1f} "
-            f"{m_dg / 2**20:>7.2f}",
+            f"{m_dg / 2**20:>7.2f} {1e3 * t_mod:>10.3f}",
             flush=True,
         )
 

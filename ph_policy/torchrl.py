@@ -288,7 +288,35 @@ class PHPolicy(TensorDictModuleBase):
             if is_init is not None:
                 flag = is_init.reshape(*batch, *([1] * (state.dim() - len(batch))))
                 state = torch.where(flag, init, state)
-        return self.policy.step(state, y, self.dt, method=self.method)
+        structure = self._frozen_structure()
+        return self.policy.step(state, y, self.dt, method=self.method, structure=structure)
+
+    def _frozen_structure(self):
+        """The policy's ``structure()``, reused over steps while no parameter changes (no grad).
+
+        A collector steps the policy thousands of times between two optimiser updates; the pH
+        controller's structure (``J - R`` with the ``alpha`` bound, ``O(|E_c|)``, and the
+        discrete-gradient step's constants cached on it) is the same at every one of them. It is
+        rebuilt when any parameter or buffer of the policy is another tensor or was modified in
+        place (an optimiser step, ``load_state_dict``: its version counter moves), and never
+        reused with autograd on (there it is part of each call's graph): ``None`` then, and the
+        policy builds its own. Same numbers as building it at every step.
+        """
+        if torch.is_grad_enabled():
+            return None
+        tensors = tuple(itertools.chain(self.policy.parameters(), self.policy.buffers()))
+        stamp = tuple((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors)
+        cached = self.__dict__.get("_structure_cache")  # (tensors, stamp, structure)
+        if (
+            cached is None
+            or len(cached[0]) != len(tensors)
+            or any(a is not b for a, b in zip(cached[0], tensors, strict=True))
+            or cached[1] != stamp
+        ):
+            # the tensors themselves are held, so a freed one's id cannot be mistaken for it
+            cached = (tensors, stamp, self.policy.structure())
+            self.__dict__["_structure_cache"] = cached
+        return cached[2]
 
     def _replay(self, tensordict: TensorDictBase, y: Tensor) -> tuple[Tensor, Tensor]:
         """Recompute the states of ``[*B, T]`` trajectories from ``t = 0`` (recurrent mode)."""

@@ -142,6 +142,45 @@ def test_is_init_resets_state(kind):
     assert not torch.allclose(out["agents", "action"][1], ref["agents", "action"][1])
 
 
+@pytest.mark.parametrize("kind", ["ph", "ph_dg"])
+def test_structure_reused_without_grad_until_a_parameter_changes(kind):
+    pol = make_policy(kind)
+    module = PHPolicy(pol, dt=0.1, method="discrete_gradient" if kind == "ph_dg" else "euler")
+    built = []
+    fresh = pol.structure
+
+    def counting():
+        built.append(1)
+        return fresh()
+
+    pol.structure = counting
+    xi = 0.5 * torch.randn(B, N, pol.state_dim)
+    td = TensorDict({"agents": {"observation": torch.randn(B, N, OBS), "ph_state": xi}}, [B])
+
+    def action():
+        out = module(td.clone())
+        y = td["agents", "observation"][..., :1]
+        xi_next, u = pol.step(xi, y, 0.1, module.method, fresh())
+        # what a structure built for this call gives
+        assert torch.equal(out["agents", "ph_output"], u)
+        assert torch.equal(out["next", "agents", "ph_state"], xi_next)
+        return out["next", "agents", "ph_state"]
+
+    with torch.no_grad():
+        first = action()
+        action()
+        assert len(built) == 1  # one structure for both steps
+        with torch.no_grad():
+            pol.d.add_(0.5)  # an in-place update (an optimiser step) moves the version counter
+        second = action()
+        assert len(built) == 2 and not torch.equal(first, second)
+        pol.load_state_dict({k: v + 0.1 for k, v in pol.state_dict().items()})
+        action()
+        assert len(built) == 3
+    out = module(td.clone())  # with autograd the structure is built in the call's graph
+    assert len(built) == 4 and out["agents", "action"].requires_grad
+
+
 @pytest.mark.parametrize("kind", ["ph", "ph_dg", "dmlp"])
 def test_gradients_through_rollout(kind):
     pol = make_policy(kind)
