@@ -71,6 +71,7 @@ __all__ = [
     "plant_step_and_cost",
     "order_parameter",
     "edge_sin2",
+    "sin2_of_differences",
     "disagreement",
     "stage_cost",
     "critical_coupling",
@@ -474,7 +475,16 @@ def order_parameter(z: Tensor) -> Tensor:
 
 def edge_sin2(z: Tensor, edges: EdgeList) -> Tensor:
     """Per-node disagreement ``sum_j P_ij sin^2(z_j - z_i)``, shape ``(*B, N)``."""
-    s = torch.sin(edge_diff(z, edges))
+    return sin2_of_differences(edge_diff(z, edges), edges)
+
+
+def sin2_of_differences(d: Tensor, edges: EdgeList) -> Tensor:
+    """:func:`edge_sin2` from the edge differences ``d = edge_diff(z, edges)``, shape ``(*B, N)``.
+
+    For a loop that already holds the differences of ``z`` (the plant's step gathers them): the
+    same operations on the same values, so bitwise the same numbers as :func:`edge_sin2`.
+    """
+    s = torch.sin(d)
     return neighbour_sum(_weighted(s * s, edges), edges)
 
 

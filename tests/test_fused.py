@@ -173,10 +173,49 @@ def test_fused_rollout_without_gradients_keeps_no_per_step_terms(monkeypatch):
     monkeypatch.setattr(fused_rollout._Rollout, "forward", staticmethod(spy))
     args = (c, "second_order", theta0, theta0.clone(), None, edges, 0.4, 0.1, 12)
     with torch.no_grad():
-        quiet = closed_loop_rollout(*args, record=True)
+        quiet = closed_loop_rollout(*args, record=True)  # the loop without an autograd node
+        kept_quiet = list(kept)
+        direct = fused_rollout.ph_euler_rollout(c, theta0, theta0.clone(), edges, 0.4, 0.1, 12)
     loud = closed_loop_rollout(*args, record=True)
-    assert kept == [0, 12]
+    assert kept_quiet == [] and kept == [0, 12]
     assert torch.equal(quiet.x, loud.x.detach()) and torch.equal(quiet.u, loud.u.detach())
+    assert torch.equal(direct[1], loud.x.detach())
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize("cost_on", ["frequency", "phase"])
+@pytest.mark.parametrize("n_steps,segments", [(12, 1), (12, 5), (1, 1)])
+def test_loop_summed_disagreement_is_bitwise_that_of_the_trajectory(
+    weighted, cost_on, n_steps, segments
+):
+    # Without autograd the fused loop sums the cost from the plant's edge differences; it must
+    # give bitwise what the disagreement of the recorded trajectory gives (the path with
+    # gradients computes it that way), for every step count, segmentation and weighting.
+    from kuramoto_env.physics import disagreement
+    from train.rollout import closed_loop_rollout
+
+    g = _graph(n=16)
+    if weighted:
+        gen = torch.Generator().manual_seed(0)
+        for i, j in g.edges:
+            g[i][j]["weight"] = 0.5 + float(torch.rand((), generator=gen))
+    edges = edge_list(g, dtype=torch.float32)
+    c = PortHamiltonianController(g, hamiltonian_kwargs={"bias": True}, seed=7)
+    gen = torch.Generator().manual_seed(3)
+    theta0, x0 = (torch.randn(2, 3, 16, generator=gen) for _ in range(2))
+    args = (c, "second_order", theta0, x0, None, edges, 0.4, 0.1, n_steps)
+    kw = dict(beta=1e-3, cost_on=cost_on, record=True, segments=segments)
+    with torch.no_grad():
+        ro = closed_loop_rollout(*args, **kw)
+    signal = ro.x if cost_on == "frequency" else ro.theta
+    ref = disagreement(signal[1:], edges) + 1e-3 * (ro.u * ro.u).sum(-1)
+    ref = ref.mean(0) / 16
+    assert ro.cost_per_ic.shape == (2, 3)
+    assert torch.equal(ro.cost_per_ic, ref)
+    grad = closed_loop_rollout(*args, **kw)  # the path with autograd, stacked trajectory
+    assert torch.equal(ro.cost_per_ic, grad.cost_per_ic.detach())
+    with pytest.raises(ValueError, match="n_steps must be an integer >= 1"):
+        closed_loop_rollout(*args[:-1], 0)
 
 
 def test_block_operators_equal_the_dense_G():

@@ -42,6 +42,7 @@ from torch.autograd.function import once_differentiable
 
 from kuramoto_env import fused as plant_fused
 from kuramoto_env.graphs import EdgeList
+from kuramoto_env.physics import edge_diff, sin2_of_differences
 from ph_policy import PortHamiltonianController
 from ph_policy import discrete_fused as policy_dg
 from ph_policy import fused as policy_fused
@@ -101,7 +102,8 @@ def ph_euler_rollout(
     n_steps: int,
     structure=None,
     segments: int = 1,
-) -> tuple[Tensor, Tensor, Tensor]:
+    disagreement_of: str | None = None,
+) -> tuple[Tensor, Tensor, Tensor] | tuple[Tensor, Tensor, Tensor, Tensor | None]:
     """Closed-loop Euler rollout: ``(thetas, xs, gains)`` of shapes ``(T+1, *B, N)``, same, ``(T, *B, N)``.
 
     ``gains`` are the plant's inputs ``-u_k``. Differentiable w.r.t. ``theta0``, ``x0`` and the
@@ -109,7 +111,17 @@ def ph_euler_rollout(
     ``log_amplitude`` of the Hamiltonian). ``segments > 1``: checkpointing over that many time
     segments (module docstring): the same gradient in memory of one segment instead of ``T`` steps,
     for one more forward pass; ``1``: every step's terms are kept.
+
+    ``disagreement_of``: ``"theta"`` or ``"x"`` adds a fourth output, the disagreement
+    ``sum_ij P_ij sin^2(z_j - z_i)`` of ``z_1 .. z_T`` ``(T, *B)``, when the rollout needs no
+    gradient (else ``None``: the caller computes it on the stacked trajectory, whose closed-form
+    backward keeps nothing edge-sized). It comes from the edge differences the plant's step
+    gathers anyway (:func:`kuramoto_env.physics.sin2_of_differences`): bitwise the numbers of
+    :func:`kuramoto_env.physics.disagreement` on the trajectory, without its second pass over
+    the edges of every step.
     """
+    if disagreement_of not in (None, "theta", "x"):
+        raise ValueError(f"disagreement_of must be None, 'theta' or 'x', got {disagreement_of!r}")
     bounds = segment_bounds(n_steps, segments)
     theta0, x0 = torch.broadcast_tensors(theta0, x0)
     s = policy.structure() if structure is None else structure
@@ -117,6 +129,12 @@ def ph_euler_rollout(
     log_amp = h.log_amplitude
     xi0 = policy.initial_state(theta0.shape[:-1], device=theta0.device, dtype=theta0.dtype)
     weight = None if edges.unit_weights else edges.weight
+    # Keep each step's edge terms for the backward pass only if there will be one: without
+    # gradients (evaluation over long horizons, many conditions, dense graphs) memory stays
+    # O(one step), with the same arithmetic.
+    keep = torch.is_grad_enabled() and any(
+        t is not None and t.requires_grad for t in (theta0, x0, s.jr, s.g, h.K, h.b, log_amp)
+    )
     consts = (
         edges.src,
         edges.dst,
@@ -128,26 +146,70 @@ def ph_euler_rollout(
         float(dt),
         int(n_steps),
         policy_fused.fused_kind(policy),
-        # Keep each step's edge terms for the backward pass only if there will be one: without
-        # gradients (evaluation over long horizons, many conditions, dense graphs) memory stays
-        # O(one step), with the same arithmetic.
-        torch.is_grad_enabled()
-        and any(
-            t is not None and t.requires_grad for t in (theta0, x0, s.jr, s.g, h.K, h.b, log_amp)
-        ),
+        keep,
         tuple(bounds),
         policy_fused.structure_ops(s, policy.row, policy.col, policy.n_agents),
     )
     batch = theta0.shape[:-1]
     n = theta0.shape[-1]
-    thetas, xs, gains = _Rollout.apply(
-        theta0.reshape(-1, n), x0.reshape(-1, n), xi0, s.jr, s.g, h.K, h.b, log_amp, consts
-    )
-    return (
+    flat = (theta0.reshape(-1, n), x0.reshape(-1, n), xi0)
+    params = (s.jr, s.g, h.K, h.b, log_amp)
+    stage = None
+    if disagreement_of is not None and not keep:  # no gradient: the loop sums the cost
+        stage = _Stage(edges, disagreement_of)
+        with torch.no_grad():
+            thetas, xs, gains = _forward(*flat, params, consts, stage)
+        stage = torch.stack(stage.sums).reshape(n_steps, *batch)
+    else:
+        thetas, xs, gains = _Rollout.apply(*flat, *params, consts)
+    out = (
         thetas.reshape(n_steps + 1, *batch, n),
         xs.reshape(n_steps + 1, *batch, n),
         gains.reshape(n_steps, *batch, n),
     )
+    return out if disagreement_of is None else (*out, stage)
+
+
+class _Stage:
+    """Collects the disagreement of every state after the first from the plant's differences.
+
+    The plant's step from state ``k`` gathers the differences of ``theta_k`` and ``x_k``
+    (:func:`kuramoto_env.fused.euler_forward`'s saved terms); the sum of state ``k >= 1`` is
+    formed from them, that of the last state from its own differences (:meth:`close`).
+    """
+
+    def __init__(self, edges: EdgeList, which: str):
+        self.edges, self.index, self.which = edges, (1 if which == "theta" else 2), which
+        self.sums: list[Tensor] = []
+        self.first = True
+
+    def add(self, plant_terms) -> None:
+        if self.first:  # the initial state: not part of the cost
+            self.first = False
+            return
+        self.sums.append(self._sum(plant_terms[self.index]))
+
+    def close(self, theta: Tensor, x: Tensor) -> None:
+        z = theta if self.which == "theta" else x
+        self.sums.append(self._sum(edge_diff(z, self.edges)))
+
+    def _sum(self, d: Tensor) -> Tensor:
+        return sin2_of_differences(d, self.edges).sum(-1)
+
+
+def _forward(theta0, x0, xi0, params, consts, stage=None):
+    """The forward loop of :class:`_Rollout` without autograd: ``(thetas, xs, gains)`` stacked."""
+    xi = policy_fused.to_agent_major(xi0)
+    bounds = consts[-2]
+    thetas, xs, gains = [theta0], [x0], []
+    theta, x = theta0, x0
+    for a, b_end in zip(bounds[:-1], bounds[1:], strict=True):
+        theta, x, xi = _steps(
+            theta, x, xi, b_end - a, params, consts, (thetas, xs, gains), (None, None), stage
+        )
+    if stage is not None:
+        stage.close(theta, x)
+    return torch.stack(thetas), torch.stack(xs), torch.stack(gains)
 
 
 class _Rollout(torch.autograd.Function):
@@ -225,12 +287,13 @@ class _Rollout(torch.autograd.Function):
         return l_theta, l_x, g_xi0, g_jr, g_g, g_k, g_b, g_s, None
 
 
-def _steps(theta, x, xi, n, params, consts, signals, step_terms):
+def _steps(theta, x, xi, n, params, consts, signals, step_terms, stage=None):
     """``n`` steps of the loop from ``(theta, x, xi)``; returns the state reached.
 
     ``signals``: lists ``(thetas, xs, gains)`` that receive the states and gains, or ``None``;
     ``step_terms``: lists ``(c_saved, p_saved)`` that receive each step's terms for the adjoint
-    (controller, plant), or ``(None, None)``.
+    (controller, plant), or ``(None, None)``; ``stage``: a :class:`_Stage` fed with every plant
+    step's terms, or ``None``.
     """
     jr, g, k, b, log_amp = params
     thetas, xs, gains = (None, None, None) if signals is None else signals
@@ -243,6 +306,8 @@ def _steps(theta, x, xi, n, params, consts, signals, step_terms):
         )
         q = -u.T
         theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
+        if stage is not None:
+            stage.add(ps)
         if thetas is not None:
             thetas.append(theta)
             xs.append(x)

@@ -219,6 +219,8 @@ def closed_loop_rollout(
             when it varies in time.
     """
     _check_cost_on(cost_on)
+    if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 1:
+        raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
     w_seq = None
     if w is not None and w.dim() == theta0.dim() + 1:
         if tuple(w.shape) != (n_steps, *theta0.shape):
@@ -248,14 +250,27 @@ def closed_loop_rollout(
             signals = ph_dg_rollout(policy, theta0, x0, edges, coupling, dt, n_steps, structure)
         except NotConverged:
             signals = None
+    stage = None  # the disagreement of z_1 .. z_T, when the loop sums it
     if signals is not None:
         theta_all, x_all, u_all = signals
     elif fused and can_fuse(policy, plant, method, policy_method, coupling):
         # The same loop and numbers as below, differentiated by the discrete adjoint in one
-        # autograd node (train.fused_rollout).
-        theta_all, x_all, u_all = ph_euler_rollout(
-            policy, theta0, x0, edges, coupling, dt, n_steps, structure, segments=len(bounds) - 1
+        # autograd node (train.fused_rollout); without autograd it also sums the disagreement
+        # from the plant's edge differences (bitwise that of _disagreement below).
+        of = {"frequency": "x", "phase": "theta"}.get(cost_on)
+        out = ph_euler_rollout(
+            policy,
+            theta0,
+            x0,
+            edges,
+            coupling,
+            dt,
+            n_steps,
+            structure,
+            segments=len(bounds) - 1,
+            disagreement_of=of,
         )
+        (theta_all, x_all, u_all), stage = out[:3], (out[3] if of else None)
     elif torch.is_grad_enabled() and len(bounds) > 2:
         # Checkpointing over time: each segment's forward runs again in the backward pass.
         step = (policy, plant, omega, edges, coupling, dt, method, policy_method, structure)
@@ -307,13 +322,13 @@ def closed_loop_rollout(
     u_sq = (u_all * u_all).sum(-1)  # (n_steps, *B)
     if cost_on == "deviation":
         stage = (z * z).sum(-1)  # sum_i x_i^2, no edge terms
-    else:  # keeps only z for the backward pass, so no segments are needed
+    elif stage is None:  # keeps only z for the backward pass, so no segments are needed
         stage = _disagreement(z, edges)
     if beta:
         stage = stage + beta * u_sq
     cost_per_ic = stage.mean(0) / edges.n_nodes
     energy = dt * u_sq.sum(0)
-    z_final = z[-1] if n_steps else (x0 if cost_on != "phase" else theta0)
+    z_final = z[-1]
     return Rollout(
         cost=cost_per_ic.mean(),
         cost_per_ic=cost_per_ic,
