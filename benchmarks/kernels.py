@@ -11,7 +11,12 @@ One thread by default, float32, on the ``scale.py`` Erdos-Renyi graph (mean degr
 3. the controller's sparse product ``G^T a`` (``ph_policy.fused.BlockOps.out``'s CSR matrix, ``N x
    2N``, the blocks of the graph's communication pattern) with int64 and with int32 indices;
 4. with ``--profile``: ``torch.profiler`` over the 30 steps of ``train.rollout.closed_loop_rollout``
-   (the ``scale.py`` closed loop at ``B = 1``), the share of the time of each operation.
+   (the ``scale.py`` closed loop at ``B = 1``), the share of the time of each operation;
+5. the plant's gather ``theta[..., src]`` of ``(B, N)`` phases at ``B = 1`` and ``B = 10``
+   (``index_select`` into a new tensor, as the step with autograd does, and into a buffer
+   allocated once, as ``kuramoto_env.fused.EdgeBuffers`` does without autograd), and one plant
+   step (``kuramoto_env.fused.euler_forward``) with and without the buffers (checked to be
+   bitwise equal), each the best of ``--repeats`` interleaved runs.
 
     .venv/bin/python benchmarks/kernels.py
     .venv/bin/python benchmarks/kernels.py --n 10000 --profile
@@ -92,6 +97,39 @@ def csr_indices(policy, repeats: int) -> None:
         print(f"   {str(dtype).split('.')[-1]} indices: {ms:7.3f} ms per product (N = {n:,})")
 
 
+def reused_buffers(edges, n: int, repeats: int) -> None:
+    from kuramoto_env.fused import EdgeBuffers, euler_forward
+
+    print(
+        f"\n5. edge terms into new tensors or into buffers allocated once, {edges.n_edges:,} edges"
+    )
+    gen = torch.Generator().manual_seed(3)
+    for batch in (1, 10):
+        theta, x, u = (0.3 * torch.randn(batch, n, generator=gen) for _ in range(3))
+        buf = theta.new_empty(batch, edges.n_edges)
+        work = EdgeBuffers()
+
+        def step(w, theta=theta, x=x, u=u):
+            return euler_forward(theta, x, u, edges.src, edges.dst, None, 0.02, 0.1, w)
+
+        same = all(torch.equal(a, b) for a, b in zip(step(None)[:2], step(work)[:2], strict=True))
+        cases = {
+            "gather, new tensor": lambda theta=theta: theta.index_select(-1, edges.src),
+            "gather, into buffer": lambda theta=theta, buf=buf: torch.index_select(
+                theta, -1, edges.src, out=buf
+            ),
+            "plant step, new tensors": lambda: step(None),
+            "plant step, EdgeBuffers": lambda work=work: step(work),
+        }
+        best = dict.fromkeys(cases, float("inf"))
+        for _ in range(repeats):  # interleaved, so a slow spell of the machine hits all alike
+            for name, fn in cases.items():
+                best[name] = min(best[name], best_ms(fn, 1))
+        for name, ms in best.items():
+            print(f"   B = {batch:>2}, {name:<24} {ms:8.2f} ms")
+        print(f"   B = {batch:>2}, plant step bitwise equal: {same}")
+
+
 def profile(cfg, problem, policy) -> None:
     from torch.profiler import profile as torch_profile
 
@@ -134,6 +172,7 @@ def main() -> None:
     problem = build_problem(cfg, n_test=1)
     policy = make_policy(cfg, problem.comm_graph)
     csr_indices(policy, args.repeats)
+    reused_buffers(edges, args.n, args.repeats)
     if args.profile:
         profile(cfg, problem, policy)
     print(f"\nload average at end: {load_average()}")

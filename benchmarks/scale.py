@@ -22,7 +22,8 @@ element than of arguments below ``1e3``: ``benchmarks/kernels.py``).
 The largest ``|x|`` at the end of each timed rollout is printed, so a diverged loop is never timed
 unknowingly. Measured, each figure the best of ``--repeats``:
 
-1. set-up: the graph, the network, ``K_c`` (first call), the controller: seconds;
+1. set-up: the graph, the network, ``K_c`` (first call), the controller, the baselines'
+   neighbourhood table: seconds;
 2. closed-loop rollouts without autograd (``torch.no_grad()``): ``train.rollout.closed_loop_rollout``
    on its default fused Euler path, ``--steps`` steps, at batch ``B = 1`` and at the batch that
    fills the machine, ``B = clip(round(--fill / |E|), 1, --max-batch)`` (``B |E| ~ 10^7``): time
@@ -88,6 +89,7 @@ import numpy as np
 import torch
 
 from kuramoto_env import KuramotoNetwork, new_generator
+from ph_policy.baselines import neighbourhood_table
 from train.config import TrainConfig, get_preset
 from train.direct import build_problem, make_policy
 from train.direct import rollout as train_rollout
@@ -335,6 +337,9 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
     t0 = time.perf_counter()
     policy = make_policy(cfg, problem.comm_graph)
     res["t_policy"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    neighbourhood_table(problem.comm_graph)  # what the distributed MLP and GRU baselines build
+    res["t_table"] = time.perf_counter() - t0
     res["edges"] = problem.edges.n_edges
     res["kappa"] = float(problem.coupling)
     res["blocks"] = policy.n_edges
@@ -411,17 +416,18 @@ def print_tables(results: list[dict], bw: dict[str, float], args) -> None:
     copy = bw["copy"]
     print("\nSet-up (s): graph = networkx generator, problem = KuramotoNetwork + K_c + initial")
     print(
-        "conditions (train.direct.build_problem), K_c again = a second K_c call, policy = make_policy"
+        "conditions (train.direct.build_problem), K_c again = a second K_c call, policy = make_policy,"
     )
+    print("baselines = ph_policy.baselines.neighbourhood_table (the distributed MLP's and GRU's)")
     print(
         f"{'graph':<15} {'N':>8} {'E (dir.)':>10} {'E_c':>10} {'+edges':>6} {'graph':>7} "
-        f"{'problem':>8} {'K_c again':>9} {'policy':>7}"
+        f"{'problem':>8} {'K_c again':>9} {'policy':>7} {'baselines':>9}"
     )
     for r in results:
         print(
             f"{r['topology']:<15} {r['n']:>8,} {r['edges']:>10,} {r['blocks']:>10,} "
             f"{r['added_edges']:>6} {r['t_graph']:>7.2f} {r['t_problem']:>8.2f} "
-            f"{r['t_kc_again']:>9.3f} {r['t_policy']:>7.2f}"
+            f"{r['t_kc_again']:>9.3f} {r['t_policy']:>7.2f} {r['t_table']:>9.2f}"
         )
     print(
         f"\nClosed loop without autograd ({args.steps} steps, best of {args.repeats}; floor = F(B) "

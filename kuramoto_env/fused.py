@@ -37,7 +37,14 @@ from torch.autograd.function import once_differentiable
 
 from .graphs import EdgeList
 
-__all__ = ["SecondOrderEuler", "second_order_euler", "reverse_edges", "euler_forward", "euler_vjp"]
+__all__ = [
+    "SecondOrderEuler",
+    "second_order_euler",
+    "reverse_edges",
+    "euler_forward",
+    "euler_vjp",
+    "EdgeBuffers",
+]
 
 _REVERSE: dict[int, tuple[weakref.ref, Tensor]] = {}
 
@@ -66,19 +73,56 @@ def reverse_edges(edges: EdgeList) -> Tensor:
     return rev
 
 
-def euler_forward(theta, x, u, src, dst, weight, coupling, dt):
+def euler_forward(theta, x, u, src, dst, weight, coupling, dt, work=None):
     """Forward of the fused step: ``(theta_next, x_next, saved)``, ``saved`` for :func:`euler_vjp`.
 
     Same order of operations as the generic path, so the numbers are bitwise those of
-    :func:`kuramoto_env.physics.plant_step`. ``weight`` is ``None`` for unit weights.
+    :func:`kuramoto_env.physics.plant_step`. ``weight`` is ``None`` for unit weights. ``work``: an
+    :class:`EdgeBuffers` that receives the edge-sized terms (without autograd; ``saved`` then
+    lives in its buffers and is overwritten by the next step that uses them).
     """
-    d_theta = theta.index_select(-1, src) - theta.index_select(-1, dst)
-    d_x = x.index_select(-1, src) - x.index_select(-1, dst)
-    cos = torch.cos(d_theta)
-    v = cos * d_x if weight is None else weight * (cos * d_x)
+    if work is None:
+        d_theta = theta.index_select(-1, src) - theta.index_select(-1, dst)
+        d_x = x.index_select(-1, src) - x.index_select(-1, dst)
+        cos = torch.cos(d_theta)
+        v = cos * d_x if weight is None else weight * (cos * d_x)
+    else:
+        d_theta, d_x, cos, v = work.edge_terms(theta, x, src, dst, weight)
     pull = v.new_zeros(v.shape[:-1] + x.shape[-1:]).index_add_(-1, dst, v)
     x_next = x + dt * (coupling * u * pull)
     return theta + dt * x, x_next, (u, d_theta, d_x, cos, pull)
+
+
+class EdgeBuffers:
+    """Four ``(*B, E)`` buffers for the edge terms of :func:`euler_forward`, reused over the steps.
+
+    A loop without autograd needs each step's edge terms only within that step. Fresh tensors of
+    that size cost page faults at every step once they exceed glibc's mmap threshold (at most
+    32 MiB, e.g. ten networks of a million edges in float32): every such allocation is a new
+    ``mmap`` whose pages are faulted in on first touch. Here the same operations write into
+    buffers allocated once (``out=``), so the numbers are bitwise those of the plain step.
+    """
+
+    def __init__(self):
+        self._bufs: list[Tensor] = []
+
+    def edge_terms(self, theta, x, src, dst, weight):
+        """``(d_theta, d_x, cos, v)`` of :func:`euler_forward`, in the buffers."""
+        shape = theta.shape[:-1] + src.shape
+        if not self._bufs or self._bufs[0].shape != shape or self._bufs[0].dtype != theta.dtype:
+            self._bufs = [theta.new_empty(shape) for _ in range(4)]
+        d_theta, d_x, cos, v = self._bufs
+        torch.index_select(theta, -1, src, out=d_theta)
+        torch.index_select(theta, -1, dst, out=v)
+        torch.sub(d_theta, v, out=d_theta)
+        torch.index_select(x, -1, src, out=d_x)
+        torch.index_select(x, -1, dst, out=v)
+        torch.sub(d_x, v, out=d_x)
+        torch.cos(d_theta, out=cos)
+        torch.mul(cos, d_x, out=v)
+        if weight is not None:
+            torch.mul(weight, v, out=v)
+        return d_theta, d_x, cos, v
 
 
 def euler_vjp(saved, g_theta, g_x, dst, rev, weight, coupling, dt):

@@ -478,14 +478,22 @@ def edge_sin2(z: Tensor, edges: EdgeList) -> Tensor:
     return sin2_of_differences(edge_diff(z, edges), edges)
 
 
-def sin2_of_differences(d: Tensor, edges: EdgeList) -> Tensor:
+def sin2_of_differences(d: Tensor, edges: EdgeList, overwrite: bool = False) -> Tensor:
     """:func:`edge_sin2` from the edge differences ``d = edge_diff(z, edges)``, shape ``(*B, N)``.
 
     For a loop that already holds the differences of ``z`` (the plant's step gathers them): the
     same operations on the same values, so bitwise the same numbers as :func:`edge_sin2`.
+    ``overwrite``: compute in ``d``'s storage (no autograd; ``d`` is destroyed) instead of new
+    tensors.
     """
-    s = torch.sin(d)
-    return neighbour_sum(_weighted(s * s, edges), edges)
+    if not overwrite:
+        s = torch.sin(d)
+        return neighbour_sum(_weighted(s * s, edges), edges)
+    s = torch.sin(d, out=d)
+    s.mul_(s)
+    if not edges.unit_weights:
+        s.mul_(edges.weight)  # P * s^2, the product of _weighted
+    return neighbour_sum(s, edges)
 
 
 class _Disagreement(torch.autograd.Function):

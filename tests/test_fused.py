@@ -44,6 +44,30 @@ def test_plant_values_and_gradients(weighted):
     )
 
 
+@pytest.mark.parametrize("weighted", [False, True])
+def test_plant_step_into_reused_buffers_is_bitwise_the_plain_step(weighted):
+    from kuramoto_env.fused import EdgeBuffers, euler_forward
+    from kuramoto_env.physics import edge_sin2, sin2_of_differences
+
+    g = _graph()
+    if weighted:
+        gen = torch.Generator().manual_seed(0)
+        for i, j in g.edges:
+            g[i][j]["weight"] = 0.5 + float(torch.rand((), generator=gen))
+    edges = edge_list(g)
+    weight = None if edges.unit_weights else edges.weight
+    work = EdgeBuffers()
+    gen = torch.Generator().manual_seed(1)
+    for batch in (3, 3, 5):  # the buffers are reused, then reallocated for another batch
+        theta, x, u = (torch.randn(batch, 10, generator=gen) for _ in range(3))
+        plain = euler_forward(theta, x, u, edges.src, edges.dst, weight, 0.7, 0.1)
+        into = euler_forward(theta, x, u, edges.src, edges.dst, weight, 0.7, 0.1, work)
+        assert all(torch.equal(a, b) for a, b in zip(plain[:2], into[:2], strict=True))
+        assert all(torch.equal(a, b) for a, b in zip(plain[2], into[2], strict=True))
+        cost = sin2_of_differences(into[2][2], edges, overwrite=True)
+        assert torch.equal(cost, edge_sin2(x, edges))
+
+
 def test_plant_broadcast_gain_gradient():
     edges = edge_list(_graph(), dtype=F64)
     theta = torch.randn(4, 10, dtype=F64)
@@ -177,7 +201,7 @@ def test_fused_rollout_without_gradients_keeps_no_per_step_terms(monkeypatch):
         kept_quiet = list(kept)
         direct = fused_rollout.ph_euler_rollout(c, theta0, theta0.clone(), edges, 0.4, 0.1, 12)
     loud = closed_loop_rollout(*args, record=True)
-    assert kept_quiet == [] and kept == [0, 12]
+    assert kept_quiet == [] and kept == [12]
     assert torch.equal(quiet.x, loud.x.detach()) and torch.equal(quiet.u, loud.u.detach())
     assert torch.equal(direct[1], loud.x.detach())
 

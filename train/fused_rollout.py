@@ -155,11 +155,12 @@ def ph_euler_rollout(
     flat = (theta0.reshape(-1, n), x0.reshape(-1, n), xi0)
     params = (s.jr, s.g, h.K, h.b, log_amp)
     stage = None
-    if disagreement_of is not None and not keep:  # no gradient: the loop sums the cost
-        stage = _Stage(edges, disagreement_of)
+    if not keep:  # no gradient: reused edge buffers, and the loop sums the cost if asked
+        stage = None if disagreement_of is None else _Stage(edges, disagreement_of)
         with torch.no_grad():
             thetas, xs, gains = _forward(*flat, params, consts, stage)
-        stage = torch.stack(stage.sums).reshape(n_steps, *batch)
+        if stage is not None:
+            stage = torch.stack(stage.sums).reshape(n_steps, *batch)
     else:
         thetas, xs, gains = _Rollout.apply(*flat, *params, consts)
     out = (
@@ -191,10 +192,11 @@ class _Stage:
 
     def close(self, theta: Tensor, x: Tensor) -> None:
         z = theta if self.which == "theta" else x
-        self.sums.append(self._sum(edge_diff(z, self.edges)))
+        self.sums.append(self._sum(edge_diff(z, self.edges), overwrite=False))
 
-    def _sum(self, d: Tensor) -> Tensor:
-        return sin2_of_differences(d, self.edges).sum(-1)
+    def _sum(self, d: Tensor, overwrite: bool = True) -> Tensor:
+        # the step's differences are not needed after it (no autograd): computed in place
+        return sin2_of_differences(d, self.edges, overwrite).sum(-1)
 
 
 def _forward(theta0, x0, xi0, params, consts, stage=None):
@@ -203,9 +205,10 @@ def _forward(theta0, x0, xi0, params, consts, stage=None):
     bounds = consts[-2]
     thetas, xs, gains = [theta0], [x0], []
     theta, x = theta0, x0
+    work = plant_fused.EdgeBuffers()
     for a, b_end in zip(bounds[:-1], bounds[1:], strict=True):
         theta, x, xi = _steps(
-            theta, x, xi, b_end - a, params, consts, (thetas, xs, gains), (None, None), stage
+            theta, x, xi, b_end - a, params, consts, (thetas, xs, gains), (None, None), stage, work
         )
     if stage is not None:
         stage.close(theta, x)
@@ -287,13 +290,14 @@ class _Rollout(torch.autograd.Function):
         return l_theta, l_x, g_xi0, g_jr, g_g, g_k, g_b, g_s, None
 
 
-def _steps(theta, x, xi, n, params, consts, signals, step_terms, stage=None):
+def _steps(theta, x, xi, n, params, consts, signals, step_terms, stage=None, work=None):
     """``n`` steps of the loop from ``(theta, x, xi)``; returns the state reached.
 
     ``signals``: lists ``(thetas, xs, gains)`` that receive the states and gains, or ``None``;
     ``step_terms``: lists ``(c_saved, p_saved)`` that receive each step's terms for the adjoint
     (controller, plant), or ``(None, None)``; ``stage``: a :class:`_Stage` fed with every plant
-    step's terms, or ``None``.
+    step's terms, or ``None``; ``work``: the plant's :class:`~kuramoto_env.fused.EdgeBuffers`
+    (without autograd), or ``None``.
     """
     jr, g, k, b, log_amp = params
     thetas, xs, gains = (None, None, None) if signals is None else signals
@@ -305,7 +309,7 @@ def _steps(theta, x, xi, n, params, consts, signals, step_terms, stage=None):
             xi, x.T, jr, g, k, b, log_amp, row, col, dt, kind, ops
         )
         q = -u.T
-        theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
+        theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt, work)
         if stage is not None:
             stage.add(ps)
         if thetas is not None:
