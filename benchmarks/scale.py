@@ -28,7 +28,8 @@ unknowingly. Measured, each figure the best of ``--repeats``:
    on its default fused Euler path, ``--steps`` steps, at batch ``B = 1`` and at the batch that
    fills the machine, ``B = clip(round(--fill / |E|), 1, --max-batch)`` (``B |E| ~ 10^7``): time
    per step, network-steps per second, and the time of the loop alone
-   (:func:`train.fused_rollout.ph_euler_rollout`, without the cost on the stacked trajectory);
+   (:func:`train.fused_rollout.ph_euler_rollout` without the cost, which the loop of
+   ``closed_loop_rollout`` sums from the plant's edge differences);
 3. one training epoch up to ``N = --train-max-n``: ``--train-ics`` initial conditions,
    ``--train-steps`` steps, rollout through :func:`train.direct.rollout` (the trainer's), backward,
    one Adam step; time and peak memory: the tensor peak (CPU: the running sum of the allocations
