@@ -16,10 +16,16 @@ One thread by default, float32, on the ``scale.py`` Erdos-Renyi graph (mean degr
    (``index_select`` into a new tensor, as the step with autograd does, and into a buffer
    allocated once, as ``kuramoto_env.fused.EdgeBuffers`` does without autograd), and one plant
    step (``kuramoto_env.fused.euler_forward``) with and without the buffers (checked to be
-   bitwise equal), each the best of ``--repeats`` interleaved runs.
+   bitwise equal), each the best of ``--repeats`` interleaved runs;
+6. an evaluation rollout (``train.direct.rollout`` with ``record=True``, no autograd) of 60 steps at
+   ``B = 10``: its time and how far the process's peak resident set rises (``scale.process_peak``),
+   i.e. the memory of recording the trajectory.
+
+``--items`` picks some of them (``1 2 3 5 6``; 4 is ``--profile``).
 
     .venv/bin/python benchmarks/kernels.py
     .venv/bin/python benchmarks/kernels.py --n 10000 --profile
+    .venv/bin/python benchmarks/kernels.py --items 6
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ import warnings
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scale import cpu_model, erdos_renyi, load_average  # noqa: E402
+from scale import cpu_model, erdos_renyi, load_average, process_peak  # noqa: E402
 
 import train.rollout as rollout_module  # noqa: E402
 from kuramoto_env import edge_list, new_generator  # noqa: E402
@@ -130,6 +136,24 @@ def reused_buffers(edges, n: int, repeats: int) -> None:
         print(f"   B = {batch:>2}, plant step bitwise equal: {same}")
 
 
+def recorded_rollout(cfg, problem, policy) -> None:
+    theta0, x0 = problem.network.sample_initial_state(
+        (10,), new_generator(1), problem.omega.double().cpu()
+    )
+    timing = {}
+
+    def run():
+        t = time.perf_counter()
+        with torch.no_grad():
+            ro = train_rollout(cfg, problem, policy, theta0, x0, n_steps=60, record=True)
+        timing["s"], timing["cost"] = time.perf_counter() - t, float(ro.cost)
+
+    peak = process_peak(run)
+    rise = "n/a" if peak is None else f"{peak / 2**20:,.0f} MiB"
+    print("\n6. recorded rollout, 60 steps, B = 10, no autograd (signals: 3 x 61 x 10 x N floats)")
+    print(f"   {timing['s']:.2f} s, process peak rise {rise}, cost {timing['cost']:.9g}")
+
+
 def profile(cfg, problem, policy) -> None:
     from torch.profiler import profile as torch_profile
 
@@ -157,6 +181,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--profile", action="store_true", help="also profile the closed loop")
+    p.add_argument("--items", type=int, nargs="+", default=[1, 2, 3, 5, 6], help="which to run")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print("command: " + " ".join([os.path.basename(sys.executable), *sys.argv]))
@@ -164,15 +189,22 @@ def main() -> None:
     print(f"load average at start: {load_average()}")
     graph, _ = erdos_renyi(args.n, 10.0, 0)
     edges = edge_list(graph)
-    trig(args.repeats)
-    disagreement_chunks(edges, args.n, max(1, args.repeats // 2))
+    items = set(args.items)
+    if 1 in items:
+        trig(args.repeats)
+    if 2 in items:
+        disagreement_chunks(edges, args.n, max(1, args.repeats // 2))
     cfg = get_preset("paper").replace(
         topology=graph, n_agents=args.n, max_steps=30, n_train=1, seed=0, coupling=0.02 * args.n
     )
     problem = build_problem(cfg, n_test=1)
     policy = make_policy(cfg, problem.comm_graph)
-    csr_indices(policy, args.repeats)
-    reused_buffers(edges, args.n, args.repeats)
+    if 3 in items:
+        csr_indices(policy, args.repeats)
+    if 5 in items:
+        reused_buffers(edges, args.n, args.repeats)
+    if 6 in items:
+        recorded_rollout(cfg, problem, policy)
     if args.profile:
         profile(cfg, problem, policy)
     print(f"\nload average at end: {load_average()}")

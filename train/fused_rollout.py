@@ -200,19 +200,40 @@ class _Stage:
 
 
 def _forward(theta0, x0, xi0, params, consts, stage=None):
-    """The forward loop of :class:`_Rollout` without autograd: ``(thetas, xs, gains)`` stacked."""
+    """The forward loop of :class:`_Rollout` without autograd: ``(thetas, xs, gains)`` stacked.
+
+    The signals go into buffers allocated once (:class:`_Rows`) rather than a list of per-step
+    tensors stacked at the end, which held every step twice at the end of the loop.
+    """
     xi = policy_fused.to_agent_major(xi0)
-    bounds = consts[-2]
-    thetas, xs, gains = [theta0], [x0], []
+    bounds, n_steps = consts[-2], consts[8]
+    signals = (
+        _Rows(theta0.new_empty((n_steps + 1, *theta0.shape)), theta0),
+        _Rows(x0.new_empty((n_steps + 1, *x0.shape)), x0),
+        _Rows(theta0.new_empty((n_steps, *theta0.shape))),
+    )
     theta, x = theta0, x0
     work = plant_fused.EdgeBuffers()
     for a, b_end in zip(bounds[:-1], bounds[1:], strict=True):
         theta, x, xi = _steps(
-            theta, x, xi, b_end - a, params, consts, (thetas, xs, gains), (None, None), stage, work
+            theta, x, xi, b_end - a, params, consts, signals, (None, None), stage, work
         )
     if stage is not None:
         stage.close(theta, x)
-    return torch.stack(thetas), torch.stack(xs), torch.stack(gains)
+    return tuple(rows.buffer for rows in signals)
+
+
+class _Rows:
+    """A list-like ``append`` that writes row after row into a preallocated ``buffer``."""
+
+    def __init__(self, buffer: Tensor, first: Tensor | None = None):
+        self.buffer, self.size = buffer, 0
+        if first is not None:
+            self.append(first)
+
+    def append(self, row: Tensor) -> None:
+        self.buffer[self.size] = row
+        self.size += 1
 
 
 class _Rollout(torch.autograd.Function):
