@@ -16,6 +16,13 @@ def _graph(n=10, seed=3):
     return make_graph("watts_strogatz", n, seed=seed, k=4)
 
 
+def _random_weights(g):
+    """Coupling weights in [0.5, 1.5) on every edge of ``g`` (in place)."""
+    gen = torch.Generator().manual_seed(0)
+    for i, j in g.edges:
+        g[i][j]["weight"] = 0.5 + float(torch.rand((), generator=gen))
+
+
 def _reference_plant(theta, x, u, edges, coupling, dt):
     def f(s):
         return second_order_rhs(s[0], s[1], u, edges, coupling)
@@ -27,9 +34,7 @@ def _reference_plant(theta, x, u, edges, coupling, dt):
 def test_plant_values_and_gradients(weighted):
     g = _graph()
     if weighted:
-        gen = torch.Generator().manual_seed(0)
-        for i, j in g.edges:
-            g[i][j]["weight"] = 0.5 + float(torch.rand((), generator=gen))
+        _random_weights(g)
     edges = edge_list(g, dtype=F64)
     gen = torch.Generator().manual_seed(1)
     theta, x, u = (
@@ -51,9 +56,7 @@ def test_plant_step_into_reused_buffers_is_bitwise_the_plain_step(weighted):
 
     g = _graph()
     if weighted:
-        gen = torch.Generator().manual_seed(0)
-        for i, j in g.edges:
-            g[i][j]["weight"] = 0.5 + float(torch.rand((), generator=gen))
+        _random_weights(g)
     edges = edge_list(g)
     weight = None if edges.unit_weights else edges.weight
     work = EdgeBuffers()
@@ -220,9 +223,7 @@ def test_loop_summed_disagreement_is_bitwise_that_of_the_trajectory(
 
     g = _graph(n=16)
     if weighted:
-        gen = torch.Generator().manual_seed(0)
-        for i, j in g.edges:
-            g[i][j]["weight"] = 0.5 + float(torch.rand((), generator=gen))
+        _random_weights(g)
     edges = edge_list(g, dtype=torch.float32)
     c = PortHamiltonianController(g, hamiltonian_kwargs={"bias": True}, seed=7)
     gen = torch.Generator().manual_seed(3)
