@@ -81,13 +81,15 @@ def euler_forward(theta, x, u, src, dst, weight, coupling, dt, work=None):
     :class:`EdgeBuffers` that receives the edge-sized terms (without autograd; ``saved`` then
     lives in its buffers and is overwritten by the next step that uses them).
     """
-    if work is None:
-        d_theta = theta.index_select(-1, src) - theta.index_select(-1, dst)
-        d_x = x.index_select(-1, src) - x.index_select(-1, dst)
-        cos = torch.cos(d_theta)
-        v = cos * d_x if weight is None else weight * (cos * d_x)
-    else:
-        d_theta, d_x, cos, v = work.edge_terms(theta, x, src, dst, weight)
+    out = (None,) * 4 if work is None else work.buffers(theta.shape[:-1] + src.shape, theta)
+    d_theta = torch.index_select(theta, -1, src, out=out[0])
+    d_theta = torch.sub(d_theta, torch.index_select(theta, -1, dst, out=out[3]), out=out[0])
+    d_x = torch.index_select(x, -1, src, out=out[1])
+    d_x = torch.sub(d_x, torch.index_select(x, -1, dst, out=out[3]), out=out[1])
+    cos = torch.cos(d_theta, out=out[2])
+    v = torch.mul(cos, d_x, out=out[3])
+    if weight is not None:
+        v = torch.mul(weight, v, out=out[3])
     pull = v.new_zeros(v.shape[:-1] + x.shape[-1:]).index_add_(-1, dst, v)
     x_next = x + dt * (coupling * u * pull)
     return theta + dt * x, x_next, (u, d_theta, d_x, cos, pull)
@@ -100,29 +102,19 @@ class EdgeBuffers:
     that size cost page faults at every step once they exceed glibc's mmap threshold (at most
     32 MiB, e.g. ten networks of a million edges in float32): every such allocation is a new
     ``mmap`` whose pages are faulted in on first touch. Here the same operations write into
-    buffers allocated once (``out=``), so the numbers are bitwise those of the plain step.
+    buffers allocated once (the ``out=`` of the same operations), so the numbers are bitwise those
+    of the plain step.
     """
 
     def __init__(self):
         self._bufs: list[Tensor] = []
 
-    def edge_terms(self, theta, x, src, dst, weight):
-        """``(d_theta, d_x, cos, v)`` of :func:`euler_forward`, in the buffers."""
-        shape = theta.shape[:-1] + src.shape
-        if not self._bufs or self._bufs[0].shape != shape or self._bufs[0].dtype != theta.dtype:
-            self._bufs = [theta.new_empty(shape) for _ in range(4)]
-        d_theta, d_x, cos, v = self._bufs
-        torch.index_select(theta, -1, src, out=d_theta)
-        torch.index_select(theta, -1, dst, out=v)
-        torch.sub(d_theta, v, out=d_theta)
-        torch.index_select(x, -1, src, out=d_x)
-        torch.index_select(x, -1, dst, out=v)
-        torch.sub(d_x, v, out=d_x)
-        torch.cos(d_theta, out=cos)
-        torch.mul(cos, d_x, out=v)
-        if weight is not None:
-            torch.mul(weight, v, out=v)
-        return d_theta, d_x, cos, v
+    def buffers(self, shape: torch.Size, like: Tensor) -> list[Tensor]:
+        """The four buffers of ``shape`` (dtype and device of ``like``), allocated on first use."""
+        b = self._bufs
+        if not b or b[0].shape != shape or b[0].dtype != like.dtype or b[0].device != like.device:
+            self._bufs = [like.new_empty(shape) for _ in range(4)]
+        return self._bufs
 
 
 def euler_vjp(saved, g_theta, g_x, dst, rev, weight, coupling, dt):

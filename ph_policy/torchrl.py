@@ -118,6 +118,7 @@ class PHPolicy(TensorDictModuleBase):
         self.policy = policy
         self.dt = float(dt)
         self.method = method
+        self._structure_cache = None  # (tensors, their stamps, structure): _frozen_structure
         self.observation_key = observation_key
         self.y_index = y_index
         self.y_fn = y_fn
@@ -306,7 +307,7 @@ class PHPolicy(TensorDictModuleBase):
             return None
         tensors = tuple(itertools.chain(self.policy.parameters(), self.policy.buffers()))
         stamp = tuple((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors)
-        cached = self.__dict__.get("_structure_cache")  # (tensors, stamp, structure)
+        cached = self._structure_cache
         if (
             cached is None
             or len(cached[0]) != len(tensors)
@@ -314,8 +315,7 @@ class PHPolicy(TensorDictModuleBase):
             or cached[1] != stamp
         ):
             # the tensors themselves are held, so a freed one's id cannot be mistaken for it
-            cached = (tensors, stamp, self.policy.structure())
-            self.__dict__["_structure_cache"] = cached
+            cached = self._structure_cache = (tensors, stamp, self.policy.structure())
         return cached[2]
 
     def _replay(self, tensordict: TensorDictBase, y: Tensor) -> tuple[Tensor, Tensor]:

@@ -146,7 +146,6 @@ def ph_euler_rollout(
         float(dt),
         int(n_steps),
         policy_fused.fused_kind(policy),
-        keep,
         tuple(bounds),
         policy_fused.structure_ops(s, policy.row, policy.col, policy.n_agents),
     )
@@ -241,16 +240,17 @@ class _Rollout(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, theta0, x0, xi0, jr, g, k, b, log_amp, consts):
-        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, keep, bounds, _ = consts
+        bounds = consts[-2]
         params = (jr, g, k, b, log_amp)
         xi = policy_fused.to_agent_major(xi0)
-        # keep: every step's terms (one segment), or only the states at the segment starts
-        keep_steps = keep and len(bounds) == 2
+        # for the backward pass (the loop without one is _forward): every step's terms (one
+        # segment), or only the states at the segment starts
+        keep_steps = len(bounds) == 2
         thetas, xs, gains, c_saved, p_saved = [theta0], [x0], [], [], []
         starts = []
         theta, x = theta0, x0
         for a, b_end in zip(bounds[:-1], bounds[1:], strict=True):
-            if keep and not keep_steps:
+            if not keep_steps:
                 starts.append((theta, x, xi))
             step_terms = (c_saved, p_saved) if keep_steps else (None, None)
             theta, x, xi = _steps(
@@ -268,7 +268,7 @@ class _Rollout(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, g_thetas, g_xs, g_gains):
         jr, g, k, b, log_amp = ctx.saved_tensors
-        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, _, bounds, ops = ctx.consts
+        src, dst, rev, weight, coupling, row, col, dt, n_steps, kind, bounds, ops = ctx.consts
         params = (jr, g, k, b, log_amp)
         g_thetas, g_xs, g_gains = _output_cotangents(g_thetas, g_xs, g_gains, n_steps, *ctx.signal)
         l_theta, l_x, l_xi = g_thetas[n_steps], g_xs[n_steps], None
