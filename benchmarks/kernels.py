@@ -19,9 +19,15 @@ One thread by default, float32, on the ``scale.py`` Erdos-Renyi graph (mean degr
    bitwise equal), each the best of ``--repeats`` interleaved runs;
 6. an evaluation rollout (``train.direct.rollout`` with ``record=True``, no autograd) of 60 steps at
    ``B = 10``: its time and how far the process's peak resident set rises (``scale.process_peak``),
-   i.e. the memory of recording the trajectory.
+   i.e. the memory of recording the trajectory;
+7. the plant's edge differences ``theta[src] - theta[dst]`` and ``x[src] - x[dst]`` at ``B = 1`` and
+   ``B = 10``: four gathers and two subtractions into buffers allocated once (as
+   ``kuramoto_env.fused.euler_forward`` without autograd) against one sparse product of the signed
+   incidence matrix (``E x N`` CSR, ``+1`` at ``src``, ``-1`` at ``dst``, int32 indices) with the
+   ``(N, 2B)`` columns of both signals (checked to be bitwise the same numbers), the best of
+   ``--repeats`` interleaved runs: the alternative formulation of the gathers that keeps the numbers.
 
-``--items`` picks some of them (``1 2 3 5 6``; 4 is ``--profile``).
+``--items`` picks some of them (``1 2 3 5 6 7``; 4 is ``--profile``).
 
     .venv/bin/python benchmarks/kernels.py
     .venv/bin/python benchmarks/kernels.py --n 10000 --profile
@@ -136,6 +142,49 @@ def reused_buffers(edges, n: int, repeats: int) -> None:
         print(f"   B = {batch:>2}, plant step bitwise equal: {same}")
 
 
+def incidence_product(edges, n: int, repeats: int) -> None:
+    print(f"\n7. edge differences: gathers or one incidence product, {edges.n_edges:,} edges")
+    e = edges.n_edges
+    cols = torch.stack([edges.src, edges.dst], 1)
+    signs = torch.tensor([1.0, -1.0]).expand(e, 2)
+    order = torch.argsort(cols, dim=1)  # CSR: the two entries of a row by column
+    with warnings.catch_warnings():  # "sparse CSR support is in beta"
+        warnings.simplefilter("ignore", UserWarning)
+        incidence = torch.sparse_csr_tensor(
+            torch.arange(0, 2 * e + 1, 2, dtype=torch.int32),
+            cols.gather(1, order).reshape(-1).to(torch.int32),
+            signs.gather(1, order).reshape(-1).contiguous(),
+            (e, n),
+        )
+    gen = torch.Generator().manual_seed(4)
+    for batch in (1, 10):
+        theta, x = (0.3 * torch.randn(batch, n, generator=gen) for _ in range(2))
+        bufs = [theta.new_empty(batch, e) for _ in range(3)]
+        columns = torch.cat([theta, x]).T.contiguous()  # (N, 2B)
+
+        def gathers(theta=theta, x=x, b=bufs):
+            d_t = torch.index_select(theta, -1, edges.src, out=b[0])
+            d_t = torch.sub(d_t, torch.index_select(theta, -1, edges.dst, out=b[2]), out=b[0])
+            d_x = torch.index_select(x, -1, edges.src, out=b[1])
+            d_x = torch.sub(d_x, torch.index_select(x, -1, edges.dst, out=b[2]), out=b[1])
+            return d_t, d_x
+
+        def product(columns=columns):
+            return incidence @ columns
+
+        d_t, d_x = gathers()
+        d = product()
+        same = torch.equal(d_t.T, d[:, :batch]) and torch.equal(d_x.T, d[:, batch:])
+        cases = {"gathers into buffers": gathers, "incidence product": product}
+        best = dict.fromkeys(cases, float("inf"))
+        for _ in range(repeats):
+            for name, fn in cases.items():
+                best[name] = min(best[name], best_ms(fn, 1))
+        for name, ms in best.items():
+            print(f"   B = {batch:>2}, {name:<24} {ms:8.2f} ms")
+        print(f"   B = {batch:>2}, bitwise equal: {same}")
+
+
 def recorded_rollout(cfg, problem, policy) -> None:
     theta0, x0 = problem.network.sample_initial_state(
         (10,), new_generator(1), problem.omega.double().cpu()
@@ -181,7 +230,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--profile", action="store_true", help="also profile the closed loop")
-    p.add_argument("--items", type=int, nargs="+", default=[1, 2, 3, 5, 6], help="which to run")
+    p.add_argument("--items", type=int, nargs="+", default=[1, 2, 3, 5, 6, 7], help="which to run")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     print("command: " + " ".join([os.path.basename(sys.executable), *sys.argv]))
@@ -205,6 +254,8 @@ def main() -> None:
         reused_buffers(edges, args.n, args.repeats)
     if 6 in items:
         recorded_rollout(cfg, problem, policy)
+    if 7 in items:
+        incidence_product(edges, args.n, args.repeats)
     if args.profile:
         profile(cfg, problem, policy)
     print(f"\nload average at end: {load_average()}")

@@ -6,19 +6,23 @@ Usage::
         [--dtype float64] [--repeats 5] [--threads N] [--grad]
 
 For each ``N`` a sparse Erdos-Renyi communication graph of mean degree ``--degree`` is built
-(``networkx.fast_gnp_random_graph``, seed 0) and a logcosh controller (bias on, seed 0). Printed per
-``N``: ``|E_c|`` (blocks of ``G``, self-loops included), the median wall time of ``dynamics`` (with
-the per-rollout ``structure()`` precomputed) and of ``structure()``, of one
+(``networkx.fast_gnp_random_graph``, seed 0) and a logcosh controller (bias on, seed 0). Printed
+per ``N``: ``|E_c|`` (blocks of ``G``, self-loops included), the median wall time of ``dynamics``
+(with the per-rollout ``structure()`` precomputed) and of ``structure()``, of one
 ``step(method="euler")``, and of one ``step(method="discrete_gradient")`` at ``dt = 0.1`` with its
 Newton iteration count and its ratio to the Euler step, the time per edge, and the peak CPU memory
 allocated during one call (``tracemalloc`` does not see torch's allocator, so memory is measured
 with ``torch.profiler``'s ``profile_memory``: the peak of the running sum of allocations and
-frees). Everything under ``torch.no_grad()``; with ``--grad``, the steps are timed forward and
-backward instead (a scalar of ``(xi', u)`` differentiated with respect to ``xi`` and every
-parameter, the structure rebuilt each time as in training). The last column is one call of the
-TorchRL module :class:`ph_policy.torchrl.PHPolicy` around the controller (Euler step, without
-autograd, as a collector calls it: observation and state read from a ``TensorDict``, action and
-next state written).
+frees), and the number of tensor operations one call of each step makes from Python (``ops``,
+counted with a ``TorchFunctionMode``: every torch function, tensor method and operator called, not
+the kernels they run inside, nor attribute reads such as ``.shape``) with, for the
+discrete-gradient step, how many of them wait for a value on the host (``syncs``: ``float``,
+``bool``, ``int``, ``item``). Everything under ``torch.no_grad()``; with ``--grad``, the steps are
+timed forward and backward instead (a scalar of ``(xi', u)`` differentiated with respect to ``xi``
+and every parameter, the structure rebuilt each time as in training). The last column is one call
+of the TorchRL module :class:`ph_policy.torchrl.PHPolicy` around the controller (Euler step,
+without autograd, as a collector calls it: observation and state read from a ``TensorDict``, action
+and next state written).
 
 The state and input are ``N(0, 0.3^2)``: the size of a trained controller's signals, for which
 Newton takes 2-3 iterations (random parameters of a larger scale take more).
@@ -33,6 +37,7 @@ import time
 import networkx as nx
 import torch
 from tensordict import TensorDict
+from torch.overrides import TorchFunctionMode
 from torch.profiler import ProfilerActivity, profile
 
 from ph_policy import PortHamiltonianController
@@ -52,6 +57,30 @@ def peak_memory(fn) -> int:
         running += e.self_cpu_memory_usage
         peak = max(peak, running)
     return peak
+
+
+class _CallCount(TorchFunctionMode):
+    """Counts the torch calls made from Python (module docstring), and the host reads among them."""
+
+    SYNCS = ("__float__", "__bool__", "__int__", "item")
+
+    def __init__(self):
+        super().__init__()
+        self.ops = self.syncs = 0
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        name = getattr(func, "__name__", "")
+        if name != "__get__":  # attribute reads (.shape, .dtype, .grad) launch no operation
+            self.ops += 1
+            self.syncs += name in self.SYNCS
+        return func(*args, **(kwargs or {}))
+
+
+def call_count(fn) -> tuple[int, int]:
+    """``(operations, host reads)`` of one call of ``fn`` (see :class:`_CallCount`)."""
+    with _CallCount() as count:
+        fn()
+    return count.ops, count.syncs
 
 
 def backward(ctrl, xi, y, method) -> None:
@@ -91,7 +120,7 @@ def main() -> None:
     head = (
         f"{'N':>7} {'|E_c|':>9} {'dyn ms':>8} {'ns/edge':>8} {'dyn MiB':>8} {'struct ms':>9} "
         f"{'Euler ms':>8} {'DG ms':>8} {'iters':>5} {'DG/Eul':>6} {'ns/edge':>8} {'DG MiB':>7} "
-        f"{'TorchRL ms':>10}"
+        f"{'TorchRL ms':>10} {'Eul ops':>7} {'DG ops':>6} {'syncs':>5}"
     )
     print(head)
     for n in args.sizes:
@@ -140,12 +169,14 @@ def main() -> None:
             t_mod = median_time(collect, args.repeats)
             m_dyn = peak_memory(dyn)
             m_dg = peak_memory(dg)
+            ops_eu, _ = call_count(euler)
+            ops_dg, syncs_dg = call_count(dg)
         per_edge = 1e9 / (e * args.batch)
         print(
             f"{n:>7} {e:>9} {1e3 * t_dyn:>8.3f} {t_dyn * per_edge:>8.1f} {m_dyn / 2**20:>8.2f} "
             f"{1e3 * t_struct:>9.3f} {1e3 * t_eu:>8.3f} {1e3 * t_dg:>8.3f} {iters:>5} "
             f"{t_dg / t_eu:>6.1f} {t_dg * per_edge:>8.1f} "
-            f"{m_dg / 2**20:>7.2f} {1e3 * t_mod:>10.3f}",
+            f"{m_dg / 2**20:>7.2f} {1e3 * t_mod:>10.3f} {ops_eu:>7} {ops_dg:>6} {syncs_dg:>5}",
             flush=True,
         )
 
