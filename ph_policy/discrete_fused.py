@@ -91,12 +91,13 @@ def _series_delta(dtype: torch.dtype) -> float:
     return torch.finfo(dtype).eps ** 0.25
 
 
-def quotient(z0: Tensor, z: Tensor, kind: str) -> Tensor:
+def quotient(z0: Tensor, z: Tensor, kind: str, log_cosh_z0=None) -> Tensor:
     """``q(z0, z)`` of eq. (DG), elementwise (``phi'(z0)`` where ``z = z0``).
 
     The values of :func:`ph_policy.hamiltonians.log_cosh_divided_difference` (the same formula on
     each branch), so this step solves the reference solver's equation; branches that no entry
-    needs (the far quotient, exact zeros) are skipped.
+    needs (the far quotient, exact zeros) are skipped. ``log_cosh_z0``: a callable that returns
+    ``log_cosh(z0)`` (a solver's iterations share ``z0`` and compute it once), or ``None``.
     """
     if kind == "quadratic":
         return 0.5 * (z0 + z)
@@ -105,7 +106,7 @@ def quotient(z0: Tensor, z: Tensor, kind: str) -> Tensor:
     ah = h.abs()
     lo, hi = (float(v) for v in torch.aminmax(ah))
     small = None if hi <= 0.5 else ah <= 0.5
-    hn = h if small is None else torch.where(small, h, torch.zeros_like(h))
+    hn = h if small is None else torch.where(small, h, 0.0)
     if lo == 0:  # exact zeros (at x = xi, or K_r. (x - xi) = 0): q = phi'(m), a safe divisor
         zero = ah == 0
         q = torch.where(zero, t, torch.atanh(t * torch.tanh(hn)) / torch.where(zero, 1.0, h))
@@ -113,7 +114,8 @@ def quotient(z0: Tensor, z: Tensor, kind: str) -> Tensor:
         q = torch.atanh(t * torch.tanh(hn)) / h
     if small is not None:
         far_den = torch.where(small, 1.0, 2.0 * h)
-        q = torch.where(small, q, (log_cosh(z) - log_cosh(z0)) / far_den)
+        lc0 = log_cosh(z0) if log_cosh_z0 is None else log_cosh_z0()
+        q = torch.where(small, q, (log_cosh(z) - lc0) / far_den)
     return q
 
 
@@ -226,7 +228,7 @@ class _Problem:
         self.base = torch.add(xi, gy, alpha=c.dt)
         self.gy = gy
         self.rounding = 64 * torch.finfo(xi.dtype).eps
-        self._fixed = None
+        self._fixed = self._log_cosh_z0 = None
 
     @property
     def fixed(self) -> Tensor:
@@ -235,10 +237,16 @@ class _Problem:
             self._fixed = torch.maximum(self.xi.abs(), self.c.dt * self.gy.abs()).amax(-1)
         return self._fixed
 
+    def log_cosh_z0(self) -> Tensor:
+        """``log_cosh(z0)``, fixed over the step: formed once, when a far quotient first needs it."""
+        if self._log_cosh_z0 is None:
+            self._log_cosh_z0 = log_cosh(self.z0)
+        return self._log_cosh_z0
+
     def at(self, x: Tensor, q: Tensor | None = None) -> _Iterate:
         """The residual at ``x`` (``q`` when known)."""
         z = self.c.affine(x)
-        q = quotient(self.z0, z, self.c.kind) if q is None else q
+        q = quotient(self.z0, z, self.c.kind, self.log_cosh_z0) if q is None else q
         drift = torch.bmm(q, self.c.p_t)  # dt (J - R) gbar
         return _Iterate(self, x, z, q, x - self.base - drift, drift)
 
@@ -259,7 +267,7 @@ class _Iterate:
         self.pr, self.x, self.z, self.q, self.f, self.drift = pr, x, z, q, f, drift
         self.err = f.abs().amax(-1)  # (N, M)
         self.emax = float(self.err.max()) if self.err.numel() else 0.0
-        self._q_z = None
+        self._q_z = self._merit = None
 
     @property
     def q_z(self) -> Tensor:
@@ -268,7 +276,10 @@ class _Iterate:
         return self._q_z
 
     def merit(self) -> Tensor:
-        return (self.f * self.f).sum(-1)
+        """``|F_i|^2`` per agent (formed once: an accepted iterate's is the next descent test's)."""
+        if self._merit is None:
+            self._merit = (self.f * self.f).sum(-1)
+        return self._merit
 
     def threshold(self) -> Tensor:
         """The reference solver's per-agent bound (``ph_policy.discrete._threshold``), ``(N, M)``."""

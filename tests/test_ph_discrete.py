@@ -179,14 +179,16 @@ def test_fast_step_equals_the_reference_solver(ham, n, dt):
 def test_divided_difference_slopes_are_its_derivatives():
     """q equals the Hamiltonian's divided difference and q_z, q_z0 its partial derivatives, on
     every branch: h = 0 exactly, |h| below the series threshold, the near and the far formula."""
-    from ph_policy.discrete_fused import divided_difference, slope_first
-    from ph_policy.hamiltonians import log_cosh_divided_difference
+    from ph_policy.discrete_fused import divided_difference, quotient, slope_first
+    from ph_policy.hamiltonians import log_cosh, log_cosh_divided_difference
 
     z0 = torch.tensor([0.3, -1.2, 2.0, 0.7, -0.4, 5.0, 0.0], dtype=torch.float64)
     z = z0 + torch.tensor([0.0, 1e-9, -3e-5, 2e-3, 0.4, -4.0, 30.0], dtype=torch.float64)
     q, q_z = divided_difference(z0, z, "logcosh")
     q_z0 = slope_first(z0, z, q, "logcosh")
     assert torch.equal(q, log_cosh_divided_difference(z0, z))
+    # a solver's iterations pass log cosh(z0), formed once: the same numbers
+    assert torch.equal(quotient(z0, z, "logcosh", lambda: log_cosh(z0)), q)
     h = 1e-5  # central differences of the reference quotient
     for arg, slope in ((1, q_z), (0, q_z0)):
         plus = [z0, z]
