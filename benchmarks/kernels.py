@@ -20,12 +20,13 @@ One thread by default, float32, on the ``scale.py`` Erdos-Renyi graph (mean degr
 6. an evaluation rollout (``train.direct.rollout`` with ``record=True``, no autograd) of 60 steps at
    ``B = 10``: its time and how far the process's peak resident set rises (``scale.process_peak``),
    i.e. the memory of recording the trajectory;
-7. the plant's edge differences ``theta[src] - theta[dst]`` and ``x[src] - x[dst]`` at ``B = 1`` and
-   ``B = 10``: four gathers and two subtractions into buffers allocated once (as
-   ``kuramoto_env.fused.euler_forward`` without autograd) against one sparse product of the signed
-   incidence matrix (``E x N`` CSR, ``+1`` at ``src``, ``-1`` at ``dst``, int32 indices) with the
-   ``(N, 2B)`` columns of both signals (checked to be bitwise the same numbers), the best of
-   ``--repeats`` interleaved runs: the alternative formulation of the gathers that keeps the numbers.
+7. the plant's edge differences ``theta[src] - theta[dst]`` and ``x[src] - x[dst]`` at ``B = 1``
+   and ``B = 10``: four gathers and two subtractions into buffers allocated once
+   (``kuramoto_env.fused.edge_differences``, as the plant's step without autograd) against one
+   sparse product of the signed incidence matrix (``E x N`` CSR, ``+1`` at ``src``, ``-1`` at
+   ``dst``, int32 indices) with the ``(N, 2B)`` columns of both signals (checked to be bitwise the
+   same numbers), the best of ``--repeats`` interleaved runs: the alternative formulation of the
+   gathers that keeps the numbers.
 
 ``--items`` picks some of them (``1 2 3 5 6 7``; 4 is ``--profile``).
 
@@ -143,6 +144,8 @@ def reused_buffers(edges, n: int, repeats: int) -> None:
 
 
 def incidence_product(edges, n: int, repeats: int) -> None:
+    from kuramoto_env.fused import edge_differences
+
     print(f"\n7. edge differences: gathers or one incidence product, {edges.n_edges:,} edges")
     e = edges.n_edges
     cols = torch.stack([edges.src, edges.dst], 1)
@@ -163,11 +166,7 @@ def incidence_product(edges, n: int, repeats: int) -> None:
         columns = torch.cat([theta, x]).T.contiguous()  # (N, 2B)
 
         def gathers(theta=theta, x=x, b=bufs):
-            d_t = torch.index_select(theta, -1, edges.src, out=b[0])
-            d_t = torch.sub(d_t, torch.index_select(theta, -1, edges.dst, out=b[2]), out=b[0])
-            d_x = torch.index_select(x, -1, edges.src, out=b[1])
-            d_x = torch.sub(d_x, torch.index_select(x, -1, edges.dst, out=b[2]), out=b[1])
-            return d_t, d_x
+            return edge_differences(theta, x, edges.src, edges.dst, b)
 
         def product(columns=columns):
             return incidence @ columns

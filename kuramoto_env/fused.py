@@ -44,6 +44,7 @@ __all__ = [
     "euler_forward",
     "euler_vjp",
     "EdgeBuffers",
+    "edge_differences",
 ]
 
 _REVERSE: dict[int, tuple[weakref.ref, Tensor]] = {}
@@ -82,10 +83,7 @@ def euler_forward(theta, x, u, src, dst, weight, coupling, dt, work=None):
     lives in its buffers and is overwritten by the next step that uses them).
     """
     out = (None,) * 4 if work is None else work.buffers(theta.shape[:-1] + src.shape, theta)
-    d_theta = torch.index_select(theta, -1, src, out=out[0])
-    d_theta = torch.sub(d_theta, torch.index_select(theta, -1, dst, out=out[3]), out=out[0])
-    d_x = torch.index_select(x, -1, src, out=out[1])
-    d_x = torch.sub(d_x, torch.index_select(x, -1, dst, out=out[3]), out=out[1])
+    d_theta, d_x = edge_differences(theta, x, src, dst, (out[0], out[1], out[3]))
     cos = torch.cos(d_theta, out=out[2])
     v = torch.mul(cos, d_x, out=out[3])
     if weight is not None:
@@ -93,6 +91,19 @@ def euler_forward(theta, x, u, src, dst, weight, coupling, dt, work=None):
     pull = v.new_zeros(v.shape[:-1] + x.shape[-1:]).index_add_(-1, dst, v)
     x_next = x + dt * (coupling * u * pull)
     return theta + dt * x, x_next, (u, d_theta, d_x, cos, pull)
+
+
+def edge_differences(theta, x, src, dst, out=(None, None, None)):
+    """``(theta[src] - theta[dst], x[src] - x[dst])`` along the last dimension.
+
+    ``out``: buffers ``(d_theta, d_x, scratch)`` of shape ``(*B, E)`` that receive the two
+    differences and the gathers at ``dst`` (without autograd), or ``None`` each for new tensors.
+    """
+    d_theta = torch.index_select(theta, -1, src, out=out[0])
+    d_theta = torch.sub(d_theta, torch.index_select(theta, -1, dst, out=out[2]), out=out[0])
+    d_x = torch.index_select(x, -1, src, out=out[1])
+    d_x = torch.sub(d_x, torch.index_select(x, -1, dst, out=out[2]), out=out[1])
+    return d_theta, d_x
 
 
 class EdgeBuffers:
