@@ -100,7 +100,7 @@ def bench_torchrl(cfg: dict, batch: int, steps: int):
 
 
 def bench_physics(cfg: dict, batch: int, steps: int):
-    net = kuramoto_env.KuramotoNetwork(**cfg, seed=0)
+    net = kuramoto_env.KuramotoProblem(**cfg, seed=0)
     gen = kuramoto_env.new_generator(0)
     omega = net.sample_omega((batch,), gen)
     coupling = net.coupling_over_n(omega)
@@ -124,7 +124,7 @@ def bench_physics(cfg: dict, batch: int, steps: int):
 
 def floor_bytes(cfg: dict, batch: int) -> dict[str, int]:
     """The floors ``F`` of the module docstring for the physics step and the TorchRL env step."""
-    net = kuramoto_env.KuramotoNetwork(**cfg)
+    net = kuramoto_env.KuramotoProblem(**cfg)
     s = torch.finfo(net.dtype).bits // 8
     e, n = net.edges.n_edges, net.n_agents
     physics = 8 * 2 * e + s * batch * (4 * e + 5 * n)
@@ -201,7 +201,7 @@ def main() -> None:
         )
     floors = {k: v for k, v in floor_bytes(cfg, b).items() if k in res}
     if floors:
-        dtype = kuramoto_env.KuramotoNetwork(**cfg).dtype
+        dtype = kuramoto_env.KuramotoProblem(**cfg).dtype
         copy = bandwidths(torch.device("cpu"), dtype, a.buffer_mb, 100_000, a.repeats)["copy"]
         print(f"copy bandwidth {copy / 1e9:.2f} GB/s ({a.buffer_mb} MB buffer, read + write)")
         for k, f in floors.items():

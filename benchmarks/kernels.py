@@ -8,21 +8,21 @@ One thread by default, float32, on the ``scale.py`` Erdos-Renyi graph (mean degr
 2. the cost's disagreement (``train.rollout._disagreement``) on a ``(30, 1, N)`` trajectory, ms per
    step, in chunks of ``2^24`` and of ``2^20`` edge terms (``train.rollout.STAGE_CHUNK``; the numbers
    are checked to be bitwise equal);
-3. the controller's sparse product ``G^T a`` (``ph_policy.fused.BlockOps.out``'s CSR matrix, ``N x
+3. the controller's sparse product ``G^T a`` (``ph_policy.euler_step.BlockOps.out``'s CSR matrix, ``N x
    2N``, the blocks of the graph's communication pattern) with int64 and with int32 indices;
 4. with ``--profile``: ``torch.profiler`` over the 30 steps of ``train.rollout.closed_loop_rollout``
    (the ``scale.py`` closed loop at ``B = 1``), the share of the time of each operation;
 5. the plant's gather ``theta[..., src]`` of ``(B, N)`` phases at ``B = 1`` and ``B = 10``
    (``index_select`` into a new tensor, as the step with autograd does, and into a buffer
-   allocated once, as ``kuramoto_env.fused.EdgeBuffers`` does without autograd), and one plant
-   step (``kuramoto_env.fused.euler_forward``) with and without the buffers (checked to be
+   allocated once, as ``kuramoto_env.second_order_euler.EdgeBuffers`` does without autograd), and one plant
+   step (``kuramoto_env.second_order_euler.euler_forward``) with and without the buffers (checked to be
    bitwise equal), each the best of ``--repeats`` interleaved runs;
 6. an evaluation rollout (``train.direct.rollout`` with ``record=True``, no autograd) of 60 steps at
    ``B = 10``: its time and how far the process's peak resident set rises (``scale.process_peak``),
    i.e. the memory of recording the trajectory;
 7. the plant's edge differences ``theta[src] - theta[dst]`` and ``x[src] - x[dst]`` at ``B = 1``
    and ``B = 10``: four gathers and two subtractions into buffers allocated once
-   (``kuramoto_env.fused.edge_differences``, as the plant's step without autograd) against one
+   (``kuramoto_env.second_order_euler.edge_differences``, as the plant's step without autograd) against one
    sparse product of the signed incidence matrix (``E x N`` CSR, ``+1`` at ``src``, ``-1`` at
    ``dst``, int32 indices) with the ``(N, 2B)`` columns of both signals (checked to be bitwise the
    same numbers), the best of ``--repeats`` interleaved runs: the alternative formulation of the
@@ -50,7 +50,7 @@ from scale import cpu_model, erdos_renyi, load_average, process_peak  # noqa: E4
 
 import train.rollout as rollout_module  # noqa: E402
 from kuramoto_env import edge_list, new_generator  # noqa: E402
-from ph_policy.fused import BlockOps  # noqa: E402
+from ph_policy.euler_step import BlockOps  # noqa: E402
 from train.config import get_preset  # noqa: E402
 from train.direct import build_problem, make_policy  # noqa: E402
 from train.direct import rollout as train_rollout  # noqa: E402
@@ -111,7 +111,7 @@ def csr_indices(policy, repeats: int) -> None:
 
 
 def reused_buffers(edges, n: int, repeats: int) -> None:
-    from kuramoto_env.fused import EdgeBuffers, euler_forward
+    from kuramoto_env.second_order_euler import EdgeBuffers, euler_forward
 
     print(
         f"\n5. edge terms into new tensors or into buffers allocated once, {edges.n_edges:,} edges"
@@ -144,7 +144,7 @@ def reused_buffers(edges, n: int, repeats: int) -> None:
 
 
 def incidence_product(edges, n: int, repeats: int) -> None:
-    from kuramoto_env.fused import edge_differences
+    from kuramoto_env.second_order_euler import edge_differences
 
     print(f"\n7. edge differences: gathers or one incidence product, {edges.n_edges:,} edges")
     e = edges.n_edges

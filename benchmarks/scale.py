@@ -9,7 +9,7 @@ For every ``N`` of ``--sizes`` and every graph of ``--topologies``:
 * ``square_lattice``: the ``side x side`` lattice of the square nearest to ``N``
   (64, 1,000 -> 1,024, 10,000, 100,000 -> 99,856 = 316^2).
 
-The graph goes to :class:`kuramoto_env.KuramotoNetwork` (coupling and communication graph, the
+The graph goes to :class:`kuramoto_env.KuramotoProblem` (coupling and communication graph, the
 paper preset's plant and ``dt``) and the controller is the direct trainer's
 (:func:`train.direct.make_policy` of the ``paper`` preset: logcosh, ``n = 2``, bias, Schur bound of
 ``alpha``). The coupling per edge is held fixed as ``N`` grows: ``K / N = --kappa`` (0.02; the paper's
@@ -28,7 +28,7 @@ unknowingly. Measured, each figure the best of ``--repeats``:
    on its default fused Euler path, ``--steps`` steps, at batch ``B = 1`` and at the batch that
    fills the machine, ``B = clip(round(--fill / |E|), 1, --max-batch)`` (``B |E| ~ 10^7``): time
    per step, network-steps per second, and the time of the loop alone
-   (:func:`train.fused_rollout.ph_euler_rollout` without the cost, which the loop of
+   (:func:`train.loop_adjoint.ph_euler_rollout` without the cost, which the loop of
    ``closed_loop_rollout`` sums from the plant's edge differences);
 3. one training epoch up to ``N = --train-max-n``: ``--train-ics`` initial conditions,
    ``--train-steps`` steps, rollout through :func:`train.direct.rollout` (the trainer's), backward,
@@ -89,12 +89,12 @@ import networkx as nx
 import numpy as np
 import torch
 
-from kuramoto_env import KuramotoNetwork, new_generator
+from kuramoto_env import KuramotoProblem, new_generator
 from ph_policy.baselines import neighbourhood_table
 from train.config import TrainConfig, get_preset
 from train.direct import build_problem, make_policy
 from train.direct import rollout as train_rollout
-from train.fused_rollout import ph_euler_rollout
+from train.loop_adjoint import ph_euler_rollout
 from train.rollout import closed_loop_rollout
 
 TOPOLOGIES = ("erdos_renyi", "square_lattice")
@@ -331,7 +331,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
     t0 = time.perf_counter()
     problem = build_problem(cfg, n_test=1)  # network, K_c (first call), initial conditions
     res["t_problem"] = time.perf_counter() - t0
-    net: KuramotoNetwork = problem.network
+    net: KuramotoProblem = problem.network
     t0 = time.perf_counter()
     net.critical_coupling(problem.omega.double().cpu())
     res["t_kc_again"] = time.perf_counter() - t0
@@ -415,7 +415,7 @@ def fmt_bytes(b: float | None) -> str:
 
 def print_tables(results: list[dict], bw: dict[str, float], args) -> None:
     copy = bw["copy"]
-    print("\nSet-up (s): graph = networkx generator, problem = KuramotoNetwork + K_c + initial")
+    print("\nSet-up (s): graph = networkx generator, problem = KuramotoProblem + K_c + initial")
     print(
         "conditions (train.direct.build_problem), K_c again = a second K_c call, policy = make_policy,"
     )

@@ -7,7 +7,7 @@ Public API (everything else may change):
   ``edge_list``, ``EdgeList``, ``neighbour_table``, ``validate_graph``;
 - power grids (the swing plant, ``plant="swing", grid="case39"``): :func:`load_grid`,
   :class:`GridModel`, ``GRID_CASES`` (:mod:`kuramoto_env.power_grid`; ``docs/grids.md``);
-- configuration and core: :class:`KuramotoConfig`, :class:`KuramotoNetwork` (with
+- configuration and core: :class:`KuramotoConfig`, :class:`KuramotoProblem` (with
   ``sample_initial_state``), ``new_generator``, :class:`EpisodeCore` (the episode logic every
   front-end calls: seeding, resets, steps, episode ends, autoreset);
 - front-ends: :func:`parallel_env` and :func:`env` (PettingZoo, parallel and AEC),
@@ -25,7 +25,6 @@ from .config import ConfigError, KuramotoConfig
 from .episode import EpisodeCore
 from .graphs import TOPOLOGIES, EdgeList, edge_list, make_graph, neighbour_table, validate_graph
 from .gym_env import KuramotoGymEnv, KuramotoVectorEnv
-from .network import KuramotoNetwork, new_generator
 from .pettingzoo_env import KuramotoParallelEnv, env, parallel_env
 from .physics import (
     critical_coupling,
@@ -37,6 +36,7 @@ from .physics import (
     stage_cost,
 )
 from .power_grid import GRID_CASES, GridModel, load_grid
+from .problem import KuramotoProblem, new_generator
 from .registration import register_envs
 
 __all__ = [
@@ -48,7 +48,7 @@ __all__ = [
     "GridModel",
     "KuramotoConfig",
     "KuramotoGymEnv",
-    "KuramotoNetwork",
+    "KuramotoProblem",
     "KuramotoParallelEnv",
     "KuramotoVectorEnv",
     "critical_coupling",

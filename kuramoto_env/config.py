@@ -15,46 +15,33 @@ import dataclasses
 import math
 import numbers
 from dataclasses import dataclass, field
-from typing import Any, Literal, get_args
+from typing import Any
 
 import networkx as nx
 import torch
 
-from .physics import INTEGRATORS, PLANTS
+from .choices import (
+    COST_SIGNALS,
+    GRID_CASE_NAMES,
+    GRID_EVENTS,
+    INTEGRATORS,
+    PLANTS,
+    REWARD_MODES,
+    THETA_DISTRIBUTIONS,
+    TOPOLOGIES,
+    CostOn,
+    DType,
+    GridCase,
+    GridEvent,
+    Integrator,
+    Plant,
+    RewardMode,
+    ThetaDist,
+    Topology,
+)
 from .power_grid import GRID_CASES, check_grid_params
 
-__all__ = [
-    "KuramotoConfig",
-    "ConfigError",
-    "REWARD_MODES",
-    "COST_SIGNALS",
-    "THETA_DISTRIBUTIONS",
-    "GRID_EVENTS",
-    "GridEvent",
-    "Topology",
-    "Plant",
-    "GridCase",
-    "Integrator",
-    "RewardMode",
-    "CostOn",
-    "ThetaDist",
-    "DType",
-]
-
-Topology = Literal["complete", "erdos_renyi", "square_lattice", "watts_strogatz"]
-Plant = Literal["second_order", "first_order", "swing"]
-GridCase = Literal["case9", "case39", "case118"]
-GridEvent = Literal["none", "trip", "load"]
-Integrator = Literal["euler", "rk4"]
-RewardMode = Literal["local", "global"]
-CostOn = Literal["phase", "frequency", "deviation"]
-ThetaDist = Literal["normal", "uniform"]
-DType = Literal["float32", "float64"]
-
-REWARD_MODES = get_args(RewardMode)
-COST_SIGNALS = get_args(CostOn)
-THETA_DISTRIBUTIONS = get_args(ThetaDist)
-GRID_EVENTS = get_args(GridEvent)
+__all__ = ["KuramotoConfig", "ConfigError"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -294,9 +281,9 @@ class KuramotoConfig:
             value = getattr(self, name)
             if value is None and name == "comm_topology":
                 continue
-            if not isinstance(value, nx.Graph) and value not in get_args(Topology):
+            if not isinstance(value, nx.Graph) and value not in TOPOLOGIES:
                 raise ConfigError(
-                    f"{name} must be one of {get_args(Topology)} or a networkx.Graph, got {value!r}"
+                    f"{name} must be one of {TOPOLOGIES} or a networkx.Graph, got {value!r}"
                 )
         for name in ("graph_params", "comm_graph_params", "grid_params"):
             if not isinstance(getattr(self, name), dict):
@@ -424,7 +411,7 @@ class KuramotoConfig:
 
 
 _DEFAULT_N_AGENTS = 64
-assert get_args(GridCase) == tuple(GRID_CASES), "GridCase and power_grid.GRID_CASES must agree"
+assert GRID_CASE_NAMES == tuple(GRID_CASES), "GridCase and power_grid.GRID_CASES must agree"
 
 
 def _is_real(value: Any) -> bool:

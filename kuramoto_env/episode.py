@@ -20,7 +20,7 @@ global RNG) and then cast and moved, in this order:
    ``resample_omega`` (with a grid's ``grid_event``: the event, which sets ``omega = P + w``),
    then ``theta(0) (k, N)``, then ``x(0) (k, N)`` (also for the first-order
    plant, whose ``x(0)`` is then ``omega``), the law of
-   :meth:`~kuramoto_env.KuramotoNetwork.draw_initial_state` (shapes ``(N,)`` for batch shape
+   :meth:`~kuramoto_env.KuramotoProblem.draw_initial_state` (shapes ``(N,)`` for batch shape
    ``()``); reset options replace drawn values, they never change what is drawn;
 3. a step in which at least one network moves, if ``noise_std > 0``: the disturbance
    ``w (*B, N)``.
@@ -45,7 +45,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .network import KuramotoNetwork, new_generator
+from .problem import KuramotoProblem, new_generator
 
 __all__ = ["EpisodeCore", "StepOutput", "RESET_OPTIONS"]
 
@@ -120,7 +120,7 @@ class EpisodeCore:
 
     def __init__(
         self,
-        network: KuramotoNetwork,
+        network: KuramotoProblem,
         batch_shape: tuple[int, ...] = (),
         autoreset: bool = False,
         track_r: bool = False,
@@ -231,9 +231,9 @@ class EpisodeCore:
     ) -> StepOutput:
         """One step of every network under the gains ``u (*B, N)`` (validated and clipped).
 
-        The physics and reward of :meth:`KuramotoNetwork.step_and_reward` (with this core's
+        The physics and reward of :meth:`KuramotoProblem.step_and_reward` (with this core's
         ``omega``, ``K`` and disturbance), then the episode end: a network whose state diverged
-        (:meth:`KuramotoNetwork.diverged`) terminates, its state is clamped to
+        (:meth:`KuramotoProblem.diverged`) terminates, its state is clamped to
         ``+-divergence_threshold`` (NaN to 0) and its non-finite rewards become the worst finite
         one, with a reason; a network that reaches ``max_steps`` is truncated.
 

@@ -20,6 +20,8 @@ import networkx as nx
 import numpy as np
 import torch
 
+from .choices import TOPOLOGIES
+
 __all__ = [
     "TOPOLOGIES",
     "EdgeList",
@@ -31,8 +33,6 @@ __all__ = [
     "LaplacianPinv",
     "DENSE_PINV_MAX_NODES",
 ]
-
-TOPOLOGIES = ("complete", "erdos_renyi", "square_lattice", "watts_strogatz")
 
 
 def make_graph(topology: str | nx.Graph, n_agents: int, seed: int | None = 1, **params) -> nx.Graph:

@@ -21,14 +21,14 @@ from gymnasium.vector.utils import batch_space
 
 from .config import KuramotoConfig
 from .episode import EpisodeCore, StepOutput
-from .network import KuramotoNetwork
 from .pettingzoo_env import observation_bounds
+from .problem import KuramotoProblem
 from .render import RENDER_MODES, EpisodeRenderer, check_render_mode
 
 __all__ = ["KuramotoGymEnv", "KuramotoVectorEnv", "make_vector_env"]
 
 
-def _centralised_spaces(net: KuramotoNetwork) -> tuple[spaces.Box, spaces.Box]:
+def _centralised_spaces(net: KuramotoProblem) -> tuple[spaces.Box, spaces.Box]:
     cfg = net.config
     low, high = observation_bounds(net)
     n = cfg.n_agents
@@ -84,7 +84,7 @@ class KuramotoGymEnv(gym.Env):
         self, render_mode: str | None = None, config: KuramotoConfig | None = None, **kwargs: Any
     ) -> None:
         check_render_mode(render_mode)
-        self.network = KuramotoNetwork(config, **kwargs)
+        self.network = KuramotoProblem(config, **kwargs)
         self.config = self.network.config
         self.render_mode = render_mode
         self.observation_space, self.action_space = _centralised_spaces(self.network)
@@ -175,7 +175,7 @@ class KuramotoVectorEnv(VectorEnv):
             kwargs["max_steps"] = max_episode_steps
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.network = net = KuramotoNetwork(config, **kwargs)
+        self.network = net = KuramotoProblem(config, **kwargs)
         self.config = net.config
         self.num_envs = num_envs
         self.render_mode = render_mode

@@ -18,14 +18,14 @@ from pettingzoo.utils.wrappers import ClipOutOfBoundsWrapper
 
 from .config import KuramotoConfig
 from .episode import EpisodeCore
-from .network import KuramotoNetwork
+from .problem import KuramotoProblem
 from .render import RENDER_MODES, EpisodeRenderer, check_render_mode
 
 __all__ = ["KuramotoParallelEnv", "parallel_env", "env", "observation_bounds"]
 
 
-def observation_bounds(network: KuramotoNetwork) -> tuple[np.ndarray, np.ndarray]:
-    """Lower and upper bounds of one agent's observation (layout of ``KuramotoNetwork.observe``).
+def observation_bounds(network: KuramotoProblem) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of one agent's observation (layout of ``KuramotoProblem.observe``).
 
     Outputs lie within ``+-divergence_threshold``: beyond it the episode terminates and the
     reported state is clamped.
@@ -88,7 +88,7 @@ class KuramotoParallelEnv(ParallelEnv):
         self, render_mode: str | None = None, config: KuramotoConfig | None = None, **kwargs: Any
     ) -> None:
         check_render_mode(render_mode)
-        self.network = KuramotoNetwork(config, **kwargs)
+        self.network = KuramotoProblem(config, **kwargs)
         self.config = cfg = self.network.config
         self.render_mode = render_mode
         n = cfg.n_agents

@@ -52,8 +52,9 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from .fused import reverse_edges, second_order_euler
+from .choices import COST_SIGNALS, INTEGRATORS, PLANTS
 from .graphs import EdgeList, LaplacianPinv
+from .second_order_euler import reverse_edges, second_order_euler
 
 __all__ = [
     "PLANTS",
@@ -77,9 +78,6 @@ __all__ = [
     "critical_coupling",
 ]
 
-PLANTS = ("first_order", "second_order", "swing")
-INTEGRATORS = ("euler", "rk4")
-COST_SIGNALS = ("phase", "frequency", "deviation")
 
 State = tuple[Tensor, ...]
 
@@ -339,8 +337,9 @@ def plant_step(
         w: optional disturbance, broadcastable to ``(*B, N)``.
         dt: step ``> 0``.
         method: ``"euler"`` (what the paper trained with) or ``"rk4"``. Euler on the second-order
-            plant without a disturbance runs the fused step of :mod:`kuramoto_env.fused`: the same
-            numbers in one autograd node with a closed-form backward (not twice differentiable).
+            plant without a disturbance runs the fused step of
+            :mod:`kuramoto_env.second_order_euler`: the same numbers in one autograd node with a
+            closed-form backward (not twice differentiable).
         inertia: ``M`` of the swing plant, broadcastable to ``(*B, N)`` (only for ``"swing"``).
         damping: ``D`` of the swing plant, broadcastable to ``(*B, N)`` (only for ``"swing"``).
 
@@ -358,7 +357,7 @@ def plant_step(
         return theta_n, x_n
     if plant == "second_order":
         if method == "euler" and w is None and not _requires_grad(coupling):
-            # Same numbers, one autograd node with a closed-form backward (kuramoto_env.fused).
+            # Same numbers, one autograd node with a closed-form backward (kuramoto_env.second_order_euler).
             return second_order_euler(theta, x, u, edges, coupling, dt)
 
         def f(s: State) -> State:
@@ -529,8 +528,8 @@ def disagreement(z: Tensor, edges: EdgeList) -> Tensor:
                 = -2 sum_{e : dst(e) = k} P_e sin(2 d_e)
 
     because every undirected edge appears in both directions with the same weight (the reversed
-    twin of ``e`` has ``-d_e``); :func:`kuramoto_env.fused.reverse_edges` checks that once per edge
-    list. The backward pass is not itself differentiable (a second derivative raises an error).
+    twin of ``e`` has ``-d_e``); :func:`kuramoto_env.second_order_euler.reverse_edges` checks that
+    once per edge list. The backward pass is not itself differentiable (a second derivative raises an error).
     """
     if not (torch.is_grad_enabled() and z.requires_grad):
         return edge_sin2(z, edges).sum(-1)
@@ -564,6 +563,6 @@ def critical_coupling(graph: nx.Graph, omega: Sequence[float] | np.ndarray | Ten
         raise ValueError(f"omega must have shape ({n},), got {om.shape}")
     if not np.all(np.isfinite(om)):
         raise ValueError("omega contains NaN or inf")
-    # the same operation as KuramotoNetwork.critical_coupling (bitwise the same K_c)
+    # the same operation as KuramotoProblem.critical_coupling (bitwise the same K_c)
     a = LaplacianPinv(graph)(torch.as_tensor(om))
     return float(n * (a.amax() - a.amin()))

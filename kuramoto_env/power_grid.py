@@ -44,6 +44,8 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from .choices import MACHINE_DATA
+
 __all__ = [
     "GRID_CASES",
     "GRID_PARAMS",
@@ -73,8 +75,6 @@ the couplings ``K_ij >= comm_threshold * max K`` (0: every coupling) and a maxim
 ``"published"`` (each machine's own ``H`` and ``x'_d`` from :data:`PUBLISHED_MACHINES`, where a
 case has them; ``damping_d`` still applies)."""
 
-MACHINE_DATA = ("uniform", "published")
-"""The values of the loader parameter ``machine_data`` (:data:`GRID_PARAMS`)."""
 
 PUBLISHED_MACHINES = {
     "case39": {

@@ -22,7 +22,7 @@ from torchrl.envs import EnvBase
 
 from .config import KuramotoConfig
 from .episode import RESET_OPTIONS, EpisodeCore, order_parameters
-from .network import KuramotoNetwork
+from .problem import KuramotoProblem
 
 __all__ = ["KuramotoTorchEnv"]
 
@@ -39,7 +39,7 @@ class KuramotoTorchEnv(EnvBase):
     ``("agents", "action")``        ``(B, N, 1)`` gain ``u_i``, spec ``Bounded(action_low,
                                     action_high)``; clamped to the bounds in ``_step``
     ``("agents", "observation")``   ``(B, N, obs_dim)``: ``[y_i, y_neighbours, 0-pad | mask]``
-                                    (+ relative phases); see ``KuramotoNetwork.observe``
+                                    (+ relative phases); see ``KuramotoProblem.observe``
     ``("agents", "reward")``        ``(B, N, 1)``: local or global negative stage cost
     ``"state"``                     ``(B, 2N)``: global state ``[theta, theta_dot]`` (also the
                                     carrier of the dynamic state between steps)
@@ -86,7 +86,7 @@ class KuramotoTorchEnv(EnvBase):
     ) -> None:
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        self.network = net = KuramotoNetwork(config, **kwargs)
+        self.network = net = KuramotoProblem(config, **kwargs)
         self.config = cfg = net.config
         super().__init__(device=net.device, batch_size=torch.Size([num_envs]))
         self.num_envs = num_envs

@@ -36,20 +36,23 @@ for ``j`` with ``i in N_c(j)`` (= ``N_c(i)``, the graph is undirected). The forw
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import networkx as nx
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .fused import AffineEulerStep, fused_kind, structure_ops
+from .euler_step import AffineEulerStep, fused_kind, structure_ops
 from .hamiltonians import HAMILTONIANS, make_hamiltonian
 
 __all__ = [
     "PortHamiltonianController",
     "PHStructure",
     "STEP_METHODS",
+    "StepMethod",
     "ALPHA_BOUNDS",
+    "AlphaBound",
     "plant_gain",
     "communication_pattern",
     "communication_edges",
@@ -58,8 +61,12 @@ __all__ = [
     "graph_record",
 ]
 
-STEP_METHODS = ("euler", "discrete_gradient")
-ALPHA_BOUNDS = ("collatz", "schur", "exact")
+StepMethod = Literal["euler", "discrete_gradient"]
+"""The controller's own steps over one sampling period (:meth:`PortHamiltonianController.step`)."""
+STEP_METHODS: tuple[str, ...] = get_args(StepMethod)
+AlphaBound = Literal["collatz", "schur", "exact"]
+"""Bounds of ``lambda_max(G G^T)`` in ``alpha`` (:meth:`PortHamiltonianController.lambda_max_bound`)."""
+ALPHA_BOUNDS: tuple[str, ...] = get_args(AlphaBound)
 
 
 def plant_gain(u: Tensor) -> Tensor:
@@ -198,7 +205,7 @@ class PHStructure:
         g: ``(E_c, n, m)`` blocks ``G_ij`` of the block-sparse ``G``, one per communication edge.
         alpha: the scalar damping ``alpha`` (a 0-d tensor).
         cache: per-rollout constants derived from these matrices (the discrete-gradient step's,
-            see :mod:`ph_policy.discrete_fused`), filled on first use.
+            see :mod:`ph_policy.discrete_affine`), filled on first use.
     """
 
     jr: Tensor
@@ -477,7 +484,7 @@ class PortHamiltonianController(nn.Module):
         * ``"euler"`` (what the paper trained with): ``u_k = G^T dH(xi_k)``,
           ``xi_{k+1} = xi_k + dt * xi_dot(xi_k, y_k)``. Dissipativity is *not* preserved for large
           ``dt``. For the logcosh and quadratic Hamiltonians with ``m = 1`` this runs the fused step
-          of :mod:`ph_policy.fused` (same numbers, one autograd node, not twice differentiable).
+          of :mod:`ph_policy.euler_step` (same numbers, one autograd node, not twice differentiable).
         * ``"discrete_gradient"``: the implicit structure-preserving step
           ``xi_{k+1} = xi_k + dt [(J - R) gbar + G y_k]``, ``u_k = G^T gbar`` with ``gbar`` a discrete
           gradient of ``H`` at ``(xi_k, xi_{k+1})``; it satisfies
@@ -507,7 +514,7 @@ class PortHamiltonianController(nn.Module):
         if method == "euler":
             kind = fused_kind(self)
             if kind is not None:
-                # Same numbers as the generic path below, one autograd node (ph_policy.fused).
+                # Same numbers as the generic path below, one autograd node (ph_policy.euler_step).
                 self._check_xi(xi)
                 self._check_y(y, xi)
                 s = self.structure() if structure is None else structure

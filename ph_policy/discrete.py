@@ -35,7 +35,7 @@ only, and ``(G y_k)_i`` uses the neighbours' *known* outputs; so the implicit eq
 Solver
 ------
 For the affine Hamiltonians (``"logcosh"``, ``"quadratic"``) the step is solved by
-:mod:`ph_policy.discrete_fused`: the same equation, convergence bound, line search and
+:mod:`ph_policy.discrete_affine`: the same equation, convergence bound, line search and
 continuation as below, with closed-form per-agent Jacobians and a closed-form implicit-function
 backward (one autograd node per step); :func:`reference_step` is the general solver described
 here, which ``"mlp"`` uses and against which the fast one is tested.
@@ -82,7 +82,7 @@ import warnings
 import torch
 from torch import Tensor
 
-from .discrete_fused import dg_kind, fast_step
+from .discrete_affine import dg_kind, fast_step
 
 __all__ = ["discrete_gradient_step", "reference_step", "default_tol", "SolverRecord", "record_step"]
 
@@ -282,7 +282,7 @@ def reference_step(ctrl, xi, y, dt, structure, tol=None, max_iter=50, max_halvin
     """The reference solver alone (autograd Jacobians, continuation, halving), for any ``H``.
 
     :func:`discrete_gradient_step` uses it for the ``"mlp"`` Hamiltonian and whenever the fast
-    closed-form Newton of :mod:`ph_policy.discrete_fused` fails; tests compare the two.
+    closed-form Newton of :mod:`ph_policy.discrete_affine` fails; tests compare the two.
     Returns ``(xi_next, u, info)`` like :func:`discrete_gradient_step` (without the warning).
     """
     tol = default_tol(xi.dtype) if tol is None else float(tol)
@@ -291,7 +291,7 @@ def reference_step(ctrl, xi, y, dt, structure, tol=None, max_iter=50, max_halvin
 
 def _dg_step(ctrl, xi, y, dt, structure, tol, max_iter, halvings_left, reference=False):
     fast = not reference and dg_kind(ctrl) is not None
-    if fast:  # the closed-form solver (ph_policy.discrete_fused)
+    if fast:  # the closed-form solver (ph_policy.discrete_affine)
         xi_next, u, info = fast_step(ctrl, xi, y, dt, structure, tol, max_iter)
         if info["converged"] or halvings_left == 0:
             return xi_next, u, info

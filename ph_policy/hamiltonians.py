@@ -39,19 +39,23 @@ discrete chain rule exactly::
 from __future__ import annotations
 
 import math
+from typing import Literal, get_args
 
 import torch
 from torch import Tensor, nn
 
 __all__ = [
     "HAMILTONIANS",
+    "Hamiltonian",
     "LogCoshHamiltonian",
     "MLPHamiltonian",
     "QuadraticHamiltonian",
     "make_hamiltonian",
 ]
 
-HAMILTONIANS = ("logcosh", "quadratic", "mlp")
+Hamiltonian = Literal["logcosh", "quadratic", "mlp"]
+"""The Hamiltonians of :func:`make_hamiltonian`."""
+HAMILTONIANS: tuple[str, ...] = get_args(Hamiltonian)
 
 _LOG2 = math.log(2.0)
 

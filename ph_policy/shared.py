@@ -31,8 +31,8 @@ does the plain sum (``|A_c|_2`` up to the largest degree). The weight is also sy
 ``u = G^T dH/dxi``.
 
 Every path of the parent runs unchanged (dynamics, the Euler and discrete-gradient steps, the fused
-Euler step of :mod:`ph_policy.fused`, the fast discrete-gradient solver of
-:mod:`ph_policy.discrete_fused`, the TorchRL wrapper, :mod:`ph_policy.analysis`): ``A``, ``d`` and
+Euler step of :mod:`ph_policy.euler_step`, the fast discrete-gradient solver of
+:mod:`ph_policy.discrete_affine`, the TorchRL wrapper, :mod:`ph_policy.analysis`): ``A``, ``d`` and
 ``G`` are properties that expand the shared parameters at each read, and ``H`` is a Hamiltonian of
 the parent's class (logcosh / quadratic) whose ``K``, ``b`` and ``log_amplitude`` are
 ``expand`` views of the shared ones. Views share their parameter's storage and version counter, so

@@ -271,7 +271,7 @@ def test_front_ends_agree_with_the_bare_physics():
             options = _options(plant)
             actions = _actions()
             ref, _ = run_pettingzoo(cfg, actions, 0, options)
-            net = kuramoto_env.KuramotoNetwork(**cfg)
+            net = kuramoto_env.KuramotoProblem(**cfg)
             theta = torch.as_tensor(options["theta"])
             x = torch.as_tensor(options.get("x", options["omega"]))
             omega = torch.as_tensor(options["omega"])

@@ -5,14 +5,14 @@ import numpy as np
 import pytest
 import torch
 
-from kuramoto_env import EpisodeCore, KuramotoNetwork, new_generator
+from kuramoto_env import EpisodeCore, KuramotoProblem, new_generator
 
 N, B = 5, 4
 CFG = dict(n_agents=N, topology="complete", dtype="float64")
 
 
 def _core(batch_shape=(B,), **changes):
-    return EpisodeCore(KuramotoNetwork(**CFG, **changes), batch_shape)
+    return EpisodeCore(KuramotoProblem(**CFG, **changes), batch_shape)
 
 
 @pytest.mark.parametrize("theta_dist", ["normal", "uniform"])
@@ -40,7 +40,7 @@ def test_draw_order(theta_dist):
     w = net.draw_disturbance((B,), gen)
     expected = net.step(theta, x, u, omega, net.coupling_over_n(omega), w=w)
     torch.testing.assert_close((out.theta, out.x), expected, rtol=0, atol=0)
-    # the same law as KuramotoNetwork.sample_initial_state of a whole batch
+    # the same law as KuramotoProblem.sample_initial_state of a whole batch
     one = _core(theta_dist=theta_dist, seed=9)
     one.reset()
     gen = new_generator(9)
@@ -113,7 +113,7 @@ def test_divergence_and_truncation():
 
 
 def test_next_step_autoreset():
-    core = EpisodeCore(KuramotoNetwork(**CFG, max_steps=2, seed=1), (B,), autoreset=True)
+    core = EpisodeCore(KuramotoProblem(**CFG, max_steps=2, seed=1), (B,), autoreset=True)
     core.reset()
     u = torch.ones(B, N, dtype=torch.float64)
     core.step(u)

@@ -7,7 +7,7 @@ import torch
 
 from kuramoto_env import edge_list, make_graph, neighbour_table, validate_graph
 from kuramoto_env.graphs import LaplacianPinv, laplacian
-from kuramoto_env.network import KuramotoNetwork
+from kuramoto_env.problem import KuramotoProblem
 
 
 @pytest.mark.parametrize(
@@ -58,7 +58,7 @@ def test_bad_weights_and_disconnected():
     with pytest.raises(ValueError, match="disconnected"):
         validate_graph(two, require_connected=True)
     with pytest.raises(ValueError, match="disconnected"):
-        KuramotoNetwork(n_agents=4, topology=two)
+        KuramotoProblem(n_agents=4, topology=two)
 
 
 def test_make_graph_argument_errors():
@@ -187,7 +187,7 @@ def test_sparse_pseudo_inverse_matches_dense(graph, method, probe_iters):
 
 
 def test_network_beyond_the_dense_size_builds_no_dense_matrix():
-    net = KuramotoNetwork(n_agents=1600, topology="square_lattice")
+    net = KuramotoProblem(n_agents=1600, topology="square_lattice")
     omega = net.sample_omega((2,), torch.Generator().manual_seed(0))
     kc = net.critical_coupling(omega)
     assert net._lap_pinv.method in ("cg", "lu") and net._lap_pinv._pinv is None

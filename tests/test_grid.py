@@ -14,9 +14,9 @@ from pettingzoo.test import parallel_api_test
 import kuramoto_env
 from kuramoto_env import ConfigError, KuramotoConfig
 from kuramoto_env.episode import EpisodeCore
-from kuramoto_env.network import KuramotoNetwork
 from kuramoto_env.physics import electrical_power, swing_storage
 from kuramoto_env.power_grid import GRID_CASES, GRID_PARAMS, grid_from_pandapower, load_grid
+from kuramoto_env.problem import KuramotoProblem
 from kuramoto_env.registration import (
     GRID_GYM_IDS,
     GRID_PETTINGZOO_IDS,
@@ -128,7 +128,7 @@ def test_config_checks():
 
 
 def test_network_constants_and_the_operating_point_at_rest():
-    net = KuramotoNetwork(grid="case39", dtype="float64", **GRID_TASK)
+    net = KuramotoProblem(grid="case39", dtype="float64", **GRID_TASK)
     grid = net.grid
     assert net.n_agents == 10 and net.edges.n_edges == 90
     core = EpisodeCore(net)
@@ -148,7 +148,7 @@ def test_network_constants_and_the_operating_point_at_rest():
 
 def test_droop_makes_the_storage_decrease_along_env_trajectories():
     """u = -k y with k > 0 on the swing plant: dS/dt = -y^T (D + k) y <= 0 (RK4, small dt)."""
-    net = KuramotoNetwork(grid="case39", dtype="float64", **{**GRID_TASK, "dt": 0.01})
+    net = KuramotoProblem(grid="case39", dtype="float64", **{**GRID_TASK, "dt": 0.01})
     core = EpisodeCore(net, batch_shape=(8,))
     core.reset(seed=0)
     s_prev = swing_storage(core.theta, core.x, net.theta_star, net.edges, net.inertia)
@@ -219,7 +219,7 @@ def test_torchrl_env_specs_and_front_ends_agree():
 
 def test_comm_threshold_sets_a_sparser_communication_graph():
     cfg = KuramotoConfig(grid="case118", grid_params={"comm_threshold": 0.2}, **GRID_TASK)
-    net = KuramotoNetwork(cfg)
+    net = KuramotoProblem(cfg)
     assert net.graph.number_of_edges() == 54 * 53 // 2
     assert nx.is_connected(net.comm_graph)
     assert net.comm_graph.number_of_edges() < 200
@@ -291,7 +291,7 @@ def test_published_machine_data_of_case39():
     np.testing.assert_allclose(p, grid.power, atol=1e-12)
     assert not np.allclose(grid.coupling, uniform.coupling)
     cfg = KuramotoConfig(grid="case39", grid_params={"machine_data": "published"}, **GRID_TASK)
-    np.testing.assert_allclose(KuramotoNetwork(cfg).inertia.numpy(), grid.inertia)
+    np.testing.assert_allclose(KuramotoProblem(cfg).inertia.numpy(), grid.inertia)
 
 
 def test_published_bundle_equals_pandapower():

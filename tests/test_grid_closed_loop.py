@@ -9,8 +9,8 @@ for random and large weights alike.
 import pytest
 import torch
 
-from kuramoto_env.network import KuramotoNetwork
 from kuramoto_env.physics import rk4_step, swing_rhs, swing_storage
+from kuramoto_env.problem import KuramotoProblem
 from kuramoto_env.registration import GRID_TASK
 from ph_policy import PortHamiltonianController
 
@@ -18,7 +18,7 @@ F64 = torch.float64
 
 
 def _loop(seed, init_scale):
-    net = KuramotoNetwork(grid="case39", dtype="float64", **GRID_TASK)
+    net = KuramotoProblem(grid="case39", dtype="float64", **GRID_TASK)
     ctrl = PortHamiltonianController(
         net.comm_graph, seed=seed, init_scale=init_scale, dtype=F64
     ).requires_grad_(False)

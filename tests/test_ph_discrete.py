@@ -151,7 +151,7 @@ FAST_CASES += [("logcosh", 3, 0.5)]  # n = 3: the batched linalg.solve instead o
 def test_fast_step_equals_the_reference_solver(ham, n, dt):
     """Same solution (to the tolerance) and the same implicit-function gradient, for every input."""
     from ph_policy.discrete import reference_step
-    from ph_policy.discrete_fused import dg_kind
+    from ph_policy.discrete_affine import dg_kind
 
     ctrl = random_controller("er8", ham, seed=4, scale=1.0, state_dim=n, input_dim=2)
     assert dg_kind(ctrl) is not None
@@ -179,7 +179,7 @@ def test_fast_step_equals_the_reference_solver(ham, n, dt):
 def test_divided_difference_slopes_are_its_derivatives():
     """q equals the Hamiltonian's divided difference and q_z, q_z0 its partial derivatives, on
     every branch: h = 0 exactly, |h| below the series threshold, the near and the far formula."""
-    from ph_policy.discrete_fused import divided_difference, quotient, slope_first
+    from ph_policy.discrete_affine import divided_difference, quotient, slope_first
     from ph_policy.hamiltonians import log_cosh, log_cosh_divided_difference
 
     z0 = torch.tensor([0.3, -1.2, 2.0, 0.7, -0.4, 5.0, 0.0], dtype=torch.float64)

@@ -24,8 +24,8 @@ from ph_policy import (
 )
 from ph_policy.controller import graph_from_record
 from ph_policy.discrete import discrete_gradient_step, reference_step
-from ph_policy.discrete_fused import dg_kind
-from ph_policy.fused import fused_kind
+from ph_policy.discrete_affine import dg_kind
+from ph_policy.euler_step import fused_kind
 
 F64 = torch.float64
 Shared = SharedPortHamiltonianController

@@ -8,7 +8,6 @@ from scipy.integrate import solve_ivp
 
 from kuramoto_env import critical_coupling, edge_list, make_graph, order_parameter, stage_cost
 from kuramoto_env.graphs import EdgeList
-from kuramoto_env.network import KuramotoNetwork
 from kuramoto_env.physics import (
     disagreement,
     edge_diff,
@@ -19,6 +18,7 @@ from kuramoto_env.physics import (
     plant_step_and_cost,
     second_order_rhs,
 )
+from kuramoto_env.problem import KuramotoProblem
 
 F64 = torch.float64
 
@@ -163,7 +163,7 @@ def test_order_parameter_matches_paper_formula():
 
 
 def test_large_constant_gain_synchronises():
-    net = KuramotoNetwork(n_agents=16, topology="square_lattice", dtype="float64")
+    net = KuramotoProblem(n_agents=16, topology="square_lattice", dtype="float64")
     gen = torch.Generator().manual_seed(0)
     omega = net.sample_omega((), gen)
     coupling = net.coupling_over_n(omega)
@@ -213,7 +213,7 @@ def test_critical_coupling_complete_graph_and_batched():
     omega = np.random.default_rng(0).normal(0, 0.2, 8)
     # complete graph: L^+ omega = (omega - mean) / N, so K_c = max - min
     assert critical_coupling(g, omega) == pytest.approx(np.ptp(omega), rel=1e-10)
-    net = KuramotoNetwork(n_agents=8, topology="watts_strogatz", graph_params={"k": 2})
+    net = KuramotoProblem(n_agents=8, topology="watts_strogatz", graph_params={"k": 2})
     om = torch.as_tensor(np.random.default_rng(1).normal(0, 0.2, (3, 8)))
     batched = net.critical_coupling(om)
     for i in range(3):

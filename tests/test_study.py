@@ -205,7 +205,7 @@ def test_a_failed_discrete_gradient_solve_is_recorded_and_reported(
     def no_fused(*args, **kwargs):
         raise direct_fused.NotConverged("forced")
 
-    import train.fused_rollout as direct_fused
+    import train.loop_adjoint as direct_fused
     import train.rollout as rollout_module
 
     monkeypatch.setattr(ph_discrete, "_dg_step", failing)

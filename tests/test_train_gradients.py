@@ -7,7 +7,7 @@ import torch
 from ph_policy import DistributedGRU
 from train.config import ConfigError, TrainConfig
 from train.direct import build_problem, make_policy, rollout
-from train.fused_rollout import segment_bounds
+from train.loop_adjoint import segment_bounds
 from train.rollout import adjoint_rollout, closed_loop_rollout
 
 SMALL = TrainConfig().replace(
@@ -209,7 +209,7 @@ def test_fused_discrete_gradient_rollout_equals_the_step_by_step_loop(amplitude)
 def test_fused_discrete_gradient_rollout_falls_back_when_a_solve_fails(monkeypatch):
     """A step whose Newton solve fails sends the rollout to the step-by-step path (which halves
     the period); a failure is simulated on the fused path's solver only."""
-    import train.fused_rollout as fr
+    import train.loop_adjoint as fr
 
     cfg = SMALL.replace(controller_step="discrete_gradient")
     problem = build_problem(cfg)

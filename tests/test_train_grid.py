@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import ph_policy
-from kuramoto_env import KuramotoConfig, KuramotoNetwork
+from kuramoto_env import KuramotoConfig, KuramotoProblem
 from kuramoto_env.physics import plant_step
 from train import direct
 from train import grid as G
@@ -142,7 +142,7 @@ def test_direct_trainer_on_the_swing_plant_decreases_the_cost():
         fine_check=False,
     )
     problem = direct.build_problem(cfg)
-    net = KuramotoNetwork(env)
+    net = KuramotoProblem(env)
     torch.testing.assert_close(problem.omega, torch.tensor(net.grid.power, dtype=torch.float32))
     assert problem.coupling == 1.0 and math.isnan(problem.k_c)
     _, metrics = direct.train(cfg, progress=False)

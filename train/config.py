@@ -26,6 +26,8 @@ from typing import Any, Literal, get_args
 
 from kuramoto_env import ConfigError, KuramotoConfig
 from kuramoto_env.config import _is_int, _is_real
+from ph_policy.controller import AlphaBound
+from ph_policy.hamiltonians import Hamiltonian
 
 __all__ = [
     "ConfigError",
@@ -44,8 +46,6 @@ __all__ = [
 ]
 
 PolicyName = Literal["ph", "centralised_mlp", "distributed_mlp", "gru", "shared_ph"]
-Hamiltonian = Literal["logcosh", "quadratic"]
-AlphaBound = Literal["schur", "collatz", "exact"]
 ControllerStep = Literal["euler", "rk4", "discrete_gradient"]
 Gradient = Literal["bptt", "adjoint"]
 LrSchedule = Literal["constant", "cosine"]
@@ -125,7 +125,8 @@ class PolicyConfig:
     state_dim: int = 2
     """State size per sub-controller (the paper: 2)."""
     hamiltonian: Hamiltonian = "logcosh"
-    """pH Hamiltonian: ``logcosh`` (eq. hamiltonian_example) or ``quadratic``."""
+    """pH Hamiltonian: ``logcosh`` (eq. hamiltonian_example), ``quadratic`` or ``mlp`` (a small
+    network per agent, ``ph_policy.hamiltonians.MLPHamiltonian``; no bias or amplitude)."""
     alpha_bound: AlphaBound = "schur"
     """pH bound of ``lambda_max(G G^T)`` in ``alpha``: ``schur``, ``collatz`` (tighter) or ``exact``."""
     bias: bool = True

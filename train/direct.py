@@ -1,7 +1,7 @@
 r"""Direct differentiable training of a closed-loop policy on a Kuramoto network.
 
 Reads top to bottom: :func:`build_problem` (the network of ``cfg.env`` and both sets of initial
-conditions, through :class:`kuramoto_env.KuramotoNetwork`) -> :func:`make_policy` -> :func:`train`
+conditions, through :class:`kuramoto_env.KuramotoProblem`) -> :func:`make_policy` -> :func:`train`
 (Adam on the cost of eq. (opt_prob), gradients by backpropagation through
 :func:`train.rollout.closed_loop_rollout` or by the adjoint method) -> :func:`evaluate` (the numbers
 of ``metrics.json``).
@@ -35,7 +35,7 @@ import torch
 from torch import Tensor, nn
 
 import ph_policy
-from kuramoto_env import KuramotoConfig, KuramotoNetwork, new_generator
+from kuramoto_env import KuramotoConfig, KuramotoProblem, new_generator
 from kuramoto_env.graphs import EdgeList
 from kuramoto_env.physics import order_parameter
 
@@ -93,7 +93,7 @@ class Problem:
     """Everything fixed by the configuration: the network and both sets of initial conditions.
 
     Attributes:
-        network: the :class:`~kuramoto_env.KuramotoNetwork` of :func:`train.config.run_env_config`.
+        network: the :class:`~kuramoto_env.KuramotoProblem` of :func:`train.config.run_env_config`.
         graph: the coupling graph; ``comm_graph`` the communication graph (the policy's pattern).
         edges: the coupling graph's :class:`EdgeList` on the run's device and dtype.
         omega: ``(N,)`` natural frequencies (device and dtype of the run).
@@ -107,7 +107,7 @@ class Problem:
             and ``k_c`` is NaN); ``None`` for the Kuramoto plants.
     """
 
-    network: KuramotoNetwork
+    network: KuramotoProblem
     graph: nx.Graph
     comm_graph: nx.Graph
     edges: EdgeList
@@ -127,7 +127,7 @@ class Problem:
 def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | None = None):
     """The network of ``run_env_config(cfg)``, ``omega``, ``K`` and the sets of initial conditions.
 
-    The initial conditions come from :meth:`kuramoto_env.KuramotoNetwork.sample_initial_state`,
+    The initial conditions come from :meth:`kuramoto_env.KuramotoProblem.sample_initial_state`,
     the law every env of this configuration draws from: the training set continues the generator
     of ``seed`` after ``omega``, the held-out set is the first draw of ``test_seed``'s generator
     and the validation set (``n_val > 0``) the first draw of ``val_seed``'s.
@@ -137,7 +137,7 @@ def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | 
     drawn around the operating point ``theta*``.
     """
     env = run_env_config(cfg)
-    network = KuramotoNetwork(env)
+    network = KuramotoProblem(env)
     gen = new_generator(cfg.seed)
     if network.grid is not None:
         omega64 = network.sample_omega((), gen)  # P; the generator is not used
@@ -203,8 +203,7 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
             state_dim=cfg.state_dim,
             epsilon=cfg.epsilon,
             hamiltonian=cfg.hamiltonian,
-            hamiltonian_kwargs={"bias": cfg.bias}
-            | ({"amplitude": cfg.amplitude} if cfg.amplitude else {}),
+            hamiltonian_kwargs=_hamiltonian_kwargs(cfg),
             alpha_bound=cfg.alpha_bound,
             init_scale=cfg.init_scale,
             **kw,
@@ -214,6 +213,13 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
     if cfg.policy == "distributed_mlp":
         return ph_policy.DistributedMLP(graph, hidden=cfg.hidden, **kw)
     return ph_policy.DistributedGRU(graph, hidden=cfg.hidden, **kw)
+
+
+def _hamiltonian_kwargs(cfg: TrainConfig) -> dict:
+    """The Hamiltonian's keyword arguments: the bias and amplitude of the affine ones (none for mlp)."""
+    if cfg.hamiltonian == "mlp":
+        return {}
+    return {"bias": cfg.bias} | ({"amplitude": cfg.amplitude} if cfg.amplitude else {})
 
 
 def rollout(

@@ -48,11 +48,11 @@ import torch
 from torch import Tensor, nn
 
 import ph_policy
-from kuramoto_env import KuramotoConfig, KuramotoNetwork, new_generator
+from kuramoto_env import KuramotoConfig, KuramotoProblem, new_generator
 from kuramoto_env.config import GRID_EVENTS
-from kuramoto_env.network import draw_grid_event
 from kuramoto_env.physics import plant_step, swing_storage
 from kuramoto_env.power_grid import MACHINE_DATA
+from kuramoto_env.problem import draw_grid_event
 from ph_policy.analysis import l2_gain, theorem2_bound
 
 from .rollout import Rollout, closed_loop_rollout, policy_step
@@ -279,7 +279,7 @@ class GridProblem:
     """The task's plant: network, ``P``, ``M``, ``D``, ``theta*`` (float64) and its edge list."""
 
     task: GridTask
-    network: KuramotoNetwork
+    network: KuramotoProblem
 
     @property
     def grid(self):
@@ -299,7 +299,7 @@ class GridProblem:
 
 def build(task: GridTask) -> GridProblem:
     """The plant of ``task`` (float64, CPU)."""
-    return GridProblem(task, KuramotoNetwork(task.env_config()))
+    return GridProblem(task, KuramotoProblem(task.env_config()))
 
 
 def draw_conditions(problem: GridProblem, split: str, seed: int = 0) -> Conditions:

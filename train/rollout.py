@@ -39,11 +39,11 @@ Memory of backpropagation: autograd keeps every step's edge-sized terms (``|E| x
 the plant step, ``O(|E| B n_steps)`` in all. The cost's disagreement term keeps only the per-node
 trajectory (:func:`kuramoto_env.physics.disagreement`, a closed-form backward pass). With
 ``segments = S > 1`` (gradient checkpointing over time) the rollout is cut into ``S`` segments of
-consecutive steps (:func:`train.fused_rollout.segment_bounds`); the forward pass keeps only the
+consecutive steps (:func:`train.loop_adjoint.segment_bounds`); the forward pass keeps only the
 states at the segment boundaries and the per-node trajectory, and the backward pass recomputes one
 segment's forward at a time, so the edge-sized terms of one segment are alive at once:
 ``O(|E| B n_steps / S)`` plus ``S`` boundary states, for about one more forward pass of time. The
-fused Euler loop does this inside its discrete adjoint (:mod:`train.fused_rollout`), the generic
+fused Euler loop does this inside its discrete adjoint (:mod:`train.loop_adjoint`), the generic
 loop through :func:`torch.utils.checkpoint.checkpoint` (non-reentrant). The gradients are those
 of plain backpropagation, up to the order of the sums.
 """
@@ -57,6 +57,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
 
+from kuramoto_env.choices import COST_SIGNALS
 from kuramoto_env.graphs import EdgeList
 from kuramoto_env.physics import (
     disagreement,
@@ -67,7 +68,7 @@ from kuramoto_env.physics import (
 )
 from ph_policy import DistributedGRU, plant_gain
 
-from .fused_rollout import (
+from .loop_adjoint import (
     NotConverged,
     can_fuse,
     can_fuse_dg,
@@ -82,12 +83,7 @@ __all__ = [
     "adjoint_rollout",
     "policy_step",
     "is_discrete_time",
-    "COST_ON",
 ]
-
-COST_ON = ("frequency", "phase", "deviation")
-"""The signal of the cost and of ``r``: the vocabulary of ``kuramoto_env.KuramotoConfig.cost_on``
-(``"deviation"``: ``sum_i x_i^2``, the swing plant's frequency-deviation cost)."""
 
 
 @dataclass
@@ -147,8 +143,8 @@ def _structure(policy: nn.Module):
 
 
 def _check_cost_on(cost_on: str) -> None:
-    if cost_on not in COST_ON:
-        raise ValueError(f"unknown cost_on {cost_on!r}; choose one of {COST_ON}")
+    if cost_on not in COST_SIGNALS:
+        raise ValueError(f"unknown cost_on {cost_on!r}; choose one of {COST_SIGNALS}")
 
 
 def closed_loop_rollout(
@@ -196,10 +192,10 @@ def closed_loop_rollout(
             (``sum_i x_i^2``, the swing plant's; module docstring).
         record: keep the whole trajectory (for evaluation and figures) instead of the last state.
         policy_method: the policy's step method (see :func:`policy_step`); default ``method``.
-        fused: run the loop through :func:`train.fused_rollout.ph_euler_rollout` (Euler
-            controller step) or :func:`train.fused_rollout.ph_dg_rollout` (discrete-gradient
-            step, without ``segments``) when it applies (:func:`~train.fused_rollout.can_fuse`,
-            :func:`~train.fused_rollout.can_fuse_dg`): the same loop, discrete-adjoint gradients
+        fused: run the loop through :func:`train.loop_adjoint.ph_euler_rollout` (Euler
+            controller step) or :func:`train.loop_adjoint.ph_dg_rollout` (discrete-gradient
+            step, without ``segments``) when it applies (:func:`~train.loop_adjoint.can_fuse`,
+            :func:`~train.loop_adjoint.can_fuse_dg`): the same loop, discrete-adjoint gradients
             in one autograd node. ``False`` forces the generic step-by-step path.
         segments: ``> 1``: gradient checkpointing over this many time segments (module docstring;
             at most ``n_steps`` are used): memory of one segment's edge-sized terms instead of all
@@ -244,7 +240,7 @@ def closed_loop_rollout(
     if plant_substeps > 1 and torch.is_grad_enabled() and len(bounds) > 2:
         raise ValueError("plant_substeps > 1 cannot be combined with segments > 1 (checkpointing)")
     if fused and len(bounds) == 2 and can_fuse_dg(policy, plant, method, policy_method, coupling):
-        # The discrete-gradient loop as one autograd node (train.fused_rollout); a step whose
+        # The discrete-gradient loop as one autograd node (train.loop_adjoint); a step whose
         # solve fails sends the rollout to the step-by-step path, which halves that period.
         try:
             signals = ph_dg_rollout(policy, theta0, x0, edges, coupling, dt, n_steps, structure)
@@ -255,7 +251,7 @@ def closed_loop_rollout(
         theta_all, x_all, u_all = signals
     elif fused and can_fuse(policy, plant, method, policy_method, coupling):
         # The same loop and numbers as below, differentiated by the discrete adjoint in one
-        # autograd node (train.fused_rollout); without autograd it also sums the disagreement
+        # autograd node (train.loop_adjoint); without autograd it also sums the disagreement
         # from the plant's edge differences (bitwise that of _disagreement below).
         of = {"frequency": "x", "phase": "theta"}.get(cost_on)
         out = ph_euler_rollout(

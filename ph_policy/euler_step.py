@@ -59,6 +59,7 @@ __all__ = [
     "parameter_grads",
     "to_agent_major",
     "from_agent_major",
+    "sum_into",
 ]
 
 FUSED_KINDS = ("logcosh", "quadratic")
@@ -88,7 +89,7 @@ def from_agent_major(v: Tensor, batch_shape) -> Tensor:
     return v.transpose(0, 1).reshape(*batch_shape, *v.shape[::2])
 
 
-def _sum_into(values: Tensor, index: Tensor, n_agents: int) -> Tensor:
+def sum_into(values: Tensor, index: Tensor, n_agents: int) -> Tensor:
     """``out[i] = sum_{e : index[e] = i} values[e]`` along the leading (edge -> agent) dimension."""
     out = values.new_zeros((n_agents, *values.shape[1:]))
     return out.index_add_(0, index, values)

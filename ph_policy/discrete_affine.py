@@ -60,7 +60,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from .fused import BlockOps, _sum_into, from_agent_major, structure_ops, to_agent_major
+from .euler_step import BlockOps, from_agent_major, structure_ops, sum_into, to_agent_major
 from .hamiltonians import LogCoshHamiltonian, QuadraticHamiltonian, log_cosh
 
 __all__ = [
@@ -378,10 +378,10 @@ def _backtrack(pr, it, direction, merit, done, good):
 def block_ops(
     g: Tensor, row: Tensor, col: Tensor, n_agents: int, structure=None
 ) -> BlockOps | None:
-    """The sparse products with ``G`` (:class:`~ph_policy.fused.BlockOps`) for ``m = 1``, else ``None``.
+    """The sparse products with ``G`` (:class:`~ph_policy.euler_step.BlockOps`) for ``m = 1``, else ``None``.
 
     ``structure``: the controller's ``PHStructure`` of ``g``, whose cached products are returned
-    (:func:`~ph_policy.fused.structure_ops`); ``None``: built here.
+    (:func:`~ph_policy.euler_step.structure_ops`); ``None``: built here.
     """
     if g.shape[-1] != 1:
         return None
@@ -398,7 +398,7 @@ def injection(y: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int, ops
     ops = block_ops(g, row, col, n_agents) if ops is None else ops
     if ops is not None:
         return ops.inj(y[..., 0].contiguous())
-    return _sum_into(torch.bmm(y.index_select(0, col), g.transpose(-1, -2)), row, n_agents)
+    return sum_into(torch.bmm(y.index_select(0, col), g.transpose(-1, -2)), row, n_agents)
 
 
 def output(gbar: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int, ops=None) -> Tensor:
@@ -406,7 +406,7 @@ def output(gbar: Tensor, g: Tensor, row: Tensor, col: Tensor, n_agents: int, ops
     ops = block_ops(g, row, col, n_agents) if ops is None else ops
     if ops is not None:
         return ops.out(gbar).unsqueeze(-1)
-    return _sum_into(torch.bmm(gbar.index_select(0, row), g), col, n_agents)
+    return sum_into(torch.bmm(gbar.index_select(0, row), g), col, n_agents)
 
 
 def pullback(q: Tensor, k: Tensor, s: Tensor | None) -> Tensor:

@@ -4,10 +4,10 @@ import pytest
 import torch
 
 from kuramoto_env import edge_list, make_graph
-from kuramoto_env.fused import reverse_edges, second_order_euler
 from kuramoto_env.physics import euler_step, second_order_rhs
+from kuramoto_env.second_order_euler import reverse_edges, second_order_euler
 from ph_policy import PortHamiltonianController
-from ph_policy.fused import AffineEulerStep
+from ph_policy.euler_step import AffineEulerStep
 
 F64 = torch.float64
 
@@ -51,8 +51,8 @@ def test_plant_values_and_gradients(weighted):
 
 @pytest.mark.parametrize("weighted", [False, True])
 def test_plant_step_into_reused_buffers_is_bitwise_the_plain_step(weighted):
-    from kuramoto_env.fused import EdgeBuffers, euler_forward
     from kuramoto_env.physics import edge_sin2, sin2_of_differences
+    from kuramoto_env.second_order_euler import EdgeBuffers, euler_forward
 
     g = _graph()
     if weighted:
@@ -136,7 +136,7 @@ def test_controller_values_and_gradients(hamiltonian, kwargs, scale):
 
 @pytest.mark.parametrize("hamiltonian,kwargs", [c for c in HAMILTONIAN_CASES if c[1]["bias"]])
 def test_fused_rollout_matches_generic_rollout(hamiltonian, kwargs):
-    from train.fused_rollout import can_fuse
+    from train.loop_adjoint import can_fuse
     from train.rollout import closed_loop_rollout
 
     g = _graph()
@@ -182,7 +182,7 @@ def test_fused_rollout_matches_generic_rollout(hamiltonian, kwargs):
 
 def test_fused_rollout_without_gradients_keeps_no_per_step_terms(monkeypatch):
     # Evaluation runs under no_grad: the same numbers, but no edge terms kept for a backward.
-    from train import fused_rollout
+    from train import loop_adjoint as fused_rollout
     from train.rollout import closed_loop_rollout
 
     g = _graph()
@@ -245,7 +245,7 @@ def test_loop_summed_disagreement_is_bitwise_that_of_the_trajectory(
 
 def test_block_operators_equal_the_dense_G():
     """The CSR products of BlockOps are G^T a, G y and the per-block sum a_row b_col of dense G."""
-    from ph_policy.fused import BlockOps, structure_ops
+    from ph_policy.euler_step import BlockOps, structure_ops
 
     ctrl = PortHamiltonianController(_graph(n=9), state_dim=3, seed=1, dtype=F64)
     n_agents, n, m = ctrl.n_agents, 3, 4

@@ -5,9 +5,10 @@ overhead: autograd records and replays a few dozen small nodes per step. :func:`
 runs the same loop as :func:`train.rollout.closed_loop_rollout` (same order of operations, same
 numbers) with the packages' fused step functions and differentiates it by the *discrete adjoint*:
 the backward pass walks the steps in reverse with the closed-form vector-Jacobian products of
-:func:`kuramoto_env.fused.euler_vjp` (plant) and :func:`ph_policy.fused.euler_vjp` (controller),
-and forms the parameter cotangents once, for all steps together
-(:func:`ph_policy.fused.parameter_grads` over the stacked time dimension). That is exact
+:func:`kuramoto_env.second_order_euler.euler_vjp` (plant) and
+:func:`ph_policy.euler_step.euler_vjp` (controller), and forms the parameter cotangents once,
+for all steps together (:func:`ph_policy.euler_step.parameter_grads` over the stacked time
+dimension). That is exact
 backpropagation through the discretised rollout, not an approximation; a test compares it with the
 generic autograd path. Nothing of the plant or the controller is re-implemented here: this module
 only sequences the packages' functions.
@@ -40,12 +41,12 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from kuramoto_env import fused as plant_fused
+from kuramoto_env import second_order_euler as plant_fused
 from kuramoto_env.graphs import EdgeList
 from kuramoto_env.physics import edge_diff, sin2_of_differences
 from ph_policy import PortHamiltonianController
-from ph_policy import discrete_fused as policy_dg
-from ph_policy import fused as policy_fused
+from ph_policy import discrete_affine as policy_dg
+from ph_policy import euler_step as policy_fused
 from ph_policy.discrete import default_tol, record_step
 
 __all__ = [
@@ -174,7 +175,7 @@ class _Stage:
     """Collects the disagreement of every state after the first from the plant's differences.
 
     The plant's step from state ``k`` gathers the differences of ``theta_k`` and ``x_k``
-    (:func:`kuramoto_env.fused.euler_forward`'s saved terms); the sum of state ``k >= 1`` is
+    (:func:`kuramoto_env.second_order_euler.euler_forward`'s saved terms); the sum of state ``k >= 1`` is
     formed from them, that of the last state from its own differences (:meth:`close`).
     """
 
@@ -317,7 +318,7 @@ def _steps(theta, x, xi, n, params, consts, signals, step_terms, stage=None, wor
     ``signals``: lists ``(thetas, xs, gains)`` that receive the states and gains, or ``None``;
     ``step_terms``: lists ``(c_saved, p_saved)`` that receive each step's terms for the adjoint
     (controller, plant), or ``(None, None)``; ``stage``: a :class:`_Stage` fed with every plant
-    step's terms, or ``None``; ``work``: the plant's :class:`~kuramoto_env.fused.EdgeBuffers`
+    step's terms, or ``None``; ``work``: the plant's :class:`~kuramoto_env.second_order_euler.EdgeBuffers`
     (without autograd), or ``None``.
     """
     jr, g, k, b, log_amp = params
@@ -390,10 +391,10 @@ def ph_dg_rollout(
     """The closed loop with the discrete-gradient controller step, as one autograd node.
 
     Same loop, equation, solver and tolerance as :func:`train.rollout.closed_loop_rollout` with
-    ``policy_method="discrete_gradient"`` (the solver of :mod:`ph_policy.discrete_fused`); the
+    ``policy_method="discrete_gradient"`` (the solver of :mod:`ph_policy.discrete_affine`); the
     backward is the adjoint recursion of the module docstring with the controller's
-    implicit-function vector-Jacobian product (:func:`ph_policy.discrete_fused.dg_vjp`) and the
-    parameter cotangents formed once for all steps (:func:`~ph_policy.discrete_fused.dg_parameter_grads`).
+    implicit-function vector-Jacobian product (:func:`ph_policy.discrete_affine.dg_vjp`) and the
+    parameter cotangents formed once for all steps (:func:`~ph_policy.discrete_affine.dg_parameter_grads`).
     Returns ``(thetas, xs, gains)`` like :func:`ph_euler_rollout`; ``policy.step_info`` is the last
     step's solver report.
 

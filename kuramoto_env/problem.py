@@ -1,19 +1,19 @@
 r"""One Kuramoto network: graphs, edge lists, coupling, initial conditions, and the physics step.
 
-:class:`KuramotoNetwork` is the single core that the PettingZoo, Gymnasium and TorchRL front-ends
+:class:`KuramotoProblem` is the single core that the PettingZoo, Gymnasium and TorchRL front-ends
 (and the trainers) share. It holds only constants of the network (graphs, edge list, neighbour
 table, the Laplacian's pseudo-inverse for ``K_c``: :class:`~kuramoto_env.graphs.LaplacianPinv`);
 the dynamic quantities (``theta``, ``x``, ``omega``, ``K``) are tensors of any batch shape
 ``(*B, N)`` that its methods take and return, so one object serves one network or a batch of ``B``
 independent networks on the same graph.
 
-Everything dynamic goes through :mod:`kuramoto_env.physics`: :meth:`KuramotoNetwork.step` is
+Everything dynamic goes through :mod:`kuramoto_env.physics`: :meth:`KuramotoProblem.step` is
 :func:`~kuramoto_env.physics.plant_step` (eq. (kuramoto) or eq. (passive_kuramoto)), the reward is
 built from :func:`~kuramoto_env.physics.edge_sin2` (the stage cost of eq. (opt_prob)).
 
 With a power grid (``config.grid``, ``plant="swing"``) the network is the grid reduced to its
 generator buses (:func:`~kuramoto_env.power_grid.load_grid`): the coupling graph carries ``K_ij``,
-:attr:`KuramotoNetwork.grid` holds the model, ``omega`` carries the injections ``P`` (fixed, never
+:attr:`KuramotoProblem.grid` holds the model, ``omega`` carries the injections ``P`` (fixed, never
 drawn), the coupling factor is 1, and initial conditions are drawn around the operating point.
 """
 
@@ -28,7 +28,7 @@ from .graphs import LaplacianPinv, edge_list, make_graph, neighbour_table, valid
 from .physics import edge_sin2, order_parameter, plant_step, plant_step_and_cost
 from .power_grid import GridModel, load_grid
 
-__all__ = ["KuramotoNetwork", "new_generator", "entropy_seed", "draw_grid_event"]
+__all__ = ["KuramotoProblem", "new_generator", "entropy_seed", "draw_grid_event"]
 
 
 def entropy_seed() -> int:
@@ -48,7 +48,7 @@ def new_generator(seed: int | None) -> torch.Generator:
     return gen
 
 
-class KuramotoNetwork:
+class KuramotoProblem:
     """The constants of a Kuramoto network and the pure functions the environments call.
 
     Shapes: plant signals are ``(*B, N)``; observations ``(*B, N, obs_dim)``; per-network scalars
