@@ -12,7 +12,7 @@ from typing import Literal, get_args
 __all__ = [
     "Topology",
     "TOPOLOGIES",
-    "Plant",
+    "PlantKind",
     "PLANTS",
     "Integrator",
     "INTEGRATORS",
@@ -36,10 +36,10 @@ Topology = Literal["complete", "erdos_renyi", "square_lattice", "watts_strogatz"
 """Named coupling and communication graphs (``kuramoto_env.graphs.make_graph``)."""
 TOPOLOGIES: tuple[str, ...] = get_args(Topology)
 
-Plant = Literal["first_order", "second_order", "swing"]
+PlantKind = Literal["first_order", "second_order", "swing"]
 """The plants of ``kuramoto_env.physics``: eq. (kuramoto), eq. (passive_kuramoto), the swing
 equation of a power grid."""
-PLANTS: tuple[str, ...] = get_args(Plant)
+PLANTS: tuple[str, ...] = get_args(PlantKind)
 
 Integrator = Literal["euler", "rk4"]
 """The plant's integrator over one sampling period (the input held)."""
@@ -54,8 +54,9 @@ GridCase = Literal["case9", "case39", "case118"]
 """The bundled IEEE test cases of the swing plant (``kuramoto_env.power_grid``)."""
 GRID_CASE_NAMES: tuple[str, ...] = get_args(GridCase)
 
-GridEvent = Literal["none", "trip", "load"]
-"""The disturbance a grid env draws at every reset (``KuramotoConfig.grid_event``)."""
+GridEvent = Literal["none", "trip", "load", "fluctuation"]
+"""The disturbance a grid env draws at every reset (``KuramotoConfig.grid_event``,
+:mod:`kuramoto_env.events`)."""
 GRID_EVENTS: tuple[str, ...] = get_args(GridEvent)
 
 MachineData = Literal["uniform", "published"]

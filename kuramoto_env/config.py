@@ -34,7 +34,7 @@ from .choices import (
     GridCase,
     GridEvent,
     Integrator,
-    Plant,
+    PlantKind,
     RewardMode,
     ThetaDist,
     Topology,
@@ -82,7 +82,7 @@ class KuramotoConfig:
     comm_graph_params: dict[str, Any] = field(default_factory=dict)
     """Parameters of ``comm_topology`` (as ``graph_params``)."""
 
-    plant: Plant = "second_order"
+    plant: PlantKind = "second_order"
     """``"second_order"`` (eq. (passive_kuramoto), the paper's plant), ``"first_order"``
     (eq. (kuramoto)) or ``"swing"`` (the swing equation of a power grid, with ``grid``)."""
 
@@ -95,17 +95,26 @@ class KuramotoConfig:
 
     grid_event: GridEvent = "none"
     """A disturbance every network of a grid draws at each reset and keeps for the episode, added
-    to its injections ``P`` (so to ``omega``): ``"trip"``, one machine, uniform over those with
-    ``P_g > 0``, loses its mechanical power (``P_i - P_g,i``; it stays connected with its
-    inertia); ``"load"``, a load step of ``U(load_step_low, load_step_high)`` p.u. at a uniformly
-    drawn machine's bus. ``"none"``: the injections of the power flow. Drawn before the initial
-    state, in the order of ``train.grid.draw_conditions`` (``docs/grids.md``)."""
+    to the power balance of one machine (:mod:`kuramoto_env.events`): ``"trip"``, one machine,
+    uniform over those with ``P_g > 0``, loses its mechanical power ``P_g,i`` (it stays connected
+    with its inertia); ``"load"``, a load step of ``U(load_step_low, load_step_high)`` p.u. at a
+    uniformly drawn machine's bus; ``"fluctuation"``, a sinusoidal load of amplitude
+    ``U(load_step_low, load_step_high)`` p.u., frequency ``U(fluctuation_hz_low,
+    fluctuation_hz_high)`` Hz and a uniform phase at a uniformly drawn machine's bus, sampled at
+    every step. ``"none"``: the injections of the power flow."""
 
     load_step_low: float = 1.0
-    """Smallest load step of ``grid_event="load"`` (p.u. of the system base)."""
+    """Smallest load step of ``grid_event="load"`` (amplitude of ``"fluctuation"``; p.u. of the
+    system base)."""
 
     load_step_high: float = 5.0
-    """Largest load step of ``grid_event="load"`` (p.u.)."""
+    """Largest load step of ``grid_event="load"`` (amplitude of ``"fluctuation"``; p.u.)."""
+
+    fluctuation_hz_low: float = 0.2
+    """Lowest frequency of ``grid_event="fluctuation"`` (Hz)."""
+
+    fluctuation_hz_high: float = 2.0
+    """Highest frequency of ``grid_event="fluctuation"`` (Hz)."""
 
     grid_params: dict[str, Any] = field(default_factory=dict)
     """Parameters of the grid model: ``inertia_h`` (s, default 5), ``damping_d`` (p.u., default 2),
@@ -362,6 +371,8 @@ class KuramotoConfig:
             "coupling",
             "load_step_low",
             "load_step_high",
+            "fluctuation_hz_low",
+            "fluctuation_hz_high",
         ):
             value = getattr(self, name)
             if value is not None:
@@ -376,6 +387,11 @@ class KuramotoConfig:
         if not (_is_real(low) and _is_real(high) and 0 < low <= high < math.inf):
             raise ConfigError(
                 f"need 0 < load_step_low <= load_step_high (finite), got {low!r}, {high!r}"
+            )
+        low, high = self.fluctuation_hz_low, self.fluctuation_hz_high
+        if not (_is_real(low) and _is_real(high) and 0 < low <= high < math.inf):
+            raise ConfigError(
+                f"need 0 < fluctuation_hz_low <= fluctuation_hz_high (finite), got {low!r}, {high!r}"
             )
         if grid is None:
             if self.plant == "swing":

@@ -17,11 +17,12 @@ global RNG) and then cast and moved, in this order:
 1. ``seed(s)``: a new generator ``new_generator(s)``, then ``omega (*B, N)`` for every network
    (nothing with ``omega_seed``: the fixed ``omega``);
 2. a reset of ``k`` networks (all ``B`` by default; batch order): a new ``omega (k, N)`` if
-   ``resample_omega`` (with a grid's ``grid_event``: the event, which sets ``omega = P + w``),
-   then ``theta(0) (k, N)``, then ``x(0) (k, N)`` (also for the first-order
-   plant, whose ``x(0)`` is then ``omega``), the law of
-   :meth:`~kuramoto_env.KuramotoProblem.draw_initial_state` (shapes ``(N,)`` for batch shape
-   ``()``); reset options replace drawn values, they never change what is drawn;
+   ``resample_omega``, then :meth:`~kuramoto_env.KuramotoProblem.draw_conditions`: a grid's
+   ``grid_event`` (held for the episode as a disturbance of the power balance,
+   :mod:`kuramoto_env.events`), ``theta(0) (k, N)``, ``x(0) (k, N)`` (also for the first-order
+   plant, whose ``x(0)`` is then ``omega``) and a fluctuation's frequency and phase (shapes
+   ``(N,)`` for batch shape ``()``); reset options replace drawn values, they never change what
+   is drawn;
 3. a step in which at least one network moves, if ``noise_std > 0``: the disturbance
    ``w (*B, N)``.
 
@@ -45,6 +46,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .events import fluctuation
 from .problem import KuramotoProblem, new_generator
 
 __all__ = ["EpisodeCore", "StepOutput", "RESET_OPTIONS"]
@@ -115,6 +117,8 @@ class EpisodeCore:
         omega: natural frequencies ``(*B, N)`` in the network's dtype.
         coupling: ``K / N`` of each network, ``(*B, 1)``, from the float64 ``omega``.
         theta, x: the state ``(*B, N)`` of the stateful front-ends (``None`` before a reset).
+        event_w: a grid event's disturbance ``(*B, N)`` (the amplitude of a fluctuation), or
+            ``None``; ``event_freq``, ``event_phase``: ``(*B,)`` of a fluctuation, or ``None``.
         steps: ``(*B,)`` int64, steps since each network's reset.
     """
 
@@ -138,6 +142,9 @@ class EpisodeCore:
         self.coupling = torch.zeros((*batch_shape, 1), dtype=dtype, device=dev)
         self.theta: Tensor | None = None
         self.x: Tensor | None = None
+        self.event_w: Tensor | None = None
+        self.event_freq: Tensor | None = None
+        self.event_phase: Tensor | None = None
         self.steps = torch.zeros(batch_shape, dtype=torch.int64, device=dev)
         self._pending = torch.zeros(batch_shape, dtype=torch.bool, device=dev)
         self._r_history: list[tuple[list[float], list[float]]] = [
@@ -193,13 +200,7 @@ class EpisodeCore:
             zeros = self.omega.new_zeros(self.omega.shape)
             return (zeros if theta is None else theta), (zeros if x is None else x)
         shape = (len(index),) if self.batch_shape else ()
-        if cfg.grid_event != "none":  # a grid's event: drawn at every reset, held
-            omega64 = net.sample_event_omega(shape, self.generator)
-        elif cfg.resample_omega:
-            omega64 = net.sample_omega(shape, self.generator)
-        else:
-            omega64 = None
-        theta64, x64 = net.draw_initial_state(shape, self.generator)
+        omega64 = net.sample_omega(shape, self.generator) if cfg.resample_omega else None
         if "omega" in given:
             omega_rows = self._rows(given["omega"], index)
             self._set_omega(index, omega_rows.detach().to(device="cpu", dtype=torch.float64))
@@ -208,17 +209,32 @@ class EpisodeCore:
             if omega64 is not None:
                 self._set_omega(index, omega64.reshape(len(index), -1))
             omega_rows = self._rows(self.omega, index)
+        # the event (a grid's), then theta(0) and x(0) (x(0) = omega for the first-order plant)
+        cond = net.draw_conditions(shape, self.generator, omega_rows.reshape(*shape, -1))
+        if cond.w is not None:
+            self._set_event(index, cond)
         if "theta" in given:
             theta_rows = net.to_physics(self._rows(given["theta"], index))
         else:
-            theta_rows = net.to_physics(theta64.reshape(len(index), -1))
+            theta_rows = net.to_physics(cond.theta0.reshape(len(index), -1))
         if "x" in given:
             x_rows = net.to_physics(self._rows(given["x"], index))
-        elif cfg.plant == "first_order":
-            x_rows = omega_rows
         else:
-            x_rows = net.to_physics(x64.reshape(len(index), -1))
+            x_rows = net.to_physics(cond.x0.reshape(len(index), -1))
         return self._put(theta, index, theta_rows), self._put(x, index, x_rows)
+
+    def disturbance(self, steps: Tensor) -> Tensor | None:
+        """The event's disturbance of the step from ``steps`` (``(*B,)`` steps since each reset).
+
+        ``None`` without an event; the held ``w (*B, N)`` of a trip or load step; a fluctuation
+        sampled at ``t = steps dt`` (:func:`~kuramoto_env.events.fluctuation`).
+        """
+        if self.event_w is None:
+            return None
+        if self.event_freq is None or self.event_phase is None:
+            return self.event_w
+        t = self.net.config.dt * steps.to(self.event_w.dtype)
+        return fluctuation(self.event_w, self.event_freq, self.event_phase, t)
 
     def noise(self) -> Tensor | None:
         """The disturbance of one step, ``w (*B, N)`` (``None`` without noise)."""
@@ -249,6 +265,9 @@ class EpisodeCore:
         w = self.noise() if draw_noise else None
         if w is None and net.config.noise_std > 0:
             w = torch.zeros_like(theta)  # no draw: nothing moves in this step
+        event = self.disturbance(steps)
+        if event is not None:
+            w = event if w is None else event + w
         theta, x, reward = net.step_and_reward(theta, x, u, self.omega, self.coupling, w=w)
         bad = net.diverged(theta, x)
         steps = steps + 1
@@ -396,6 +415,27 @@ class EpisodeCore:
         out = rows.new_zeros(shape) if base is None else base.clone()
         out.view(self.size, -1)[index] = rows
         return out
+
+    def _set_event(self, index: list[int], cond) -> None:
+        """The event of networks ``index`` from their drawn conditions (float64, CPU)."""
+        net = self.net
+        rows = len(index)
+
+        def put(base: Tensor | None, value: Tensor) -> Tensor:
+            value = net.to_physics(value.reshape(rows, -1))
+            if base is None:
+                base = value.new_zeros((*self.batch_shape, value.shape[-1]))
+            out = self._put(base, index, value)
+            return out
+
+        self.event_w = put(self.event_w, cond.w)
+        if cond.freq_hz is not None:
+            self.event_freq = put(
+                None if self.event_freq is None else self.event_freq[..., None], cond.freq_hz
+            )[..., 0]
+            self.event_phase = put(
+                None if self.event_phase is None else self.event_phase[..., None], cond.phase
+            )[..., 0]
 
     def _set_omega(self, index: list[int], omega64: Tensor) -> None:
         """``omega (len(index), N)`` (float64) for networks ``index``; their ``K`` recomputed."""

@@ -19,16 +19,20 @@ drawn), the coupling factor is 1, and initial conditions are drawn around the op
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from torch import Tensor
 
 from .config import KuramotoConfig
+from .events import Conditions, draw_event
 from .graphs import LaplacianPinv, edge_list, make_graph, neighbour_table, validate_graph
 from .physics import edge_sin2, order_parameter, plant_step, plant_step_and_cost
+from .plant import Plant
 from .power_grid import GridModel, load_grid
 
-__all__ = ["KuramotoProblem", "new_generator", "entropy_seed", "draw_grid_event"]
+__all__ = ["KuramotoProblem", "new_generator", "entropy_seed"]
 
 
 def entropy_seed() -> int:
@@ -186,22 +190,6 @@ class KuramotoProblem:
             return self._fixed_omega.expand(shape).clone()
         return self.config.omega_std * torch.randn(shape, generator=generator, dtype=torch.float64)
 
-    def sample_event_omega(
-        self, batch_shape: tuple[int, ...], generator: torch.Generator
-    ) -> Tensor:
-        """The injections ``P + w`` under one drawn ``config.grid_event`` per network, float64, CPU.
-
-        ``(*batch_shape, N)``; the law of :func:`draw_grid_event` with ``load_step_low`` and
-        ``load_step_high``.
-        """
-        cfg, grid = self.config, self.grid
-        if grid is None or cfg.grid_event == "none":
-            raise ValueError("sample_event_omega needs a grid and a grid_event")
-        _, w = draw_grid_event(
-            grid, cfg.grid_event, batch_shape, generator, cfg.load_step_low, cfg.load_step_high
-        )
-        return torch.tensor(grid.power, dtype=torch.float64) + w
-
     def to_physics(self, value: Tensor) -> Tensor:
         """``value`` on the network's device in its dtype."""
         return value.to(device=self.device, dtype=self.dtype)
@@ -254,6 +242,53 @@ class KuramotoProblem:
                 raise ValueError("the first-order plant needs omega to set x(0) = omega")
             x = omega.detach().to(device="cpu", dtype=torch.float64).expand(x.shape).clone()
         return self.to_physics(theta), self.to_physics(x)
+
+    def draw_conditions(
+        self,
+        batch_shape: tuple[int, ...],
+        generator: torch.Generator,
+        omega: Tensor | None = None,
+    ) -> Conditions:
+        """Initial conditions and, on a grid, their events: float64 on the CPU.
+
+        The draw order of :mod:`kuramoto_env.events`: the event (``config.grid_event``), then
+        :meth:`draw_initial_state`, then a fluctuation's frequencies and phases. For the
+        first-order plant ``x0`` is ``omega`` (which must then be given, ``(*batch_shape, N)``
+        or ``(N,)``). Cast with :meth:`Conditions.to` for the physics.
+        """
+        cfg, grid = self.config, self.grid
+        event = cfg.grid_event if grid is not None else "none"
+        machine = w = freq = phase = None
+        if event != "none":
+            low, high = cfg.load_step_low, cfg.load_step_high
+            machine, w = draw_event(grid, event, batch_shape, generator, low, high)
+        theta, x = self.draw_initial_state(batch_shape, generator)
+        if event == "fluctuation":
+            draw = torch.rand((2, *batch_shape), generator=generator, dtype=torch.float64)
+            lo, hi = cfg.fluctuation_hz_low, cfg.fluctuation_hz_high
+            freq, phase = lo + (hi - lo) * draw[0], 2 * math.pi * draw[1]
+        if cfg.plant == "first_order":
+            if omega is None:
+                raise ValueError("the first-order plant needs omega to set x(0) = omega")
+            x = omega.detach().to(device="cpu", dtype=torch.float64).expand(x.shape).clone()
+        return Conditions(theta, x, w, machine, freq, phase)
+
+    def plant(self, omega: Tensor, coupling_over_n: float | Tensor) -> Plant:
+        """The :class:`~kuramoto_env.plant.Plant` of networks with ``omega`` and ``K / N``.
+
+        ``omega`` and ``coupling_over_n`` as the physics takes them (:meth:`to_physics`,
+        :meth:`coupling_over_n`); the configured plant and integrator; the grid's ``M`` and ``D``.
+        """
+        cfg = self.config
+        return Plant(
+            cfg.plant,
+            self.edges,
+            omega,
+            coupling_over_n,
+            cfg.integrator,
+            self.inertia,
+            self.damping,
+        )
 
     # ------------------------------------------------------------------ the step
     def step(
@@ -417,34 +452,3 @@ class KuramotoProblem:
     def order_parameter(z: Tensor) -> Tensor:
         """``r(z)`` over the last dimension (:func:`~kuramoto_env.physics.order_parameter`)."""
         return order_parameter(z)
-
-
-def draw_grid_event(
-    grid: GridModel,
-    event: str,
-    batch_shape: tuple[int, ...],
-    generator: torch.Generator,
-    load_low: float = 1.0,
-    load_high: float = 5.0,
-) -> tuple[Tensor, Tensor]:
-    """One event per network of a grid: ``(machine (*batch_shape,), w (*batch_shape, N))``, float64.
-
-    ``"trip"``: the machine uniform over those with ``P_g > 0``, ``w_i = -P_g,i``; ``"load"``: the
-    machine uniform over all, then the step ``U(load_low, load_high)``, ``w_i = -step`` (p.u.).
-    Drawn from ``generator`` (CPU) in that order. The envs' ``grid_event`` and the grid tasks'
-    conditions (``train.grid.draw_conditions``) both draw with it.
-    """
-    n_agents = len(grid.power)
-    if event == "trip":
-        produced = torch.tensor(grid.machine_power, dtype=torch.float64)
-        producers = torch.nonzero(produced > 0).squeeze(-1)
-        machine = producers[torch.randint(len(producers), batch_shape, generator=generator)]
-        size = produced[machine]
-    elif event == "load":
-        machine = torch.randint(n_agents, batch_shape, generator=generator)
-        draw = torch.rand(batch_shape, generator=generator, dtype=torch.float64)
-        size = load_low + (load_high - load_low) * draw
-    else:
-        raise ValueError(f"event must be 'trip' or 'load', got {event!r}")
-    w = -size[..., None] * torch.nn.functional.one_hot(machine, n_agents)
-    return machine, w

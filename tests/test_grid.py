@@ -239,12 +239,13 @@ def test_env_events_follow_the_grid_tasks_law(event):
     state = env.reset()["state"]
     n = problem.n_agents
     assert torch.equal(state[:, :n], cond.theta0) and torch.equal(state[:, n:], cond.x0)
-    # the event, held as omega = P + w
-    torch.testing.assert_close(env.omega, problem.power + cond.w, rtol=0, atol=0)
+    # the event, held as a disturbance of the power balance; omega stays the injections P
+    torch.testing.assert_close(env.core.event_w, cond.w, rtol=0, atol=0)
+    torch.testing.assert_close(env.omega, problem.power.expand_as(cond.w), rtol=0, atol=0)
     # every reset draws a new event; the physics sees it: the mean frequency falls
-    first = env.omega.clone()
+    first = env.core.event_w.clone()
     td = env.reset()
-    assert not torch.equal(env.omega, first)
+    assert not torch.equal(env.core.event_w, first)
     for _ in range(10):
         td["agents", "action"] = torch.zeros(task.n_train, n, 1, dtype=torch.float64)
         td = env.step(td)["next"]

@@ -50,9 +50,9 @@ from torch import Tensor, nn
 import ph_policy
 from kuramoto_env import KuramotoConfig, KuramotoProblem, new_generator
 from kuramoto_env.config import GRID_EVENTS
+from kuramoto_env.events import draw_event as draw_grid_event
 from kuramoto_env.physics import plant_step, swing_storage
 from kuramoto_env.power_grid import MACHINE_DATA
-from kuramoto_env.problem import draw_grid_event
 from ph_policy.analysis import l2_gain, theorem2_bound
 
 from .rollout import Rollout, closed_loop_rollout, policy_step
