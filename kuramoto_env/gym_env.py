@@ -1,6 +1,6 @@
 """Gymnasium views of a Kuramoto network: one centralised agent, single or natively batched.
 
-``gym.make("KuramotoSync-v0")`` gives :class:`KuramotoGymEnv`; ``gym.make_vec("KuramotoSync-v0",
+``gym.make("kuramoto/sync-v0")`` gives :class:`KuramotoGymEnv`; ``gym.make_vec("kuramoto/sync-v0",
 num_envs=B, vectorization_mode="vector_entry_point")`` gives :class:`KuramotoVectorEnv`, which steps
 ``B`` networks as one batch of tensors. Both truncate episodes themselves after ``max_steps``
 (default 29; ``gym.make(..., max_steps=50)`` gives 50-step episodes). Both are thin adapters over
@@ -52,10 +52,11 @@ def _check_action(action: Any, shape: tuple[int, ...], low: float, high: float) 
 
 
 class KuramotoGymEnv(gym.Env):
-    r"""Centralised single-agent view of one Kuramoto network (``KuramotoSync-v0``).
+    r"""Centralised single-agent view of one Kuramoto network (``gym.make("kuramoto/<task>")``).
 
-    The grid tasks ``GridFrequency{9,39,118}-v0`` are this env with the swing plant on a power grid
-    (``docs/grids.md``): the action is then the power injected at every generator bus.
+    Every task of :mod:`kuramoto_env.tasks` is this env with the task's configuration; on the grid
+    tasks (``kuramoto/grid39-trip-v1``, ...) the plant is the swing equation of a power grid
+    (``docs/grids.md``) and the action is the power injected at every generator bus.
 
     ==============  ===================================================================
     Action          ``Box(action_low, action_high, (N,), float32)``: all gains ``u``;
@@ -262,5 +263,5 @@ class KuramotoVectorEnv(VectorEnv):
 def make_vector_env(
     num_envs: int = 1, max_episode_steps: int | None = None, **kwargs: Any
 ) -> KuramotoVectorEnv:
-    """Vector entry point of ``KuramotoSync-v0`` (``gym.make_vec(..., "vector_entry_point")``)."""
+    """Vector entry point of every ``kuramoto/<task>`` id (``gym.make_vec(..., "vector_entry_point")``)."""
     return KuramotoVectorEnv(num_envs=num_envs, max_episode_steps=max_episode_steps, **kwargs)

@@ -1,8 +1,8 @@
 """PettingZoo environments: every oscillator of a Kuramoto network is an agent.
 
-:func:`kuramoto_env.parallel_env` (or ``pettingzoo.make("parallel", "kuramoto_sync_v0")``) returns a
+:func:`kuramoto_env.parallel_env` (or ``pettingzoo.make("parallel", "kuramoto/sync-v0")``) returns a
 :class:`KuramotoParallelEnv`; :func:`kuramoto_env.env` (or ``pettingzoo.make("aec",
-"kuramoto_sync_v0")``) the same env in PettingZoo's AEC (agent-by-agent) API.
+"kuramoto/sync-v0")``) the same env in PettingZoo's AEC (agent-by-agent) API.
 """
 
 from __future__ import annotations
@@ -45,9 +45,10 @@ class KuramotoParallelEnv(ParallelEnv):
 
     Dynamics: paper eq. (passive_kuramoto) (second-order plant, default) or eq. (kuramoto), stepped
     by :mod:`kuramoto_env.physics` with the gain held over each period ``dt``. A positive gain is
-    attractive (synchronising). With ``plant="swing", grid=...`` (ids ``grid_frequency{9,39,118}_v0``)
-    the network is a power grid reduced to its generator buses, one agent per bus, and the action is
-    the power ``u_i`` injected at machine ``i`` (p.u.; ``docs/grids.md``).
+    attractive (synchronising). With ``plant="swing", grid=...`` (the grid tasks,
+    ``kuramoto/grid39-trip-v1``, ...) the network is a power grid reduced to its generator buses,
+    one agent per bus, and the action is the power ``u_i`` injected at machine ``i`` (p.u.;
+    ``docs/grids.md``).
 
     ==================  ===========================================================================
     Agents              ``oscillator_0 .. oscillator_{N-1}``
@@ -78,7 +79,7 @@ class KuramotoParallelEnv(ParallelEnv):
     """
 
     metadata = {
-        "name": "kuramoto_sync_v0",
+        "name": "kuramoto/sync-v0",
         "render_modes": list(RENDER_MODES),
         "render_fps": 10,
         "is_parallelizable": True,

@@ -60,6 +60,8 @@ class KuramotoProblem:
 
     Args:
         config: a :class:`KuramotoConfig`; keyword arguments override its fields (or build one).
+        task: the name of a registered task (:mod:`kuramoto_env.tasks`) whose configuration to
+            start from when no ``config`` is given (what the registered env ids pass).
         **overrides: configuration fields (unknown keys raise :class:`~kuramoto_env.ConfigError`).
 
     Attributes:
@@ -76,7 +78,14 @@ class KuramotoProblem:
         theta_star: the grid's operating point ``(N,)`` in ``dtype`` (else ``None``).
     """
 
-    def __init__(self, config: KuramotoConfig | None = None, **overrides) -> None:
+    def __init__(
+        self, config: KuramotoConfig | None = None, task: str | None = None, **overrides
+    ) -> None:
+        if task is not None:
+            from .tasks import get_task  # the registry builds problems: imported on use
+
+            task_config = get_task(task).env
+            config = task_config if config is None else config
         if config is None:
             config = KuramotoConfig.from_kwargs(**overrides)
         elif overrides:

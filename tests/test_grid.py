@@ -17,15 +17,10 @@ from kuramoto_env.episode import EpisodeCore
 from kuramoto_env.physics import electrical_power, swing_storage
 from kuramoto_env.power_grid import GRID_CASES, GRID_PARAMS, grid_from_pandapower, load_grid
 from kuramoto_env.problem import KuramotoProblem
-from kuramoto_env.registration import (
-    GRID_GYM_IDS,
-    GRID_PETTINGZOO_IDS,
-    GRID_TASK,
-    GRID_TRIP_GYM_IDS,
-    GRID_TRIP_PETTINGZOO_IDS,
-)
+from kuramoto_env.tasks import TASKS, get_task
 
 F64 = torch.float64
+GRID39 = get_task("grid39-v0").env  # the swing plant on case39 without an event
 
 
 @pytest.mark.parametrize("case", list(GRID_CASES))
@@ -128,7 +123,7 @@ def test_config_checks():
 
 
 def test_network_constants_and_the_operating_point_at_rest():
-    net = KuramotoProblem(grid="case39", dtype="float64", **GRID_TASK)
+    net = KuramotoProblem(GRID39, dtype="float64")
     grid = net.grid
     assert net.n_agents == 10 and net.edges.n_edges == 90
     core = EpisodeCore(net)
@@ -143,12 +138,12 @@ def test_network_constants_and_the_operating_point_at_rest():
     assert torch.allclose(electrical_power(net.theta_star, net.edges), torch.tensor(grid.power))
     # initial conditions are drawn around theta*
     core.reset(seed=3)
-    assert float((core.theta - net.theta_star).abs().max()) < 10 * GRID_TASK["theta_scale"]
+    assert float((core.theta - net.theta_star).abs().max()) < 10 * GRID39.theta_scale
 
 
 def test_droop_makes_the_storage_decrease_along_env_trajectories():
     """u = -k y with k > 0 on the swing plant: dS/dt = -y^T (D + k) y <= 0 (RK4, small dt)."""
-    net = KuramotoProblem(grid="case39", dtype="float64", **{**GRID_TASK, "dt": 0.01})
+    net = KuramotoProblem(GRID39, dtype="float64", dt=0.01)
     core = EpisodeCore(net, batch_shape=(8,))
     core.reset(seed=0)
     s_prev = swing_storage(core.theta, core.x, net.theta_star, net.edges, net.inertia)
@@ -169,15 +164,15 @@ def _start(net):
 
 
 def test_registered_ids_and_checkers():
-    env = gym.make("GridFrequency9-v0")
+    env = gym.make("kuramoto/grid9-v0")
     assert env.unwrapped.config.grid == "case9" and env.unwrapped.config.plant == "swing"
     check_env(env.unwrapped, skip_render_check=True)
-    assert set(GRID_GYM_IDS.values()) <= set(gym.registry)
-    par = pettingzoo.make("parallel", GRID_PETTINGZOO_IDS["case39"])
+    assert {t.env_id for t in TASKS.values()} <= set(gym.registry)
+    par = pettingzoo.make("parallel", "kuramoto/grid39-v0")
     assert len(par.possible_agents) == 10
     with pytest.warns(UserWarning, match="ignored"):
         parallel_api_test(par, num_cycles=30)
-    aec = pettingzoo.make("aec", GRID_PETTINGZOO_IDS["case9"], max_steps=5)
+    aec = pettingzoo.make("aec", "kuramoto/grid9-v0", max_steps=5)
     aec.reset(seed=0)
     for _agent in aec.agent_iter():
         _, _, term, trunc, _ = aec.last()
@@ -189,14 +184,14 @@ def test_torchrl_env_specs_and_front_ends_agree():
 
     from kuramoto_env.torchrl import KuramotoTorchEnv
 
-    cfg = KuramotoConfig(grid="case39", seed=5, **{**GRID_TASK, "max_steps": 12})
+    cfg = GRID39.replace(seed=5, max_steps=12)
     trl = KuramotoTorchEnv(num_envs=2, config=cfg)
     check_env_specs(trl)
     # the same initial conditions and actions give the same states in every front-end
     rng = np.random.default_rng(0)
     actions = rng.uniform(-2, 2, (12, 2, 10)).astype(np.float32)
     vec = gym.make_vec(
-        "GridFrequency39-v0", num_envs=2, vectorization_mode="vector_entry_point", config=cfg
+        "kuramoto/grid39-v0", num_envs=2, vectorization_mode="vector_entry_point", config=cfg
     )
     vec.reset(seed=5)
     start = vec.unwrapped.state()
@@ -218,7 +213,7 @@ def test_torchrl_env_specs_and_front_ends_agree():
 
 
 def test_comm_threshold_sets_a_sparser_communication_graph():
-    cfg = KuramotoConfig(grid="case118", grid_params={"comm_threshold": 0.2}, **GRID_TASK)
+    cfg = get_task("grid118-v0").env.replace(grid_params={"comm_threshold": 0.2})
     net = KuramotoProblem(cfg)
     assert net.graph.number_of_edges() == 54 * 53 // 2
     assert nx.is_connected(net.comm_graph)
@@ -255,13 +250,13 @@ def test_env_events_follow_the_grid_tasks_law(event):
 def test_registered_trip_ids_are_the_trip_tasks():
     from train import grid as G
 
-    for case, gym_id in GRID_TRIP_GYM_IDS.items():
-        env = gym.make(gym_id)
+    for case in ("case39", "case118"):
+        name = f"grid{case[4:]}-trip-v1"
+        env = gym.make(f"kuramoto/{name}")
         cfg = env.unwrapped.config
-        task = G.get_task(f"grid{case[4:]}-trip-v1")
-        assert cfg == task.env_config(seed=cfg.seed)
-    check_env(gym.make("GridTrip39-v0").unwrapped, skip_render_check=True)
-    par = pettingzoo.make("parallel", GRID_TRIP_PETTINGZOO_IDS["case39"], max_steps=8)
+        assert cfg == G.get_task(name).env_config(seed=None)
+    check_env(gym.make("kuramoto/grid39-trip-v1").unwrapped, skip_render_check=True)
+    par = pettingzoo.make("parallel", "kuramoto/grid39-trip-v1", max_steps=8)
     with pytest.warns(UserWarning, match="ignored"):
         parallel_api_test(par, num_cycles=8)
 
@@ -291,7 +286,7 @@ def test_published_machine_data_of_case39():
     p = (grid.coupling * np.sin(grid.theta_star[:, None] - grid.theta_star[None, :])).sum(1)
     np.testing.assert_allclose(p, grid.power, atol=1e-12)
     assert not np.allclose(grid.coupling, uniform.coupling)
-    cfg = KuramotoConfig(grid="case39", grid_params={"machine_data": "published"}, **GRID_TASK)
+    cfg = GRID39.replace(grid_params={"machine_data": "published"})
     np.testing.assert_allclose(KuramotoProblem(cfg).inertia.numpy(), grid.inertia)
 
 
@@ -311,4 +306,4 @@ def test_machine_data_errors():
     with pytest.raises(ValueError, match="machine_data must be 'uniform' or 'published'"):
         load_grid("case39", machine_data="athay")
     with pytest.raises(ConfigError, match="machine_data"):
-        KuramotoConfig(grid="case39", grid_params={"machine_data": 1}, **GRID_TASK)
+        GRID39.replace(grid_params={"machine_data": 1})

@@ -11,14 +11,14 @@ import torch
 
 from kuramoto_env.physics import rk4_step, swing_rhs, swing_storage
 from kuramoto_env.problem import KuramotoProblem
-from kuramoto_env.registration import GRID_TASK
+from kuramoto_env.tasks import get_task
 from ph_policy import PortHamiltonianController
 
 F64 = torch.float64
 
 
 def _loop(seed, init_scale):
-    net = KuramotoProblem(grid="case39", dtype="float64", **GRID_TASK)
+    net = KuramotoProblem(get_task("grid39-v0").env, dtype="float64")
     ctrl = PortHamiltonianController(
         net.comm_graph, seed=seed, init_scale=init_scale, dtype=F64
     ).requires_grad_(False)

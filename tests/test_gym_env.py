@@ -7,7 +7,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
-import kuramoto_env  # registers KuramotoSync-v0
+import kuramoto_env  # registers kuramoto/sync-v0
 from kuramoto_env.gym_env import KuramotoGymEnv, KuramotoVectorEnv
 
 SMALL = {"n_agents": 6, "topology": "watts_strogatz", "graph_params": {"k": 2, "p": 0.0}}
@@ -32,7 +32,7 @@ def _episode_length(env, action, limit=200):
 
 
 def test_registry_make_and_episode_limit():
-    env = gym.make("kuramoto_env:KuramotoSync-v0", n_agents=4)
+    env = gym.make("kuramoto_env:kuramoto/sync-v0", n_agents=4)
     # the env truncates itself after max_steps (29 by default): no TimeLimit from the registry
     assert env.spec.max_episode_steps is None and env.unwrapped.config.max_steps == 29
     assert env.action_space.shape == (4,)
@@ -41,11 +41,11 @@ def test_registry_make_and_episode_limit():
 
 
 def test_make_max_steps_sets_the_episode_length():
-    env = gym.make("KuramotoSync-v0", n_agents=4, max_steps=50)
+    env = gym.make("kuramoto/sync-v0", n_agents=4, max_steps=50)
     assert _episode_length(env, np.ones(4, np.float32)) == 50
     for kwargs in ({"max_steps": 50}, {"max_episode_steps": 50}):
         venv = gym.make_vec(
-            "KuramotoSync-v0",
+            "kuramoto/sync-v0",
             num_envs=2,
             vectorization_mode="vector_entry_point",
             n_agents=4,
@@ -69,7 +69,7 @@ def test_bad_actions():
 
 def test_make_vec_is_native_and_batched():
     venv = gym.make_vec(
-        "KuramotoSync-v0", num_envs=3, vectorization_mode="vector_entry_point", n_agents=4
+        "kuramoto/sync-v0", num_envs=3, vectorization_mode="vector_entry_point", n_agents=4
     )
     assert isinstance(venv, KuramotoVectorEnv)
     assert venv.observation_space.shape == (3, 4, venv.network.obs_dim)
@@ -135,17 +135,17 @@ def test_make_without_import_registers_through_module_prefix(monkeypatch):
     # as in a fresh process: the package not imported yet and the id not registered
     for name in [m for m in sys.modules if m == "kuramoto_env" or m.startswith("kuramoto_env.")]:
         monkeypatch.delitem(sys.modules, name)
-    monkeypatch.delitem(gym.registry, "KuramotoSync-v0")
-    env = gym.make("kuramoto_env:KuramotoSync-v0", n_agents=4)
-    assert "kuramoto_env" in sys.modules and "KuramotoSync-v0" in gym.registry
+    monkeypatch.delitem(gym.registry, "kuramoto/sync-v0")
+    env = gym.make("kuramoto_env:kuramoto/sync-v0", n_agents=4)
+    assert "kuramoto_env" in sys.modules and "kuramoto/sync-v0" in gym.registry
     assert env.unwrapped.config.max_steps == 29
 
 
 def test_vector_env_seeding_against_sync_mode():
     """Documented: one generator for the batch (sync mode seeds sub-env i with seed + i)."""
     cfg = dict(SMALL, noise_std=0.01, max_steps=3)
-    native = gym.make_vec("KuramotoSync-v0", 3, vectorization_mode="vector_entry_point", **cfg)
-    sync = gym.make_vec("KuramotoSync-v0", 3, vectorization_mode="sync", **cfg)
+    native = gym.make_vec("kuramoto/sync-v0", 3, vectorization_mode="vector_entry_point", **cfg)
+    sync = gym.make_vec("kuramoto/sync-v0", 3, vectorization_mode="sync", **cfg)
     native.reset(seed=5)
     sync.reset(seed=5)
     # sync: sub-env i is the single env seeded 5 + i
@@ -165,8 +165,8 @@ def test_vector_env_seeding_against_sync_mode():
 def test_one_network_vector_env_is_the_sync_vector_env():
     """B = 1: the same numbers as a sync vector env, autoresets, noise and infos included."""
     cfg = dict(SMALL, noise_std=0.01, max_steps=3)
-    native = gym.make_vec("KuramotoSync-v0", 1, vectorization_mode="vector_entry_point", **cfg)
-    sync = gym.make_vec("KuramotoSync-v0", 1, vectorization_mode="sync", **cfg)
+    native = gym.make_vec("kuramoto/sync-v0", 1, vectorization_mode="vector_entry_point", **cfg)
+    sync = gym.make_vec("kuramoto/sync-v0", 1, vectorization_mode="sync", **cfg)
     outs = [env.reset(seed=2) for env in (native, sync)]
     rng = np.random.default_rng(0)
     for _ in range(8):

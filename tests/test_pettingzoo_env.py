@@ -71,8 +71,8 @@ def _play_aec(env, action):
 
 
 def test_aec_registry_steps_the_parallel_env():
-    env = pettingzoo.make("aec", "kuramoto_sync_v0", n_agents=4, max_cycles=3)
-    assert env.unwrapped.metadata["name"] == "kuramoto_sync_v0"
+    env = pettingzoo.make("aec", "kuramoto/sync-v0", n_agents=4, max_cycles=3)
+    assert env.unwrapped.metadata["name"] == "kuramoto/sync-v0"
     cycles, info = _play_aec(env, np.ones(1, np.float32))
     assert cycles == 3 and 0 <= info["r_phase"] <= 1 and 0 <= info["r_frequency"] <= 1
     # the AEC env steps the network when the last agent has acted: the parallel env's numbers
@@ -269,11 +269,11 @@ def test_rewards_local_and_global_sum_to_minus_stage_cost():
 
 
 def test_registry_and_config_errors():
-    env = pettingzoo.make("parallel", "kuramoto_sync_v0", n_agents=4)
+    env = pettingzoo.make("parallel", "kuramoto/sync-v0", n_agents=4)
     assert env.config.max_steps == 29 and env.config.n_agents == 4
-    env = pettingzoo.make("parallel", "kuramoto_sync_v0", n_agents=4, max_cycles=5)
+    env = pettingzoo.make("parallel", "kuramoto/sync-v0", n_agents=4, max_cycles=5)
     assert env.config.max_steps == 5
-    env = pettingzoo.make("parallel", "kuramoto_sync_v0", n_agents=4, max_steps=50)
+    env = pettingzoo.make("parallel", "kuramoto/sync-v0", n_agents=4, max_steps=50)
     assert env.config.max_steps == 50
     with pytest.raises(ValueError, match="not both"):
         parallel_env(n_agents=4, max_steps=5, max_cycles=6)
