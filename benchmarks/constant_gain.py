@@ -76,16 +76,8 @@ def main() -> None:
             )
     for name, policy in policies:
         with torch.no_grad():
-            train = rollout(cfg, problem, policy, problem.train_theta0, problem.train_x0)
-            test = rollout(
-                cfg,
-                problem,
-                policy,
-                problem.test_theta0,
-                problem.test_x0,
-                n * cfg.hold_factor,
-                record=True,
-            )
+            train = rollout(cfg, problem, policy, problem.train)
+            test = rollout(cfg, problem, policy, problem.test, n * cfg.hold_factor, record=True)
         r = order_parameter(test.x if cfg.env.cost_on == "frequency" else test.theta)
         print(
             f"{cfg.env.topology} {cfg.env.plant} {name}: training cost {float(train.cost):.4g}, "

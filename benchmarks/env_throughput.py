@@ -6,7 +6,7 @@ Measures, for ``N = 64`` agents on this machine (``--n-agents``, ``--topology``)
    the episode ends), in env steps/s and agent-steps/s;
 2. the TorchRL env at ``B = 1024`` networks (``env.step_and_maybe_reset``, i.e. what a collector
    calls, auto-resets included), in agent-steps/s;
-3. the bare physics step at ``B = 1024`` (``kuramoto_env.physics.plant_step`` alone);
+3. the bare physics step at ``B = 1024`` (``kuramoto_env.Plant.step`` alone);
 
 and the ratio of the TorchRL env's time per step to the bare physics step's, and of the TorchRL
 env's agent-steps/s to the PettingZoo API's. Each figure is the best (fastest) of ``--repeats``
@@ -48,7 +48,6 @@ import torch
 from scale import bandwidths, cpu_model, load_average
 
 import kuramoto_env
-from kuramoto_env.physics import plant_step
 from kuramoto_env.torchrl import KuramotoTorchEnv
 
 
@@ -106,13 +105,14 @@ def bench_physics(cfg: dict, batch: int, steps: int):
     coupling = net.coupling_over_n(omega)
     theta, x = net.sample_initial_state((batch,), gen, omega)
     u = torch.ones_like(theta)
-    c = net.config
+    plant = net.plant(net.to_physics(omega), coupling)
+    dt = net.config.dt
     state = {"s": (theta, x)}
 
     def run(k: int) -> None:
         th, xx = state["s"]
         for _ in range(k):
-            th, xx = plant_step(c.plant, th, xx, u, omega, net.edges, coupling, c.dt, c.integrator)
+            th, xx = plant.step(th, xx, u, dt)
         state["s"] = (th, xx)
 
     def run_no_grad(k: int) -> None:

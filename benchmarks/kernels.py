@@ -5,12 +5,13 @@ One thread by default, float32, on the ``scale.py`` Erdos-Renyi graph (mean degr
 
 1. ``sin`` / ``cos``: nanoseconds per element of ``torch.sin`` on ``8 x 100,000`` values of
    magnitude about 1, ``1e3`` and ``1e5`` (a diverging loop's phase differences reach the last);
-2. the cost's disagreement (``train.rollout._disagreement``) on a ``(30, 1, N)`` trajectory, ms per
-   step, in chunks of ``2^24`` and of ``2^20`` edge terms (``train.rollout.STAGE_CHUNK``; the numbers
+2. the cost's disagreement (``train.closed_loop.stage_disagreement``) on a ``(30, 1, N)``
+   trajectory, ms per step, in chunks of ``2^24`` and of ``2^20`` edge terms
+   (``train.closed_loop.STAGE_CHUNK``; the numbers
    are checked to be bitwise equal);
 3. the controller's sparse product ``G^T a`` (``ph_policy.euler_step.BlockOps.out``'s CSR matrix, ``N x
    2N``, the blocks of the graph's communication pattern) with int64 and with int32 indices;
-4. with ``--profile``: ``torch.profiler`` over the 30 steps of ``train.rollout.closed_loop_rollout``
+4. with ``--profile``: ``torch.profiler`` over the 30 steps of ``train.closed_loop.closed_loop_rollout``
    (the ``scale.py`` closed loop at ``B = 1``), the share of the time of each operation;
 5. the plant's gather ``theta[..., src]`` of ``(B, N)`` phases at ``B = 1`` and ``B = 10``
    (``index_select`` into a new tensor, as the step with autograd does, and into a buffer
@@ -48,7 +49,7 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from scale import cpu_model, erdos_renyi, load_average, process_peak  # noqa: E402
 
-import train.rollout as rollout_module  # noqa: E402
+import train.closed_loop as rollout_module  # noqa: E402
 from kuramoto_env import edge_list, new_generator  # noqa: E402
 from ph_policy.euler_step import BlockOps  # noqa: E402
 from train.config import get_preset  # noqa: E402
@@ -84,8 +85,8 @@ def disagreement_chunks(edges, n: int, repeats: int) -> None:
     try:
         for bits in (24, 20):
             rollout_module.STAGE_CHUNK = 1 << bits
-            ms = best_ms(lambda: rollout_module._disagreement(z, edges), repeats)
-            value = rollout_module._disagreement(z, edges)
+            ms = best_ms(lambda: rollout_module.stage_disagreement(z, edges), repeats)
+            value = rollout_module.stage_disagreement(z, edges)
             same = "" if reference is None else f", bitwise equal: {torch.equal(value, reference)}"
             reference = value if reference is None else reference
             print(f"   chunks of 2^{bits} edge terms: {ms / 30:7.2f} ms per step{same}")
@@ -184,16 +185,21 @@ def incidence_product(edges, n: int, repeats: int) -> None:
         print(f"   B = {batch:>2}, bitwise equal: {same}")
 
 
+def _conditions(problem, batch: int):
+    """``batch`` initial conditions of the problem's law, from a generator seeded 1."""
+    net = problem.problem
+    cond = net.draw_conditions((batch,), new_generator(1), problem.omega64)
+    return cond.to(net.device, net.dtype)
+
+
 def recorded_rollout(cfg, problem, policy) -> None:
-    theta0, x0 = problem.network.sample_initial_state(
-        (10,), new_generator(1), problem.omega.double().cpu()
-    )
+    cond = _conditions(problem, 10)
     timing = {}
 
     def run():
         t = time.perf_counter()
         with torch.no_grad():
-            ro = train_rollout(cfg, problem, policy, theta0, x0, n_steps=60, record=True)
+            ro = train_rollout(cfg, problem, policy, cond, n_steps=60, record=True)
         timing["s"], timing["cost"] = time.perf_counter() - t, float(ro.cost)
 
     peak = process_peak(run)
@@ -205,13 +211,11 @@ def recorded_rollout(cfg, problem, policy) -> None:
 def profile(cfg, problem, policy) -> None:
     from torch.profiler import profile as torch_profile
 
-    theta0, x0 = problem.network.sample_initial_state(
-        (1,), new_generator(1), problem.omega.double().cpu()
-    )
+    cond = _conditions(problem, 1)
 
     def run():
         with torch.no_grad():
-            train_rollout(cfg, problem, policy, theta0, x0, n_steps=30)
+            train_rollout(cfg, problem, policy, cond, n_steps=30)
 
     run()
     with torch_profile() as prof:

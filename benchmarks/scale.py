@@ -24,7 +24,7 @@ unknowingly. Measured, each figure the best of ``--repeats``:
 
 1. set-up: the graph, the network, ``K_c`` (first call), the controller, the baselines'
    neighbourhood table: seconds;
-2. closed-loop rollouts without autograd (``torch.no_grad()``): ``train.rollout.closed_loop_rollout``
+2. closed-loop rollouts without autograd (``torch.no_grad()``): ``train.closed_loop.closed_loop_rollout``
    on its default fused Euler path, ``--steps`` steps, at batch ``B = 1`` and at the batch that
    fills the machine, ``B = clip(round(--fill / |E|), 1, --max-batch)`` (``B |E| ~ 10^7``): time
    per step, network-steps per second, and the time of the loop alone
@@ -91,11 +91,11 @@ import torch
 
 from kuramoto_env import KuramotoProblem, new_generator
 from ph_policy.baselines import neighbourhood_table
+from train.closed_loop import closed_loop_rollout
 from train.config import TrainConfig, get_preset
 from train.direct import build_problem, make_policy
 from train.direct import rollout as train_rollout
 from train.loop_adjoint import ph_euler_rollout
-from train.rollout import closed_loop_rollout
 
 TOPOLOGIES = ("erdos_renyi", "square_lattice")
 
@@ -294,7 +294,7 @@ def make_graph(topology: str, n: int, degree: float, seed: int) -> tuple[nx.Grap
 # --------------------------------------------------------------------------- floor
 def floor_bytes(problem, policy, batch: int) -> int:
     """``F(B)`` of the module docstring, from the tensors of ``problem`` and ``policy``."""
-    s = problem.train_theta0.element_size()
+    s = problem.train.theta0.element_size()
     e, n_agents = problem.edges.n_edges, problem.edges.n_nodes
     e_c, n, m = policy.n_edges, policy.state_dim, policy.input_dim
     with torch.no_grad():
@@ -331,7 +331,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
     t0 = time.perf_counter()
     problem = build_problem(cfg, n_test=1)  # network, K_c (first call), initial conditions
     res["t_problem"] = time.perf_counter() - t0
-    net: KuramotoProblem = problem.network
+    net: KuramotoProblem = problem.problem
     t0 = time.perf_counter()
     net.critical_coupling(problem.omega.double().cpu())
     res["t_kc_again"] = time.perf_counter() - t0
@@ -349,11 +349,12 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
     fill = int(min(args.max_batch, max(1, round(args.fill / res["edges"]))))
     res["rollout"] = []
     for batch in sorted({1, fill}):
-        theta0, x0 = net.sample_initial_state((batch,), gen, problem.omega.double().cpu())
+        cond = net.draw_conditions((batch,), gen, problem.omega64).to(net.device, net.dtype)
+        theta0, x0 = cond.theta0, cond.x0
 
-        def run(theta0=theta0, x0=x0):
+        def run(cond=cond):
             with torch.no_grad():
-                train_rollout(cfg, problem, policy, theta0, x0, n_steps=args.steps)
+                train_rollout(cfg, problem, policy, cond, n_steps=args.steps)
 
         def loop(theta0=theta0, x0=x0):
             with torch.no_grad():
@@ -364,7 +365,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
         best, med = best_time(run, args.repeats, device)
         loop_best, _ = best_time(loop, args.repeats, device)
         with torch.no_grad():
-            x_end = train_rollout(cfg, problem, policy, theta0, x0, n_steps=args.steps).x
+            x_end = train_rollout(cfg, problem, policy, cond, n_steps=args.steps).x
         floor = floor_bytes(problem, policy, batch)
         res["rollout"].append(
             {
@@ -376,7 +377,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
                 "max_abs_x": float(x_end.abs().max()),
             }
         )
-        del theta0, x0
+        del theta0, x0, cond
     if n <= args.train_max_n:
         res["train"] = []
         variants = [1] + ([args.segments] if has_segments() and args.segments > 1 else [])
@@ -386,7 +387,7 @@ def measure(topology: str, n_req: int, args, device: torch.device) -> dict:
             opt = torch.optim.Adam(tpolicy.parameters(), lr=tcfg.lr)
 
             def epoch(tcfg=tcfg, tpolicy=tpolicy, opt=opt):
-                ro = train_rollout(tcfg, problem, tpolicy, problem.train_theta0, problem.train_x0)
+                ro = train_rollout(tcfg, problem, tpolicy, problem.train)
                 opt.zero_grad(set_to_none=True)
                 ro.cost.backward()
                 opt.step()

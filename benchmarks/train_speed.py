@@ -37,10 +37,9 @@ def profile_steps(cfg, steps: int) -> None:
     problem = build_problem(cfg)
     policy = make_policy(cfg, problem.comm_graph)
     optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr, foreach=True)
-    theta0, x0 = problem.train_theta0, problem.train_x0
 
     def step():
-        ro = rollout(cfg, problem, policy, theta0, x0, gradient=cfg.gradient)
+        ro = rollout(cfg, problem, policy, problem.train, gradient=cfg.gradient)
         optimizer.zero_grad(set_to_none=True)
         ro.cost.backward()
         optimizer.step()

@@ -72,7 +72,11 @@ class Conditions:
 
     def head(self, n: int) -> Conditions:
         """The first ``n`` conditions."""
-        return Conditions(*(None if t is None else t[:n] for t in self._values()))
+        return self[:n]
+
+    def __getitem__(self, index) -> Conditions:
+        """The conditions ``index`` (an int tensor, a slice) selects, along the first dimension."""
+        return Conditions(*(None if t is None else t[index] for t in self._values()))
 
     def to(self, device=None, dtype=None) -> Conditions:
         """The conditions on ``device`` in ``dtype`` (the machines stay int64)."""

@@ -32,7 +32,7 @@ class Plant:
             ``"swing"``.
         edges: the coupling graph (weights ``P_ij``; the swing plant's ``K_ij``).
         omega: natural frequencies (the swing plant's injections ``P``), broadcastable to
-            ``(*B, N)``.
+            ``(*B, N)``; ``None`` for the second-order plant, which does not read them.
         coupling: ``K / N`` (the swing plant's factor on ``K_ij``), a float or broadcastable to
             ``(*B, 1)``.
         integrator: ``"euler"`` or ``"rk4"`` over each (sub)step, the input held.
@@ -41,7 +41,7 @@ class Plant:
 
     kind: str
     edges: EdgeList
-    omega: Tensor
+    omega: Tensor | None
     coupling: float | Tensor
     integrator: str = "euler"
     inertia: Tensor | None = None
@@ -50,6 +50,8 @@ class Plant:
     def __post_init__(self) -> None:
         if self.kind not in PLANTS:
             raise ValueError(f"plant kind must be one of {PLANTS}, got {self.kind!r}")
+        if self.omega is None and self.kind != "second_order":
+            raise ValueError(f"the {self.kind} plant needs omega")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
         swing = self.inertia is not None and self.damping is not None

@@ -174,6 +174,26 @@ class TaskData:
         """``K / N`` (a grid's factor on ``K_ij``)."""
         return float(self.plant.coupling)
 
+    @property
+    def omega(self) -> Tensor:
+        """``omega (N,)`` as the physics takes it (the plant's)."""
+        return self.plant.omega
+
+    @property
+    def edges(self):
+        """The coupling graph's :class:`~kuramoto_env.EdgeList` (the plant's)."""
+        return self.plant.edges
+
+    @property
+    def graph(self):
+        """The coupling graph (networkx)."""
+        return self.problem.graph
+
+    @property
+    def comm_graph(self):
+        """The communication graph (networkx): the pattern of a distributed policy."""
+        return self.problem.comm_graph
+
 
 def draw_splits(
     env: KuramotoConfig,

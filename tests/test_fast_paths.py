@@ -136,8 +136,9 @@ def test_controller_values_and_gradients(hamiltonian, kwargs, scale):
 
 @pytest.mark.parametrize("hamiltonian,kwargs", [c for c in HAMILTONIAN_CASES if c[1]["bias"]])
 def test_fused_rollout_matches_generic_rollout(hamiltonian, kwargs):
+    from kuramoto_env import Plant
+    from train.closed_loop import closed_loop_rollout
     from train.loop_adjoint import can_fuse
-    from train.rollout import closed_loop_rollout
 
     g = _graph()
     edges = edge_list(g, dtype=F64)
@@ -151,22 +152,13 @@ def test_fused_rollout_matches_generic_rollout(hamiltonian, kwargs):
     theta0 = 0.3 * torch.randn(4, 10, generator=gen, dtype=F64)
     x0 = (0.3 * torch.randn(4, 10, generator=gen, dtype=F64)).requires_grad_()
     results = []
-    for fused in (True, False):
+    plant = Plant("second_order", edges, None, 0.4)
+    for backend in ("fused_euler", "generic"):
         c.zero_grad()
         ro = closed_loop_rollout(
-            c,
-            "second_order",
-            theta0,
-            x0,
-            None,
-            edges,
-            0.4,
-            0.1,
-            12,
-            beta=1e-3,
-            record=True,
-            fused=fused,
+            c, plant, theta0, x0, 0.1, 12, beta=1e-3, record=True, backend=backend
         )
+        assert ro.backend == backend
         (g_x0,) = torch.autograd.grad(ro.cost, x0, retain_graph=True)
         ro.cost.backward()
         results.append((ro, g_x0, [p.grad.clone() for p in c.parameters()]))
@@ -182,8 +174,9 @@ def test_fused_rollout_matches_generic_rollout(hamiltonian, kwargs):
 
 def test_fused_rollout_without_gradients_keeps_no_per_step_terms(monkeypatch):
     # Evaluation runs under no_grad: the same numbers, but no edge terms kept for a backward.
+    from kuramoto_env import Plant
     from train import loop_adjoint as fused_rollout
-    from train.rollout import closed_loop_rollout
+    from train.closed_loop import closed_loop_rollout
 
     g = _graph()
     edges = edge_list(g, dtype=F64)
@@ -198,7 +191,7 @@ def test_fused_rollout_without_gradients_keeps_no_per_step_terms(monkeypatch):
         return out
 
     monkeypatch.setattr(fused_rollout._Rollout, "forward", staticmethod(spy))
-    args = (c, "second_order", theta0, theta0.clone(), None, edges, 0.4, 0.1, 12)
+    args = (c, Plant("second_order", edges, None, 0.4), theta0, theta0.clone(), 0.1, 12)
     with torch.no_grad():
         quiet = closed_loop_rollout(*args, record=True)  # the loop without an autograd node
         kept_quiet = list(kept)
@@ -218,8 +211,9 @@ def test_loop_summed_disagreement_is_bitwise_that_of_the_trajectory(
     # Without autograd the fused loop sums the cost from the plant's edge differences; it must
     # give bitwise what the disagreement of the recorded trajectory gives (the path with
     # gradients computes it that way), for every step count, segmentation and weighting.
+    from kuramoto_env import Plant
     from kuramoto_env.physics import disagreement
-    from train.rollout import closed_loop_rollout
+    from train.closed_loop import closed_loop_rollout
 
     g = _graph(n=16)
     if weighted:
@@ -228,7 +222,7 @@ def test_loop_summed_disagreement_is_bitwise_that_of_the_trajectory(
     c = PortHamiltonianController(g, hamiltonian_kwargs={"bias": True}, seed=7)
     gen = torch.Generator().manual_seed(3)
     theta0, x0 = (torch.randn(2, 3, 16, generator=gen) for _ in range(2))
-    args = (c, "second_order", theta0, x0, None, edges, 0.4, 0.1, n_steps)
+    args = (c, Plant("second_order", edges, None, 0.4), theta0, x0, 0.1, n_steps)
     kw = dict(beta=1e-3, cost_on=cost_on, record=True, segments=segments)
     with torch.no_grad():
         ro = closed_loop_rollout(*args, **kw)

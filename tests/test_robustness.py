@@ -19,8 +19,8 @@ from ph_policy import (
     save_policy,
 )
 from ph_policy.analysis import l2_gain
+from train import direct
 from train.direct import build_problem
-from train.study import metrics as study_measure
 from train.study import robustness as rob
 from train.study.tasks import TASKS, TEST_SEED, Task, get_task
 
@@ -38,7 +38,7 @@ def test_stressed_rollout_without_stress_is_the_trainers_loop():
     problem = build_problem(cfg, n_test=3, test_seed=TEST_SEED)
     policy = DistributedMLP(problem.comm_graph, seed=3, dtype=torch.float64)
     theta, x = rob.stressed_rollout(cfg, problem, policy, cfg.n_steps)
-    ro = study_measure._run(cfg, problem, policy, cfg.env.plant, cfg.n_steps, cfg.env.integrator, 1)
+    ro = direct.rollout(cfg, problem, policy, problem.test, record=True)
     torch.testing.assert_close(theta, ro.theta, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(x, ro.x, rtol=1e-12, atol=1e-12)
 
@@ -66,7 +66,7 @@ def test_closed_loop_gain_of_the_uncoupled_loop_is_the_integrators_norm():
     # lower-triangular dt matrix L applied per node, so the gain over T steps is ||L||_2.
     cfg = _cfg(max_steps=8)
     problem = build_problem(cfg, n_test=1, test_seed=TEST_SEED)
-    loop = rob.KuramotoLoop(cfg, problem, ZeroGain(8))
+    loop = rob.kuramoto_loop(cfg, problem, ZeroGain(8))
     est = l2_gain(loop, 8, cfg.env.dt, restarts=3, iterations=200, lr=0.05, seed=1)
     exact = np.linalg.norm(cfg.env.dt * np.tril(np.ones((8, 8))), 2)
     assert est.ratio <= exact * (1 + 1e-9)

@@ -15,7 +15,7 @@ from kuramoto_env import ConfigError
 from kuramoto_env.physics import order_parameter
 from ph_policy import ConstantGain, DistributedMLP, plant_gain
 from ph_policy import discrete as ph_discrete
-from train.rollout import closed_loop_rollout
+from train.closed_loop import closed_loop_rollout
 from train.study import metrics as study_measure
 from train.study import plan as study_plan
 from train.study.tasks import TASKS, TEST_SEED, VALIDATION_SEED, Task, get_task, split_seed
@@ -68,9 +68,9 @@ def test_split_seeds_are_disjoint_and_draw_different_conditions():
         split_seed("dev")
     task = _tiny()
     cfg = task.run_config("watts_strogatz", "ph", 0)
-    train = direct.build_problem(cfg).train_theta0
-    val = study_measure.split_problem(cfg, VALIDATION_SEED, 4).test_theta0
-    test = study_measure.split_problem(cfg, TEST_SEED, 4).test_theta0
+    train = direct.build_problem(cfg).train.theta0
+    val = study_measure.split_problem(cfg, VALIDATION_SEED, 4).test.theta0
+    test = study_measure.split_problem(cfg, TEST_SEED, 4).test.theta0
     for a, b in ((train, val), (train, test), (val, test)):
         assert not torch.isclose(a[:, None], b[None]).all(-1).any()
     with pytest.raises(Exception, match="overlap the held-out seeds"):
@@ -114,7 +114,7 @@ def test_row_cost_is_the_trainers_cost_and_metrics_are_consistent(tiny):
     problem = study_measure.split_problem(cfg, TEST_SEED, tiny.n_test)
     policy = direct.make_policy(cfg, problem.comm_graph)
     with torch.no_grad():
-        ro = direct.rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0)
+        ro = direct.rollout(cfg, problem, policy, problem.test)
     m = study_measure.measure(cfg, policy, TEST_SEED, tiny.n_test)
     assert m["cost"] == pytest.approx(float(ro.cost), rel=1e-12)
     assert m["control_energy"] == pytest.approx(float(ro.energy.mean()), rel=1e-12)
@@ -142,17 +142,13 @@ def test_accurate_plant_check_matches_a_reference_ode_solution(plant):
     with torch.no_grad():
         ro = closed_loop_rollout(
             policy,
-            plant,
-            problem.test_theta0,
-            problem.test_x0,
-            problem.omega,
-            problem.edges,
-            problem.coupling,
+            problem.plant.replace(integrator="rk4"),
+            problem.test.theta0,
+            problem.test.x0,
             dt,
             n_steps,
-            method="rk4",
             record=True,
-            plant_substeps=study_measure.SUBSTEPS,
+            substeps=study_measure.SUBSTEPS,
         )
     adj = torch.zeros(8, 8, dtype=torch.float64)
     adj[problem.edges.src, problem.edges.dst] = problem.edges.weight
@@ -173,7 +169,7 @@ def test_accurate_plant_check_matches_a_reference_ode_solution(plant):
         return f
 
     for b in range(2):
-        theta, x = problem.test_theta0[b].clone(), problem.test_x0[b].clone()
+        theta, x = problem.test.theta0[b].clone(), problem.test.x0[b].clone()
         state = policy.initial_state((), dtype=torch.float64)
         for k in range(n_steps):
             with torch.no_grad():
@@ -205,8 +201,8 @@ def test_a_failed_discrete_gradient_solve_is_recorded_and_reported(
     def no_fused(*args, **kwargs):
         raise direct_fused.NotConverged("forced")
 
+    import train.closed_loop as rollout_module
     import train.loop_adjoint as direct_fused
-    import train.rollout as rollout_module
 
     monkeypatch.setattr(ph_discrete, "_dg_step", failing)
     monkeypatch.setattr(rollout_module, "ph_dg_rollout", no_fused)

@@ -244,12 +244,12 @@ def test_discretisation_check_reports_a_finer_step():
 def test_rollout_without_autograd_and_in_chunks_gives_the_same_numbers(policy, monkeypatch):
     """The no-grad rollout (preallocated buffers) and the time-chunked disagreement cost are
     memory measures only: bitwise the numbers of the autograd path and of one big sum."""
-    from train import rollout as ro
+    from train import closed_loop as ro
 
     cfg = TrainConfig().replace(n_agents=8, n_train=3, n_test=4, policy=policy, fine_check=False)
     problem = build_problem(cfg)
     pol = make_policy(cfg, problem.graph)
-    args = (cfg, problem, pol, problem.test_theta0, problem.test_x0, 2 * cfg.n_steps)
+    args = (cfg, problem, pol, problem.test, 2 * cfg.n_steps)
     with_grad = direct.rollout(*args, record=True)
     with torch.no_grad():
         without = direct.rollout(*args, record=True)

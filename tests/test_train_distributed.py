@@ -56,14 +56,15 @@ def _worker(rank: int, port: int, folder: str) -> None:
     assert ctx is not None and ctx.owns_group and (ctx.rank, ctx.world_size) == (rank, WORLD)
     problem = build_problem(CFG)
     policy = make_policy(CFG, problem.comm_graph)
-    th, xx = problem.train_theta0[:5], problem.train_x0[:5]
-    ro = rollout(CFG, problem, policy, th, xx)
+    ro = rollout(CFG, problem, policy, problem.train.head(5))
     ro.cost.backward()
     want = _grads(policy)
     policy.zero_grad(set_to_none=True)
-    objective = distributed.wrap(policy, lambda pol, a, b: rollout(CFG, problem, pol, a, b), ctx)
+    objective = distributed.wrap(
+        policy, lambda pol, index: rollout(CFG, problem, pol, problem.train[index]), ctx
+    )
     part = distributed.shard(5, ctx)
-    loss, cost_sum, _ = objective(th[part], xx[part], 5, WORLD)
+    loss, cost_sum, _ = objective(torch.arange(5)[part], 5, WORLD)
     loss.backward()
     torch.testing.assert_close(_grads(policy), want, rtol=1e-12, atol=1e-16)
     torch.testing.assert_close(cost_sum, ro.cost_per_ic[part].sum(), rtol=1e-12, atol=0)

@@ -5,10 +5,10 @@ import pytest
 import torch
 
 from ph_policy import DistributedGRU
+from train.closed_loop import closed_loop_rollout
 from train.config import ConfigError, TrainConfig
 from train.direct import build_problem, make_policy, rollout
 from train.loop_adjoint import segment_bounds
-from train.rollout import adjoint_rollout, closed_loop_rollout
 
 SMALL = TrainConfig().replace(
     topology="complete",
@@ -25,14 +25,14 @@ SMALL = TrainConfig().replace(
 
 def _grads(policy, cfg, problem, gradient):
     policy.zero_grad()
-    ro = rollout(cfg, problem, policy, problem.train_theta0, problem.train_x0, gradient=gradient)
+    ro = rollout(cfg, problem, policy, problem.train, gradient=gradient)
     ro.cost.backward()
     return ro.cost.detach(), torch.cat([p.grad.flatten() for p in policy.parameters()])
 
 
 def test_bptt_and_adjoint_gradients_agree_and_converge():
     problem = build_problem(SMALL)
-    policy = make_policy(SMALL, problem.graph)
+    policy = make_policy(SMALL, problem.problem.graph)
     cost_adj, g_adj = _grads(policy, SMALL, problem, "adjoint")
     errors = {}
     for dt in (0.05, 0.005):
@@ -47,7 +47,7 @@ def test_bptt_and_adjoint_gradients_agree_and_converge():
 
 def test_every_trainable_parameter_receives_a_gradient():
     problem = build_problem(SMALL)
-    policy = make_policy(SMALL, problem.graph)
+    policy = make_policy(SMALL, problem.problem.graph)
     _grads(policy, SMALL, problem, "bptt")
     for name, p in policy.named_parameters():
         assert p.grad is not None and torch.count_nonzero(p.grad) > 0, name
@@ -55,36 +55,18 @@ def test_every_trainable_parameter_receives_a_gradient():
 
 def test_adjoint_refuses_the_discrete_time_gru():
     problem = build_problem(SMALL)
-    gru = DistributedGRU(problem.graph, hidden=4, dtype=torch.float64)
+    gru = DistributedGRU(problem.problem.graph, hidden=4, dtype=torch.float64)
     with pytest.raises(ValueError, match="discrete-time"):
-        adjoint_rollout(
-            gru,
-            "second_order",
-            problem.train_theta0,
-            problem.train_x0,
-            problem.omega,
-            problem.edges,
-            problem.coupling,
-            1.0,
-        )
+        closed_loop_rollout(gru, problem.plant, *_start(problem), 0.05, 20, gradient="adjoint")
 
 
 def test_rollout_shapes_and_cost_definition():
     problem = build_problem(SMALL)
-    policy = make_policy(SMALL, problem.graph)
+    policy = make_policy(SMALL, problem.problem.graph)
     n = SMALL.n_steps
     with torch.no_grad():
         ro = closed_loop_rollout(
-            policy,
-            "second_order",
-            problem.train_theta0,
-            problem.train_x0,
-            problem.omega,
-            problem.edges,
-            problem.coupling,
-            SMALL.env.dt,
-            n,
-            record=True,
+            policy, problem.plant, *_start(problem), SMALL.env.dt, n, record=True
         )
     assert ro.theta.shape == ro.x.shape == (n + 1, 3, 5)
     assert ro.u.shape == (n, 3, 5)
@@ -96,23 +78,22 @@ def test_rollout_shapes_and_cost_definition():
 
 
 # ------------------------------------------------------------------ checkpointing over time
+def _start(problem):
+    return problem.train.theta0, problem.train.x0
+
+
 def _loop_grads(policy, problem, segments, fused=True, policy_method="euler", method="euler"):
     """Cost and gradients of one rollout of SMALL's 20 steps (beta > 0: the gains enter too)."""
     policy.zero_grad()
     ro = closed_loop_rollout(
         policy,
-        "second_order",
-        problem.train_theta0,
-        problem.train_x0,
-        problem.omega,
-        problem.edges,
-        problem.coupling,
+        problem.plant.replace(integrator=method),
+        *_start(problem),
         SMALL.env.dt,
         SMALL.n_steps,
-        method=method,
         beta=1e-3,
-        policy_method=policy_method,
-        fused=fused,
+        controller_step=policy_method,
+        backend="auto" if fused else "generic",
         segments=segments,
     )
     ro.cost.backward()
@@ -140,7 +121,9 @@ def test_segment_bounds():
 @pytest.mark.parametrize("segments", [3, 20])
 def test_fused_checkpointed_gradients_equal_plain_backprop(segments):
     problem = build_problem(SMALL)
-    policy = make_policy(SMALL.replace(amplitude=1.0), problem.graph)  # every fused parameter
+    policy = make_policy(
+        SMALL.replace(amplitude=1.0), problem.problem.graph
+    )  # every fused parameter
     _assert_same_gradients(_loop_grads(policy, problem, segments), _loop_grads(policy, problem, 1))
 
 
@@ -156,7 +139,7 @@ def test_fused_checkpointed_gradients_equal_plain_backprop(segments):
 )
 def test_generic_checkpointed_gradients_equal_plain_backprop(name, step):
     problem = build_problem(SMALL)
-    policy = make_policy(SMALL.replace(policy=name, hidden=4), problem.graph)
+    policy = make_policy(SMALL.replace(policy=name, hidden=4), problem.problem.graph)
     kw = {"fused": False, "policy_method": step}
     if step == "rk4":
         kw["method"] = "rk4"  # and the plant's rk4 step
@@ -167,7 +150,7 @@ def test_generic_checkpointed_gradients_equal_plain_backprop(name, step):
 
 def test_direct_rollout_passes_segments_and_config_checks():
     problem = build_problem(SMALL)
-    policy = make_policy(SMALL, problem.graph)
+    policy = make_policy(SMALL, problem.problem.graph)
     want = _grads(policy, SMALL, problem, "bptt")
     got = _grads(policy, SMALL.replace(segments=4), problem, "bptt")
     torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-15)
@@ -187,14 +170,14 @@ def test_fused_discrete_gradient_rollout_equals_the_step_by_step_loop(amplitude)
     )
     cfg = cfg.replace(n_agents=8)
     problem = build_problem(cfg)
-    policy = make_policy(cfg, problem.comm_graph)
+    policy = make_policy(cfg, problem.problem.comm_graph)
     outs = []
     for fused in (True, False):
         policy.zero_grad()
         ro = closed_loop_rollout(
-            policy, "second_order", problem.train_theta0, problem.train_x0, problem.omega,
-            problem.edges, problem.coupling, cfg.env.dt, cfg.n_steps, beta=0.1,
-            policy_method="discrete_gradient", record=True, fused=fused,
+            policy, problem.plant, *_start(problem), cfg.env.dt, cfg.n_steps, beta=0.1,
+            controller_step="discrete_gradient", record=True,
+            backend="fused_dg" if fused else "generic",
         )  # fmt: skip
         (ro.cost + (ro.u * ro.u).mean()).backward()
         grads = torch.cat([p.grad.flatten() for p in policy.parameters()])
@@ -213,11 +196,10 @@ def test_fused_discrete_gradient_rollout_falls_back_when_a_solve_fails(monkeypat
 
     cfg = SMALL.replace(controller_step="discrete_gradient")
     problem = build_problem(cfg)
-    policy = make_policy(cfg, problem.comm_graph)
-    args = (policy, "second_order", problem.train_theta0, problem.train_x0, problem.omega)
-    args += (problem.edges, problem.coupling, cfg.env.dt, cfg.n_steps)
-    kw = {"policy_method": "discrete_gradient", "record": True}
-    reference = closed_loop_rollout(*args, fused=False, **kw)
+    policy = make_policy(cfg, problem.problem.comm_graph)
+    args = (policy, problem.plant, *_start(problem), cfg.env.dt, cfg.n_steps)
+    kw = {"controller_step": "discrete_gradient", "record": True}
+    reference = closed_loop_rollout(*args, backend="generic", **kw)
     calls = []
 
     def failing(*a, **k):  # the 5th solve fails, once
@@ -228,7 +210,8 @@ def test_fused_discrete_gradient_rollout_falls_back_when_a_solve_fails(monkeypat
     solve = fr.policy_dg.solve_step
     monkeypatch.setattr(fr.policy_dg, "solve_step", failing)
     with pytest.raises(fr.NotConverged):
-        fr.ph_dg_rollout(policy, *args[2:4], problem.edges, problem.coupling, cfg.env.dt, 10)
+        fr.ph_dg_rollout(policy, *args[2:4], problem.plant.edges, problem.coupling, cfg.env.dt, 10)
     calls[:] = [1] * 4
     out = closed_loop_rollout(*args, **kw)  # fails in its 1st step; the loop runs all of them
     assert len(calls) == 5 + cfg.n_steps and torch.equal(out.x, reference.x)
+    assert out.backend == "generic"

@@ -8,12 +8,12 @@ import pytest
 import torch
 
 import ph_policy
-from kuramoto_env import KuramotoConfig, KuramotoProblem
+from kuramoto_env import KuramotoConfig, KuramotoProblem, Plant
 from kuramoto_env.physics import plant_step
 from train import direct
 from train import grid as G
+from train.closed_loop import closed_loop_rollout
 from train.config import TrainConfig
-from train.rollout import closed_loop_rollout
 from train.study.tasks import TEST_SEED, VALIDATION_SEED
 
 TINY = G.get_task("grid9-trip-v1").replace(
@@ -71,14 +71,12 @@ def test_swing_gradients_reach_the_ph_parameters(case9):
     assert float(policy.G.grad.abs().sum()) > 0
 
 
-def test_rollout_keywords_belong_to_their_plant(case9):
+def test_plant_keywords_belong_to_their_plant(case9):
     net = case9.network
-    cond = G.draw_conditions(case9, "train", 0)
-    args = (cond.theta0, cond.x0, case9.power, net.edges, 1.0, 0.05, 2)
-    with pytest.raises(ValueError, match="inertia= and damping="):
-        closed_loop_rollout(ph_policy.ZeroGain(3), "swing", *args, cost_on="deviation")
-    with pytest.raises(ValueError, match="belong to plant='swing'"):
-        closed_loop_rollout(ph_policy.ZeroGain(3), "second_order", *args, inertia=net.inertia)
+    with pytest.raises(ValueError, match="only it, needs inertia and damping"):
+        Plant("swing", net.edges, case9.power, 1.0)
+    with pytest.raises(ValueError, match="only it, needs inertia and damping"):
+        Plant("second_order", net.edges, None, 1.0, inertia=net.inertia, damping=net.damping)
 
 
 def test_splits_have_their_own_seeds(case9):
@@ -194,19 +192,19 @@ def test_a_fluctuating_load_enters_period_by_period(case9):
 
 
 def test_a_constant_sequence_equals_the_held_disturbance(case9):
-    net = case9.network
     cond = G.draw_conditions(case9, "train", 0)
     policy = G.make_policy(case9, "distributed_mlp", seed=0)
     n = 6
-    args = (policy, "swing", cond.theta0, cond.x0, case9.power, net.edges, 1.0, 0.05, n)
-    kw = dict(method="rk4", cost_on="deviation", inertia=net.inertia, damping=net.damping)
+    args = (policy, case9.plant, cond.theta0, cond.x0, 0.05, n)
+    kw = dict(cost_on="deviation")
     held = closed_loop_rollout(*args, w=cond.w, **kw)
     seq = closed_loop_rollout(*args, w=cond.w.expand(n, *cond.w.shape), **kw)
     assert torch.equal(held.x, seq.x) and torch.equal(held.cost_per_ic, seq.cost_per_ic)
     with pytest.raises(ValueError, match=r"shape \(n_steps, \*B, N\)"):
         closed_loop_rollout(*args, w=cond.w.expand(n + 1, *cond.w.shape), **kw)
-    with pytest.raises(ValueError, match="segments > 1"):
-        closed_loop_rollout(*args, w=cond.w.expand(n, *cond.w.shape), segments=2, **kw)
+    # checkpointing over time slices a per-period disturbance with its segments
+    seg = closed_loop_rollout(*args, w=cond.w.expand(n, *cond.w.shape), segments=2, **kw)
+    assert torch.equal(seg.cost_per_ic, held.cost_per_ic)
 
 
 def test_only_producing_machines_trip():

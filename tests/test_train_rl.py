@@ -80,7 +80,7 @@ def test_env_is_the_direct_trainers_problem():
     problem = build_problem(tcfg)
     assert tcfg.env == cfg.env and tcfg.preset == "benchmark"
     env = make_env(cfg).base_env
-    assert env.config == run_env_config(cfg) == problem.network.config
+    assert env.config == run_env_config(cfg) == problem.problem.config
     assert sorted(env.network.graph.edges) == sorted(problem.graph.edges)
     assert torch.equal(env.omega, problem.omega.expand(cfg.num_envs, -1))
     assert torch.equal(env.coupling, torch.full((cfg.num_envs, 1), problem.coupling))
@@ -93,11 +93,11 @@ def test_env_is_the_direct_trainers_problem():
     env.set_seed(cfg.resolved_test_seed(cfg.env))
     td = env.reset()
     n = cfg.env.n_agents
-    expected = torch.cat([problem.test_theta0, problem.test_x0], -1)
+    expected = torch.cat([problem.test.theta0, problem.test.x0], -1)
     torch.testing.assert_close(td["state"], expected, rtol=0, atol=0)
     assert td["state"][:, :n].abs().max() <= cfg.env.theta_scale
     obs = td["agents", "observation"]
-    torch.testing.assert_close(obs[..., 0], problem.test_x0, rtol=0, atol=0)  # y_i = x_i first
+    torch.testing.assert_close(obs[..., 0], problem.test.x0, rtol=0, atol=0)  # y_i = x_i first
     # a partial reset redraws only the flagged networks
     flag = torch.zeros(cfg.num_envs, 1, dtype=torch.bool)
     flag[2] = True
@@ -131,13 +131,13 @@ def test_ph_actor_mean_is_exactly_the_controller_output():
 def test_deterministic_env_rollout_is_the_direct_closed_loop():
     cfg = tiny()
     tcfg, problem, policy, _, actor, env = _setup(cfg)
-    theta0, x0 = problem.test_theta0[: cfg.num_envs], problem.test_x0[: cfg.num_envs]
+    theta0, x0 = problem.test.theta0[: cfg.num_envs], problem.test.x0[: cfg.num_envs]
     start = env.reset(
         TensorDict({"state": torch.cat([theta0, x0], -1)}, [cfg.num_envs]), set_state=True
     )
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         td = env.rollout(cfg.n_steps, actor, tensordict=start, auto_reset=False)
-        ref = rollout(tcfg, problem, policy, theta0, x0, record=True)
+        ref = rollout(tcfg, problem, policy, problem.test.head(cfg.num_envs), record=True)
     assert td.batch_size == (cfg.num_envs, cfg.n_steps)
     torch.testing.assert_close(td["agents", "action"][..., 0], ref.u.transpose(0, 1))
     torch.testing.assert_close(td["next", "state"][:, -1, cfg.env.n_agents :], ref.x[-1])

@@ -6,8 +6,10 @@ Public API:
   IPPO), both holding the problem as a :class:`kuramoto_env.KuramotoConfig` (``cfg.env``);
   :data:`PRESETS`, :func:`get_preset`, :func:`get_rl_preset`, :func:`run_env_config`;
 * direct training (:mod:`train.direct`): :func:`train`, :func:`resume`, :func:`evaluate`,
-  :func:`load_run`; the closed loop (:mod:`train.rollout`): :func:`closed_loop_rollout` and
-  :func:`adjoint_rollout`;
+  :func:`load_run`;
+* the closed loop every trainer and experiment runs (:mod:`train.closed_loop`):
+  :func:`closed_loop_rollout` (plant + policy over a horizon, with disturbances, noise, substeps
+  and the gradient method as options) and :class:`LoopSystem` (the loop as a system ``w -> z``);
 * RL (:mod:`train.rl`, which imports TorchRL and is not imported here): ``train_rl``;
 * re-simulation of a saved run (:mod:`train.evaluation`): :func:`evaluate_run`.
 
@@ -15,16 +17,17 @@ Command line: ``python -m train {direct,rl,eval,demo,figures,results,rl-results}
 the paper pipeline (run plans, tables, figures) lives in :mod:`train.paper`.
 """
 
+from .closed_loop import LoopSystem, Rollout, closed_loop_rollout
 from .config import PRESETS, RLConfig, TrainConfig, get_preset, get_rl_preset, run_env_config
 from .direct import evaluate, load_run, resume, train
 from .evaluation import evaluate_run
-from .rollout import adjoint_rollout, closed_loop_rollout
 
 __all__ = [
     "PRESETS",
     "RLConfig",
     "TrainConfig",
-    "adjoint_rollout",
+    "LoopSystem",
+    "Rollout",
     "closed_loop_rollout",
     "evaluate",
     "evaluate_run",

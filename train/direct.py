@@ -1,10 +1,11 @@
 r"""Direct differentiable training of a closed-loop policy on a Kuramoto network.
 
-Reads top to bottom: :func:`build_problem` (the network of ``cfg.env`` and both sets of initial
-conditions, through :class:`kuramoto_env.KuramotoProblem`) -> :func:`make_policy` -> :func:`train`
-(Adam on the cost of eq. (opt_prob), gradients by backpropagation through
-:func:`train.rollout.closed_loop_rollout` or by the adjoint method) -> :func:`evaluate` (the numbers
-of ``metrics.json``).
+Reads top to bottom: :func:`build_problem` (the network of ``cfg.env`` and its splits,
+:func:`kuramoto_env.tasks.draw_splits`) -> :func:`make_policy` -> :func:`train` (Adam on the cost of
+eq. (opt_prob), gradients by backpropagation through the closed loop
+:func:`train.closed_loop.closed_loop_rollout`, or by the adjoint method) -> :func:`evaluate` (the
+numbers of ``metrics.json``). On a grid the conditions carry its event (a trip, a load step or a
+fluctuating load), so grid tasks train like every other task.
 
 Randomness: one ``torch.Generator`` per purpose, never the global RNG. ``env.seed`` draws ``omega``
 (unless ``env.omega_seed`` fixes it) and then the training initial conditions, and initialises the
@@ -35,13 +36,13 @@ import torch
 from torch import Tensor, nn
 
 import ph_policy
-from kuramoto_env import KuramotoConfig, KuramotoProblem, new_generator
-from kuramoto_env.graphs import EdgeList
+from kuramoto_env import Conditions, KuramotoConfig
 from kuramoto_env.physics import order_parameter
+from kuramoto_env.tasks import TaskData, draw_splits
 
 from . import distributed, runio
-from .config import TrainConfig, run_env_config
-from .rollout import Rollout, adjoint_rollout, closed_loop_rollout, is_discrete_time
+from .closed_loop import Rollout, closed_loop_rollout, is_discrete_time
+from .config import TrainConfig
 from .runio import (
     ENV_FILE,
     METRICS_FILE,
@@ -56,7 +57,6 @@ from .runio import (
 )
 
 __all__ = [
-    "Problem",
     "Run",
     "Interrupted",
     "build_problem",
@@ -88,96 +88,21 @@ RESUMABLE_FIELDS = ("epochs", "threads", "log_every", "checkpoint_every", "segme
 (``segments`` trades memory for time; the gradients agree to rounding)."""
 
 
-@dataclass
-class Problem:
-    """Everything fixed by the configuration: the network and both sets of initial conditions.
+def build_problem(
+    cfg: TrainConfig, n_test: int | None = None, test_seed: int | None = None
+) -> TaskData:
+    """The network of ``cfg.env`` and its splits for the run's seed (:func:`kuramoto_env.tasks.draw_splits`).
 
-    Attributes:
-        network: the :class:`~kuramoto_env.KuramotoProblem` of :func:`train.config.run_env_config`.
-        graph: the coupling graph; ``comm_graph`` the communication graph (the policy's pattern).
-        edges: the coupling graph's :class:`EdgeList` on the run's device and dtype.
-        omega: ``(N,)`` natural frequencies (device and dtype of the run).
-        k_c: critical coupling ``K_c``; ``coupling = K / N`` with ``K = coupling_scale K_c``.
-        train_theta0, train_x0: ``(S, N)`` training initial conditions.
-        test_theta0, test_x0: ``(n_test, N)`` held-out initial conditions (another seed).
-        val_theta0, val_x0: ``(n_val, N)`` validation initial conditions (``val_seed``), or
-            ``None`` when ``n_val = 0``.
-        inertia, damping: ``(N,)`` ``M`` and ``D`` of the swing plant (``plant="swing"``, a power
-            grid; ``omega`` then holds the injections ``P``, ``coupling`` the factor on ``K_ij``
-            and ``k_c`` is NaN); ``None`` for the Kuramoto plants.
+    ``omega`` (unless ``env.omega_seed`` fixes it) and then the ``n_train`` training conditions from
+    the generator of ``seed``; the validation conditions (``n_val > 0``) from ``val_seed``'s; the
+    held-out conditions from ``test_seed``'s. ``n_test`` and ``test_seed`` override the
+    configuration's (for :mod:`train.evaluation`). A grid's conditions carry its event
+    (``env.grid_event``). The conditions are drawn with the law every env of this configuration
+    draws from at a reset.
     """
-
-    network: KuramotoProblem
-    graph: nx.Graph
-    comm_graph: nx.Graph
-    edges: EdgeList
-    omega: Tensor
-    k_c: float
-    coupling: float
-    train_theta0: Tensor
-    train_x0: Tensor
-    test_theta0: Tensor
-    test_x0: Tensor
-    val_theta0: Tensor | None = None
-    val_x0: Tensor | None = None
-    inertia: Tensor | None = None
-    damping: Tensor | None = None
-
-
-def build_problem(cfg: TrainConfig, n_test: int | None = None, test_seed: int | None = None):
-    """The network of ``run_env_config(cfg)``, ``omega``, ``K`` and the sets of initial conditions.
-
-    The initial conditions come from :meth:`kuramoto_env.KuramotoProblem.sample_initial_state`,
-    the law every env of this configuration draws from: the training set continues the generator
-    of ``seed`` after ``omega``, the held-out set is the first draw of ``test_seed``'s generator
-    and the validation set (``n_val > 0``) the first draw of ``val_seed``'s.
-    ``n_test`` and ``test_seed`` override the configuration's (for :func:`train.evaluation`).
-    With a power grid (``plant="swing"``) ``omega`` is the grid's fixed injections ``P`` (nothing
-    drawn), the coupling is the factor on ``K_ij`` (not divided by ``N``) and the initial phases are
-    drawn around the operating point ``theta*``.
-    """
-    env = run_env_config(cfg)
-    network = KuramotoProblem(env)
-    gen = new_generator(cfg.seed)
-    if network.grid is not None:
-        omega64 = network.sample_omega((), gen)  # P; the generator is not used
-        k_c, coupling = math.nan, float(network.coupling(omega64))
-    elif cfg.env.omega_seed is None:
-        # omega_seed = seed: omega is the first draw of the run's generator
-        omega64 = network.config.omega_std * torch.randn(
-            env.n_agents, generator=gen, dtype=torch.float64
-        )
-    else:
-        omega64 = network.sample_omega((), gen)
-    if network.grid is None:
-        k_c = float(network.critical_coupling(omega64))
-        coupling = float(network.coupling(omega64)) / env.n_agents
-    omega = network.to_physics(omega64)
-    train_theta0, train_x0 = network.sample_initial_state((cfg.n_train,), gen, omega64)
     seed = cfg.resolved_test_seed(cfg.env) if test_seed is None else test_seed
     n = cfg.n_test if n_test is None else n_test
-    test_theta0, test_x0 = network.sample_initial_state((n,), new_generator(seed), omega64)
-    val_theta0 = val_x0 = None
-    if cfg.n_val:
-        val_gen = new_generator(cfg.resolved_val_seed())
-        val_theta0, val_x0 = network.sample_initial_state((cfg.n_val,), val_gen, omega64)
-    return Problem(
-        network=network,
-        graph=network.graph,
-        comm_graph=network.comm_graph,
-        edges=network.edges,
-        omega=omega,
-        k_c=k_c,
-        coupling=coupling,
-        train_theta0=train_theta0,
-        train_x0=train_x0,
-        test_theta0=test_theta0,
-        test_x0=test_x0,
-        val_theta0=val_theta0,
-        val_x0=val_x0,
-        inertia=network.inertia,
-        damping=network.damping,
-    )
+    return draw_splits(cfg.env, cfg.seed, cfg.n_train, cfg.n_val, n, cfg.resolved_val_seed(), seed)
 
 
 def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
@@ -224,53 +149,39 @@ def _hamiltonian_kwargs(cfg: TrainConfig) -> dict:
 
 def rollout(
     cfg: TrainConfig,
-    problem: Problem,
+    data: TaskData,
     policy: nn.Module,
-    theta0: Tensor,
-    x0: Tensor,
+    cond: Conditions,
     n_steps: int | None = None,
     record: bool = False,
     gradient: str = "bptt",
 ) -> Rollout:
-    """Closed-loop rollout of ``policy`` from ``(theta0, x0)`` with ``cfg``'s settings.
+    """The closed loop of ``cfg`` (:func:`train.closed_loop.closed_loop_rollout`) from ``cond``.
 
-    With ``gradient="bptt"`` and autograd on, ``cfg.segments > 1`` checkpoints the backward pass
-    over that many time segments (:func:`train.rollout.closed_loop_rollout`).
+    With the run's plant (its integrator from ``cfg``), controller step and cost, the conditions'
+    disturbance (a grid's event),
+    ``n_steps`` periods (default the horizon's) and, with ``gradient="bptt"`` and autograd on,
+    ``cfg.segments`` checkpointing segments.
     """
     env = cfg.env
-    swing = {}
-    if env.plant == "swing":
-        swing = {"inertia": problem.inertia, "damping": problem.damping}
-    if gradient == "adjoint":
-        return adjoint_rollout(
-            policy,
-            env.plant,
-            theta0,
-            x0,
-            problem.omega,
-            problem.edges,
-            problem.coupling,
-            cfg.horizon,
-            beta=env.beta,
-            cost_on=env.cost_on,
-        )
+    n = cfg.n_steps if n_steps is None else n_steps
+    plant = data.plant
+    if plant.integrator != env.integrator:  # cfg sets the run's integrator (the fine-step check)
+        plant = plant.replace(integrator=env.integrator)
     return closed_loop_rollout(
         policy,
-        env.plant,
-        theta0,
-        x0,
-        problem.omega,
-        problem.edges,
-        problem.coupling,
+        plant,
+        cond.theta0,
+        cond.x0,
         env.dt,
-        cfg.n_steps if n_steps is None else n_steps,
-        method=env.integrator,
-        beta=env.beta,
+        n,
+        controller_step=cfg.controller_step,
+        w=cond.disturbance(n, env.dt),
         cost_on=env.cost_on,
+        beta=env.beta,
         record=record,
-        policy_method=cfg.controller_step,
-        segments=cfg.segments,
-        **swing,
+        gradient=gradient,
+        segments=cfg.segments if gradient == "bptt" else 1,
     )
 
 
@@ -346,8 +257,8 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
 
     main = ctx is None or ctx.is_main  # the process that writes the run folder and shows the bar
     progress = progress and main
-    problem = build_problem(cfg)
-    policy = make_policy(cfg, problem.comm_graph)
+    data = build_problem(cfg)
+    policy = make_policy(cfg, data.problem.comm_graph)
     # foreach: one multi-tensor update instead of a loop over the parameters (on the CPU too,
     # where it is not the default); the same numbers as the loop
     optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr, foreach=True)
@@ -365,7 +276,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     # keep_best: the parameters an epoch started from, for the epoch of lowest loss (validation
     # cost with n_val > 0; else the training loss: with mini-batches the mean over the epoch's
     # steps, exact for full-batch training). "epoch" counts the epochs of updates they had.
-    on_val = cfg.keep_best and problem.val_theta0 is not None
+    on_val = cfg.keep_best and data.validation is not None
     best = {"loss": math.inf, "epoch": -1, "model": None}
     val_costs: list[list[float]] = []  # [epoch, validation cost] of every check
     if ckpt is not None:
@@ -383,7 +294,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     if ctx is not None:  # after loading: DDP broadcasts rank 0's parameters (equal already)
         objective = distributed.wrap(
             policy,
-            lambda pol, th, xx: rollout(cfg, problem, pol, th, xx, gradient=cfg.gradient),
+            lambda pol, index: rollout(cfg, data, pol, data.train[index], gradient=cfg.gradient),
             ctx,
         )
 
@@ -391,7 +302,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         """The validation cost of the current parameters; keep them if they are the best."""
         nonlocal best
         with torch.no_grad():
-            ro = rollout(cfg, problem, policy, problem.val_theta0, problem.val_x0)
+            ro = rollout(cfg, data, policy, data.validation)
         cost = finite_mean(ro.cost_per_ic)
         val_costs.append([epoch, cost])
         if cost < best["loss"]:  # NaN and inf are never best
@@ -414,7 +325,6 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         save_checkpoint(out_path, state)
         ph_policy.save_policy(policy, out_path / POLICY_FILE)
 
-    theta0, x0 = problem.train_theta0, problem.train_x0
     bar = tqdm(
         range(start, cfg.epochs),
         initial=start,
@@ -436,18 +346,18 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
             epoch_loss, r_min = 0.0, 1.0
             for b in range(0, s, batch):
                 idx = None if order is None else order[b : b + batch].to(device)
-                th, xx = (theta0, x0) if idx is None else (theta0[idx], x0[idx])
                 if objective is None:
-                    ro = rollout(cfg, problem, policy, th, xx, gradient=cfg.gradient)
+                    cond = data.train if idx is None else data.train[idx]
+                    ro = rollout(cfg, data, policy, cond, gradient=cfg.gradient)
                     optimizer.zero_grad(set_to_none=True)
                     ro.cost.backward()
-                    cost_sum, r_batch = ro.cost.detach() * th.shape[0], ro.r_final.detach().min()
+                    cost_sum, r_batch = ro.cost.detach() * len(cond), ro.r_final.detach().min()
                 else:  # this rank's shard; DDP averages the gradients in backward
-                    part = distributed.shard(th.shape[0], ctx)
+                    if idx is None:
+                        idx = torch.arange(s, device=device)
+                    part = idx[distributed.shard(len(idx), ctx)]
                     optimizer.zero_grad(set_to_none=True)
-                    shard_loss, cost_sum, r_batch = objective(
-                        th[part], xx[part], th.shape[0], ctx.world_size
-                    )
+                    shard_loss, cost_sum, r_batch = objective(part, len(idx), ctx.world_size)
                     shard_loss.backward()
                 if cfg.grad_clip:
                     torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
@@ -492,7 +402,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         checkpoint(cfg.epochs)
     seconds += time.perf_counter() - t0
     solves = _solver_record(policy)  # the training rollouts' discrete-gradient solves
-    metrics = evaluate(cfg, problem, policy) if main else {}
+    metrics = evaluate(cfg, data, policy) if main else {}
     metrics.update({f"training_{k}": v for k, v in solves.items()})
     if main:
         _warn_failed_solves(solves)
@@ -553,7 +463,7 @@ def _solver_record(policy: nn.Module) -> dict:
 
 
 @torch.no_grad()
-def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
+def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     """The numbers of ``metrics.json`` for the current parameters.
 
     ``final_loss``: the cost on the training set (BPTT rollout); ``r_final_train``: min over the
@@ -563,17 +473,17 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
     training set, ``r(0)``, ``max |u|``, ``K_c``, and the 10x finer-step check. ``r`` is on the
     cost's signal (``env.cost_on``); ``r_phase_*`` and ``r_frequency_*`` give both.
     """
-    tr = rollout(cfg, problem, policy, problem.train_theta0, problem.train_x0)
+    tr = rollout(cfg, data, policy, data.train)
     n_hold = cfg.n_steps * cfg.hold_factor
-    te = rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0, n_hold, record=True)
+    te = rollout(cfg, data, policy, data.test, n_hold, record=True)
     on_freq = cfg.env.cost_on != "phase"  # "deviation" (swing plant) is on the frequencies too
     r_phase, r_freq = order_parameter(te.theta), order_parameter(te.x)
     r = r_freq if on_freq else r_phase  # (n_hold + 1, n_test)
     r_T, r_hold = r[cfg.n_steps], r[-1]
     u_T = te.u[: cfg.n_steps]
     energy = cfg.env.dt * (u_T * u_T).sum(-1).sum(0)
-    z0 = problem.test_x0 if on_freq else problem.test_theta0
-    fine = _fine_step_check(cfg, problem, policy)
+    z0 = data.test.x0 if on_freq else data.test.theta0
+    fine = _fine_step_check(cfg, data, policy)
     return {
         **fine,
         **diagnostics(cfg, policy, u_T),
@@ -591,8 +501,8 @@ def evaluate(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
         "control_energy_train": float(tr.energy.mean()),
         "u_max_abs_test": float(u_T.abs().max()),
         "hold_time": cfg.horizon * cfg.hold_factor,
-        "k_c": problem.k_c,
-        "coupling_K": problem.coupling * cfg.env.n_agents,
+        "k_c": data.k_c,
+        "coupling_K": data.coupling * cfg.env.n_agents,
         "n_parameters": sum(p.numel() for p in policy.parameters()),
         **_solver_record(policy),  # the evaluation's solves (training's: training_dg_*)
     }
@@ -625,7 +535,7 @@ FINE_ICS = 32
 """How many held-out initial conditions the discretisation check uses (it is 10x longer)."""
 
 
-def _fine_step_check(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> dict:
+def _fine_step_check(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     """Held-out ``r(T)`` and ``r(hold_factor T)`` when the trained loop runs with a 10x finer step.
 
     The controller was trained in a sampled-data loop with step ``dt``; a controller that works
@@ -647,8 +557,8 @@ def _fine_step_check(cfg: TrainConfig, problem: Problem, policy: nn.Module) -> d
         controller_step=step,
     )
     n = cfg.n_steps * FINE_FACTOR
-    theta0, x0 = problem.test_theta0[:FINE_ICS], problem.test_x0[:FINE_ICS]
-    ro = rollout(fine, problem, policy, theta0, x0, n_steps=n * cfg.hold_factor, record=True)
+    cond = data.test.head(FINE_ICS)
+    ro = rollout(fine, data, policy, cond, n_steps=n * cfg.hold_factor, record=True)
     z = ro.x if cfg.env.cost_on != "phase" else ro.theta
     return {
         "r_final_test_mean_fine": float(order_parameter(z[n]).mean()),
@@ -665,14 +575,14 @@ class Run:
     Attributes:
         config: its :class:`TrainConfig`.
         env_config: the env it trained on (``env.json``): pass it to any front-end.
-        problem: :func:`build_problem` of ``config`` (the training and held-out conditions).
+        data: :func:`build_problem` of ``config`` (the network and the splits).
         policy: the trained policy (``policy.pt``).
         metrics: ``metrics.json`` (``None`` while the run is unfinished).
     """
 
     config: TrainConfig
     env_config: KuramotoConfig
-    problem: Problem
+    data: TaskData
     policy: nn.Module
     metrics: dict | None
 

@@ -179,9 +179,9 @@ class ShardObjective(nn.Module):
 
     DistributedDataParallel averages gradients only for a forward pass that runs through its
     wrapper, and the closed loop is not the policy's ``forward``: this module's ``forward`` runs
-    ``rollout(policy, theta0, x0)`` (a :class:`train.rollout.Rollout`) and returns
-    ``(L_r, cost_sum, r_min)``: the loss to back-propagate, the shard's summed cost and its least
-    ``r(T)`` (both detached).
+    ``rollout(policy, index)`` (a :class:`train.closed_loop.Rollout` from the training conditions
+    ``index``) and returns ``(L_r, cost_sum, r_min)``: the loss to back-propagate, the shard's
+    summed cost and its least ``r(T)`` (both detached).
     """
 
     def __init__(self, policy: nn.Module, rollout: Callable):
@@ -189,9 +189,9 @@ class ShardObjective(nn.Module):
         self.policy = policy
         self._rollout = rollout
 
-    def forward(self, theta0: Tensor, x0: Tensor, batch_size: int, world_size: int):
-        """``(L_r, cost_sum, r_min)`` for the shard ``(theta0, x0)`` of a mini-batch of ``batch_size``."""
-        ro = self._rollout(self.policy, theta0, x0)
+    def forward(self, index: Tensor, batch_size: int, world_size: int):
+        """``(L_r, cost_sum, r_min)`` for the shard ``index`` of a mini-batch of ``batch_size``."""
+        ro = self._rollout(self.policy, index)
         cost_sum = ro.cost_per_ic.sum()
         loss = cost_sum * (world_size / batch_size)
         return loss, cost_sum.detach(), ro.r_final.detach().min()

@@ -50,9 +50,9 @@ def simulate(
         raise ValueError(f"--hold-factor must be >= 1, got {hold}")
     if n_test is not None and n_test < 1:
         raise ValueError(f"--n-test must be >= 1, got {n_test}")
-    problem = build_problem(cfg, n_test=n_test, test_seed=test_seed)
+    data = build_problem(cfg, n_test=n_test, test_seed=test_seed)
     n = cfg.n_steps * hold
-    ro = rollout(cfg, problem, policy, problem.test_theta0, problem.test_x0, n, record=True)
+    ro = rollout(cfg, data, policy, data.test, n, record=True)
     return {
         "t": cfg.env.dt * torch.arange(n + 1, dtype=torch.float64),
         "r_phase": order_parameter(ro.theta).double().cpu(),

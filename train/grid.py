@@ -51,11 +51,11 @@ import ph_policy
 from kuramoto_env import KuramotoConfig, KuramotoProblem, new_generator
 from kuramoto_env.config import GRID_EVENTS
 from kuramoto_env.events import draw_event as draw_grid_event
-from kuramoto_env.physics import plant_step, swing_storage
+from kuramoto_env.physics import swing_storage
 from kuramoto_env.power_grid import MACHINE_DATA
 from ph_policy.analysis import l2_gain, theorem2_bound
 
-from .rollout import Rollout, closed_loop_rollout, policy_step
+from .closed_loop import LoopSystem, Rollout, closed_loop_rollout
 from .study.tasks import SPLITS, split_seed
 
 __all__ = [
@@ -83,7 +83,7 @@ __all__ = [
     "rl_config",
     "RL_ALGOS",
     "perturbed",
-    "ClosedLoop",
+    "closed_loop",
     "closed_loop_gain",
     "storage",
     "simulate",
@@ -296,6 +296,11 @@ class GridProblem:
         """The injections ``P`` ``(N,)`` (p.u.), float64."""
         return torch.tensor(self.grid.power, dtype=torch.float64)
 
+    @property
+    def plant(self):
+        """The swing plant (:class:`kuramoto_env.Plant`, RK4)."""
+        return self.network.plant(self.power, 1.0)
+
 
 def build(task: GridTask) -> GridProblem:
     """The plant of ``task`` (float64, CPU)."""
@@ -406,26 +411,21 @@ def grid_rollout(
     record: bool = False,
     policy_method: str = "euler",
 ) -> Rollout:
-    """The closed loop from ``cond`` with its disturbances (:func:`train.rollout.closed_loop_rollout`)."""
-    task, net = problem.task, problem.network
+    """The closed loop from ``cond`` with its disturbances (:func:`train.closed_loop.closed_loop_rollout`)."""
+    task = problem.task
+    n = task.n_steps if n_steps is None else n_steps
     return closed_loop_rollout(
         policy,
-        "swing",
+        problem.plant,
         cond.theta0,
         cond.x0,
-        problem.power,
-        net.edges,
-        1.0,
         task.dt,
-        task.n_steps if n_steps is None else n_steps,
-        method="rk4",
-        beta=task.beta,
+        n,
+        controller_step=policy_method,
+        w=cond.disturbance(n, task.dt),
         cost_on="deviation",
+        beta=task.beta,
         record=record,
-        policy_method=policy_method,
-        inertia=net.inertia,
-        damping=net.damping,
-        w=cond.disturbance(task.n_steps if n_steps is None else n_steps, task.dt),
     )
 
 
@@ -618,7 +618,7 @@ def perturbed(policy: nn.Module, factor: float) -> nn.Module:
 
 
 def storage(problem: GridProblem, policy: nn.Module, state: Tensor) -> Tensor:
-    """``S + H`` of a :class:`ClosedLoop` state ``(*B, N, 2 + n)`` (``H = 0`` without a Hamiltonian)."""
+    """``S + H`` of a :func:`closed_loop` state ``(*B, N, 2 + n)`` (``H = 0`` without a Hamiltonian)."""
     net = problem.network
     theta, x, xi = state[..., 0], state[..., 1], state[..., 2:]
     s = swing_storage(theta, x, net.theta_star, net.edges, net.inertia)
@@ -627,60 +627,17 @@ def storage(problem: GridProblem, policy: nn.Module, state: Tensor) -> Tensor:
     return s
 
 
-class ClosedLoop(nn.Module):
+def closed_loop(
+    problem: GridProblem, policy: nn.Module, policy_method: str = "euler"
+) -> LoopSystem:
     """The closed loop as a system from the disturbance ``w`` to the frequency ``y = theta'``.
 
-    State ``(*B, N, 2 + n)``: ``[theta_i, x_i, xi_i]``; :meth:`initial_state` is the operating point
-    ``(theta*, 0)`` with the policy's initial state. One :meth:`step` holds ``w_k`` (p.u.) over
-    ``dt``: the policy steps on ``y_k = x_k``, the plant (RK4) receives ``-u_c + w_k``, and the output
-    is ``y_{k+1}``. The interface is the one :func:`ph_policy.analysis.l2_gain` reads
-    (``n_agents``, ``input_dim``, ``initial_state``, ``structure``, ``step``), so that function
-    estimates the gain ``w -> y`` (from below).
+    From the operating point ``(theta*, 0)`` with the policy's initial state
+    (:class:`train.closed_loop.LoopSystem`); :func:`ph_policy.analysis.l2_gain` estimates its gain.
     """
-
-    input_dim = 1
-
-    def __init__(self, problem: GridProblem, policy: nn.Module, policy_method: str = "euler"):
-        super().__init__()
-        self.problem, self.policy, self.policy_method = problem, policy, policy_method
-        self.n_agents = problem.n_agents
-        self.state_dim = 2 + policy.state_dim
-
-    def initial_state(self, batch_shape=(), device=None, dtype=torch.float64) -> Tensor:
-        """``[theta*, 0, xi_0]`` of shape ``(*batch_shape, N, 2 + n)``."""
-        net = self.problem.network
-        xi = self.policy.initial_state(batch_shape, dtype=dtype)
-        theta = net.theta_star.to(dtype).expand(*tuple(batch_shape), self.n_agents)
-        plant = torch.stack([theta, torch.zeros_like(theta)], dim=-1)
-        return torch.cat([plant, xi], dim=-1)
-
-    def structure(self):
-        """The policy's structure (computed once per rollout)."""
-        return self.policy.structure() if hasattr(self.policy, "structure") else None
-
-    def step(self, state, w, dt, method="euler", structure=None) -> tuple[Tensor, Tensor]:
-        """``(next state, y_{k+1})`` under ``w_k`` of shape ``(*B, N, 1)``.
-
-        ``method`` is ignored: the policy steps with the constructor's ``policy_method``.
-        """
-        net = self.problem.network
-        theta, x, xi = state[..., 0], state[..., 1], state[..., 2:]
-        xi, u = policy_step(self.policy, xi, x.unsqueeze(-1), dt, self.policy_method, structure)
-        theta, x = plant_step(
-            "swing",
-            theta,
-            x,
-            ph_policy.plant_gain(u),
-            self.problem.power,
-            net.edges,
-            1.0,
-            dt,
-            "rk4",
-            w.squeeze(-1),
-            inertia=net.inertia,
-            damping=net.damping,
-        )
-        return torch.cat([torch.stack([theta, x], dim=-1), xi], dim=-1), x.unsqueeze(-1)
+    theta_star = problem.network.theta_star
+    rest = (theta_star, torch.zeros_like(theta_star))
+    return LoopSystem(policy, problem.plant, rest, policy_method)
 
 
 def closed_loop_gain(
@@ -705,7 +662,7 @@ def closed_loop_gain(
     controller (droop, the pH controller with any weights) in continuous time; the MLP has no
     bound. ``dt``: the sampling period (default the task's), ``n_steps`` periods.
     """
-    loop = ClosedLoop(problem, policy, policy_method)
+    loop = closed_loop(problem, policy, policy_method)
     n = problem.task.n_steps if n_steps is None else n_steps
     dt = problem.task.dt if dt is None else dt
     est = l2_gain(
@@ -739,7 +696,7 @@ def simulate(
     w: bool = True,
     dt: float | None = None,
 ) -> dict[str, Tensor]:
-    """The closed loop (:class:`ClosedLoop`) from ``cond``: frequencies and storage at every step.
+    """The closed loop from ``cond``: frequencies and storage at every step.
 
     With the disturbances of ``cond`` (``w=True``) or without. ``dt``: the sampling period
     (default the task's; a finer one approaches the continuous-time loop of the guarantee).
@@ -747,16 +704,19 @@ def simulate(
     Returns ``{"x": (n + 1, S, N), "storage": (n + 1, S)}`` (``storage`` relative to the grid's
     operating point ``theta*``: a Lyapunov function of the unforced loop only).
     """
-    loop = ClosedLoop(problem, policy, policy_method)
-    state = loop.initial_state((len(cond),))
-    state = torch.cat([cond.theta0[..., None], cond.x0[..., None], state[..., 2:]], dim=-1)
     dt = problem.task.dt if dt is None else dt
-    dist = cond.disturbance(n_steps, dt) if w else torch.zeros_like(cond.w)
-    dist = dist[..., None]
-    structure = loop.structure()
-    xs, ss = [state[..., 1]], [storage(problem, policy, state)]
-    for k in range(n_steps):
-        state, _ = loop.step(state, dist[k] if dist.dim() == 4 else dist, dt, structure=structure)
-        xs.append(state[..., 1])
-        ss.append(storage(problem, policy, state))
-    return {"x": torch.stack(xs), "storage": torch.stack(ss)}
+    ro = closed_loop_rollout(
+        policy,
+        problem.plant,
+        cond.theta0,
+        cond.x0,
+        dt,
+        n_steps,
+        controller_step=policy_method,
+        w=cond.disturbance(n_steps, dt) if w else None,
+        cost_on="deviation",
+        record=True,
+        backend="generic",
+    )
+    state = torch.cat([ro.theta[..., None], ro.x[..., None], ro.policy_state], dim=-1)
+    return {"x": ro.x, "storage": storage(problem, policy, state)}

@@ -338,15 +338,15 @@ def train_rl(
 
 
 def build(cfg: RLConfig):
-    """``(problem, policy, actor, env, ppo)`` of a run: everything :func:`train_rl` trains with.
+    """``(task_data, policy, actor, env, ppo)`` of a run: everything :func:`train_rl` trains with.
 
     The problem and the policy are the direct trainer's (:func:`train.direct.build_problem` and
     :func:`train.direct.make_policy` of :meth:`RLConfig.direct_config`), the env the plain
     :func:`make_env` with the policy's primer, the critic :func:`make_critic` (seeded ``seed + 1``).
     """
     tcfg = cfg.direct_config()
-    problem = build_problem(tcfg)
-    policy = make_policy(tcfg, problem.comm_graph)
+    task_data = build_problem(tcfg)
+    policy = make_policy(tcfg, task_data.comm_graph)
     module, actor = make_actor(policy, cfg.env.dt, cfg.init_log_std, method=cfg.controller_step)
     env = make_env(cfg, module)
     critic = make_critic(
@@ -360,7 +360,7 @@ def build(cfg: RLConfig):
         device=cfg.env.device,
         dtype=cfg.env.torch_dtype,
     )
-    return problem, policy, actor, env, PPO(actor, critic, cfg, resolved_reward_scale(cfg))
+    return task_data, policy, actor, env, PPO(actor, critic, cfg, resolved_reward_scale(cfg))
 
 
 def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress: bool):
@@ -369,7 +369,7 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
     from tqdm.auto import tqdm
 
     tcfg = cfg.direct_config()
-    problem, policy, actor, env, ppo = build(cfg)
+    task_data, policy, actor, env, ppo = build(cfg)
     fpb, total = frames_per_batch(cfg), n_batches(cfg)
     start, seconds = 0, 0.0
     history: dict[str, list] = {"loss": [], "loss_objective": [], "loss_critic": []}
@@ -387,9 +387,9 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
             )
 
     def curve_point(batch: int) -> None:
-        k = min(cfg.curve_ics, problem.test_theta0.shape[0])
+        k = min(cfg.curve_ics, len(task_data.test))
         with torch.no_grad():
-            ro = rollout(tcfg, problem, policy, problem.test_theta0[:k], problem.test_x0[:k])
+            ro = rollout(tcfg, task_data, policy, task_data.test.head(k))
         curve["frames"].append(batch * fpb)
         curve["r_final_test_mean"].append(float(ro.r_final.mean()))
         curve["r_final_test_min"].append(float(ro.r_final.min()))
@@ -475,7 +475,7 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
         checkpoint(total)
     seconds += time.perf_counter() - t0
     solves = _solver_record(policy)  # collection's and learning-curve evaluations' solves
-    metrics = evaluate(tcfg, problem, policy)
+    metrics = evaluate(tcfg, task_data, policy)
     for key in _DIRECT_TRAINING_ONLY:  # RL has no fixed training set
         metrics.pop(key, None)
     metrics.update({f"training_{k}": v for k, v in solves.items()})

@@ -24,7 +24,7 @@ from kuramoto_env.physics import order_parameter
 from ph_policy import ConstantGain
 
 from ..config import TrainConfig, get_preset
-from ..direct import Problem, build_problem, load_run, rollout, train
+from ..direct import build_problem, load_run, rollout, train
 from ..runio import METRICS_FILE
 
 __all__ = [
@@ -63,19 +63,15 @@ def _plt():
 
 @torch.no_grad()
 def trajectories(
-    cfg: TrainConfig, problem: Problem, policy: nn.Module, which: str = "test"
+    cfg: TrainConfig, problem, policy: nn.Module, which: str = "test"
 ) -> dict[str, Tensor]:
     """``t``, ``r(t)`` and the gains ``u(t)`` over ``[0, hold_factor T]``.
 
     Returns ``t`` ``(n + 1,)``, ``r`` ``(n + 1, S)`` (on the cost variable) and ``u`` ``(n, S, N)``.
     """
-    theta0, x0 = (
-        (problem.test_theta0, problem.test_x0)
-        if which == "test"
-        else (problem.train_theta0, problem.train_x0)
-    )
+    cond = problem.test if which == "test" else problem.train
     n = cfg.n_steps * cfg.hold_factor
-    ro = rollout(cfg, problem, policy, theta0, x0, n_steps=n, record=True)
+    ro = rollout(cfg, problem, policy, cond, n_steps=n, record=True)
     z = ro.x if cfg.env.cost_on == "frequency" else ro.theta
     t = cfg.env.dt * torch.arange(n + 1, dtype=torch.float64)
     return {"t": t, "r": order_parameter(z).double().cpu(), "u": ro.u.double().cpu()}
@@ -157,7 +153,7 @@ def fig_closed_loop(runs: Path, path: Path, preset: str = "paper") -> Path:
         if _not_trained(ax, runs, preset, topo):
             continue
         run = load_run(run_dir(runs, preset, "ph", topo))
-        cfg, problem, policy = run.config, run.problem, run.policy
+        cfg, problem, policy = run.config, run.data, run.policy
         te = trajectories(cfg, problem, policy, "test")
         tr = trajectories(cfg, problem, policy, "train")
         c = _COLOURS[topo]
@@ -188,7 +184,7 @@ def fig_control(runs: Path, path: Path, preset: str = "paper") -> Path:
         if _not_trained(ax, runs, preset, topo):
             continue
         run = load_run(run_dir(runs, preset, "ph", topo))
-        cfg, problem, policy = run.config, run.problem, run.policy
+        cfg, problem, policy = run.config, run.data, run.policy
         tr = trajectories(cfg, problem, policy, "train")
         u = tr["u"][:, 0, :]  # (n, N): first training IC, all agents
         t = tr["t"][:-1]
@@ -241,7 +237,7 @@ def demo(out: str | os.PathLike, progress: bool = True) -> Path:
     if not (out / METRICS_FILE).exists():
         train(get_preset("demo"), out=out, resume=(out / "config.json").exists(), progress=progress)
     run = load_run(out)
-    cfg, problem, policy, metrics = run.config, run.problem, run.policy, run.metrics
+    cfg, problem, policy, metrics = run.config, run.data, run.policy, run.metrics
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4))
     te = trajectories(cfg, problem, policy, "test")

@@ -173,12 +173,12 @@ def constant_gain_table() -> str:
         for topo in RL_TOPOLOGIES:
             tcfg = rl_config(topo, "mappo", "ph").direct_config()
             problem = build_problem(tcfg)
-            th, x0 = problem.test_theta0[:CONSTANT_ICS], problem.test_x0[:CONSTANT_ICS]
+            cond = problem.test.head(CONSTANT_ICS)
             n = tcfg.n_steps
             for gain in CONSTANT_GAINS:
                 with torch.no_grad():
                     ro = rollout(
-                        tcfg, problem, ConstantGain(tcfg.env.n_agents, gain), th, x0,
+                        tcfg, problem, ConstantGain(tcfg.env.n_agents, gain), cond,
                         n * tcfg.hold_factor, record=True,
                     )  # fmt: skip
                 r = order_parameter(ro.x if tcfg.env.cost_on == "frequency" else ro.theta)

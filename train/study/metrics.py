@@ -33,10 +33,11 @@ import torch
 from torch import Tensor, nn
 
 from kuramoto_env.physics import order_parameter
+from kuramoto_env.tasks import TaskData
 
+from ..closed_loop import closed_loop_rollout, trajectory_cost
 from ..config import TrainConfig
-from ..direct import Problem, build_problem, finite_mean
-from ..rollout import closed_loop_rollout
+from ..direct import build_problem, finite_mean
 
 __all__ = ["measure", "split_cost", "split_problem", "SUBSTEPS", "DIVERGED"]
 
@@ -46,7 +47,7 @@ DIVERGED = 1e6
 """A state larger than this in absolute value counts as diverged."""
 
 
-def split_problem(cfg: TrainConfig, seed: int, n: int, plant: str | None = None) -> Problem:
+def split_problem(cfg: TrainConfig, seed: int, n: int, plant: str | None = None) -> TaskData:
     """The problem of ``cfg`` whose held-out conditions are the first ``n`` draws of ``seed``.
 
     ``plant`` replaces the configuration's plant (the same phases are drawn; see
@@ -57,24 +58,22 @@ def split_problem(cfg: TrainConfig, seed: int, n: int, plant: str | None = None)
     return build_problem(cfg, n_test=n, test_seed=seed)
 
 
-def _run(cfg, problem, policy, plant, n_steps, method, substeps):
+def _run(cfg, data: TaskData, policy, n_steps, integrator, substeps):
     env = cfg.env
+    cond = data.test
     return closed_loop_rollout(
         policy,
-        plant,
-        problem.test_theta0,
-        problem.test_x0,
-        problem.omega,
-        problem.edges,
-        problem.coupling,
+        data.plant.replace(integrator=integrator),
+        cond.theta0,
+        cond.x0,
         env.dt,
         n_steps,
-        method=method,
-        beta=env.beta,
+        controller_step=cfg.controller_step,
+        w=cond.disturbance(n_steps, env.dt),
+        substeps=substeps,
         cost_on=env.cost_on,
+        beta=env.beta,
         record=True,
-        policy_method=cfg.controller_step,
-        plant_substeps=substeps,
     )
 
 
@@ -93,19 +92,15 @@ def _signals(ro, k: int, prefix: str, curves: bool = False) -> dict:
 
 def _cost_on_horizon(cfg, ro, edges, k: int) -> tuple[Tensor, Tensor]:
     """``J`` and its effort part per condition on ``[0, T]`` from a recorded rollout."""
-    from ..rollout import _disagreement
-
-    z = (ro.x if cfg.env.cost_on == "frequency" else ro.theta)[1 : k + 1]
-    u_sq = (ro.u[:k] * ro.u[:k]).sum(-1)
-    stage = _disagreement(z, edges) + cfg.env.beta * u_sq
-    return stage.mean(0) / edges.n_nodes, cfg.env.beta * u_sq.mean(0) / edges.n_nodes
+    env = cfg.env
+    return trajectory_cost(ro.theta, ro.x, ro.u, edges, env.cost_on, env.beta, k)
 
 
 @torch.no_grad()
 def split_cost(cfg: TrainConfig, policy: nn.Module, seed: int, n: int) -> float:
     """The task's cost ``J`` on ``[0, T]`` alone (what selection needs), mean over the split."""
-    problem = split_problem(cfg, seed, n)
-    ro = _run(cfg, problem, policy, cfg.env.plant, cfg.n_steps, cfg.env.integrator, 1)
+    data = split_problem(cfg, seed, n)
+    ro = _run(cfg, data, policy, cfg.n_steps, cfg.env.integrator, 1)
     return finite_mean(ro.cost_per_ic)
 
 
@@ -120,9 +115,10 @@ def measure(cfg: TrainConfig, policy: nn.Module, seed: int, n: int, checks: bool
     record = getattr(policy, "solver_record", None)
     if record is not None:
         record.reset()
-    problem = split_problem(cfg, seed, n)
-    ro = _run(cfg, problem, policy, cfg.env.plant, n_hold, cfg.env.integrator, 1)
-    cost, effort = _cost_on_horizon(cfg, ro, problem.edges, k)
+    data = split_problem(cfg, seed, n)
+    edges = data.plant.edges
+    ro = _run(cfg, data, policy, n_hold, cfg.env.integrator, 1)
+    cost, effort = _cost_on_horizon(cfg, ro, edges, k)
     u = ro.u[:k]
     big = torch.stack([ro.theta.abs().amax((0, -1)), ro.x.abs().amax((0, -1))]).amax(0)
     diverged = ~torch.isfinite(big) | (big > DIVERGED)
@@ -139,12 +135,12 @@ def measure(cfg: TrainConfig, policy: nn.Module, seed: int, n: int, checks: bool
         **_signals(ro, k, "", curves=True),
     }
     if checks:
-        acc = _run(cfg, problem, policy, cfg.env.plant, n_hold, "rk4", SUBSTEPS)
-        out["accurate_cost"] = finite_mean(_cost_on_horizon(cfg, acc, problem.edges, k)[0])
+        acc = _run(cfg, data, policy, n_hold, "rk4", SUBSTEPS)
+        out["accurate_cost"] = finite_mean(_cost_on_horizon(cfg, acc, edges, k)[0])
         out |= _signals(acc, k, "accurate_")
         if cfg.env.plant == "second_order":
             fo = split_problem(cfg, seed, n, plant="first_order")
-            first = _run(cfg, fo, policy, "first_order", n_hold, "rk4", SUBSTEPS)
+            first = _run(cfg, fo, policy, n_hold, "rk4", SUBSTEPS)
             out |= _signals(first, k, "first_order_")
     record = getattr(policy, "solver_record", None)
     out |= (

@@ -20,7 +20,7 @@ numbers; the references are the zero gain and the constant gain chosen on valida
     noise on the observation, ``y_k = x_k + v_k`` with ``v_k ~ N(0, s^2)`` (:data:`MEASUREMENT`);
 ``worst``
     the worst disturbance found by :func:`ph_policy.analysis.l2_gain` for each closed loop
-    (:class:`KuramotoLoop`, from the synchronised state, over ``T``) at amplitude ``a``
+    (:func:`kuramoto_loop`, from the synchronised state, over ``T``) at amplitude ``a``
     (:data:`WORST`): the loop's empirical gain, and the same signal applied from the test conditions;
 ``long``
     the horizon :data:`LONG` times the training one, without disturbance;
@@ -63,13 +63,13 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from kuramoto_env.physics import order_parameter, plant_step
-from ph_policy import ConstantGain, ZeroGain, plant_gain
+from kuramoto_env.physics import order_parameter
+from ph_policy import ConstantGain, ZeroGain
 from ph_policy.analysis import l2_gain
 
+from ..closed_loop import LoopSystem, closed_loop_rollout
 from ..direct import build_problem
 from ..evaluation import load_policy_and_config
-from ..rollout import _structure, policy_step
 from ..runio import METRICS_FILE, read_json
 from .metrics import DIVERGED
 from .plan import (
@@ -90,7 +90,7 @@ from .tasks import TEST_SEED, Task, get_task
 
 __all__ = [
     "Budget",
-    "KuramotoLoop",
+    "kuramoto_loop",
     "SCENARIOS",
     "perturb_weights",
     "scenario_rows",
@@ -164,55 +164,44 @@ class Budget:
 @torch.no_grad()
 def stressed_rollout(
     cfg,
-    problem,
+    data,
     policy: nn.Module,
     n_steps: int,
     w: Tensor | None = None,
     noise: Tensor | None = None,
-    theta0: Tensor | None = None,
-    x0: Tensor | None = None,
+    cond=None,
 ) -> tuple[Tensor, Tensor]:
-    """The sampled-data closed loop of ``cfg`` with a disturbance and measurement noise per step.
+    """The closed loop of ``cfg`` (:func:`train.closed_loop.closed_loop_rollout`) under stress.
 
-    The loop of :func:`train.rollout.closed_loop_rollout` (the policy's ``cfg.controller_step``,
-    the plant's ``cfg.env.integrator`` over each period), except that ``w_k`` (``(n_steps, *B, N)``
-    or ``(n_steps, N)``, held over period ``k``) is added to the plant's input and the policy sees
-    ``y_k = x_k + v_k`` with ``v = noise`` of the same shape. Starts from the problem's test
-    conditions unless ``theta0`` / ``x0`` are given.
+    The policy's ``cfg.controller_step``, the plant's ``cfg.env.integrator``; ``w_k``
+    (``(n_steps, *B, N)`` or ``(n_steps, N)``, held over period ``k``) is added to the plant's
+    input and the policy sees ``y_k = x_k + v_k`` with ``v = noise`` of the same shape. Starts from
+    the test conditions of ``data`` unless ``cond`` is given.
 
     Returns:
         ``theta`` and ``x`` of shape ``(n_steps + 1, *B, N)``.
     """
     env = cfg.env
-    theta = problem.test_theta0 if theta0 is None else theta0
-    x = problem.test_x0 if x0 is None else x0
+    cond = data.test if cond is None else cond
+    shape = (n_steps, *cond.theta0.shape)
+    per_step = {}
     for name, t in (("w", w), ("noise", noise)):
-        if t is not None and t.shape[0] < n_steps:
-            raise ValueError(f"{name} has {t.shape[0]} steps, fewer than n_steps = {n_steps}")
-    structure = _structure(policy)
-    state = policy.initial_state(theta.shape[:-1], device=theta.device, dtype=theta.dtype)
-    thetas = theta.new_empty((n_steps + 1, *theta.shape))
-    xs = x.new_empty((n_steps + 1, *x.shape))
-    thetas[0], xs[0] = theta, x
-    for k in range(n_steps):
-        y = x if noise is None else x + noise[k]
-        state, u = policy_step(
-            policy, state, y.unsqueeze(-1), env.dt, cfg.controller_step, structure
-        )
-        theta, x = plant_step(
-            env.plant,
-            theta,
-            x,
-            plant_gain(u),
-            problem.omega,
-            problem.edges,
-            problem.coupling,
-            env.dt,
-            env.integrator,
-            None if w is None else w[k],
-        )
-        thetas[k + 1], xs[k + 1] = theta, x
-    return thetas, xs
+        if t is not None:
+            if t.shape[0] < n_steps:
+                raise ValueError(f"{name} has {t.shape[0]} steps, fewer than n_steps = {n_steps}")
+            per_step[name] = t[:n_steps].expand(shape)
+    ro = closed_loop_rollout(
+        policy,
+        data.plant.replace(integrator=env.integrator),
+        cond.theta0,
+        cond.x0,
+        env.dt,
+        n_steps,
+        controller_step=cfg.controller_step,
+        record=True,
+        **per_step,
+    )
+    return ro.theta, ro.x
 
 
 def _summary(theta: Tensor, x: Tensor) -> dict:
@@ -253,65 +242,27 @@ def perturb_weights(policy: nn.Module, scale: float, gen: torch.Generator) -> nn
     return out
 
 
-class KuramotoLoop(nn.Module):
+def kuramoto_loop(cfg, data, policy: nn.Module) -> LoopSystem:
     """The closed loop as a system from the plant disturbance ``w`` to the frequency disagreement.
 
-    State ``(*B, N, 2 + n)``: ``[theta_i, x_i, xi_i]``, :meth:`initial_state` the synchronised state
-    ``theta = x = 0`` with the policy's initial state. One :meth:`step` holds ``w_k`` over ``dt``:
-    the policy steps on ``y_k = x_k``, the plant receives ``plant_gain(u_k)`` and ``w_k``, and the
-    output is ``x_{k+1} - mean_i x_{k+1, i}`` (the part of ``x`` the controller acts on; a
-    common-mode ``w`` only shifts every frequency alike and does not change ``r``). The interface is
-    the one :func:`ph_policy.analysis.l2_gain` reads, so that function estimates the loop's gain
-    (from below).
+    From the synchronised state ``theta = x = 0`` with the policy's initial state; the output is
+    ``x_{k+1} - mean_i x_{k+1, i}`` (the part of ``x`` the controller acts on; a common-mode ``w``
+    only shifts every frequency alike and does not change ``r``). :func:`ph_policy.analysis.l2_gain`
+    estimates its gain (from below).
     """
-
-    input_dim = 1
-
-    def __init__(self, cfg, problem, policy: nn.Module):
-        super().__init__()
-        self.cfg, self.problem, self.policy = cfg, problem, policy
-        self.n_agents = problem.edges.n_nodes
-        self.state_dim = 2 + policy.state_dim
-
-    def initial_state(self, batch_shape=(), device=None, dtype=None) -> Tensor:
-        """``[0, 0, xi_0]`` of shape ``(*batch_shape, N, 2 + n)`` (the problem's dtype)."""
-        like = self.problem.test_x0
-        xi = self.policy.initial_state(batch_shape, device=like.device, dtype=like.dtype)
-        plant = like.new_zeros((*tuple(batch_shape), self.n_agents, 2))
-        return torch.cat([plant, xi], dim=-1)
-
-    def structure(self):
-        """The policy's structure (computed once per rollout)."""
-        return _structure(self.policy)
-
-    def step(self, state, w, dt, method="euler", structure=None) -> tuple[Tensor, Tensor]:
-        """``(next state, x_{k+1} - mean x_{k+1})`` under ``w_k`` of shape ``(*B, N, 1)``.
-
-        ``method`` is ignored: the policy steps with the configuration's ``controller_step``.
-        """
-        env = self.cfg.env
-        theta, x, xi = state[..., 0], state[..., 1], state[..., 2:]
-        xi, u = policy_step(
-            self.policy, xi, x.unsqueeze(-1), dt, self.cfg.controller_step, structure
-        )
-        theta, x = plant_step(
-            env.plant,
-            theta,
-            x,
-            plant_gain(u),
-            self.problem.omega,
-            self.problem.edges,
-            self.problem.coupling,
-            dt,
-            env.integrator,
-            w.squeeze(-1),
-        )
-        out = x - x.mean(-1, keepdim=True)
-        return torch.cat([torch.stack([theta, x], dim=-1), xi], dim=-1), out.unsqueeze(-1)
+    like = data.test.x0
+    rest = (like.new_zeros(like.shape[-1]), like.new_zeros(like.shape[-1]))
+    return LoopSystem(
+        policy,
+        data.plant.replace(integrator=cfg.env.integrator),
+        rest,
+        cfg.controller_step,
+        output=lambda theta, x: x - x.mean(-1, keepdim=True),
+    )
 
 
 def _loop_gain(cfg, problem, policy, amplitude: float, budget: Budget, iterations=None):
-    loop = KuramotoLoop(cfg, problem, policy)
+    loop = kuramoto_loop(cfg, problem, policy)
     return l2_gain(
         loop,
         cfg.n_steps,
@@ -370,7 +321,7 @@ def _io_gains(cfg, policy: nn.Module, budget: Budget, steps: tuple[str, ...] = I
 def _scenario_cells(cfg, problem, policy, budget: Budget, trained: bool) -> dict:
     """Every scenario of :data:`SCENARIOS` for one closed loop: ``{scenario: [cell per level]}``."""
     n, steps, dt = budget.n_conditions, cfg.n_steps, cfg.env.dt
-    like = problem.test_x0
+    like = problem.test.x0
     shape = (steps, n, like.shape[-1])
     run = functools.partial(stressed_rollout, cfg, problem)
     out: dict[str, list] = {}
@@ -466,7 +417,7 @@ def transfer_rows(runs: Path, task: Task, budget: Budget = Budget()) -> dict:
         cells: dict[str, list] = {}
         for policy, _, run_cfg, pol in trained:
             try:
-                moved = pol.on_graph(problem.comm_graph)
+                moved = pol.on_graph(problem.problem.comm_graph)
             except ValueError as err:
                 cells[policy] = str(err)
                 continue
