@@ -54,6 +54,9 @@ __all__ = [
     "GridModel",
     "load_grid",
     "grid_from_pandapower",
+    "bundled_reduction",
+    "write_bundled",
+    "BUNDLED_FILE",
     "check_grid_params",
 ]
 
@@ -256,8 +259,9 @@ def load_grid(case: str, source: str = "auto", **params: float) -> GridModel:
     """The :class:`GridModel` of a pandapower test case (cached per case, source and parameters).
 
     The reduced networks of :data:`GRID_CASES` at the default ``xd_prime`` ship with the package
-    (:mod:`kuramoto_env._grid_data`, written by ``python -m kuramoto_env.make_grid_data`` from
-    pandapower and checked against it by the tests), so those need no pandapower.
+    (the package data file :data:`BUNDLED_FILE`, written by ``python -m
+    kuramoto_env.make_grid_data`` from pandapower and checked against it by the tests), so those
+    need no pandapower.
 
     Args:
         case: one of :data:`GRID_CASES` (``"case9"``, ``"case39"``: the IEEE 39-bus New England
@@ -290,10 +294,8 @@ def load_grid(case: str, source: str = "auto", **params: float) -> GridModel:
 def _load_cached(case: str, source: str, params: tuple[tuple[str, float], ...]) -> GridModel:
     par = dict(params)
     if source == "bundled":
-        from ._grid_data import reduced
-
         key = case if par["machine_data"] == "uniform" else f"{case}:published"
-        return _model(case, reduced(key), par)
+        return _model(case, bundled_reduction(key), par)
     pandapower = _import_pandapower()
     net = getattr(pandapower.networks, case)()
     model = grid_from_pandapower(net, name=case, **par)
@@ -485,78 +487,56 @@ def _rating(table: Any, idx: Any, s: tuple[float, float], s_base: float) -> floa
 _ARRAYS = ("gen_bus", "bus_number", "rating_mva", "emf", "theta_star", "machine_power")
 
 
-def write_bundled(path: str) -> None:
-    """Write the reduced networks of :data:`GRID_CASES` (default ``xd_prime``) as a Python module.
+BUNDLED_FILE = "data/grids.npz"
+"""The bundled reductions: package data of :mod:`kuramoto_env`, written by
+``python -m kuramoto_env.make_grid_data``."""
 
-    Arrays are stored exactly (float64 and int64 bytes, base64); the upper triangle of ``K``.
-    """
-    import base64
-    import textwrap
 
-    pandapower = _import_pandapower()
-    lines = [
-        '"""Reduced networks of the bundled grid cases (generated; do not edit).',
-        "",
-        f"Written by ``python -m kuramoto_env.make_grid_data`` with pandapower {pandapower.__version__},",
-        f"at the default ``xd_prime = {GRID_PARAMS['xd_prime']}`` (``kuramoto_env.power_grid``) and,",
-        "as ``<case>:published``, with the published machine reactances; the tests compare them",
-        "with a fresh reduction.",
-        '"""',
-        "",
-        "import base64",
-        "",
-        "import numpy as np",
-        "",
-        '__all__ = ["reduced"]',
-        "",
-        "",
-        "def _f(text: str) -> np.ndarray:",
-        "    return np.frombuffer(base64.b64decode(text), dtype='<f8').astype(np.float64)",
-        "",
-        "",
-        "def _i(text: str) -> np.ndarray:",
-        "    return np.frombuffer(base64.b64decode(text), dtype='<i8').astype(np.int64)",
-        "",
-        "",
-        "_DATA = {",
-    ]
-
-    def encoded(values: np.ndarray, kind: str) -> list[str]:
-        text = base64.b64encode(np.ascontiguousarray(values).tobytes()).decode()
-        chunks = textwrap.wrap(text, 80)
-        return [f"{kind}(", *(f'            "{c}"' for c in chunks), "        ),"]
-
+def _bundle_keys() -> list[tuple[str, str, dict | None]]:
     keys = [(case, case, None) for case in GRID_CASES]
     keys += [(f"{case}:published", case, table) for case, table in PUBLISHED_MACHINES.items()]
-    for key_name, case, table in keys:
+    return keys
+
+
+def bundled_reduction(key: str) -> dict:
+    """The bundled reduced network ``key`` (``case`` or ``case:published``).
+
+    The keys of :func:`reduce_network`, exactly as written (float64 and int64 arrays).
+    """
+    from importlib.resources import files
+
+    with files("kuramoto_env").joinpath(BUNDLED_FILE).open("rb") as fh:
+        archive = np.load(fh, allow_pickle=False)
+        prefix = key.replace(":", "_") + "."
+        data = {k[len(prefix) :]: archive[k] for k in archive.files if k.startswith(prefix)}
+    if not data:
+        raise ValueError(f"no bundled reduction {key!r}")
+    n = data["gen_bus"].shape[0]
+    coupling = np.zeros((n, n))
+    coupling[np.triu_indices(n, 1)] = data.pop("coupling_upper")
+    data["coupling"] = coupling + coupling.T
+    for name in ("conductance_ratio", "base_mva", "f_hz"):
+        data[name] = float(data[name])
+    return data
+
+
+def write_bundled(path: str) -> None:
+    """Write the reduced networks of :data:`GRID_CASES` (default ``xd_prime``) to ``path`` (npz).
+
+    Every array exactly (float64, int64); the upper triangle of ``K``; the published-machine
+    variants as ``<case>_published``.
+    """
+    pandapower = _import_pandapower()
+    arrays = {}
+    for key, case, table in _bundle_keys():
         net = getattr(pandapower.networks, case)()
         red = reduce_network(net, GRID_PARAMS["xd_prime"], case, table)
-        lines.append(f'    "{key_name}": {{')
-        for key in _ARRAYS:
-            kind = "_i" if key in ("gen_bus", "bus_number") else "_f"
-            body = encoded(red[key].astype("<i8" if kind == "_i" else "<f8"), kind)
-            lines.append(f'        "{key}": {body[0]}')
-            lines.extend(body[1:])
+        name = key.replace(":", "_")
+        for field in _ARRAYS:
+            kind = np.int64 if field in ("gen_bus", "bus_number") else np.float64
+            arrays[f"{name}.{field}"] = np.asarray(red[field], dtype=kind)
         upper = red["coupling"][np.triu_indices(len(red["gen_bus"]), 1)]
-        body = encoded(upper.astype("<f8"), "_f")
-        lines.append(f'        "coupling_upper": {body[0]}')
-        lines.extend(body[1:])
-        for key in ("conductance_ratio", "base_mva", "f_hz"):
-            lines.append(f'        "{key}": {float(red[key])!r},')
-        lines.append("    },")
-    lines += [
-        "}",
-        "",
-        "",
-        "def reduced(case: str) -> dict:",
-        '    """The reduced network of ``case`` (the keys of ``power_grid.reduce_network``)."""',
-        "    data = dict(_DATA[case])",
-        '    n = data["gen_bus"].shape[0]',
-        "    coupling = np.zeros((n, n))",
-        '    coupling[np.triu_indices(n, 1)] = data.pop("coupling_upper")',
-        '    data["coupling"] = coupling + coupling.T',
-        "    return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in data.items()}",
-        "",
-    ]
-    with open(path, "w") as fh:
-        fh.write("\n".join(lines))
+        arrays[f"{name}.coupling_upper"] = np.asarray(upper, dtype=np.float64)
+        for field in ("conductance_ratio", "base_mva", "f_hz"):
+            arrays[f"{name}.{field}"] = np.asarray(float(red[field]))
+    np.savez_compressed(path, **arrays)

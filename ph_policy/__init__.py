@@ -1,7 +1,14 @@
 """Distributed port-Hamiltonian controllers with an L2-gain guarantee, baselines, and their files."""
 
 from .analysis import GainEstimate, io_ratio, l2_gain, theorem2_bound
-from .baselines import CentralisedMLP, ConstantGain, DistributedGRU, DistributedMLP, ZeroGain
+from .baselines import (
+    CentralisedMLP,
+    ConstantGain,
+    DistributedGRU,
+    DistributedMLP,
+    Droop,
+    ZeroGain,
+)
 from .controller import (
     ALPHA_BOUNDS,
     STEP_METHODS,
@@ -23,6 +30,7 @@ __all__ = [
     "ConstantGain",
     "DistributedGRU",
     "DistributedMLP",
+    "Droop",
     "GainEstimate",
     "PHStructure",
     "PolicyFileError",

@@ -47,6 +47,7 @@ __all__ = [
     "ConstantGain",
     "DistributedGRU",
     "DistributedMLP",
+    "Droop",
     "ZeroGain",
     "neighbourhood_table",
 ]
@@ -505,6 +506,54 @@ class ZeroGain(ConstantGain):
     def extra_repr(self) -> str:
         """``n_agents`` in the module's repr."""
         return f"n_agents={self.n_agents}"
+
+
+class Droop(_StaticPolicy):
+    """Droop, the primary frequency control of power grids: ``u_i = -k_i y_i`` (``k_i >= 0``).
+
+    ``y_i`` is machine ``i``'s frequency deviation (rad/s) and ``k_i`` in p.u. power per rad/s.
+    In the loop's sign convention (the plant receives ``plant_gain(u_c) = -u_c``) its output is
+    ``u_c = k y``. Static (``state_dim = 0``); as a controller it is ``min_i k_i``-output strictly
+    passive, so on the swing plant it raises the damping ``D_i`` to ``D_i + k_i``. Outputs take
+    ``y``'s dtype and device.
+
+    Args:
+        gains: the ``k_i``, a finite, non-negative sequence of length ``N``.
+    """
+
+    input_dim = 1
+
+    def __init__(self, gains):
+        super().__init__()
+        k = torch.as_tensor(gains, dtype=torch.float64)
+        if k.dim() != 1 or k.numel() < 1 or not bool(torch.isfinite(k).all()):
+            raise ValueError("droop gains must be a finite (N,) vector")
+        if bool((k < 0).any()):
+            raise ValueError("droop gains must be >= 0 (a negative gain is not passive)")
+        self.register_buffer("gains", k)
+        self.n_agents = k.shape[0]
+        self._init_kwargs = {"gains": [float(v) for v in k]}
+
+    @classmethod
+    def from_kappa(cls, grid, kappa: float) -> Droop:
+        """The droop ``kappa = 1 / R`` on every machine's rating: ``k_i = kappa S_i / (2 pi f_0 S_base)``.
+
+        ``R`` is the droop in p.u. of the machine's rating ``S_i`` (a 5 % droop is ``kappa = 20``);
+        ``grid`` a :class:`kuramoto_env.GridModel` (``rating_mva``, ``f_hz``, ``base_mva``).
+        """
+        if isinstance(kappa, bool) or not (math.isfinite(kappa) and kappa >= 0):
+            raise ValueError(f"kappa must be a finite number >= 0, got {kappa!r}")
+        rating = torch.as_tensor(grid.rating_mva, dtype=torch.float64)
+        return cls(kappa * rating / (2 * math.pi * grid.f_hz * grid.base_mva))
+
+    def policy(self, y: Tensor) -> Tensor:
+        """``u_c = k y``, shape ``(*B, N, 1)``."""
+        return self.gains.to(y)[:, None] * y
+
+    def extra_repr(self) -> str:
+        """``n_agents`` and the gain range in the module's repr."""
+        lo, hi = float(self.gains.min()), float(self.gains.max())
+        return f"n_agents={self.n_agents}, k in [{lo:.3g}, {hi:.3g}]"
 
 
 def _activation_name(activation) -> str:

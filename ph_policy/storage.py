@@ -33,6 +33,7 @@ from .baselines import (
     ConstantGain,
     DistributedGRU,
     DistributedMLP,
+    Droop,
     ZeroGain,
 )
 from .controller import PortHamiltonianController, graph_from_record
@@ -63,6 +64,7 @@ POLICY_CLASSES: dict[str, type[nn.Module]] = {
         DistributedGRU,
         ConstantGain,
         ZeroGain,
+        Droop,
     )
 }
 """The classes :func:`save_policy` and :func:`load_policy` handle, by name."""
