@@ -26,6 +26,7 @@ from typing import Any, Literal, get_args
 
 from kuramoto_env import ConfigError, KuramotoConfig
 from kuramoto_env.config import _is_int, _is_real
+from kuramoto_env.tasks import get_task
 from ph_policy.controller import AlphaBound
 from ph_policy.hamiltonians import Hamiltonian
 
@@ -40,6 +41,7 @@ __all__ = [
     "POLICIES",
     "get_preset",
     "get_rl_preset",
+    "from_task",
     "run_env_config",
     "config_from_json",
     "config_to_json",
@@ -190,28 +192,11 @@ def _check_problem(env: KuramotoConfig) -> None:
         raise ConfigError("the trainers use one network: resample_omega must be false")
 
 
-PAPER_ENV = KuramotoConfig(
-    n_agents=64,
-    topology="watts_strogatz",
-    graph_seed=1,
-    plant="second_order",
-    integrator="euler",
-    dt=3.0 / 29.0,
-    max_steps=29,
-    coupling_scale=0.1,
-    omega_std=0.2,
-    theta_dist="normal",
-    theta_scale=0.1,
-    x_std=0.1,
-    cost_on="frequency",
-    beta=5e-8,
-    action_low=-1000.0,
-    action_high=1000.0,
-    seed=0,
-)
-"""The problem of the authors' experiment: ``K = 0.1 K_c``, ``(theta, x)(0) ~ N(0, 0.1^2)``, ``T = 3``
-on 30 grid points, cost and ``r`` on the frequencies, ``beta = 5e-8``. The gain bound ``+-1000`` is
-far above the gains any trained policy reaches; the envs clip to it, the direct trainer does not."""
+PAPER_ENV = get_task("paper-v0").env.replace(seed=0)
+"""The problem of the authors' experiment (the task ``paper-v0``, :mod:`kuramoto_env.tasks`):
+``K = 0.1 K_c``, ``(theta, x)(0) ~ N(0, 0.1^2)``, ``T = 3`` on 30 grid points, cost and ``r`` on
+the frequencies, ``beta = 5e-8``. The gain bound ``+-1000`` is far above the gains any trained
+policy reaches; the envs clip to it, the direct trainer does not."""
 
 
 class _RunMixin:
@@ -252,6 +237,9 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
     """The problem: the network, its initial-condition law, the step, the horizon and the cost."""
     preset: str = "paper"
     """Name of the preset these settings started from (informational)."""
+    task: str | None = "paper-v0"
+    """Name of the registered task the problem and splits started from (informational;
+    ``kuramoto_env.tasks``)."""
     epochs: int = 500
     """Number of passes over the training initial conditions."""
     batch_size: int = 0
@@ -356,6 +344,8 @@ class RLConfig(_RunMixin, PolicyConfig, EvalConfig):
     """The problem (see :class:`TrainConfig`)."""
     preset: str = "benchmark"
     """Name of the direct preset the problem and policy came from (informational)."""
+    task: str | None = "benchmark-v0"
+    """Name of the registered task the problem started from (informational)."""
     algo: Algo = "mappo"
     """``mappo`` (centralised critic) or ``ippo`` (per-agent critics)."""
     frames: int = 245_760
@@ -428,7 +418,11 @@ class RLConfig(_RunMixin, PolicyConfig, EvalConfig):
         same held-out set as a direct run of the same preset and seed.
         """
         return TrainConfig(
-            env=self.env, preset=self.preset, threads=self.threads, **_shared_fields(self)
+            env=self.env,
+            preset=self.preset,
+            task=self.task,
+            threads=self.threads,
+            **_shared_fields(self),
         )
 
 
@@ -461,11 +455,49 @@ def run_env_config(cfg: TrainConfig | RLConfig) -> KuramotoConfig:
     return env if env.omega_seed is not None else env.replace(omega_seed=env.seed)
 
 
-BENCHMARK_ENV = PAPER_ENV.replace(
-    theta_dist="uniform", theta_scale=math.pi / 4, x_std=0.5, dt=0.05, max_steps=60
+BENCHMARK_ENV = get_task("benchmark-v0").env.replace(seed=0)
+"""The harder benchmark problem (the task ``benchmark-v0``): ``theta(0) ~ U(-pi/4, pi/4)``,
+``x(0) ~ N(0, 0.5^2)``, ``dt = 0.05`` over ``T = 3``; otherwise the paper's."""
+
+
+def from_task(task: str, base: TrainConfig | None = None, **changes: Any) -> TrainConfig:
+    """``base``'s trainer settings on the registered task's problem and splits, then ``changes``.
+
+    The problem is the task's configuration with ``seed`` 0 (``changes`` may set another), the
+    splits its ``n_train``, ``n_val``, ``n_test``, ``val_seed`` and ``test_seed``
+    (:mod:`kuramoto_env.tasks`); everything else comes from ``base`` (default: the ``paper``
+    preset's settings).
+    """
+    t = get_task(task)
+    base = TrainConfig() if base is None else base
+    splits = {
+        "n_train": t.n_train,
+        "n_val": t.n_val,
+        "n_test": t.n_test,
+        "val_seed": t.val_seed,
+        "test_seed": t.test_seed,
+    }
+    cfg = dataclasses.replace(base, env=t.env.replace(seed=base.env.seed), task=t.name, **splits)
+    return cfg.replace(**changes) if changes else cfg
+
+
+_GRID_SETTINGS = dict(
+    preset="grid",
+    # the pH controller: L2 gain <= 1/0.1; no bias (its state starts at the Hamiltonian's minimum)
+    epsilon=0.1,
+    init_scale=0.3,
+    bias=False,
+    alpha_bound="collatz",
+    hidden=32,
+    epochs=100,
+    lr=1e-2,
+    lr_schedule="cosine",
+    grad_clip=10.0,  # the swing plant's first epochs have large gradients
+    keep_best=True,  # on the task's validation split, every 10 epochs
+    val_every=10,
+    hold_factor=1,
+    fine_check=False,
 )
-"""The harder benchmark problem: ``theta(0) ~ U(-pi/4, pi/4)``, ``x(0) ~ N(0, 0.5^2)``, ``dt = 0.05``
-over ``T = 3``; otherwise the paper's."""
 
 PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(),
@@ -487,12 +519,10 @@ PRESETS: dict[str, TrainConfig] = {
         alpha_bound="collatz",
         controller_step="discrete_gradient",
     ),
-    "benchmark": TrainConfig(
-        env=BENCHMARK_ENV,
+    "benchmark": from_task(
+        "benchmark-v0",
         preset="benchmark",
-        n_train=256,
         batch_size=64,
-        n_test=1024,
         epochs=100,
         lr=2e-2,
         lr_schedule="cosine",
@@ -500,19 +530,20 @@ PRESETS: dict[str, TrainConfig] = {
         # pH only: L2 gain <= 1/0.05 = 20 instead of 1.18 (gains of the size the task needs).
         epsilon=0.05,
     ),
-    "demo": TrainConfig(
-        env=PAPER_ENV.replace(n_agents=16),
+    "demo": from_task(
+        "demo-v0",
         preset="demo",
-        n_train=8,
-        n_test=128,
         epochs=300,
         lr=2e-2,  # 4x the paper's: 300 epochs instead of 500, on 8 conditions
         checkpoint_every=100,
         fine_check=False,
     ),
+    "grid": from_task("grid39-trip-v1", **_GRID_SETTINGS),
 }
-"""The named presets of the direct trainer; the comments say why each setting. The benchmark of
-docs/results.md uses its own versioned tasks (:mod:`train.study.tasks`)."""
+"""The named presets of the direct trainer; the comments say why each setting. Each starts from a
+task of :mod:`kuramoto_env.tasks` (``paper``, ``paper_multi``: ``paper-v0``; ``benchmark``:
+``benchmark-v0``; ``demo``: ``demo-v0``; ``grid``: ``grid39-trip-v1``, the recipe of every grid
+task: :func:`from_task` moves it to another)."""
 
 
 def get_preset(name: str) -> TrainConfig:
@@ -525,7 +556,7 @@ def get_preset(name: str) -> TrainConfig:
 def get_rl_preset(name: str = "benchmark") -> RLConfig:
     """An :class:`RLConfig` on the problem, policy and evaluation of the direct preset ``name``."""
     base = get_preset(name)
-    return RLConfig(env=base.env, preset=name, **_shared_fields(base))
+    return RLConfig(env=base.env, preset=name, task=base.task, **_shared_fields(base))
 
 
 RL_PRESETS = {name: get_rl_preset(name) for name in ("benchmark", "paper", "paper_multi")}

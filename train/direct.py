@@ -43,6 +43,7 @@ from kuramoto_env.tasks import TaskData, draw_splits
 from . import distributed, runio
 from .closed_loop import Rollout, closed_loop_rollout, is_discrete_time
 from .config import TrainConfig
+from .metrics import grid_metrics
 from .runio import (
     ENV_FILE,
     METRICS_FILE,
@@ -471,7 +472,9 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     ``r(hold_factor T)`` (the closed loop simulated past the horizon); ``control_energy``: the mean
     over the held-out set of ``int_0^T |u|^2 dt`` (``u`` the plant's gain). Also: the same on the
     training set, ``r(0)``, ``max |u|``, ``K_c``, and the 10x finer-step check. ``r`` is on the
-    cost's signal (``env.cost_on``); ``r_phase_*`` and ``r_frequency_*`` give both.
+    cost's signal (``env.cost_on``); ``r_phase_*`` and ``r_frequency_*`` give both. On a grid
+    (``plant="swing"``) also the test means of :func:`train.metrics.grid_metrics` over ``[0, T]``
+    (``nadir_hz_test_mean``, ...).
     """
     tr = rollout(cfg, data, policy, data.train)
     n_hold = cfg.n_steps * cfg.hold_factor
@@ -484,7 +487,13 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     energy = cfg.env.dt * (u_T * u_T).sum(-1).sum(0)
     z0 = data.test.x0 if on_freq else data.test.theta0
     fine = _fine_step_check(cfg, data, policy)
+    grid = {}
+    if cfg.env.plant == "swing":  # the frequency metrics of a grid over [0, T]
+        at_t = te if cfg.hold_factor == 1 else rollout(cfg, data, policy, data.test, record=True)
+        per_ic = grid_metrics(at_t, data.problem.inertia, cfg.env.dt)
+        grid = {f"{k}_test_mean": float(v.mean()) for k, v in per_ic.items()}
     return {
+        **grid,
         **fine,
         **diagnostics(cfg, policy, u_T),
         "final_loss": float(tr.cost),
