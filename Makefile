@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint results robustness figures rl-results bench clean
+.PHONY: demo test lint results robustness figures rl-results grid checks bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,33 +22,45 @@ demo: $(STAMP)
 # (two processes; an interrupted run resumes), chooses the references on validation, evaluates on
 # test once, rewrites the tables and figures. About 2 hours on 2 cores from nothing.
 results: $(STAMP)
-	$(PY) -m train results --runs runs/study --out docs/results.md --figures docs/figures --workers 2
+	$(PY) -m experiments.study results --runs runs/study --out docs/results.md --figures docs/figures --workers 2
 
 # docs/robustness.md: stress scenarios of the benchmark's trained controllers (train.study.robustness);
 # reuses the runs of `make results` under runs/study and trains the missing ones.
 robustness: $(STAMP)
-	$(PY) -m train robustness --task paper-v1 --topologies watts_strogatz square_lattice --runs runs/study --workers 2
-	$(PY) -m train robustness --task paper-v1 --topologies erdos_renyi complete --perturbed-io-steps euler --runs runs/study --workers 2
-	$(PY) -m train robustness --task effort-v1 --topologies watts_strogatz --gain-iterations 8 --gain-restarts 2 --runs runs/study --workers 2
+	$(PY) -m experiments.study robustness --task paper-v1 --topologies watts_strogatz square_lattice --runs runs/study --workers 2
+	$(PY) -m experiments.study robustness --task paper-v1 --topologies erdos_renyi complete --perturbed-io-steps euler --runs runs/study --workers 2
+	$(PY) -m experiments.study robustness --task effort-v1 --topologies watts_strogatz --gain-iterations 8 --gain-restarts 2 --runs runs/study --workers 2
 
 # The paper-reproduction figures under docs/figures from runs/results (missing paper runs are trained).
 figures: $(STAMP)
-	$(PY) -m train figures --runs runs/results --out docs/figures
+	$(PY) -m experiments.paper figures --runs runs/results --out docs/figures
 
 # The RL table of docs/rl.md and docs/figures/rl_learning_curves.png: trains every MAPPO / IPPO
 # run of the plan that runs/rl lacks (about 5 minutes each), reads the direct runs of runs/results.
 rl-results: $(STAMP)
-	$(PY) -m train rl-results --runs runs/rl --direct-runs runs/results --out docs/rl.md --figures docs/figures
+	$(PY) -m experiments.paper rl-results --runs runs/rl --direct-runs runs/results --out docs/rl.md --figures docs/figures
+
+# The grid studies of docs/grids.md: references, directly trained controllers and the passivity
+# bound on each grid task (one process; about 20 minutes per task on 2 cores), then MAPPO.
+grid: $(STAMP)
+	$(PY) -m experiments.grid.droop
+	for task in grid39-trip-v1 grid39-load-v1 grid39-fluct-v1 grid39pub-trip-v1 grid118-trip-v1; do \
+		$(PY) -m experiments.grid.control --task $$task --json runs/grid/$$task.json --figures docs/figures || exit 1; \
+	done
+	$(PY) -m experiments.grid.rl --json runs/grid/rl-grid39-trip-v1.json
+
+# Checks of the guarantee and of the references, printed (docs/ph_policy.md quotes them).
+checks: $(STAMP)
+	$(PY) -m experiments.checks.discrete_inequality
+	$(PY) -m experiments.checks.l2_gain --seeds 1 --horizon 8 --iterations 3 --agents 6
 
 # Speed and memory figures quoted in docs/ (printed, never asserted).
 bench: $(STAMP)
 	$(PY) benchmarks/env_throughput.py --threads 1
 	$(PY) benchmarks/policy_step.py
 	$(PY) benchmarks/kernels.py --profile
-	$(PY) benchmarks/discrete_inequality.py
 	$(PY) benchmarks/train_speed.py
 	$(PY) benchmarks/rl_throughput.py
-	$(PY) benchmarks/l2_gain.py --seeds 1 --horizon 8 --iterations 3 --agents 6
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

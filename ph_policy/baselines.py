@@ -543,7 +543,7 @@ class Droop(_StaticPolicy):
         """
         if isinstance(kappa, bool) or not (math.isfinite(kappa) and kappa >= 0):
             raise ValueError(f"kappa must be a finite number >= 0, got {kappa!r}")
-        rating = torch.as_tensor(grid.rating_mva, dtype=torch.float64)
+        rating = torch.tensor(grid.rating_mva, dtype=torch.float64)
         return cls(kappa * rating / (2 * math.pi * grid.f_hz * grid.base_mva))
 
     def policy(self, y: Tensor) -> Tensor:

@@ -11,3 +11,29 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
+
+
+def tiny_study_task(monkeypatch, base="effort-v1", name="tiny-v1", n_val=6, n_test=5, env=None,
+                    train=None, **study):  # fmt: skip
+    """A small registered task and the benchmark's plan on it (both registries patched)."""
+    from experiments.study import tasks as study_tasks
+    from kuramoto_env import tasks as registry
+    from train.config import from_task
+
+    source = study_tasks.get_task(base)
+    env = {"n_agents": 8, "max_steps": 6, "dtype": "float64", **(env or {})}
+    reg = registry.get_task(base).replace(name=name, summary="a tiny task", n_val=n_val, **env)
+    reg = reg.replace(n_test=n_test)
+    monkeypatch.setitem(registry.TASKS, name, reg)
+    cfg = from_task(name, base=source.config, **(train or {}))
+    kw = dict(
+        config=cfg,
+        topologies=("watts_strogatz",),
+        policies=("ph", "distributed_mlp"),
+        seeds=(0, 1),
+        gains=(0.0, 2.0, 20.0),
+    )
+    kw.update(study)
+    task = study_tasks.StudyTask(**kw)
+    monkeypatch.setitem(study_tasks.TASKS, name, task)
+    return task

@@ -221,44 +221,50 @@ def test_comm_threshold_sets_a_sparser_communication_graph():
     assert net.obs_dim == 2 * (1 + max(d for _, d in net.comm_graph.degree))
 
 
-@pytest.mark.parametrize("event", ["trip", "load"])
+@pytest.mark.parametrize("event", ["trip", "load", "fluct"])
 def test_env_events_follow_the_grid_tasks_law(event):
-    """A reset of the TorchRL env seeded as a task's split draws exactly that split's conditions."""
+    """A reset of the TorchRL env seeded as a task's split draws exactly that split's conditions,
+    and every step adds the event's disturbance of that period."""
     from kuramoto_env.torchrl import KuramotoTorchEnv
-    from train import grid as G
 
-    task = G.get_task(f"grid39-{event}-v1").replace(n_train=6)
-    problem = G.build(task)
-    cond = G.draw_conditions(problem, "train", 1)
-    env = KuramotoTorchEnv(task.n_train, task.env_config(seed=G.split_seed("train", 1)))
+    task = get_task(f"grid39-{event}-v1").replace(n_train=6)
+    cond = task.data(1).train
+    env = KuramotoTorchEnv(task.n_train, task.env.replace(seed=task.split_seed("train", 1)))
     state = env.reset()["state"]
-    n = problem.n_agents
+    n = env.n_agents
     assert torch.equal(state[:, :n], cond.theta0) and torch.equal(state[:, n:], cond.x0)
     # the event, held as a disturbance of the power balance; omega stays the injections P
     torch.testing.assert_close(env.core.event_w, cond.w, rtol=0, atol=0)
-    torch.testing.assert_close(env.omega, problem.power.expand_as(cond.w), rtol=0, atol=0)
+    power = torch.tensor(env.network.grid.power)
+    torch.testing.assert_close(env.omega, power.expand_as(cond.w), rtol=0, atol=0)
+    w = cond.disturbance(5, task.env.dt)
+    for k in range(5):
+        got = env.core.disturbance(torch.full((task.n_train,), k))
+        torch.testing.assert_close(got, w if w.dim() == 2 else w[k], rtol=0, atol=0)
     # every reset draws a new event; the physics sees it: the mean frequency falls
     first = env.core.event_w.clone()
     td = env.reset()
     assert not torch.equal(env.core.event_w, first)
+    if event == "fluct":
+        return  # a zero-mean fluctuation does not move the mean frequency one way
     for _ in range(10):
         td["agents", "action"] = torch.zeros(task.n_train, n, 1, dtype=torch.float64)
         td = env.step(td)["next"]
     assert bool((td["state"][:, n:].mean(-1) < 0).all())
 
 
-def test_registered_trip_ids_are_the_trip_tasks():
-    from train import grid as G
-
-    for case in ("case39", "case118"):
-        name = f"grid{case[4:]}-trip-v1"
-        env = gym.make(f"kuramoto/{name}")
-        cfg = env.unwrapped.config
-        assert cfg == G.get_task(name).env_config(seed=None)
+def test_every_task_is_registered_with_its_configuration():
+    for task in TASKS.values():
+        env = gym.make(task.env_id)
+        assert env.unwrapped.config == task.env
+        par = pettingzoo.make("parallel", task.env_id)
+        assert par.unwrapped.config == task.env
     check_env(gym.make("kuramoto/grid39-trip-v1").unwrapped, skip_render_check=True)
-    par = pettingzoo.make("parallel", "kuramoto/grid39-trip-v1", max_steps=8)
+    par = pettingzoo.make("parallel", "kuramoto/grid39-fluct-v1", max_steps=8)
     with pytest.warns(UserWarning, match="ignored"):
         parallel_api_test(par, num_cycles=8)
+    # keyword arguments override the task's fields
+    assert gym.make("kuramoto/effort-v1", n_agents=9).unwrapped.config.n_agents == 9
 
 
 def test_grid_event_configuration_errors():

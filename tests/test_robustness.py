@@ -1,4 +1,4 @@
-"""Stress scenarios (train.study.robustness): the stressed loop equals the trainer's loop without
+"""Stress scenarios (experiments.study.robustness): the stressed loop equals the trainer's loop without
 stress, the closed-loop gain tool on a loop of known gain, Theorem 2 for perturbed weights, the
 shared-weight baselines on another graph, and a tiny study end to end."""
 
@@ -8,7 +8,10 @@ import networkx as nx
 import numpy as np
 import pytest
 import torch
+from conftest import tiny_study_task
 
+from experiments.study import robustness as rob
+from experiments.study.tasks import TEST_SEED, get_task
 from ph_policy import (
     ConstantGain,
     DistributedGRU,
@@ -21,8 +24,6 @@ from ph_policy import (
 from ph_policy.analysis import l2_gain
 from train import direct
 from train.direct import build_problem
-from train.study import robustness as rob
-from train.study.tasks import TASKS, TEST_SEED, Task, get_task
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -118,21 +119,17 @@ def test_per_agent_mlp_refuses_to_move():
 
 @pytest.fixture
 def tiny(monkeypatch):
-    cfg = get_task("paper-v1").config.replace(
-        n_agents=9, n_train=1, epochs=2, max_steps=4, hold_factor=2, dtype="float64"
-    )
-    task = Task(
-        name="tiny-v1",
-        summary="a tiny task",
-        config=cfg,
-        topologies=("watts_strogatz", "square_lattice"),
-        policies=("ph", "distributed_mlp"),
-        seeds=(0,),
+    task = tiny_study_task(
+        monkeypatch,
+        base="paper-v1",
         n_val=3,
         n_test=3,
+        env={"n_agents": 9, "max_steps": 4},
+        train={"n_train": 1, "epochs": 2, "hold_factor": 2},
+        topologies=("watts_strogatz", "square_lattice"),
+        seeds=(0,),
         gains=(0.0, 2.0),
     )
-    monkeypatch.setitem(TASKS, task.name, task)
     monkeypatch.setattr(rob, "TRANSFER_SIZES", (16,))
     return task
 

@@ -1,4 +1,4 @@
-"""The benchmark (train.study): disjoint splits, selection that never reads test, the accurate-plant
+"""The benchmark (experiments.study): disjoint splits, selection that never reads test, the accurate-plant
 check against a reference ODE solution, the row's cost equal to the trainer's, solver failures
 recorded and reported, and a tiny plan end to end."""
 
@@ -8,17 +8,19 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import tiny_study_task
 from scipy.integrate import solve_ivp
 
 import train.direct as direct
+from experiments.study import metrics as study_measure
+from experiments.study import plan as study_plan
+from experiments.study.tasks import TASKS, TEST_SEED, VALIDATION_SEED, StudyTask
 from kuramoto_env import ConfigError
 from kuramoto_env.physics import order_parameter
+from kuramoto_env.tasks import get_task as registered
 from ph_policy import ConstantGain, DistributedMLP, plant_gain
 from ph_policy import discrete as ph_discrete
 from train.closed_loop import closed_loop_rollout
-from train.study import metrics as study_measure
-from train.study import plan as study_plan
-from train.study.tasks import TASKS, TEST_SEED, VALIDATION_SEED, Task, get_task, split_seed
 
 
 @pytest.fixture(autouse=True)
@@ -29,33 +31,19 @@ def _one_thread():
     torch.set_num_threads(old)
 
 
-def _tiny(name="tiny-v1", base="effort-v1", **changes) -> Task:
-    cfg = get_task(base).config.replace(
-        n_agents=8, n_train=4, batch_size=2, epochs=2, max_steps=6, hold_factor=2, dtype="float64"
-    )
-    kw = dict(
-        name=name,
-        summary="a tiny task",
-        config=cfg,
-        topologies=("watts_strogatz",),
-        policies=("ph", "distributed_mlp"),
-        seeds=(0, 1),
-        n_val=6,
-        n_test=5,
-        gains=(0.0, 2.0, 20.0),
-    )
-    kw.update(changes)
-    return Task(**kw)
+TINY_TRAIN = dict(n_train=4, batch_size=2, epochs=2, hold_factor=2)
+
+
+def _tiny(monkeypatch, base="effort-v1", **changes) -> StudyTask:
+    return tiny_study_task(monkeypatch, base=base, train=TINY_TRAIN, **changes)
 
 
 @pytest.fixture
 def tiny(monkeypatch):
-    task = _tiny()
-    monkeypatch.setitem(TASKS, task.name, task)
-    return task
+    return _tiny(monkeypatch)
 
 
-def test_split_seeds_are_disjoint_and_draw_different_conditions():
+def test_split_seeds_are_disjoint_and_draw_different_conditions(monkeypatch):
     for task in TASKS.values():
         held_out = {VALIDATION_SEED, TEST_SEED}
         assert len(held_out) == 2 and not set(task.seeds) & held_out
@@ -63,10 +51,12 @@ def test_split_seeds_are_disjoint_and_draw_different_conditions():
         assert all(s + 10_000 != TEST_SEED for s in task.seeds)
         cfg = task.run_config(task.topologies[0], "ph", task.seeds[0])
         assert cfg.resolved_test_seed(cfg.env) == VALIDATION_SEED
-    assert split_seed("test") == TEST_SEED and split_seed("validation") == VALIDATION_SEED
+        reg = registered(task.name)
+        assert reg.split_seed("test", 3) == TEST_SEED
+        assert reg.split_seed("validation", 3) == VALIDATION_SEED
     with pytest.raises(ValueError, match="unknown split"):
-        split_seed("dev")
-    task = _tiny()
+        registered("effort-v1").split_seed("dev")
+    task = _tiny(monkeypatch)
     cfg = task.run_config("watts_strogatz", "ph", 0)
     train = direct.build_problem(cfg).train.theta0
     val = study_measure.split_problem(cfg, VALIDATION_SEED, 4).test.theta0
@@ -74,7 +64,7 @@ def test_split_seeds_are_disjoint_and_draw_different_conditions():
     for a, b in ((train, val), (train, test), (val, test)):
         assert not torch.isclose(a[:, None], b[None]).all(-1).any()
     with pytest.raises(Exception, match="overlap the held-out seeds"):
-        _tiny(seeds=(0, TEST_SEED))
+        _tiny(monkeypatch, seeds=(0, TEST_SEED))
 
 
 def test_selection_and_training_never_read_the_test_split(tiny, tmp_path, monkeypatch):
@@ -129,9 +119,9 @@ def test_row_cost_is_the_trainers_cost_and_metrics_are_consistent(tiny):
 
 
 @pytest.mark.parametrize("plant", ["second_order", "first_order"])
-def test_accurate_plant_check_matches_a_reference_ode_solution(plant):
+def test_accurate_plant_check_matches_a_reference_ode_solution(plant, monkeypatch):
     """Sampled-data loop, gain held over each period, plant by RK4 sub-steps against solve_ivp."""
-    task = _tiny(base="effort-v1" if plant == "second_order" else "phase-v1")
+    task = _tiny(monkeypatch, base="effort-v1" if plant == "second_order" else "phase-v1")
     cfg = task.run_config("watts_strogatz", "distributed_mlp", 0)
     problem = study_measure.split_problem(cfg, TEST_SEED, 2)
     policy = DistributedMLP(problem.comm_graph, hidden=8, seed=3, dtype=torch.float64)
@@ -243,11 +233,11 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
     assert "not run" not in text.split("<!-- BEGIN task tiny-v1 -->")[1]
     assert study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
     assert out.read_text() == text and tables.read_text() == full  # idempotent
-    with pytest.raises(Exception, match="unknown task"):
+    with pytest.raises(Exception, match="unknown study task"):
         study_plan.write_study(runs, out, figs, tasks=["nope-v0"])
     # a run of other settings (an older plan's) is refused by name, never read or reused
     e = study_plan.plan_entries([tiny.name])[0]
-    monkeypatch.setitem(TASKS, tiny.name, _tiny(n_val=7))
+    _tiny(monkeypatch, n_val=7)
     with pytest.raises(ConfigError, match=r"other settings than the plan's.*'n_val'"):
         study_plan.test_metrics(runs, e)
     with pytest.raises(ConfigError, match="move the folder away"):
@@ -255,9 +245,8 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
 
 
 def test_effort_sweep_table_has_each_weights_own_constant_gain(tmp_path, monkeypatch):
-    base = get_task("effort-v1").config.env.beta
-    task = _tiny(name="tiny-sweep-v1", betas=(1e-4, base), pareto_policies=("ph",))
-    monkeypatch.setitem(TASKS, task.name, task)
+    base = registered("effort-v1").env.beta
+    task = _tiny(monkeypatch, name="tiny-sweep-v1", betas=(1e-4, base), pareto_policies=("ph",))
     sweep = [e for e in study_plan.plan_entries([task.name]) if e.beta is not None]
     assert [(e.policy, e.beta, e.seed) for e in sweep] == [("ph", 1e-4, 0), ("ph", 1e-4, 1)]
     assert study_plan.sweep_table(tmp_path, task).count("not run") == 2

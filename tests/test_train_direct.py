@@ -143,7 +143,7 @@ def test_keep_best_ends_with_the_parameters_of_the_lowest_loss_epoch():
 
 
 def test_keep_best_on_validation_keeps_the_lowest_validation_cost_and_never_reads_test():
-    from train.study.metrics import split_cost
+    from experiments.study.metrics import split_cost
 
     cfg = tiny_config(epochs=9, lr=0.5, dtype="float64", keep_best=True, n_val=12, val_every=2)
     policy, metrics = train(cfg, progress=False)

@@ -1,4 +1,4 @@
-"""The paper-reproduction pipeline (train.paper): runs trained only when missing (an interrupted one
+"""The paper-reproduction pipeline (experiments.paper): runs trained only when missing (an interrupted one
 resumed), fields a policy does not read, the figures."""
 
 import json
@@ -6,10 +6,10 @@ import json
 import pytest
 import torch
 
+from experiments.paper.figures import ensure_run, fig_uncontrolled, run_dir
 from ph_policy import ConstantGain, plant_gain
 from train.config import get_preset
 from train.direct import train
-from train.paper.figures import ensure_run, fig_uncontrolled, run_dir
 
 TINY = dict(n_agents=8, n_train=1, n_test=4, fine_check=False, hold_factor=1)
 

@@ -445,8 +445,8 @@ def test_same_ppo_on_the_pettingzoo_wrapper():
 # --------------------------------------------------------------------------- docs/rl.md
 def test_rl_results_table_and_figure(tmp_path, monkeypatch):
     """The table shows each run's own numbers and "not run" for the others; prose is kept."""
-    from train.paper import rl_results
-    from train.paper.rl_results import rl_run_dir, write_rl_results
+    from experiments.paper import rl_results
+    from experiments.paper.rl_results import rl_run_dir, write_rl_results
 
     # the constant-gain block: two gains on 4 held-out conditions (the N = 64 networks)
     monkeypatch.setattr(rl_results, "CONSTANT_GAINS", (0.0, 20.0))

@@ -1,10 +1,12 @@
 """Command line of the trainers: ``python -m train COMMAND ...`` (also the ``ph-train`` script).
 
-``direct [--preset NAME] [--out DIR] [FLAGS]``
+``direct [--preset NAME] [--task NAME] [--out DIR] [FLAGS]``
     Train one policy by direct differentiable training. ``--preset`` (``paper``, ``paper_multi``,
-    ``benchmark``, ``demo``) picks the starting :class:`~train.config.TrainConfig`; every field is a
-    flag that overrides it (``--topology``, ``--n-agents``, ``--policy``, ``--epochs``, ``--seed``,
-    ``--device``, ...; ``--help`` lists them with their choices). The run folder defaults to
+    ``benchmark``, ``demo``, ``grid``) picks the starting :class:`~train.config.TrainConfig`,
+    ``--task`` moves it to a registered task's problem and splits (``kuramoto_env.tasks``, e.g.
+    ``--preset grid --task grid39-load-v1``); every field is a flag that overrides it
+    (``--topology``, ``--n-agents``, ``--policy``, ``--epochs``, ``--seed``, ``--device``, ...;
+    ``--help`` lists them with their choices). The run folder defaults to
     ``runs/<preset>-<policy>-<topology>-seed<seed>``.
 ``direct --resume DIR [--epochs N]``
     Continue the run in ``DIR`` from its own ``config.json``: no other flag is needed; ``--epochs``
@@ -21,11 +23,10 @@
     ``--nnodes``, ``--rdzv-endpoint``); the same updates as one process, rank 0 writes the folder.
 ``demo``
     A small run (N = 16, Watts-Strogatz; about half a minute on 2 cores) and its figure.
-``results [--runs runs/study] [--tasks NAME ...] [--workers K] [--no-train]``
-    The benchmark (:mod:`train.study`): trains every missing run of its plan, chooses the
-    references on validation, evaluates on test once and rewrites docs/results.md and its figures.
-``figures``, ``rl-results``
-    The paper-reproduction figures and the RL page (:mod:`train.paper`).
+
+The experiments built on the trainers (the benchmark, its stress scenarios, the paper figures,
+the grid studies) are not part of the library: they live in the repository's ``experiments/``
+folder and run from its make targets (``make results``, ...).
 
 Errors exit with status 2 before anything is written: a bad flag or value is reported by the parser
 (tyro) with the flag's name; a missing device, an unwritable folder or a corrupt file is one line on
@@ -36,6 +37,7 @@ exits with status 130; ``--resume DIR`` continues from it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -48,6 +50,7 @@ RUNS = Path("runs")
 
 _RUN_HELP = """Run options (besides the configuration flags below):
   --preset NAME   starting configuration: {presets} (default {default})
+  --task NAME     move the preset to a registered task's problem and splits ({tasks})
   --out DIR       run folder (default runs/<preset>-<policy>-<topology>-seed<seed>)
   --resume DIR    continue the run in DIR; only {resumable} may be given
   --no-progress   hide the progress bar"""
@@ -69,6 +72,7 @@ def _parse_config(kind: str, argv: list[str], prog: str):
 
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=None)
+    pre.add_argument("--task", default=None)
     pre.add_argument("--out", type=Path, default=None)
     pre.add_argument("--resume", type=Path, default=None)
     pre.add_argument("--no-progress", action="store_true")
@@ -84,16 +88,25 @@ def _parse_config(kind: str, argv: list[str], prog: str):
         from .config import RLConfig as cls
     resumable = trainer.RESUMABLE_FIELDS
     if known.resume is not None:
-        if known.preset is not None or known.out is not None:
-            raise ValueError("--resume DIR continues the run in DIR: give no --preset or --out")
+        if known.preset is not None or known.out is not None or known.task is not None:
+            raise ValueError(
+                "--resume DIR continues the run in DIR: give no --preset, --task or --out"
+            )
         base = trainer.load_config(known.resume)
     else:
         name = known.preset or default
         if name not in presets:
             raise ValueError(f"unknown --preset {name!r}; choose one of {tuple(presets)}")
         base = presets[name]
+        if known.task is not None:
+            base = on_task(base, known.task)
+    from kuramoto_env.tasks import TASKS
+
     description = _RUN_HELP.format(
-        presets=", ".join(presets), default=default, resumable=", ".join(resumable)
+        presets=", ".join(presets),
+        default=default,
+        resumable=", ".join(resumable),
+        tasks=", ".join(TASKS),
     )
     cfg = tyro.cli(
         cls,
@@ -107,6 +120,24 @@ def _parse_config(kind: str, argv: list[str], prog: str):
         return cfg, known.resume, True, not known.no_progress
     out = known.out if known.out is not None else default_out(cfg, kind)
     return cfg, out, False, not known.no_progress
+
+
+def on_task(cfg, task: str):
+    """``cfg`` (a direct or RL configuration) moved to the registered ``task``'s problem and splits."""
+    from kuramoto_env.tasks import get_task
+
+    from .config import TrainConfig, from_task
+
+    if isinstance(cfg, TrainConfig):
+        return from_task(task, base=cfg)
+    t = get_task(task)
+    return dataclasses.replace(
+        cfg,
+        env=t.env.replace(seed=cfg.env.seed),
+        task=t.name,
+        n_test=t.n_test,
+        test_seed=t.test_seed,
+    )
 
 
 def _pipeline_parser() -> argparse.ArgumentParser:
@@ -126,49 +157,6 @@ def _pipeline_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="a small training run and its figure (about 30 s)")
     demo.add_argument("--out", type=Path, default=RUNS / "demo")
     demo.add_argument("--no-progress", action="store_true")
-    figs = sub.add_parser("figures", help="the figures of docs/ (train.paper.figures)")
-    figs.add_argument("--runs", type=Path, default=RUNS / "results")
-    figs.add_argument("--out", type=Path, default=Path("docs/figures"))
-    figs.add_argument("--no-progress", action="store_true")
-    res = sub.add_parser(
-        "results", help="the benchmark (train.study): train, choose on validation, test, write"
-    )
-    res.add_argument("--runs", type=Path, default=RUNS / "study")
-    res.add_argument("--out", type=Path, default=Path("docs/results.md"))
-    res.add_argument("--figures", type=Path, default=Path("docs/figures"))
-    res.add_argument("--tasks", nargs="*", default=None, help="tasks (default all)")
-    res.add_argument("--workers", type=int, default=1, help="training processes (default 1)")
-    res.add_argument("--max-runs", type=int, default=None, help="train at most this many runs")
-    res.add_argument("--no-train", action="store_true", help="only read existing runs")
-    res.add_argument("--no-progress", action="store_true")
-    rob = sub.add_parser(
-        "robustness", help="stress scenarios of a benchmark task's trained controllers"
-    )
-    rob.add_argument("--task", default="paper-v1", help="benchmark task (default paper-v1)")
-    rob.add_argument("--topologies", nargs="*", default=None, help="graphs (default all)")
-    rob.add_argument("--runs", type=Path, default=RUNS / "study")
-    rob.add_argument("--out", type=Path, default=Path("docs/robustness.md"))
-    rob.add_argument("--figures", type=Path, default=Path("docs/figures"))
-    rob.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    rob.add_argument("--conditions", type=int, default=64, help="test conditions per scenario")
-    rob.add_argument("--gain-iterations", type=int, default=20, help="Adam steps per gain")
-    rob.add_argument("--gain-restarts", type=int, default=3, help="restarts per gain")
-    rob.add_argument(
-        "--perturbed-io-steps",
-        nargs="*",
-        default=None,
-        choices=("euler", "discrete_gradient"),
-        help="pH steps whose y -> u gain is measured for perturbed weights (default both)",
-    )
-    rlres = sub.add_parser("rl-results", help="train the RL plan, write docs/rl.md's table")
-    rlres.add_argument("--runs", type=Path, default=RUNS / "rl")
-    rlres.add_argument("--direct-runs", type=Path, default=RUNS / "results")
-    rlres.add_argument("--out", type=Path, default=Path("docs/rl.md"))
-    rlres.add_argument("--figures", type=Path, default=Path("docs/figures"))
-    rlres.add_argument("--topologies", nargs="*", default=None, help="graphs to train")
-    rlres.add_argument("--frames", type=int, default=None, help="frame budget of each run")
-    rlres.add_argument("--no-train", action="store_true", help="only read existing runs")
-    rlres.add_argument("--no-progress", action="store_true")
     return parser
 
 
@@ -223,66 +211,9 @@ def main(argv: list[str] | None = None) -> int:
             ):
                 print(f"wrote {path}")
         elif args.command == "demo":
-            from .paper.figures import demo
+            from .figures import demo
 
             print(f"wrote {demo(args.out, progress=not args.no_progress)}")
-        elif args.command == "figures":
-            from .paper.figures import make_figures
-
-            for path in make_figures(args.runs, args.out, progress=not args.no_progress):
-                print(f"wrote {path}")
-        elif args.command == "results":
-            from .study.plan import write_study
-
-            for path in write_study(
-                args.runs,
-                args.out,
-                args.figures,
-                tasks=args.tasks,
-                train_missing=not args.no_train,
-                progress=not args.no_progress,
-                max_runs=args.max_runs,
-                workers=args.workers,
-            ):
-                print(f"wrote {path}")
-        elif args.command == "robustness":
-            from .study.robustness import IO_STEPS, Budget, write_robustness
-
-            if args.conditions < 1 or args.gain_iterations < 0 or args.gain_restarts < 1:
-                raise ValueError(
-                    "--conditions and --gain-restarts must be >= 1, --gain-iterations >= 0"
-                )
-            budget = Budget(
-                n_conditions=args.conditions,
-                gain_restarts=args.gain_restarts,
-                gain_iterations=args.gain_iterations,
-                perturbed_io_steps=tuple(args.perturbed_io_steps or IO_STEPS),
-            )
-            for path in write_robustness(
-                args.runs,
-                args.out,
-                args.figures,
-                task_name=args.task,
-                topologies=args.topologies,
-                budget=budget,
-                workers=args.workers,
-            ):
-                print(f"wrote {path}")
-        elif args.command == "rl-results":
-            from .paper.rl_results import RL_FRAMES, write_rl_results
-
-            paths = write_rl_results(
-                args.runs,
-                args.direct_runs,
-                args.out,
-                args.figures,
-                train_missing=not args.no_train,
-                topologies=args.topologies,
-                frames=args.frames or RL_FRAMES,
-                progress=not args.no_progress,
-            )
-            for path in paths:
-                print(f"wrote {path}")
     except KeyboardInterrupt as err:
         message = str(err) or "interrupted"
         print(f"{message}; continue with --resume", file=sys.stderr)

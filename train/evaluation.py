@@ -103,14 +103,14 @@ def evaluate_run(
 
 
 def _figure(sim: dict, cfg: TrainConfig, path: Path, title: str) -> None:
-    from .paper.figures import _band, _plt
+    from .figures import pyplot, r_band
 
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharex=True)
     for ax, signal, label in zip(
         axes, ("phase", "frequency"), ("phases", "frequencies"), strict=True
     ):
-        _band(ax, sim["t"], sim[f"r_{signal}"], "tab:red", "held-out")
+        r_band(ax, sim["t"], sim[f"r_{signal}"], "tab:red", "held-out")
         ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
         ax.set_xlabel("t")
         ax.set_ylabel(f"r(t) on the {label}")

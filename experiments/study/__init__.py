@@ -3,13 +3,14 @@
 Named tasks with train / validation / test splits, several training seeds, the zero and
 constant-gain references, every metric of a row, and the results page.
 
-See :mod:`train.study.tasks` (the tasks and their splits), :mod:`train.study.metrics` (the numbers
-of a row) and :mod:`train.study.plan` (train, choose on validation, read test once, write).
+See :mod:`experiments.study.tasks` (what the benchmark runs on each registered task),
+:mod:`experiments.study.metrics` (the numbers of a row) and :mod:`experiments.study.plan` (train,
+choose on validation, read test once, write).
 """
 
 from .metrics import measure
 from .plan import Entry, plan_entries, run_dir, write_study
-from .tasks import TASKS, TEST_SEED, TRAIN_SEEDS, VALIDATION_SEED, Task, get_task
+from .tasks import TASKS, TEST_SEED, TRAIN_SEEDS, VALIDATION_SEED, StudyTask, get_task
 
 __all__ = [
     "Entry",
@@ -17,7 +18,7 @@ __all__ = [
     "TEST_SEED",
     "TRAIN_SEEDS",
     "VALIDATION_SEED",
-    "Task",
+    "StudyTask",
     "get_task",
     "measure",
     "plan_entries",

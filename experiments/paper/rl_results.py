@@ -14,10 +14,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..config import RLConfig, get_rl_preset
-from ..rl import train_rl
-from ..runio import METRICS_FILE
-from ..study.plan import _replace_block
+from experiments.common import replace_block
+from train.config import RLConfig, get_rl_preset
+from train.rl import train_rl
+from train.runio import METRICS_FILE
 
 __all__ = [
     "RL_PLAN",
@@ -160,8 +160,7 @@ def constant_gain_table() -> str:
 
     from kuramoto_env.physics import order_parameter
     from ph_policy import ConstantGain
-
-    from ..direct import build_problem, rollout
+    from train.direct import build_problem, rollout
 
     lines = [
         "| topology | constant gain | r(T) held-out mean | r(T) held-out min | r(5T) held-out mean |",
@@ -196,9 +195,9 @@ def fig_learning_curves(runs: Path, direct_runs: Path, path: Path) -> Path:
 
     Direct-training results (where run) are the dashed horizontal lines of the same colour.
     """
-    from .figures import _plt
+    from train.figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     colours = {
         "ph": "tab:red",
         "centralised_mlp": "tab:grey",
@@ -278,8 +277,8 @@ def write_rl_results(
                 for policy in dict.fromkeys(p for _, p in RL_ALGO_POLICIES):
                     ensure_run(direct_runs, "benchmark", policy, topo, progress=progress)
     text = out.read_text() if out.exists() else "# RL baselines\n"
-    text = _replace_block(text, "rl table", rl_table(runs, direct_runs))
-    text = _replace_block(text, "constant gains", constant_gain_table())
+    text = replace_block(text, "rl table", rl_table(runs, direct_runs))
+    text = replace_block(text, "constant gains", constant_gain_table())
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     fig = fig_learning_curves(runs, direct_runs, figures / "rl_learning_curves.png")

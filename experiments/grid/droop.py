@@ -17,9 +17,9 @@ effort ``int |u|^2 dt`` (p.u.^2 s). RK4 at ``--dt``. Figures only, no assertion.
 at once (no governor or turbine lag), so the mean frequency falls monotonically to its steady state
 ``sum dP / (sum D + sum k)``: its nadir is that steady state; the machines' own swings go below it.
 
-    python benchmarks/grid_droop.py                       # case39, loss of machine 8 (830 MW, bus 37)
-    python benchmarks/grid_droop.py --event load --load 5 --machine 3
-    python benchmarks/grid_droop.py --machine-data published   # case39's published H and x'_d
+    python -m experiments.grid.droop                       # case39, loss of machine 8 (830 MW, bus 37)
+    python -m experiments.grid.droop --event load --load 5 --machine 3
+    python -m experiments.grid.droop --machine-data published   # case39's published H and x'_d
 """
 
 from __future__ import annotations
@@ -29,49 +29,42 @@ import math
 
 import torch
 
-from kuramoto_env import load_grid
-from kuramoto_env.graphs import edge_list
-from kuramoto_env.physics import plant_step
-from kuramoto_env.power_grid import MACHINE_DATA
+from kuramoto_env import KuramotoConfig, KuramotoProblem
+from kuramoto_env.choices import MACHINE_DATA
+from ph_policy import Droop
+from train.closed_loop import closed_loop_rollout
 
 
-def simulate(grid, kappa: float, delta_p: torch.Tensor, dt: float, horizon: float) -> dict:
-    """The response to ``P + delta_p`` from the operating point under droop ``kappa``."""
-    f64 = torch.float64
-    edges = edge_list(grid.graph(), dtype=f64)
-    m = torch.tensor(grid.inertia, dtype=f64)
-    d = torch.tensor(grid.damping, dtype=f64)
-    p = torch.tensor(grid.power, dtype=f64) + delta_p
-    gain = kappa * torch.tensor(grid.rating_mva, dtype=f64) / (2 * math.pi * grid.f_hz)
-    gain = gain / grid.base_mva
-    theta = torch.tensor(grid.theta_star, dtype=f64)
-    x = torch.zeros_like(theta)
+def simulate(net: KuramotoProblem, kappa: float, delta_p: torch.Tensor, dt: float, horizon: float):
+    """The response to the step ``delta_p`` (held from ``t = 0``) from the operating point."""
+    grid = net.grid
+    m = net.inertia
+    theta = net.theta_star
+    plant = net.plant(torch.tensor(grid.power, dtype=torch.float64), 1.0)
     steps = round(horizon / dt)
+    ro = closed_loop_rollout(
+        Droop.from_kappa(grid, kappa),
+        plant,
+        theta,
+        torch.zeros_like(theta),
+        dt,
+        steps,
+        w=delta_p,
+        cost_on="deviation",
+        record=True,
+    )
     to_hz = 1.0 / (2 * math.pi)
-    mean_prev = 0.0
-    nadir_mean = nadir_any = 0.0
-    rocof = cost = effort = 0.0
-    for _ in range(steps):
-        u = -gain * x  # held over the step (zero-order hold, as in the envs)
-        theta_n, x_n = plant_step(
-            "swing", theta, x, u, p, edges, 1.0, dt, "rk4", inertia=m, damping=d
-        )
-        # trapezoidal integrals of |theta'|^2 and |u|^2 (u piecewise constant: rectangle)
-        cost += 0.5 * dt * float((x * x).sum() + (x_n * x_n).sum())
-        effort += dt * float((u * u).sum())
-        theta, x = theta_n, x_n
-        mean = float((m * x).sum() / m.sum())
-        rocof = max(rocof, abs(mean - mean_prev) / dt * to_hz)
-        mean_prev = mean
-        nadir_mean = min(nadir_mean, mean * to_hz)
-        nadir_any = min(nadir_any, float(x.min()) * to_hz)
+    x = ro.x  # (steps + 1, N)
+    mean = (m * x).sum(-1) / m.sum()
+    sq = (x * x).sum(-1)
     return {
-        "nadir_mean_hz": nadir_mean,
-        "nadir_any_hz": nadir_any,
-        "final_mean_hz": mean_prev * to_hz,
-        "rocof_hz_s": rocof,
-        "cost": cost,
-        "effort": effort,
+        "nadir_mean_hz": float(mean.min()) * to_hz,
+        "nadir_any_hz": min(0.0, float(x.min())) * to_hz,
+        "final_mean_hz": float(mean[-1]) * to_hz,
+        "rocof_hz_s": float(mean.diff().abs().max()) / dt * to_hz,
+        # trapezoidal integral of |theta'|^2; |u|^2 is piecewise constant (rectangles)
+        "cost": float(0.5 * dt * (sq[:-1] + sq[1:]).sum()),
+        "effort": float(ro.energy),
     }
 
 
@@ -92,7 +85,18 @@ def main() -> None:
     )
     args = parser.parse_args()
 
-    grid = load_grid(args.grid, machine_data=args.machine_data)
+    net = KuramotoProblem(
+        KuramotoConfig(
+            plant="swing",
+            grid=args.grid,
+            grid_params={"machine_data": args.machine_data},
+            cost_on="deviation",
+            integrator="rk4",
+            dt=args.dt,
+            dtype="float64",
+        )
+    )
+    grid = net.grid
     if not 0 <= args.machine < grid.n_nodes:
         parser.error(f"--machine must be in [0, {grid.n_nodes - 1}] for {args.grid}")
     delta = torch.zeros(grid.n_nodes, dtype=torch.float64)
@@ -121,7 +125,7 @@ def main() -> None:
         "int |theta'|^2 dt | int |u|^2 dt | steady state -dP/(2 pi (sum D + sum k)) (Hz)"
     )
     for kappa in args.kappa:
-        r = simulate(grid, kappa, delta, args.dt, args.horizon)
+        r = simulate(net, kappa, delta, args.dt, args.horizon)
         total_k = kappa * float(grid.rating_mva.sum()) / (2 * math.pi * grid.f_hz * grid.base_mva)
         steady = float(delta.sum()) / (total_d + total_k) / (2 * math.pi)
         print(

@@ -34,10 +34,9 @@ from torch import Tensor, nn
 
 from kuramoto_env.physics import order_parameter
 from kuramoto_env.tasks import TaskData
-
-from ..closed_loop import closed_loop_rollout, trajectory_cost
-from ..config import TrainConfig
-from ..direct import build_problem, finite_mean
+from train.closed_loop import closed_loop_rollout, trajectory_cost
+from train.config import TrainConfig
+from train.direct import build_problem, finite_mean
 
 __all__ = ["measure", "split_cost", "split_problem", "SUBSTEPS", "DIVERGED"]
 

@@ -1,4 +1,4 @@
-"""Paper-reproduction figures (``make figures``) and the demo, from trained runs.
+"""Paper-reproduction figures (``make figures``), from trained runs.
 
 * :func:`fig_uncontrolled`: the uncontrolled network's ``r(t)`` (the paper's Fig. 1): the nominal
   coupling ``u = 1`` (``K = 0.1 K_c``) on the complete graph, first-order plant (phases) and
@@ -8,32 +8,25 @@
   10-90 %), up to ``hold_factor T``.
 * :func:`fig_control`: the plant's gains ``u_i(t)`` of every agent on the training initial condition.
 
-Every figure is recomputed from the checkpoints (``python -m train figures``); nothing is copied.
+Every figure is recomputed from the checkpoints (``make figures``); nothing is copied.
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-import torch
-from torch import Tensor, nn
-
 from kuramoto_env.graphs import TOPOLOGIES
-from kuramoto_env.physics import order_parameter
 from ph_policy import ConstantGain
-
-from ..config import TrainConfig, get_preset
-from ..direct import build_problem, load_run, rollout, train
-from ..runio import METRICS_FILE
+from train.config import get_preset
+from train.direct import build_problem, load_run, train
+from train.figures import pyplot, r_band, trajectories
+from train.runio import METRICS_FILE
 
 __all__ = [
-    "trajectories",
     "fig_uncontrolled",
     "fig_closed_loop",
     "fig_control",
     "make_figures",
-    "demo",
     "run_dir",
     "ensure_run",
 ]
@@ -50,39 +43,6 @@ _TITLES = {
     "square_lattice": "square lattice",
     "watts_strogatz": "Watts-Strogatz (k=5, p=0.3)",
 }
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-@torch.no_grad()
-def trajectories(
-    cfg: TrainConfig, problem, policy: nn.Module, which: str = "test"
-) -> dict[str, Tensor]:
-    """``t``, ``r(t)`` and the gains ``u(t)`` over ``[0, hold_factor T]``.
-
-    Returns ``t`` ``(n + 1,)``, ``r`` ``(n + 1, S)`` (on the cost variable) and ``u`` ``(n, S, N)``.
-    """
-    cond = problem.test if which == "test" else problem.train
-    n = cfg.n_steps * cfg.hold_factor
-    ro = rollout(cfg, problem, policy, cond, n_steps=n, record=True)
-    z = ro.x if cfg.env.cost_on == "frequency" else ro.theta
-    t = cfg.env.dt * torch.arange(n + 1, dtype=torch.float64)
-    return {"t": t, "r": order_parameter(z).double().cpu(), "u": ro.u.double().cpu()}
-
-
-def _band(ax, t, r, colour, label):
-    lo, hi = r.min(1).values, r.max(1).values
-    q10, q90 = torch.quantile(r, 0.1, dim=1), torch.quantile(r, 0.9, dim=1)
-    ax.fill_between(t, lo, hi, color=colour, alpha=0.15, lw=0, label=f"{label} (min-max)")
-    ax.fill_between(t, q10, q90, color=colour, alpha=0.3, lw=0, label=f"{label} (10-90 %)")
-    ax.plot(t, r.mean(1), color=colour, lw=1.2, ls="--", label=f"{label} (mean)")
 
 
 def run_dir(runs: Path, preset: str, policy: str, topology: str, plant: str = "second_order"):
@@ -110,7 +70,7 @@ def ensure_run(
 
 def fig_uncontrolled(path: Path, n_agents: int = 64, seed: int = 0, n_test: int = 256) -> Path:
     """Paper Fig. 1: ``r(t)`` of the uncontrolled network (``u = 1``) on the complete graph."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2), sharex=True)
     for ax, plant, var in zip(
         axes, ("first_order", "second_order"), ("phase", "frequency"), strict=True
@@ -121,7 +81,7 @@ def fig_uncontrolled(path: Path, n_agents: int = 64, seed: int = 0, n_test: int 
         cfg = cfg.replace(n_test=n_test)
         problem = build_problem(cfg)
         tr = trajectories(cfg, problem, ConstantGain(n_agents, 1.0), "test")
-        _band(ax, tr["t"], tr["r"], "black", "held-out")
+        r_band(ax, tr["t"], tr["r"], "black", "held-out")
         ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
         ax.set_title(f"{plant.replace('_', '-')} plant, r on the {var}")
         ax.set_xlabel("t")
@@ -147,7 +107,7 @@ def _not_trained(ax, runs: Path, preset: str, topo: str) -> bool:
 
 def fig_closed_loop(runs: Path, path: Path, preset: str = "paper") -> Path:
     """Paper Fig. 2: closed-loop ``r(t)``, four topologies in 2 x 2, held-out set as a band."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.5))
     for ax, topo in zip(axes.flat, TOPOLOGIES, strict=True):
         if _not_trained(ax, runs, preset, topo):
@@ -157,7 +117,7 @@ def fig_closed_loop(runs: Path, path: Path, preset: str = "paper") -> Path:
         te = trajectories(cfg, problem, policy, "test")
         tr = trajectories(cfg, problem, policy, "train")
         c = _COLOURS[topo]
-        _band(ax, te["t"], te["r"], c, f"held-out ({cfg.n_test})")
+        r_band(ax, te["t"], te["r"], c, f"held-out ({cfg.n_test})")
         label = "training IC" if cfg.n_train == 1 else f"training ICs ({cfg.n_train})"
         ax.plot(tr["t"], tr["r"][:, 0], color=c, lw=1.6, label=label)
         if cfg.n_train > 1:
@@ -178,7 +138,7 @@ def fig_closed_loop(runs: Path, path: Path, preset: str = "paper") -> Path:
 
 def fig_control(runs: Path, path: Path, preset: str = "paper") -> Path:
     """The plant's gains ``u_i(t) = -(G^T dH/dxi)_i`` on the training initial condition."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
     for ax, topo in zip(axes.flat, TOPOLOGIES, strict=True):
         if _not_trained(ax, runs, preset, topo):
@@ -225,39 +185,3 @@ def make_figures(runs: Path, out: Path, progress: bool = True) -> list[Path]:
         paths.append(fig_closed_loop(runs, out / "closed_loop_benchmark.png", "benchmark"))
         paths.append(fig_control(runs, out / "control_benchmark.png", "benchmark"))
     return paths
-
-
-def demo(out: str | os.PathLike, progress: bool = True) -> Path:
-    """Train the ``demo`` preset into ``out`` (resuming if interrupted) and write ``out/demo.png``.
-
-    The ``demo`` preset: the paper's setting on a 16-node Watts-Strogatz network, 8 training
-    conditions, 300 epochs.
-    """
-    out = Path(out)
-    if not (out / METRICS_FILE).exists():
-        train(get_preset("demo"), out=out, resume=(out / "config.json").exists(), progress=progress)
-    run = load_run(out)
-    cfg, problem, policy, metrics = run.config, run.data, run.policy, run.metrics
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4))
-    te = trajectories(cfg, problem, policy, "test")
-    tr = trajectories(cfg, problem, policy, "train")
-    unc = trajectories(cfg, problem, ConstantGain(cfg.env.n_agents, 1.0), "test")
-    _band(ax, unc["t"], unc["r"], "tab:grey", "uncontrolled, u = 1")
-    _band(ax, te["t"], te["r"], "tab:red", f"controlled, held-out ({cfg.n_test})")
-    ax.plot(tr["t"], tr["r"], color="tab:red", lw=0.8)
-    ax.plot([], [], color="tab:red", lw=0.8, label=f"controlled, training ({cfg.n_train})")
-    ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
-    ax.set_xlabel("t")
-    ax.set_ylabel("r(t) on the frequencies")
-    ax.set_title(
-        f"Demo: pH controller, N = {cfg.env.n_agents} Watts-Strogatz, {cfg.epochs} epochs "
-        f"({metrics['train_seconds']:.0f} s); held-out r(T) = {metrics['r_final_test_mean']:.5f}",
-        fontsize=9,
-    )
-    ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    path = out / "demo.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path

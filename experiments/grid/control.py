@@ -1,4 +1,4 @@
-"""Frequency control of a grid task (``train.grid``): references, trained controllers, the guarantee.
+"""Frequency control of a grid task: references, trained controllers, the guarantee.
 
 For the task (default ``grid39-trip-v1``: IEEE 39-bus, one machine, uniform over the ten, loses its
 mechanical power at ``t = 0``, small initial angle and frequency perturbations) the script
@@ -8,16 +8,16 @@ mechanical power at ``t = 0``, small initial angle and frequency perturbations) 
    Adam's learning rate chosen on validation from ``--lrs`` with the first seed;
 3. prints the test metrics of no control, droop and the trained policies (mean over the test
    conditions; for the trained ones mean and [min, max] over the seeds);
-4. measures the closed-loop L2 gain ``w -> y`` of each loop (``ph_policy.analysis.l2_gain`` on
-   ``train.grid.ClosedLoop``) against the passivity bound;
+4. measures the closed-loop L2 gain ``w -> y`` of each loop (``train.metrics.swing_gain``: the
+   lower bound of ``ph_policy.analysis.l2_gain``) against the passivity bound;
 5. perturbs the weights (every parameter times 10, and fresh random pH controllers at
    ``init_scale`` 1 and 10) and simulates the test trips for ``4 T``, and the unforced loop from
    the test perturbations (``w = 0``), where ``S + H`` must not grow.
 
 One thread, float64, CPU; about 20 minutes for the default task (its 100 epochs per run).
 
-    python benchmarks/grid_control.py
-    python benchmarks/grid_control.py --task grid39-load-v1 --epochs 60
+    python -m experiments.grid.control
+    python -m experiments.grid.control --task grid39-load-v1 --epochs 60
 """
 
 from __future__ import annotations
@@ -32,10 +32,11 @@ from pathlib import Path
 import torch
 
 import ph_policy
-from train import grid as G
+from experiments.grid.common import GRID_TASKS, KAPPAS, LRS, TRAIN_SEEDS, GridStudy, perturbed
 
 
-def _row(name, values, spread=None):
+def table_row(name, values, spread=None):
+    """A markdown row of test means (and their [min, max] over seeds)."""
     cells = []
     for key in ("cost", "deviation", "nadir_hz", "rocof_hz_s", "effort", "first_injection"):
         v = values[key]
@@ -47,18 +48,13 @@ def _row(name, values, spread=None):
     return f"| {name} | " + " | ".join(cells) + " |"
 
 
-def _test_means(problem, policy, cond, method="euler"):
-    m = G.metrics(problem, policy, cond, policy_method=method)
-    return {k: float(v.mean()) for k, v in m.items()}
-
-
-def robustness(problem, policy, cond, unforced, n_steps, method, dt=None):
+def robustness(study, policy, cond, unforced, n_steps, method, dt=None):
     """Finite/bounded fraction of the tripped runs, their largest deviation, and the unforced storage."""
-    forced = G.simulate(problem, policy, cond, n_steps, method, dt=dt)
+    forced = study.simulate(policy, cond, n_steps, method, dt=dt)
     x = forced["x"]
     peak = x.abs().amax((0, -1))  # (S,)
     ok = torch.isfinite(peak) & (peak < 100.0)  # the envs' divergence threshold, rad/s
-    free = G.simulate(problem, policy, unforced, n_steps, method, w=False, dt=dt)
+    free = study.simulate(policy, unforced, n_steps, method, disturbed=False, dt=dt)
     s = free["storage"]
     finite = torch.isfinite(s).all(0)
     last = x[-1].abs().amax(-1)
@@ -80,10 +76,10 @@ _COLOURS = {"none": "0.5", "droop": "k", "ph": "tab:red", "distributed_mlp": "ta
 _LABELS = {"none": "no control", "droop": "droop", "ph": "pH", "distributed_mlp": "distributed MLP"}
 
 
-def figures(problem, test, kappa, trained, seeds, folder: Path) -> list[Path]:
+def figures(study, test, kappa, trained, seeds, folder: Path) -> list[Path]:
     """Frequency after the first test trip per policy, and test-mean nadir against effort.
 
-    The droop family is drawn at every ``kappa`` of ``train.grid.KAPPAS`` (a description of the
+    The droop family is drawn at every ``kappa`` of ``experiments.grid.common.KAPPAS`` (a description of the
     family; ``kappa`` itself was chosen on validation).
     """
     import matplotlib
@@ -91,20 +87,20 @@ def figures(problem, test, kappa, trained, seeds, folder: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    task = problem.task
+    task = study.task
     folder.mkdir(parents=True, exist_ok=True)
     first = test.head(1)
-    loops = [("none", None, G.make_policy(problem, "none"))]
-    loops.append(("droop", None, G.make_policy(problem, "droop", kappa=kappa)))
+    loops = [("none", None, study.policy("none"))]
+    loops.append(("droop", None, study.policy("droop", kappa=kappa)))
     loops += [
         (name, seed, trained[(name, seed)]) for name in ("ph", "distributed_mlp") for seed in seeds
     ]
-    m = problem.network.inertia
+    m = study.inertia
     fig, (ax_coi, ax_max) = plt.subplots(1, 2, figsize=(10, 3.6))
     for name, seed, policy in loops:
         with torch.no_grad():
-            x = G.grid_rollout(problem, policy, first, None, record=True).x[:, 0]  # (n + 1, N)
-        t = task.dt * torch.arange(x.shape[0])
+            x = study.rollout(policy, first, record=True).x[:, 0]  # (n + 1, N)
+        t = study.dt * torch.arange(x.shape[0])
         coi = (x * m).sum(-1) / m.sum() / (2 * math.pi)
         label = _LABELS[name] if seed in (None, seeds[0]) else None
         if name == "droop":
@@ -118,7 +114,7 @@ def figures(problem, test, kappa, trained, seeds, folder: Path) -> list[Path]:
         ax.set_xlabel("t (s)")
     ax_coi.legend(fontsize=7)
     fig.suptitle(
-        f"{task.name}: the first test condition ({task.event} at machine {int(test.machine[0])}); "
+        f"{task.name}: the first test condition ({task.env.grid_event} at machine {int(test.machine[0])}); "
         "trained: every seed"
     )
     fig.tight_layout()
@@ -127,9 +123,7 @@ def figures(problem, test, kappa, trained, seeds, folder: Path) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    family = [
-        (k, _test_means(problem, G.make_policy(problem, "droop", kappa=k), test)) for k in G.KAPPAS
-    ]
+    family = [(k, study.mean_metrics(study.policy("droop", kappa=k), test)) for k in KAPPAS]
     ax.plot(
         [v["effort"] for _, v in family],
         [v["nadir_hz"] for _, v in family],
@@ -139,7 +133,7 @@ def figures(problem, test, kappa, trained, seeds, folder: Path) -> list[Path]:
     )
     ax.plot([], [], " ", label=f"(kappa = {kappa:g} chosen on validation)")
     for name in ("ph", "distributed_mlp"):
-        pts = [_test_means(problem, trained[(name, seed)], test) for seed in seeds]
+        pts = [study.mean_metrics(trained[(name, seed)], test) for seed in seeds]
         ax.plot(
             [p["effort"] for p in pts],
             [p["nadir_hz"] for p in pts],
@@ -161,11 +155,11 @@ def figures(problem, test, kappa, trained, seeds, folder: Path) -> list[Path]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--task", default="grid39-trip-v1", choices=sorted(G.TASKS))
+    parser.add_argument("--task", default="grid39-trip-v1", choices=GRID_TASKS)
     parser.add_argument("--epochs", type=int, default=None, help="default: the task's")
-    parser.add_argument("--seeds", type=int, nargs="+", default=list(G.TRAIN_SEEDS))
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(TRAIN_SEEDS))
     parser.add_argument(
-        "--lrs", type=float, nargs="+", default=list(G.LRS), help="Adam's lr, chosen on validation"
+        "--lrs", type=float, nargs="+", default=list(LRS), help="Adam's lr, chosen on validation"
     )
     parser.add_argument("--gain-iterations", type=int, default=15)
     parser.add_argument("--robust-ics", type=int, default=64, help="test conditions for step 5")
@@ -179,15 +173,15 @@ def main() -> None:
     sys.stdout.reconfigure(line_buffering=True)  # every table line as it is measured
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    task = G.get_task(args.task)
-    problem = G.build(task)
+    study = GridStudy.of(args.task)
+    task = study.task
     out = {"task": task.name, "seeds": args.seeds}
 
-    kappa, val_costs = G.choose_droop(problem)
+    kappa, val_costs = study.choose_droop()
     out["droop_validation"] = val_costs
     print(
-        f"{task.name}: {task.grid}, {problem.n_agents} machines, event {task.event}, "
-        f"T = {task.horizon:g} s at dt = {task.dt:g} s (RK4), beta = {task.beta:g}"
+        f"{task.name}: {task.env.grid}, {study.n_agents} machines, event {task.env.grid_event}, "
+        f"T = {task.horizon:g} s at dt = {study.dt:g} s (RK4), beta = {task.env.beta:g}"
     )
     print(
         "droop on validation (J per kappa): "
@@ -195,18 +189,16 @@ def main() -> None:
         + f"; chosen kappa = {kappa:g}"
     )
 
-    test = G.draw_conditions(problem, "test")
+    test = study.data.test
     rows = {
-        "none": _test_means(problem, G.make_policy(problem, "none"), test),
-        f"droop (kappa = {kappa:g})": _test_means(
-            problem, G.make_policy(problem, "droop", kappa=kappa), test
-        ),
+        "none": study.mean_metrics(study.policy("none"), test),
+        f"droop (kappa = {kappa:g})": study.mean_metrics(study.policy("droop", kappa=kappa), test),
     }
     trained = {}
     out["lr_validation"] = {}
     for name in ("ph", "distributed_mlp"):
         first = args.seeds[0]
-        lr, lr_costs, chosen = G.choose_lr(problem, name, args.lrs, args.epochs, seed=first)
+        lr, lr_costs, chosen = study.choose_lr(name, args.lrs, args.epochs, seed=first)
         out["lr_validation"][name] = {"chosen": lr, "costs": lr_costs}
         print(
             f"  {name}: lr on validation (seed {first}; J of the kept epoch) "
@@ -218,12 +210,12 @@ def main() -> None:
             if seed == first:
                 policy, info = chosen
             else:
-                policy, info = G.train_policy(problem, name, seed, epochs=args.epochs, lr=lr)
+                policy, info = study.train(name, seed, epochs=args.epochs, lr=lr)
             trained[(name, seed)] = policy
             if args.save:
                 Path(args.save).mkdir(parents=True, exist_ok=True)
                 ph_policy.save_policy(policy, Path(args.save) / f"{task.name}-{name}-{seed}.pt")
-            per_seed.append(_test_means(problem, policy, test))
+            per_seed.append(study.mean_metrics(policy, test))
             print(
                 f"  trained {name} seed {seed}: best epoch {info['best_epoch']}, "
                 f"validation J {min(info['validation'].values()):.4g}, test J "
@@ -244,58 +236,51 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|")
     for name, v in rows.items():
-        print(_row(name, v) if isinstance(v, dict) else _row(name, *v))
+        print(table_row(name, v) if isinstance(v, dict) else table_row(name, *v))
 
     if args.figures:
-        for path in figures(problem, test, kappa, trained, args.seeds, Path(args.figures)):
+        for path in figures(study, test, kappa, trained, args.seeds, Path(args.figures)):
             print(f"wrote {path}")
 
     # -------------------------------------------------------------- measured gains vs the bound
     print(
         f"\nClosed-loop L2 gain w -> y (rad/s per p.u.), |w| = 1 p.u. s^0.5 from the operating "
         f"point over {task.horizon:g} s; bound 1/min D = "
-        f"{1 / float(problem.network.damping.min()):.4g} (pH and droop loops)\n"
+        f"{1 / float(study.damping.min()):.4g} (pH and droop loops)\n"
     )
     print("| loop | measured gain | bound (with storage released) |")
     print("|---|---|---|")
     gains = {}
     loops = [
-        ("none", G.make_policy(problem, "none")),
-        (f"droop kappa={kappa:g}", G.make_policy(problem, "droop", kappa=kappa)),
+        ("none", study.policy("none")),
+        (f"droop kappa={kappa:g}", study.policy("droop", kappa=kappa)),
     ]
     loops += [(f"{n} seed {s}", p) for (n, s), p in trained.items()]
     s0 = args.seeds[0]
     loops += [
-        (f"ph seed {s0} x10", G.perturbed(trained[("ph", s0)], 10.0)),
-        (f"distributed_mlp seed {s0} x10", G.perturbed(trained[("distributed_mlp", s0)], 10.0)),
+        (f"ph seed {s0} x10", perturbed(trained[("ph", s0)], 10.0)),
+        (f"distributed_mlp seed {s0} x10", perturbed(trained[("distributed_mlp", s0)], 10.0)),
     ]
     for name, policy in loops:
         methods = ("euler", "discrete_gradient") if name.startswith("ph") else ("euler",)
         for method in methods:
-            g = G.closed_loop_gain(
-                problem,
-                policy,
-                amplitude=1.0,
-                iterations=args.gain_iterations,
-                policy_method=method,
-            )
+            g = study.gain(policy, method, amplitude=1.0, iterations=args.gain_iterations)
             gains[f"{name} / {method}"] = g
             passive = not name.startswith("distributed_mlp")
             bound = f"{g['bound']:.4g}" if passive else "none (not passive)"
             label = f"{name} ({method} step)" if name.startswith("ph") else name
             print(f"| {label} | {g['gain']:.4g} | {bound} |")
-    fine_dt = task.dt / args.fine
+    fine_dt = study.dt / args.fine
     n_fine = round(2.0 / fine_dt)
     for name, policy in loops[-2:]:
         method = "discrete_gradient" if name.startswith("ph") else "euler"
-        g = G.closed_loop_gain(
-            problem,
+        g = study.gain(
             policy,
-            amplitude=1.0,
+            method,
             n_steps=n_fine,
-            iterations=max(1, args.gain_iterations // 2),
-            policy_method=method,
             dt=fine_dt,
+            amplitude=1.0,
+            iterations=max(1, args.gain_iterations // 2),
         )
         gains[f"{name} / {method} / dt {fine_dt:g}"] = g
         passive = not name.startswith("distributed_mlp")
@@ -306,9 +291,9 @@ def main() -> None:
     # -------------------------------------------------------------- perturbed weights
     n = min(args.robust_ics, task.n_test)
     sub = test.head(n)
-    horizon = 4 * task.n_steps
+    horizon = 4 * study.n_steps
     print(
-        f"\nPerturbed weights: the {n} first test trips over {horizon * task.dt:g} s, and the same "
+        f"\nPerturbed weights: the {n} first test trips over {horizon * study.dt:g} s, and the same "
         "starts without disturbance (storage S + H)\n"
     )
     print(
@@ -318,34 +303,30 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     cases = []
     for seed in args.seeds:
-        cases.append((f"pH trained seed {seed} x10", G.perturbed(trained[("ph", seed)], 10.0)))
+        cases.append((f"pH trained seed {seed} x10", perturbed(trained[("ph", seed)], 10.0)))
     for scale in (1.0, 10.0):
         for seed in args.seeds:
             cases.append(
                 (
                     f"pH random init_scale {scale:g} seed {seed}",
-                    G.make_policy(
-                        problem.__class__(task.replace(init_scale=scale), problem.network),
-                        "ph",
-                        seed=seed,
-                    ),
+                    study.policy("ph", seed=seed, init_scale=scale),
                 )
             )
     for seed in args.seeds:
         cases.append(
-            (f"MLP trained seed {seed} x10", G.perturbed(trained[("distributed_mlp", seed)], 10.0))
+            (f"MLP trained seed {seed} x10", perturbed(trained[("distributed_mlp", seed)], 10.0))
         )
         cases.append(
             (
                 f"MLP trained seed {seed} x(-1)",
-                G.perturbed(trained[("distributed_mlp", seed)], -1.0),
+                perturbed(trained[("distributed_mlp", seed)], -1.0),
             )
         )
     robust = {}
     for name, policy in cases:
         methods = ("euler", "discrete_gradient") if name.startswith("pH") else ("euler",)
         for method in methods:
-            r = robustness(problem, policy, sub, sub, horizon, method)
+            r = robustness(study, policy, sub, sub, horizon, method)
             robust[f"{name} / {method}"] = r
             print(
                 f"| {name} | {method} | {r['bounded']:.0%} | {r['peak_hz']:.3g} | {r['final_hz']:.3g} "
@@ -366,7 +347,7 @@ def main() -> None:
     fine = {}
     for name, policy in cases:
         method = "discrete_gradient" if name.startswith("pH") else "euler"
-        r = robustness(problem, policy, sub, sub, fine_n, method, dt=fine_dt)
+        r = robustness(study, policy, sub, sub, fine_n, method, dt=fine_dt)
         fine[name] = r
         print(
             f"| {name} | {r['bounded']:.0%} | {r['peak_hz']:.3g} | {r['final_hz']:.3g} "

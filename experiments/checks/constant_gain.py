@@ -4,14 +4,14 @@ Every node applies the same plant gain ``u`` at every step (:class:`ph_policy.Co
 through the direct trainer's rollout on the preset's problem: the training cost of eq. (opt_prob)
 on the training conditions, and held-out r(T) mean / min and r(hold T) on all held-out conditions
 (r on the preset's cost signal, ``env.cost_on``). The constant-gain references quoted in
-docs/rl.md; the benchmark of docs/results.md chooses its own on validation (:mod:`train.study`).
+docs/rl.md; the benchmark of docs/results.md chooses its own on validation (:mod:`experiments.study`).
 
 Usage::
 
-    .venv/bin/python benchmarks/constant_gain.py --topology watts_strogatz --gains 20 50 100 150
-    .venv/bin/python benchmarks/constant_gain.py --topology square_lattice --gains 10 20 30 50
-    .venv/bin/python benchmarks/constant_gain.py --plant first_order --gains 0
-    .venv/bin/python benchmarks/constant_gain.py --preset paper_multi --topology square_lattice \
+    python -m experiments.checks.constant_gain --topology watts_strogatz --gains 20 50 100 150
+    python -m experiments.checks.constant_gain --topology square_lattice --gains 10 20 30 50
+    python -m experiments.checks.constant_gain --plant first_order --gains 0
+    python -m experiments.checks.constant_gain --preset paper_multi --topology square_lattice \
         --gains 10 --ph-bias 50 300
 
 ``--ph-bias B ...`` also realises each gain with the preset's pH controller itself (epsilon and

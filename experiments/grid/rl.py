@@ -1,23 +1,23 @@
 """Grid frequency control trained by RL: MAPPO (or IPPO) on the task's env, read on its test split.
 
-For a ``trip`` or ``load`` task of ``train.grid`` the script
+For a ``trip`` or ``load`` task of ``kuramoto_env.tasks`` the script
 
-1. chooses the droop ``kappa`` on the validation set (as ``benchmarks/grid_control.py``);
-2. trains each policy by PPO through TorchRL (``train.grid.train_policy_rl``): the env
+1. chooses the droop ``kappa`` on the validation set (as ``experiments/grid/control.py``);
+2. trains each policy by PPO through TorchRL (``GridStudy.train_rl``): the env
    (``kuramoto_env``'s TorchRL env with ``grid_event``) draws a new event at every reset with the
    law of the training set, and the policy after the last batch is kept. PPO's learning rate and
    initial exploration scale are chosen on validation from ``--lrs`` x ``--log-stds`` with the
    first seed; the other seeds are then trained with the chosen pair;
 3. prints the test metrics of no control, droop and the RL-trained policies (mean over the test
    conditions; trained: mean and [min, max] over the seeds), the same columns as
-   ``benchmarks/grid_control.py``, whose directly trained rows they sit beside in docs/grids.md;
+   ``experiments/grid/control.py``, whose directly trained rows they sit beside in docs/grids.md;
 4. measures the closed-loop L2 gain ``w -> y`` of each RL-trained pH loop against the passivity
    bound.
 
 One thread, float64, CPU.
 
-    python benchmarks/grid_rl.py                       # grid39-trip-v1, pH, seeds 0-2
-    python benchmarks/grid_rl.py --policies ph distributed_mlp --frames 640000
+    python -m experiments.grid.rl                       # grid39-trip-v1, pH, seeds 0-2
+    python -m experiments.grid.rl --policies ph distributed_mlp --frames 640000
 """
 
 from __future__ import annotations
@@ -30,19 +30,21 @@ import time
 from pathlib import Path
 
 import torch
-from grid_control import _row, _test_means
 
-from train import grid as G
+from experiments.grid.common import GRID_TASKS, RL_ALGOS, TRAIN_SEEDS, GridStudy
+from experiments.grid.control import table_row
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    events = sorted(k for k, t in G.TASKS.items() if t.event in ("trip", "load"))
+    events = [
+        name for name in GRID_TASKS if GridStudy.of(name).task.env.grid_event != "fluctuation"
+    ]
     parser.add_argument("--task", default="grid39-trip-v1", choices=events)
     parser.add_argument("--policies", nargs="+", default=["ph"], choices=["ph", "distributed_mlp"])
-    parser.add_argument("--algo", default="mappo", choices=G.RL_ALGOS)
+    parser.add_argument("--algo", default="mappo", choices=RL_ALGOS)
     parser.add_argument("--frames", type=int, default=320_000, help="frames per run")
-    parser.add_argument("--seeds", type=int, nargs="+", default=list(G.TRAIN_SEEDS))
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(TRAIN_SEEDS))
     parser.add_argument("--lrs", type=float, nargs="+", default=[1e-3, 3e-3, 1e-2])
     parser.add_argument(
         "--log-stds", type=float, nargs="+", default=[-1.0, -2.3], help="initial log std of u"
@@ -53,34 +55,32 @@ def main() -> None:
     sys.stdout.reconfigure(line_buffering=True)  # every line as it is measured
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    task = G.get_task(args.task)
-    problem = G.build(task)
+    study = GridStudy.of(args.task)
+    task = study.task
     out = {"task": task.name, "algo": args.algo, "frames": args.frames, "seeds": args.seeds}
 
-    kappa, val_costs = G.choose_droop(problem)
+    kappa, val_costs = study.choose_droop()
     out["droop_validation"] = val_costs
     print(
-        f"{task.name}: {task.grid}, {problem.n_agents} machines, event {task.event}; "
+        f"{task.name}: {task.env.grid}, {study.n_agents} machines, event {task.env.grid_event}; "
         f"{args.algo}, {args.frames} frames per run; droop chosen on validation: kappa = {kappa:g}"
     )
-    test = G.draw_conditions(problem, "test")
+    test = study.data.test
     rows = {
-        "none": _test_means(problem, G.make_policy(problem, "none"), test),
-        f"droop (kappa = {kappa:g})": _test_means(
-            problem, G.make_policy(problem, "droop", kappa=kappa), test
-        ),
+        "none": study.mean_metrics(study.policy("none"), test),
+        f"droop (kappa = {kappa:g})": study.mean_metrics(study.policy("droop", kappa=kappa), test),
     }
-    val = G.draw_conditions(problem, "validation")
+    val = study.data.validation
     trained, out["selection"] = {}, {}
     for name in args.policies:
         first, runs = args.seeds[0], {}
         for lr in args.lrs:
             for log_std in args.log_stds:
                 s0 = time.perf_counter()
-                run = G.train_policy_rl(
-                    problem, name, first, args.frames, args.algo, lr=lr, init_log_std=log_std
+                run = study.train_rl(
+                    name, first, args.frames, args.algo, lr=lr, init_log_std=log_std
                 )
-                v = float(G.metrics(problem, run[0], val)["cost"].mean())
+                v = float(study.metrics(run[0], val)["cost"].mean())
                 runs[(lr, log_std)] = (v if math.isfinite(v) else math.inf, run)
                 print(
                     f"  {args.algo} {name} seed {first}, lr {lr:g}, log std {log_std:g}: "
@@ -98,11 +98,11 @@ def main() -> None:
             if seed == first:
                 policy, metrics = runs[(lr, log_std)][1]
             else:
-                policy, metrics = G.train_policy_rl(
-                    problem, name, seed, args.frames, args.algo, lr=lr, init_log_std=log_std
+                policy, metrics = study.train_rl(
+                    name, seed, args.frames, args.algo, lr=lr, init_log_std=log_std
                 )
             trained[(name, seed)] = policy
-            per_seed.append(_test_means(problem, policy, test))
+            per_seed.append(study.mean_metrics(policy, test))
             print(
                 f"  {args.algo} {name} seed {seed}: test J {per_seed[-1]['cost']:.4g} "
                 f"({metrics['frames']} frames, {time.perf_counter() - s0:.0f} s)"
@@ -120,7 +120,7 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|")
     for label, v in rows.items():
-        print(_row(label, v) if isinstance(v, dict) else _row(label, v[0], v[1]))
+        print(table_row(label, v) if isinstance(v, dict) else table_row(label, v[0], v[1]))
 
     if "ph" in args.policies:
         print(
@@ -132,12 +132,7 @@ def main() -> None:
         gains = {}
         for seed in args.seeds:
             for method in ("euler", "discrete_gradient"):
-                g = G.closed_loop_gain(
-                    problem,
-                    trained[("ph", seed)],
-                    iterations=args.gain_iterations,
-                    policy_method=method,
-                )
+                g = study.gain(trained[("ph", seed)], method, iterations=args.gain_iterations)
                 gains[f"ph seed {seed} ({method} step)"] = g
                 print(f"| ph seed {seed} ({method} step) | {g['gain']:.4g} | {g['bound']:.4g} |")
         out["gains"] = gains

@@ -4,7 +4,7 @@ The discrete dissipation inequality is ``H(xi_{k+1}) - H(xi_k) <= dt (u_k^T y_k 
 
 Usage::
 
-    python benchmarks/discrete_inequality.py
+    python -m experiments.checks.discrete_inequality
 
 For each step ``dt`` and method, 20 random controllers (logcosh with bias, WS(16, 4, 0.3)
 communication graph, parameters ``N(0, 1)``, seeds 0..19) and 32 random pairs ``(xi_k, y_k)`` each

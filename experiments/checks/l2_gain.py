@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/l2_gain.py [--run DIR] [--agents 8] [--seeds 3] [--horizon 20] ...
+    python -m experiments.checks.l2_gain [--run DIR] [--agents 8] [--seeds 3] [--horizon 20] ...
 
 For pH controllers on a Watts-Strogatz WS(N, 4, 0.3) communication graph (float64), the worst
 ratio ``|u| / |y|`` found by :func:`ph_policy.l2_gain` (Adam on the input signal, several restarts,

@@ -1,11 +1,11 @@
 r"""What the guarantee buys: the benchmark's trained controllers under stress (docs/robustness.md).
 
 ``python -m train robustness`` (``make robustness``) takes the trained runs of one benchmark task
-(:mod:`train.study.plan`; missing runs are trained first) and simulates every closed loop of every
+(:mod:`experiments.study.plan`; missing runs are trained first) and simulates every closed loop of every
 graph of the task, for each training seed, under the scenarios below, from the first
 :attr:`Budget.n_conditions` conditions of the task's **test** split (no choice is made on these
 numbers; the references are the zero gain and the constant gain chosen on validation by
-:func:`train.study.plan.choose_constant_gain`):
+:func:`experiments.study.plan.choose_constant_gain`):
 
 ``nominal``
     the task as trained, for comparison;
@@ -40,7 +40,7 @@ numbers; the references are the zero gain and the constant gain chosen on valida
 
 Every cell reports, at the end of the scenario's horizon, the order parameter on phases and on
 frequencies (mean and worst over the conditions), ``max |x|`` over the run and the fraction of
-conditions that diverged (a non-finite state, or one above :data:`~train.study.metrics.DIVERGED`).
+conditions that diverged (a non-finite state, or one above :data:`~experiments.study.metrics.DIVERGED`).
 Disturbances, noise and perturbations are drawn from generators seeded by :data:`STRESS_SEED` and
 the scenario (the same draws for every policy).
 
@@ -63,30 +63,19 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from experiments.common import aggregate, cached, in_processes, relative_path, replace_block
 from kuramoto_env.physics import order_parameter
 from ph_policy import ConstantGain, ZeroGain
 from ph_policy.analysis import l2_gain
+from train.closed_loop import LoopSystem, closed_loop_rollout
+from train.direct import build_problem
+from train.evaluation import load_policy_and_config
+from train.figures import pyplot
+from train.runio import METRICS_FILE, read_json
 
-from ..closed_loop import LoopSystem, closed_loop_rollout
-from ..direct import build_problem
-from ..evaluation import load_policy_and_config
-from ..runio import METRICS_FILE, read_json
 from .metrics import DIVERGED
-from .plan import (
-    POLICY_NAMES,
-    Entry,
-    _cached,
-    _in_processes,
-    _plt,
-    _reference_config,
-    _rel,
-    _replace_block,
-    ensure,
-    run_dir,
-    selected_gain,
-)
-from .plan import _agg as _agg_values
-from .tasks import TEST_SEED, Task, get_task
+from .plan import POLICY_NAMES, Entry, ensure, reference_config, run_dir, selected_gain
+from .tasks import TEST_SEED, StudyTask, get_task
 
 __all__ = [
     "Budget",
@@ -367,7 +356,7 @@ def _scenario_cells(cfg, problem, policy, budget: Budget, trained: bool) -> dict
     return out
 
 
-def _loops(runs: Path, task: Task, topology: str):
+def _loops(runs: Path, task: StudyTask, topology: str):
     """``(name, seed, cfg, policy)`` of every closed loop of a graph: trained seeds, references."""
     for policy in task.policies:
         for seed in task.seeds:
@@ -375,13 +364,13 @@ def _loops(runs: Path, task: Task, topology: str):
             if (path / METRICS_FILE).exists():
                 cfg, pol = load_policy_and_config(path)
                 yield policy, seed, cfg, pol
-    cfg = _reference_config(task, topology)
+    cfg = reference_config(task, topology)
     n = cfg.env.n_agents
     yield "zero", None, cfg, ZeroGain(n)
     yield "constant", None, cfg, ConstantGain(n, selected_gain(runs, task, topology))
 
 
-def scenario_rows(runs: Path, task: Task, topology: str, budget: Budget = Budget()) -> dict:
+def scenario_rows(runs: Path, task: StudyTask, topology: str, budget: Budget = Budget()) -> dict:
     """Every scenario on one graph: ``{name: {"seeds": [...], scenario: [[cell per level] per seed]}}``."""
     rows: dict[str, dict] = {}
     for name, seed, cfg, policy in _loops(runs, task, topology):
@@ -394,7 +383,7 @@ def scenario_rows(runs: Path, task: Task, topology: str, budget: Budget = Budget
     return rows
 
 
-def transfer_rows(runs: Path, task: Task, budget: Budget = Budget()) -> dict:
+def transfer_rows(runs: Path, task: StudyTask, budget: Budget = Budget()) -> dict:
     """The ``transfer`` scenario: ``{target: {name: [cell per seed] or reason}}``.
 
     Targets are ``"<topology> N=<n>"``; the source is the task's first graph at its own size.
@@ -412,7 +401,7 @@ def transfer_rows(runs: Path, task: Task, budget: Budget = Budget()) -> dict:
     out: dict[str, dict] = {}
     for topo, n in targets:
         key = f"{topo} N={n}"
-        cfg = _reference_config(task, source).replace(topology=topo, n_agents=n)
+        cfg = reference_config(task, source).replace(topology=topo, n_agents=n)
         problem = build_problem(cfg, n_test=budget.n_conditions, test_seed=TEST_SEED)
         cells: dict[str, list] = {}
         for policy, _, run_cfg, pol in trained:
@@ -432,7 +421,7 @@ def transfer_rows(runs: Path, task: Task, budget: Budget = Budget()) -> dict:
 
 
 # --------------------------------------------------------------------------- the study
-def _study_dir(runs: Path, task: Task) -> Path:
+def _study_dir(runs: Path, task: StudyTask) -> Path:
     return Path(runs) / "robustness" / task.name
 
 
@@ -441,14 +430,14 @@ def _job(runs: Path, task_name: str, budget: Budget, item: str) -> None:
     task = get_task(task_name)
     base = _study_dir(runs, task)
     if item == "transfer":
-        _cached(base / "transfer.json", lambda: transfer_rows(runs, task, budget))
+        cached(base / "transfer.json", lambda: transfer_rows(runs, task, budget))
     else:
-        _cached(base / f"{item}.json", lambda: scenario_rows(runs, task, item, budget))
+        cached(base / f"{item}.json", lambda: scenario_rows(runs, task, item, budget))
 
 
 def _agg(cells: list[dict], key: str) -> tuple[float, float, float]:
     """Mean, min and max of ``key`` over the cells that have it (NaN when none does)."""
-    return _agg_values([c.get(key) for c in cells])
+    return aggregate([c.get(key) for c in cells])
 
 
 def _fmt(cells: list[dict], key: str, digits: int = 4) -> str:
@@ -484,7 +473,7 @@ def _scenario_table(rows: dict, scenario: str, level: int, gain: bool) -> str:
     return "\n".join(lines)
 
 
-def _scenario_blocks(task: Task, graphs: dict[str, dict]) -> str:
+def _scenario_blocks(task: StudyTask, graphs: dict[str, dict]) -> str:
     parts = []
     for scenario, levels in SCENARIOS.items():
         for i, level in enumerate(levels):
@@ -537,9 +526,9 @@ _COLOURS = {
 }
 
 
-def fig_pulse(task: Task, graphs: dict[str, dict], path: Path, budget: Budget) -> Path:
+def fig_pulse(task: StudyTask, graphs: dict[str, dict], path: Path, budget: Budget) -> Path:
     """Mean ``r(t)`` on frequencies under the middle pulse: one panel per graph, a line per seed."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(graphs), figsize=(4 * len(graphs), 3.2), squeeze=False)
     dt = task.config.env.dt
     for ax, (topo, rows) in zip(axes[0], graphs.items(), strict=True):
@@ -565,12 +554,12 @@ def fig_pulse(task: Task, graphs: dict[str, dict], path: Path, budget: Budget) -
     return path
 
 
-def fig_levels(task: Task, graphs: dict[str, dict], path: Path) -> Path:
+def fig_levels(task: StudyTask, graphs: dict[str, dict], path: Path) -> Path:
     """The final r against each scenario's level, and the closed-loop gain against weight noise.
 
     One column per graph; a line per policy (seed mean) with its seed range shaded.
     """
-    plt = _plt()
+    plt = pyplot()
     panels = [
         ("pulse", "r_frequency", "pulse |w|_2"),
         ("noise", "r_frequency", "disturbance std"),
@@ -678,7 +667,7 @@ def write_robustness(
     needed += [Entry(task.name, source, p, s) for p in TRANSFER_POLICIES for s in task.seeds]
     missing = [e for e in needed if not (run_dir(runs, e) / METRICS_FILE).exists()]
     if workers > 1 and len(missing) > 1:
-        _in_processes(workers, functools.partial(ensure, runs, progress=False), missing)
+        in_processes(workers, functools.partial(ensure, runs, progress=False), missing)
     for e in missing:
         ensure(runs, e, progress=False)
     for t in {*topologies, source}:  # the constant gain is chosen before the processes need it
@@ -686,7 +675,7 @@ def write_robustness(
     items = [*topologies, "transfer"]
     job = functools.partial(_job, runs, task.name, budget)
     if workers > 1:
-        _in_processes(workers, job, items)
+        in_processes(workers, job, items)
     for item in items:
         job(item)
     base = _study_dir(runs, task)
@@ -701,7 +690,7 @@ def write_robustness(
     ]
     cfg = task.config
     head = (
-        f"Task `{task.name}` (N = {cfg.env.n_agents}, plant `{cfg.env.plant}`, dt = "
+        f"StudyTask `{task.name}` (N = {cfg.env.n_agents}, plant `{cfg.env.plant}`, dt = "
         f"{cfg.env.dt:.4g}, T = {cfg.horizon:g}, pH epsilon = {cfg.epsilon:g}, trained with the "
         f"`{cfg.controller_step}` step): the first {budget.n_conditions} conditions of the test "
         f"split (seed {TEST_SEED}), training seeds {list(task.seeds)}, mean [min, max] over seeds "
@@ -711,17 +700,17 @@ def write_robustness(
     )
     tag = f"robustness {task.name}"
     text = out.read_text() if out.exists() else "# Robustness\n"
-    text = _replace_block(text, f"{tag} setup", head)
-    text = _replace_block(text, f"{tag} io", _io_table(graphs))
-    text = _replace_block(text, f"{tag} tables", _scenario_blocks(task, graphs))
-    text = _replace_block(text, f"{tag} transfer", _transfer_table(transfer))
+    text = replace_block(text, f"{tag} setup", head)
+    text = replace_block(text, f"{tag} io", _io_table(graphs))
+    text = replace_block(text, f"{tag} tables", _scenario_blocks(task, graphs))
+    text = replace_block(text, f"{tag} transfer", _transfer_table(transfer))
     figs = "\n\n".join(
         [
-            f"![r(t) under a pulse disturbance, {task.name}]({_rel(written[0], out)})",
-            f"![r and gains against stress level, {task.name}]({_rel(written[1], out)})",
+            f"![r(t) under a pulse disturbance, {task.name}]({relative_path(written[0], out)})",
+            f"![r and gains against stress level, {task.name}]({relative_path(written[1], out)})",
         ]
     )
-    text = _replace_block(text, f"{tag} figures", figs)
+    text = replace_block(text, f"{tag} figures", figs)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     return [out, *written]

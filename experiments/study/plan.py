@@ -1,7 +1,7 @@
 """The benchmark plan: train what is missing, choose on validation, read test once, write the page.
 
 ``python -m train results --runs runs/study --out docs/results.md --figures docs/figures`` (``make
-results``) does, for every task of :data:`train.study.tasks.TASKS`:
+results``) does, for every task of :data:`experiments.study.tasks.TASKS`:
 
 1. trains every run of :func:`plan_entries` whose folder lacks ``metrics.json`` (an interrupted run resumes
    from its checkpoint): every policy on every graph and training seed by direct training, the
@@ -24,19 +24,26 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from experiments.common import (
+    cached,
+    fmt_range,
+    in_processes,
+    relative_path,
+    replace_block,
+)
 from kuramoto_env import ConfigError
 from ph_policy import ConstantGain
+from train.config import RLConfig, _shared_fields, config_from_json
+from train.direct import train
+from train.evaluation import load_policy_and_config
+from train.figures import pyplot
+from train.runio import CONFIG_FILE, METRICS_FILE, read_json
 
-from ..config import RLConfig, _shared_fields, config_from_json
-from ..direct import train
-from ..evaluation import load_policy_and_config
-from ..runio import CONFIG_FILE, METRICS_FILE, read_json, write_json
 from .metrics import measure, split_cost
-from .tasks import TASKS, TEST_SEED, VALIDATION_SEED, Task, get_task
+from .tasks import TASKS, TEST_SEED, VALIDATION_SEED, StudyTask, get_task
 
 __all__ = [
     "Entry",
@@ -171,34 +178,17 @@ def ensure(runs: Path, e: Entry, progress: bool = True) -> Path:
     return out
 
 
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)  # one process per core
-
-
-def _in_processes(workers: int, job, items: list) -> None:
-    """``job(item)`` for every item in ``workers`` processes, each taking the next when free."""
-    if not items:
-        return
-    import multiprocessing
-
-    with multiprocessing.get_context("spawn").Pool(workers, initializer=_one_thread) as pool:
-        for _ in pool.imap_unordered(job, items, chunksize=1):
-            pass
-
-
 # --------------------------------------------------------------------------- references
-def _reference_config(task: Task, topology: str, beta: float | None = None):
+def reference_config(task: StudyTask, topology: str, beta: float | None = None):
     return task.run_config(topology, "distributed_mlp", task.seeds[0], beta)
 
 
-def choose_constant_gain(task: Task, topology: str, beta: float | None = None) -> dict:
+def choose_constant_gain(task: StudyTask, topology: str, beta: float | None = None) -> dict:
     """The constant gain of ``task.gains`` with the lowest cost on the *validation* split.
 
     Returns ``{"gain", "validation_cost": {gain: cost}}``. Reads no test condition.
     """
-    cfg = _reference_config(task, topology, beta)
+    cfg = reference_config(task, topology, beta)
     costs = {}
     for g in task.gains:
         costs[g] = split_cost(
@@ -208,40 +198,33 @@ def choose_constant_gain(task: Task, topology: str, beta: float | None = None) -
     return {"gain": best, "validation_cost": {f"{g:g}": c for g, c in costs.items()}}
 
 
-def _cached(path: Path, compute) -> dict:
-    if path.exists():
-        return read_json(path)
-    data = compute()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_json(path, data)
-    return data
-
-
-def _selection(runs: Path, task: Task, topology: str, beta: float | None = None) -> dict:
+def _selection(runs: Path, task: StudyTask, topology: str, beta: float | None = None) -> dict:
     """:func:`choose_constant_gain`, computed once (``constant/selection.json``)."""
     tag = "" if beta is None else f"-beta{beta:g}"
     path = Path(runs) / task.name / topology / f"constant{tag}" / SELECTION_FILE
-    return _cached(path, lambda: choose_constant_gain(task, topology, beta))
+    return cached(path, lambda: choose_constant_gain(task, topology, beta))
 
 
-def selected_gain(runs: Path, task: Task, topology: str, beta: float | None = None) -> float:
+def selected_gain(runs: Path, task: StudyTask, topology: str, beta: float | None = None) -> float:
     """The constant gain chosen on validation for a graph of a task (computed once, then read)."""
     return float(_selection(runs, task, topology, beta)["gain"])
 
 
-def reference_metrics(runs: Path, task: Task, topology: str, beta: float | None = None) -> dict:
+def reference_metrics(
+    runs: Path, task: StudyTask, topology: str, beta: float | None = None
+) -> dict:
     """Test metrics of the zero gain and of the constant gain chosen on validation."""
     tag = "" if beta is None else f"-beta{beta:g}"
     base = Path(runs) / task.name / topology
     sel = _selection(runs, task, topology, beta)
-    cfg = _reference_config(task, topology, beta)
+    cfg = reference_config(task, topology, beta)
     n = cfg.env.n_agents
 
     def on_test(gain):
         return lambda: {"gain": gain, **measure(cfg, ConstantGain(n, gain), TEST_SEED, task.n_test)}
 
-    zero = _cached(base / f"zero{tag}" / TEST_FILE, on_test(0.0))
-    const = _cached(base / f"constant{tag}" / TEST_FILE, on_test(float(sel["gain"])))
+    zero = cached(base / f"zero{tag}" / TEST_FILE, on_test(0.0))
+    const = cached(base / f"constant{tag}" / TEST_FILE, on_test(float(sel["gain"])))
     return {"zero": zero, "constant": const, "selection": sel}
 
 
@@ -265,7 +248,7 @@ def test_metrics(runs: Path, e: Entry) -> dict | None:
         m["training_dg_failed_steps"] = train_m.get("training_dg_failed_steps")
         return m
 
-    return _cached(out / TEST_FILE, compute)
+    return cached(out / TEST_FILE, compute)
 
 
 def validation_cost(runs: Path, e: Entry) -> float | None:
@@ -282,28 +265,11 @@ def validation_cost(runs: Path, e: Entry) -> float | None:
         cfg, policy = load_policy_and_config(run_dir(runs, e))
         return {"cost": split_cost(cfg, policy, VALIDATION_SEED, task.n_val)}
 
-    return _cached(path, compute)["cost"]
+    return cached(path, compute)["cost"]
 
 
 # --------------------------------------------------------------------------- tables
-def _agg(values: list[float]) -> tuple[float, float, float]:
-    v = [x for x in values if x is not None]
-    if not v:
-        return math.nan, math.nan, math.nan
-    return sum(v) / len(v), min(v), max(v)
-
-
-def _fmt(values: list[float], digits: int = 4) -> str:
-    mean, lo, hi = _agg(values)
-    if math.isnan(mean):
-        return "n/a"
-    f = f"{{:.{digits}g}}" if abs(mean) >= 1e4 or (0 < abs(mean) < 1e-3) else f"{{:.{digits}f}}"
-    if len(values) < 2:
-        return f.format(mean)
-    return f"{f.format(mean)} [{f.format(lo)}, {f.format(hi)}]"
-
-
-def _rows(runs: Path, task: Task, topology: str) -> list[tuple[str, list[dict], int]]:
+def _rows(runs: Path, task: StudyTask, topology: str) -> list[tuple[str, list[dict], int]]:
     """``(label, per-seed test metrics, planned seeds)`` per row: references first."""
     ref = reference_metrics(runs, task, topology)
     gain = ref["constant"]["gain"]
@@ -341,7 +307,7 @@ _CHECKS = [
 ]
 
 
-def _table(runs: Path, task: Task, topology: str, columns) -> tuple[str, list[str]]:
+def _table(runs: Path, task: StudyTask, topology: str, columns) -> tuple[str, list[str]]:
     rows = _rows(runs, task, topology)
     cols = [c for c in columns if c[1] is None or any(c[1] in m for _, ms, _ in rows for m in ms)]
     head = "| policy | seeds | " + " | ".join(c[0] for c in cols) + " |\n"
@@ -358,13 +324,13 @@ def _table(runs: Path, task: Task, topology: str, columns) -> tuple[str, list[st
                 steps = sum(m.get("dg_steps", 0) for m in ms)
                 cells.append(f"{failed} / {steps}" if steps else "-")
             else:
-                cells.append(_fmt([m.get(key) for m in ms], digits))
+                cells.append(fmt_range([m.get(key) for m in ms], digits))
         seeds = f"{len(ms)}" if planned == 1 else f"{len(ms)} of {planned}"
         lines.append(f"| {label} | {seeds} | " + " | ".join(cells) + " |")
     return head + "\n".join(lines), missing
 
 
-def verdict(runs: Path, task: Task, topology: str) -> str:
+def verdict(runs: Path, task: StudyTask, topology: str) -> str:
     """The pH controller against the best trained baseline (chosen on validation) and the best constant gain.
 
     "lower" / "higher" only where the seed ranges of the test cost do not overlap (and, against
@@ -395,13 +361,13 @@ def verdict(runs: Path, task: Task, topology: str) -> str:
         return "within the spread"
 
     return (
-        f"| {task.name} | {topology} | {_fmt(ph, 4)} | {POLICY_NAMES[best]}: {_fmt(base, 4)} | "
+        f"| {task.name} | {topology} | {fmt_range(ph, 4)} | {POLICY_NAMES[best]}: {fmt_range(base, 4)} | "
         f"{compare(ph, base)} | u = {ref['constant']['gain']:g}: {const:.4f} | "
         f"{compare(ph, [const])} |"
     )
 
 
-def verdict_table(runs: Path, tasks: list[Task]) -> str:
+def verdict_table(runs: Path, tasks: list[StudyTask]) -> str:
     head = (
         "| task | graph | pH test cost | best baseline (chosen on validation) | pH vs baseline | "
         "best constant gain (chosen on validation) | pH vs constant |\n|---|---|---|---|---|---|---|\n"
@@ -410,20 +376,11 @@ def verdict_table(runs: Path, tasks: list[Task]) -> str:
 
 
 # --------------------------------------------------------------------------- figures
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def fig_pareto(runs: Path, task: Task, path: Path) -> Path | None:
+def fig_pareto(runs: Path, task: StudyTask, path: Path) -> Path | None:
     """Disagreement cost against control energy on test, per policy and effort weight."""
     if not task.betas:
         return None
-    plt = _plt()
+    plt = pyplot()
     topo = task.pareto_topology
     fig, ax = plt.subplots(figsize=(6, 4))
     colours = {
@@ -463,8 +420,8 @@ def fig_pareto(runs: Path, task: Task, path: Path) -> Path | None:
                 capsize=2,
             )
     # the constant-gain family: one point per gain of the grid (a description, not a choice)
-    cfg = _reference_config(task, topo)
-    pts = _cached(
+    cfg = reference_config(task, topo)
+    pts = cached(
         Path(runs) / task.name / topo / "constant-family" / TEST_FILE,
         lambda: {
             f"{g:g}": measure(
@@ -492,9 +449,9 @@ def fig_pareto(runs: Path, task: Task, path: Path) -> Path | None:
     return path
 
 
-def fig_r_bundles(runs: Path, task: Task, path: Path) -> Path:
+def fig_r_bundles(runs: Path, task: StudyTask, path: Path) -> Path:
     """Test-mean r(t) on the cost's signal up to 5T: one line per training seed, per policy."""
-    plt = _plt()
+    plt = pyplot()
     signal = task.config.env.cost_on
     cfg = task.config
     fig, axes = plt.subplots(1, len(task.topologies), figsize=(4.2 * len(task.topologies), 3.4))
@@ -522,16 +479,7 @@ def fig_r_bundles(runs: Path, task: Task, path: Path) -> Path:
 
 
 # --------------------------------------------------------------------------- the page
-def _replace_block(text: str, name: str, body: str) -> str:
-    begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
-    block = f"{begin}\n{body}\n{end}"
-    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
-    if pattern.search(text):
-        return pattern.sub(lambda _: block, text)
-    return text.rstrip() + f"\n\n{block}\n"
-
-
-def _settings(task: Task) -> str:
+def _settings(task: StudyTask) -> str:
     cfg = task.config
     return (
         f"Training: {cfg.n_train} condition(s) per seed, seeds {list(task.seeds)}, {cfg.epochs} "
@@ -544,7 +492,7 @@ def _settings(task: Task) -> str:
     )
 
 
-def _full_block(runs: Path, task: Task) -> str:
+def _full_block(runs: Path, task: StudyTask) -> str:
     """Every column of every row of a task (the companion page)."""
     parts = [task.summary, "", _settings(task)]
     for topo in task.topologies:
@@ -557,7 +505,7 @@ def _full_block(runs: Path, task: Task) -> str:
     return "\n".join(parts)
 
 
-def _compact_table(runs: Path, task: Task) -> str:
+def _compact_table(runs: Path, task: StudyTask) -> str:
     """One row per policy, per graph the test cost and r at 5T on the task's cost signal."""
     signal = "phase" if task.config.env.cost_on == "phase" else "frequency"
     per_topo = {t: _rows(runs, task, t) for t in task.topologies}
@@ -584,15 +532,15 @@ def _compact_table(runs: Path, task: Task) -> str:
                 cells += ["not run", ""]
                 continue
             label, ms = found[0]
-            cost = _fmt([m["cost"] for m in ms], 4)
+            cost = fmt_range([m["cost"] for m in ms], 4)
             if key == "constant gain":
                 cost = f"u = {label.rsplit('= ', 1)[-1]}: {cost}"
-            cells += [cost, _fmt([m[f"r_{signal}_hold_mean"] for m in ms], 4)]
+            cells += [cost, fmt_range([m[f"r_{signal}_hold_mean"] for m in ms], 4)]
         lines.append(f"| {key} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def sweep_table(runs: Path, task: Task) -> str:
+def sweep_table(runs: Path, task: StudyTask) -> str:
     """Test cost ``J`` at every effort weight of the sweep (``task.betas``, on ``pareto_topology``).
 
     Per weight: the zero gain, the constant gain chosen on validation *at that weight*, and every
@@ -614,17 +562,17 @@ def sweep_table(runs: Path, task: Task) -> str:
         for pol in pols:
             ms = [test_metrics(runs, Entry(task.name, topo, pol, s, beta=beta)) for s in task.seeds]
             ms = [m["cost"] for m in ms if m is not None]
-            cells.append(_fmt(ms, 4) if ms else "not run")
+            cells.append(fmt_range(ms, 4) if ms else "not run")
         lines.append(f"| {b:g} | " + " | ".join(cells) + " |")
     return head + "\n".join(lines)
 
 
-def _task_block(runs: Path, task: Task, figures: Path, out: Path) -> tuple[str, list[Path]]:
+def _task_block(runs: Path, task: StudyTask, figures: Path, out: Path) -> tuple[str, list[Path]]:
     parts = [task.summary, "", _compact_table(runs, task)]
     written = []
     fig = fig_r_bundles(runs, task, figures / f"study_{task.name}_r.png")
     written.append(fig)
-    parts += ["", f"![r(t) on the test split, {task.name}]({_rel(fig, out)})"]
+    parts += ["", f"![r(t) on the test split, {task.name}]({relative_path(fig, out)})"]
     pareto = fig_pareto(runs, task, figures / f"study_{task.name}_pareto.png")
     if pareto is not None:
         written.append(pareto)
@@ -634,20 +582,13 @@ def _task_block(runs: Path, task: Task, figures: Path, out: Path) -> tuple[str, 
             "",
             sweep_table(runs, task),
             "",
-            f"![effort sweep, {task.name}]({_rel(pareto, out)})",
+            f"![effort sweep, {task.name}]({relative_path(pareto, out)})",
         ]
     return "\n".join(parts), written
 
 
 TABLES_PAGE = "results_tables.md"
 """The companion page beside the results page: every column of every row."""
-
-
-def _rel(path: Path, out: Path) -> str:
-    try:
-        return str(Path(path).resolve().relative_to(Path(out).resolve().parent))
-    except ValueError:
-        return str(path)
 
 
 def write_study(
@@ -675,7 +616,7 @@ def write_study(
         missing = [e for e in plan_entries(names) if not (run_dir(runs, e) / METRICS_FILE).exists()]
         missing = missing if max_runs is None else missing[:max_runs]
         if workers > 1 and len(missing) > 1:
-            _in_processes(workers, functools.partial(ensure, runs, progress=False), missing)
+            in_processes(workers, functools.partial(ensure, runs, progress=False), missing)
         else:
             for e in missing:
                 ensure(runs, e, progress=progress)
@@ -686,17 +627,17 @@ def write_study(
             if (run_dir(runs, e) / METRICS_FILE).exists()
             and not (run_dir(runs, e) / TEST_FILE).exists()
         ]
-        _in_processes(workers, functools.partial(test_metrics, runs), todo)
+        in_processes(workers, functools.partial(test_metrics, runs), todo)
     text = out.read_text() if out.exists() else "# Results\n"
     tables = out.with_name(TABLES_PAGE)
     full = tables.read_text() if tables.exists() else _TABLES_HEAD
     written = []
     for name in names:
         body, figs = _task_block(runs, get_task(name), figures, out)
-        text = _replace_block(text, f"task {name}", body)
-        full = _replace_block(full, f"task {name}", _full_block(runs, get_task(name)))
+        text = replace_block(text, f"task {name}", body)
+        full = replace_block(full, f"task {name}", _full_block(runs, get_task(name)))
         written += figs
-    text = _replace_block(text, "verdict", verdict_table(runs, [get_task(n) for n in names]))
+    text = replace_block(text, "verdict", verdict_table(runs, [get_task(n) for n in names]))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     tables.write_text(full)

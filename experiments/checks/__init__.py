@@ -1,0 +1,1 @@
+"""Checks of the guarantees and references, printed as tables (no assertion)."""
