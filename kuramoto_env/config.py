@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,14 +39,11 @@ from .choices import (
     Topology,
 )
 from .power_grid import GRID_CASES, check_grid_params
+from .validation import ConfigError, is_int, is_real, require_finite
 
 __all__ = ["KuramotoConfig", "ConfigError"]
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
-
-
-class ConfigError(TypeError, ValueError):
-    """Bad configuration: an unknown key (a ``TypeError``) or a bad value (a ``ValueError``)."""
 
 
 @dataclass(frozen=True)
@@ -282,7 +278,7 @@ class KuramotoConfig:
         elif dtype not in _DTYPES:
             raise ConfigError(f"dtype must be 'float32' or 'float64', got {dtype!r}")
         object.__setattr__(self, "device", str(torch.device(self.device)))
-        if not _is_int(self.n_agents):
+        if not is_int(self.n_agents):
             raise ConfigError(f"n_agents must be an integer, got {self.n_agents!r}")
         if self.n_agents < 2:
             raise ConfigError(f"n_agents must be >= 2, got {self.n_agents}")
@@ -324,8 +320,7 @@ class KuramotoConfig:
         if self.coupling is not None:
             positive["coupling"] = self.coupling
         for name, value in positive.items():
-            if not (_is_real(value) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+            require_finite(name, value, 0, strict=True)
         non_negative = {
             "coupling_scale": self.coupling_scale,
             "omega_std": self.omega_std,
@@ -335,26 +330,23 @@ class KuramotoConfig:
             "beta": self.beta,
         }
         for name, value in non_negative.items():
-            if not (_is_real(value) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+            require_finite(name, value, 0)
         for name in ("action_low", "action_high"):
-            value = getattr(self, name)
-            if not (_is_real(value) and math.isfinite(value)):
-                raise ConfigError(f"{name} must be a finite number, got {value!r}")
+            require_finite(name, getattr(self, name))
         if not self.action_low < self.action_high:
             raise ConfigError(
                 f"need action_low < action_high, got {self.action_low} >= {self.action_high}"
             )
-        if self.max_steps is not None and (not _is_int(self.max_steps) or self.max_steps < 1):
+        if self.max_steps is not None and (not is_int(self.max_steps) or self.max_steps < 1):
             raise ConfigError(f"max_steps must be None or an integer >= 1, got {self.max_steps!r}")
         for name in ("seed", "omega_seed", "graph_seed"):
             value = getattr(self, name)
-            if value is not None and not _is_int(value):
+            if value is not None and not is_int(value):
                 raise ConfigError(f"{name} must be None or an integer, got {value!r}")
         for name in ("n_agents", "max_steps", "seed", "graph_seed", "omega_seed"):
             value = getattr(self, name)
             if value is not None:
-                if not _is_int(value):
+                if not is_int(value):
                     raise ConfigError(f"{name} must be an integer, got {value!r}")
                 object.__setattr__(self, name, int(value))
         for name in (
@@ -384,12 +376,12 @@ class KuramotoConfig:
         if self.grid_event not in GRID_EVENTS:
             raise ConfigError(f"grid_event must be one of {GRID_EVENTS}, got {self.grid_event!r}")
         low, high = self.load_step_low, self.load_step_high
-        if not (_is_real(low) and _is_real(high) and 0 < low <= high < math.inf):
+        if not (is_real(low) and is_real(high) and 0 < low <= high < math.inf):
             raise ConfigError(
                 f"need 0 < load_step_low <= load_step_high (finite), got {low!r}, {high!r}"
             )
         low, high = self.fluctuation_hz_low, self.fluctuation_hz_high
-        if not (_is_real(low) and _is_real(high) and 0 < low <= high < math.inf):
+        if not (is_real(low) and is_real(high) and 0 < low <= high < math.inf):
             raise ConfigError(
                 f"need 0 < fluctuation_hz_low <= fluctuation_hz_high (finite), got {low!r}, {high!r}"
             )
@@ -428,11 +420,3 @@ class KuramotoConfig:
 
 _DEFAULT_N_AGENTS = 64
 assert GRID_CASE_NAMES == tuple(GRID_CASES), "GridCase and power_grid.GRID_CASES must agree"
-
-
-def _is_real(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)

@@ -39,6 +39,7 @@ from .config import ConfigError, KuramotoConfig
 from .events import Conditions
 from .plant import Plant
 from .problem import KuramotoProblem, new_generator
+from .validation import require_count
 
 __all__ = [
     "Task",
@@ -86,11 +87,9 @@ class Task:
     def __post_init__(self) -> None:
         if not isinstance(self.env, KuramotoConfig):
             raise ConfigError(f"{self.name}: env must be a KuramotoConfig")
-        for field in ("n_train", "n_test"):
-            if not _count(getattr(self, field), 1):
-                raise ConfigError(f"{self.name}: {field} must be an integer >= 1")
-        if not _count(self.n_val, 0):
-            raise ConfigError(f"{self.name}: n_val must be an integer >= 0")
+        require_count("n_train", self.n_train, 1)
+        require_count("n_test", self.n_test, 1)
+        require_count("n_val", self.n_val, 0)
         if self.env.max_steps is None:
             raise ConfigError(f"{self.name}: a task needs a horizon (max_steps)")
 
@@ -233,10 +232,6 @@ def draw_splits(
     test = split(n_test, new_generator(test_seed))
     plant = problem.plant(problem.to_physics(omega64), coupling)
     return TaskData(problem, omega64, k_c, plant, train, validation, test)
-
-
-def _count(value, minimum: int) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= minimum
 
 
 # --------------------------------------------------------------------------- the problems

@@ -50,6 +50,7 @@ __all__ = [
     "Droop",
     "ZeroGain",
     "neighbourhood_table",
+    "seeded_reinit",
 ]
 
 
@@ -95,7 +96,7 @@ def neighbourhood_table(adjacency, width: int | None = None) -> tuple[np.ndarray
     return index, mask
 
 
-def _seeded_reinit(module: nn.Module, generator: torch.Generator) -> None:
+def seeded_reinit(module: nn.Module, generator: torch.Generator) -> None:
     """Redraw every ``*weight`` / ``*bias`` of ``module`` from ``generator`` (``nn.Linear`` law).
 
     Weights have shape ``(..., out, in)`` (a leading agent dimension is allowed); a bias uses the
@@ -256,7 +257,7 @@ class CentralisedMLP(_StaticPolicy):
             activation_class=activation,
             device=device,
         ).to(dtype=dtype)
-        _seeded_reinit(self.net, torch.Generator().manual_seed(int(seed)))
+        seeded_reinit(self.net, torch.Generator().manual_seed(int(seed)))
 
     def policy(self, y: Tensor) -> Tensor:
         """``u = MLP(flatten(y))``, shape ``(*B, N, m)``."""
@@ -345,7 +346,7 @@ class DistributedMLP(_StaticPolicy):
             activation_class=activation,
             device=device,
         ).to(dtype=dtype)
-        _seeded_reinit(self.net, torch.Generator().manual_seed(int(seed)))
+        seeded_reinit(self.net, torch.Generator().manual_seed(int(seed)))
 
     def policy(self, y: Tensor) -> Tensor:
         """``u_i = MLP_i(padded neighbourhood of y)``, shape ``(*B, N, m)``."""
@@ -416,7 +417,7 @@ class DistributedGRU(_Policy):
             for p in self.cell.parameters():
                 draw = torch.rand(p.shape, generator=gen, dtype=torch.float64)
                 p.copy_((2.0 * draw - 1.0) / math.sqrt(hidden))
-        _seeded_reinit(self.head, gen)
+        seeded_reinit(self.head, gen)
 
     def dynamics(self, state: Tensor, y: Tensor, structure=None):
         """Not available: the GRU is a discrete-time policy; use :meth:`step`."""

@@ -19,14 +19,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
-import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
 from kuramoto_env import ConfigError, KuramotoConfig
-from kuramoto_env.config import _is_int, _is_real
 from kuramoto_env.tasks import get_task
+from kuramoto_env.validation import check_fields, require_non_negative, require_positive
 from ph_policy.controller import AlphaBound
 from ph_policy.hamiltonians import Hamiltonian
 
@@ -42,6 +40,7 @@ __all__ = [
     "get_preset",
     "get_rl_preset",
     "from_task",
+    "shared_fields",
     "run_env_config",
     "config_from_json",
     "config_to_json",
@@ -57,61 +56,6 @@ POLICIES = get_args(PolicyName)
 """Policy names, the same for every trainer."""
 PH_POLICIES = ("ph", "shared_ph")
 """The policies with the pH structure (they read the pH fields of :class:`PolicyConfig`)."""
-
-
-def _check_fields(cfg: Any) -> None:
-    """Type-check every non-nested field of the dataclass ``cfg`` against its annotation."""
-    hints = typing.get_type_hints(type(cfg))
-    for f in dataclasses.fields(cfg):
-        value, kind = getattr(cfg, f.name), hints[f.name]
-        if dataclasses.is_dataclass(kind):
-            if not isinstance(value, kind):
-                raise ConfigError(f"{f.name} must be a {kind.__name__}, got {type(value).__name__}")
-            continue
-        if not _matches(value, kind):
-            raise ConfigError(f"{f.name} must be {_describe(kind)}, got {value!r}")
-        if kind is float or float in get_args(kind):
-            if value is not None:
-                if not math.isfinite(value):
-                    raise ConfigError(f"{f.name} must be finite, got {value!r}")
-                object.__setattr__(cfg, f.name, float(value))
-
-
-def _matches(value: Any, kind: Any) -> bool:
-    origin = typing.get_origin(kind)
-    if origin is Literal:
-        return value in get_args(kind)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        return any(_matches(value, k) for k in get_args(kind))
-    if kind is type(None):
-        return value is None
-    if kind is bool:
-        return isinstance(value, bool)
-    if kind is int:
-        return _is_int(value)
-    if kind is float:
-        return _is_real(value)
-    return isinstance(value, kind)
-
-
-def _describe(kind: Any) -> str:
-    if typing.get_origin(kind) is Literal:
-        return f"one of {get_args(kind)}"
-    if typing.get_origin(kind) is not None:
-        return " or ".join(_describe(k) for k in get_args(kind))
-    return "None" if kind is type(None) else f"a {kind.__name__}"
-
-
-def _positive(cfg: Any, *names: str) -> None:
-    for name in names:
-        if not getattr(cfg, name) > 0:
-            raise ConfigError(f"{name} must be > 0, got {getattr(cfg, name)!r}")
-
-
-def _non_negative(cfg: Any, *names: str) -> None:
-    for name in names:
-        if not getattr(cfg, name) >= 0:
-            raise ConfigError(f"{name} must be >= 0, got {getattr(cfg, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -145,8 +89,8 @@ class PolicyConfig:
     """Hidden width of the MLP and GRU baselines."""
 
     def _check_policy(self) -> None:
-        _positive(self, "epsilon", "state_dim", "init_scale", "hidden")
-        _non_negative(self, "amplitude")
+        require_positive(self, "epsilon", "state_dim", "init_scale", "hidden")
+        require_non_negative(self, "amplitude")
         if self.policy in PH_POLICIES and self.amplitude and self.hamiltonian != "logcosh":
             raise ConfigError("amplitude > 0 exists for hamiltonian='logcosh' only")
 
@@ -172,7 +116,7 @@ class EvalConfig:
     """Also evaluate with a 10x finer step (does the result survive a finer discretisation?)."""
 
     def _check_eval(self, env: KuramotoConfig) -> None:
-        _positive(self, "n_test", "hold_factor")
+        require_positive(self, "n_test", "hold_factor")
         if env.seed is None:
             raise ConfigError("a training run needs an integer seed (--seed)")
         if self.test_seed is not None and self.test_seed == env.seed:
@@ -282,11 +226,11 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
     """Refresh the progress bar every this many epochs."""
 
     def __post_init__(self) -> None:
-        _check_fields(self)
+        check_fields(self)
         self._check_policy()
         self._check_eval(self.env)
         _check_problem(self.env)
-        _positive(
+        require_positive(
             self,
             "epochs",
             "n_train",
@@ -296,7 +240,7 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
             "segments",
             "val_every",
         )
-        _non_negative(self, "grad_clip", "threads", "n_val")
+        require_non_negative(self, "grad_clip", "threads", "n_val")
         if self.n_val and self.resolved_val_seed() == self.env.seed:
             raise ConfigError(
                 "val_seed must differ from seed: the validation set needs another seed"
@@ -394,14 +338,14 @@ class RLConfig(_RunMixin, PolicyConfig, EvalConfig):
     """Refresh the progress bar every this many batches."""
 
     def __post_init__(self) -> None:
-        _check_fields(self)
+        check_fields(self)
         self._check_policy()
         self._check_eval(self.env)
         _check_problem(self.env)
-        _positive(self, "frames", "num_envs", "minibatch_envs", "ppo_epochs", "lr")
-        _positive(self, "clip_epsilon", "max_grad_norm", "critic_hidden", "critic_depth")
-        _positive(self, "eval_every", "curve_ics", "checkpoint_every", "log_every")
-        _non_negative(self, "entropy_coef", "critic_coef", "reward_scale", "threads")
+        require_positive(self, "frames", "num_envs", "minibatch_envs", "ppo_epochs", "lr")
+        require_positive(self, "clip_epsilon", "max_grad_norm", "critic_hidden", "critic_depth")
+        require_positive(self, "eval_every", "curve_ics", "checkpoint_every", "log_every")
+        require_non_negative(self, "entropy_coef", "critic_coef", "reward_scale", "threads")
         for name in ("gamma", "lmbda"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
@@ -422,11 +366,11 @@ class RLConfig(_RunMixin, PolicyConfig, EvalConfig):
             preset=self.preset,
             task=self.task,
             threads=self.threads,
-            **_shared_fields(self),
+            **shared_fields(self),
         )
 
 
-def _shared_fields(cfg: PolicyConfig | EvalConfig) -> dict[str, Any]:
+def shared_fields(cfg: PolicyConfig | EvalConfig) -> dict[str, Any]:
     """The policy and evaluation fields of ``cfg``, which every trainer's configuration shares."""
     names = [f.name for cls in (PolicyConfig, EvalConfig) for f in dataclasses.fields(cls)]
     return {name: getattr(cfg, name) for name in names}
@@ -556,7 +500,7 @@ def get_preset(name: str) -> TrainConfig:
 def get_rl_preset(name: str = "benchmark") -> RLConfig:
     """An :class:`RLConfig` on the problem, policy and evaluation of the direct preset ``name``."""
     base = get_preset(name)
-    return RLConfig(env=base.env, preset=name, task=base.task, **_shared_fields(base))
+    return RLConfig(env=base.env, preset=name, task=base.task, **shared_fields(base))
 
 
 RL_PRESETS = {name: get_rl_preset(name) for name in ("benchmark", "paper", "paper_multi")}

@@ -174,7 +174,7 @@ def make_critic(
     """
     from torchrl.modules import MultiAgentMLP
 
-    from ph_policy.baselines import _seeded_reinit
+    from ph_policy.baselines import seeded_reinit
 
     net = MultiAgentMLP(
         n_agent_inputs=obs_dim,
@@ -187,7 +187,7 @@ def make_critic(
         activation_class=nn.Tanh,
         device=device,
     ).to(dtype=dtype)
-    _seeded_reinit(net, torch.Generator().manual_seed(int(seed)))
+    seeded_reinit(net, torch.Generator().manual_seed(int(seed)))
     module = CentralisedValue(net, n_agents) if centralised else net
     return TensorDictModule(
         module, in_keys=[(group, "observation")], out_keys=[(group, "state_value")]

@@ -36,7 +36,7 @@ from experiments.common import (
 )
 from kuramoto_env import ConfigError
 from ph_policy import ConstantGain
-from train.config import RLConfig, _shared_fields, config_from_json
+from train.config import RLConfig, config_from_json, shared_fields
 from train.direct import train
 from train.evaluation import load_policy_and_config
 from train.figures import pyplot
@@ -133,7 +133,9 @@ def entry_config(e: Entry):
     cfg = get_task(e.task).run_config(e.topology, e.policy, e.seed, e.beta)
     if e.algo == "direct":
         return cfg
-    return RLConfig(env=cfg.env, preset=cfg.preset, algo=e.algo, **_shared_fields(cfg))
+    return RLConfig(
+        env=cfg.env, preset=cfg.preset, task=cfg.task, algo=e.algo, **shared_fields(cfg)
+    )
 
 
 def check_run(runs: Path, e: Entry) -> Path:
