@@ -4,12 +4,21 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from train.runio import read_json, write_json
 
-__all__ = ["cached", "in_processes", "replace_block", "relative_path", "aggregate", "fmt_range"]
+__all__ = [
+    "cached",
+    "in_processes",
+    "replace_block",
+    "relative_path",
+    "aggregate",
+    "fmt_range",
+    "run_command",
+]
 
 
 def cached(path: Path, compute: Callable[[], dict]) -> dict:
@@ -79,3 +88,24 @@ def fmt_range(values: list[float | None], digits: int = 4) -> str:
     if len(values) < 2:
         return f.format(mean)
     return f"{f.format(mean)} [{f.format(lo)}, {f.format(hi)}]"
+
+
+def run_command(job: Callable[[], list[Path]]) -> int:
+    """Run an experiment's command: the files it wrote, one per line; errors in one line.
+
+    A bad value exits with status 2 (``error: ...`` on stderr), Ctrl-C with 130 (what finished is
+    kept: the same command continues).
+    """
+    from kuramoto_env import ConfigError
+
+    try:
+        paths = job()
+    except KeyboardInterrupt:
+        print("interrupted; run the same command again to continue", file=sys.stderr)
+        return 130
+    except (ValueError, ConfigError, FloatingPointError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for path in paths:
+        print(f"wrote {path}")
+    return 0

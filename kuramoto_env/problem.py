@@ -28,7 +28,7 @@ from torch import Tensor
 from .config import KuramotoConfig
 from .events import Conditions, draw_event
 from .graphs import LaplacianPinv, edge_list, make_graph, neighbour_table, validate_graph
-from .physics import edge_sin2, order_parameter, plant_step, plant_step_and_cost
+from .physics import edge_sin2, order_parameter, plant_step_and_cost
 from .plant import Plant
 from .power_grid import GridModel, load_grid
 
@@ -312,26 +312,13 @@ class KuramotoProblem:
     ) -> tuple[Tensor, Tensor]:
         """Advance ``(theta, x)`` by ``dt`` under the held gains ``u (*B, N)``.
 
-        This is :func:`~kuramoto_env.physics.plant_step` with the configured plant and integrator.
+        This is :meth:`Plant.step <kuramoto_env.plant.Plant.step>` of :meth:`plant` (the configured
+        plant and integrator, :func:`~kuramoto_env.physics.plant_step`).
         If ``noise_std > 0`` and no ``w`` is given, a disturbance ``w ~ N(0, noise_std^2)`` is drawn
         from ``generator``.
         """
-        cfg = self.config
         w = self._disturbance(theta, generator, w)
-        return plant_step(
-            cfg.plant,
-            theta,
-            x,
-            u,
-            omega,
-            self.edges,
-            coupling_over_n,
-            cfg.dt,
-            cfg.integrator,
-            w,
-            inertia=self.inertia,
-            damping=self.damping,
-        )
+        return self.plant(omega, coupling_over_n).step(theta, x, u, self.config.dt, w)
 
     def step_and_reward(
         self,

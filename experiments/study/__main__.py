@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from kuramoto_env import ConfigError
+from experiments.common import run_command
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -44,7 +44,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; errors are one line on stderr and exit status 2."""
     args = _parser().parse_args(argv)
-    try:
+
+    def job():
         if args.command == "results":
             from .plan import write_study
 
@@ -80,15 +81,9 @@ def main(argv: list[str] | None = None) -> int:
                 budget=budget,
                 workers=args.workers,
             )
-    except KeyboardInterrupt:
-        print("interrupted; run the same command again to continue", file=sys.stderr)
-        return 130
-    except (ValueError, ConfigError, FloatingPointError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    for path in paths:
-        print(f"wrote {path}")
-    return 0
+        return paths
+
+    return run_command(job)
 
 
 if __name__ == "__main__":
