@@ -3,6 +3,17 @@
 import pytest
 import torch
 
+# The suite runs in two worker processes on small tensors: one intra-op thread each (more only
+# oversubscribes the cores and makes every small operation wait on the others).
+torch.set_num_threads(1)
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "slow: a test of several seconds (`pytest -m 'not slow'` runs the others; `make test` all)",
+    )
+
 
 @pytest.fixture
 def one_thread():

@@ -186,6 +186,7 @@ def test_sparse_pseudo_inverse_matches_dense(graph, method, probe_iters):
     assert torch.equal(sparse(torch.zeros(n)), torch.zeros(n))
 
 
+@pytest.mark.slow
 def test_network_beyond_the_dense_size_builds_no_dense_matrix():
     net = KuramotoProblem(n_agents=1600, topology="square_lattice")
     omega = net.sample_omega((2,), torch.Generator().manual_seed(0))

@@ -78,6 +78,7 @@ def test_loader_parameters_and_errors():
         load_grid("case39", source="disk")
 
 
+@pytest.mark.slow
 def test_bundled_reduction_equals_pandapower():
     """The shipped reduction of case9 is pandapower's power flow reduced now (needs pandapower)."""
     networks = pytest.importorskip("pandapower.networks")
@@ -296,6 +297,7 @@ def test_published_machine_data_of_case39():
     np.testing.assert_allclose(KuramotoProblem(cfg).inertia.numpy(), grid.inertia)
 
 
+@pytest.mark.slow
 def test_published_bundle_equals_pandapower():
     pytest.importorskip("pandapower.networks")
     a = load_grid("case39", source="bundled", machine_data="published")

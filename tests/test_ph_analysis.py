@@ -81,6 +81,7 @@ def test_mimo_linear_system_gain_matches_hinf_norm():
     assert max(est.ratios) == est.ratio and len(est.ratios) == 3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("graph", ["cycle6", "star5"])
 @pytest.mark.parametrize("epsilon", [0.05, 0.85])
 @pytest.mark.parametrize("ham", ["logcosh", "quadratic"])

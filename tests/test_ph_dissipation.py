@@ -86,6 +86,7 @@ def test_integrated_l2_bound_random_inputs(ham, scale):
     assert torch.all(ratio > 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ham", ["logcosh", "mlp"])
 def test_integrated_l2_bound_adversarial_inputs(ham):
     """Gradient ascent on the gain ratio over y(t) and xi(0): it approaches but never exceeds 1."""

@@ -316,6 +316,7 @@ def test_locality(method):
 
 
 # --------------------------------------------------------------------------- transfer
+@pytest.mark.slow
 def test_the_same_weights_on_graphs_of_other_sizes_and_topologies():
     ctrl = no_bias("er8", "logcosh", seed=8, scale=3.0)
     others = [ctrl.on_graph(nx.cycle_graph(5)), ctrl.on_graph(nx.barabasi_albert_graph(40, 2, 1))]

@@ -62,6 +62,7 @@ def test_disturbance_and_measurement_noise_enter_where_documented():
     assert not torch.allclose(moved, rob.stressed_rollout(cfg, problem, pol, steps)[1])
 
 
+@pytest.mark.slow
 def test_closed_loop_gain_of_the_uncoupled_loop_is_the_integrators_norm():
     # gain 0: x_{k+1} = x_k + dt w_k, output x - mean(x); for zero-mean w the map w -> y is the
     # lower-triangular dt matrix L applied per node, so the gain over T steps is ||L||_2.
@@ -134,6 +135,7 @@ def tiny(monkeypatch):
     return task
 
 
+@pytest.mark.slow
 def test_tiny_study_end_to_end(tiny, tmp_path):
     runs, out, figs = tmp_path / "runs", tmp_path / "robustness.md", tmp_path / "figs"
     out.write_text("# Robustness\n\nprose kept\n")

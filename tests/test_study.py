@@ -67,6 +67,7 @@ def test_split_seeds_are_disjoint_and_draw_different_conditions(monkeypatch):
         _tiny(monkeypatch, seeds=(0, TEST_SEED))
 
 
+@pytest.mark.slow
 def test_selection_and_training_never_read_the_test_split(tiny, tmp_path, monkeypatch):
     seen = []
     real = direct.build_problem
@@ -211,6 +212,7 @@ def test_a_failed_discrete_gradient_solve_is_recorded_and_reported(
     assert m["dg_failed_steps"] == m["dg_steps"] > 0 and m["dg_max_residual"] == 0.5
 
 
+@pytest.mark.slow
 def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_path, monkeypatch):
     runs, out, figs = tmp_path / "runs", tmp_path / "results.md", tmp_path / "figs"
     tables = tmp_path / study_plan.TABLES_PAGE

@@ -168,6 +168,7 @@ def test_cli_help_lists_the_choices(capsys):
     assert "ph,centralised_mlp,distributed_mlp,gru" in text
 
 
+@pytest.mark.slow
 def test_importing_the_direct_trainer_and_the_cli_does_not_import_torchrl():
     code = (
         "import sys, train, train.cli, train.direct, train.evaluation; "

@@ -363,6 +363,7 @@ def test_ctrl_c_writes_a_checkpoint_and_the_run_resumes_exactly(tmp_path: Path, 
         assert torch.equal(a, b)
 
 
+@pytest.mark.slow
 def test_eval_command_resimulates_a_saved_run(tmp_path: Path, capsys):
     out = tmp_path / "run"
     _, metrics = train(tiny_config(epochs=2, n_test=8), out=out, progress=False)

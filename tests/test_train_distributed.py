@@ -80,6 +80,7 @@ def _worker(rank: int, port: int, folder: str) -> None:
     distributed.teardown(ctx)
 
 
+@pytest.mark.slow
 def test_two_processes_make_the_single_process_updates(tmp_path):
     single, metrics = train(CFG, out=tmp_path / "single", progress=False)
     # spawned, not forked: a child forked from a parent whose OpenMP pool has run can hang

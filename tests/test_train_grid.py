@@ -106,6 +106,7 @@ def test_grid_training_decreases_the_cost_and_chooses_on_validation(case9):
     assert v == pytest.approx(info["best_validation"], rel=1e-12)  # the kept parameters
 
 
+@pytest.mark.slow
 def test_the_learning_rate_is_chosen_on_validation(case9, monkeypatch):
     import train.direct
 
@@ -126,6 +127,7 @@ def test_the_learning_rate_is_chosen_on_validation(case9, monkeypatch):
         assert torch.equal(p, q)
 
 
+@pytest.mark.slow
 def test_closed_loop_gain_of_a_ph_loop_is_below_the_passivity_bound(case9):
     policy = case9.policy("ph", seed=1)
     out = case9.gain(policy, n_steps=20, amplitude=0.5, restarts=1, iterations=3)

@@ -263,6 +263,7 @@ def test_tiny_run_baselines(name):
     assert m["frames"] == FPB and m["policy"] == name
 
 
+@pytest.mark.slow
 def test_resume_gives_the_same_run(tmp_path, monkeypatch):
     cfg = tiny(frames=3 * FPB, checkpoint_every=1)
     ref, m_ref = train_rl(cfg, out=tmp_path / "ref", progress=False)
@@ -378,6 +379,7 @@ def _status(argv) -> int:
         return err.code
 
 
+@pytest.mark.slow
 def test_cli(tmp_path, capsys):
     run = tmp_path / "run"
     args = ["rl", "--algo", "ippo", "--policy", "distributed_mlp", "--frames", "80"]
@@ -443,6 +445,7 @@ def test_same_ppo_on_the_pettingzoo_wrapper():
 
 
 # --------------------------------------------------------------------------- docs/rl.md
+@pytest.mark.slow
 def test_rl_results_table_and_figure(tmp_path, monkeypatch):
     """The table shows each run's own numbers and "not run" for the others; prose is kept."""
     from experiments.paper import rl_results
