@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -50,6 +51,17 @@ from .events import fluctuation
 from .problem import KuramotoProblem, new_generator
 
 __all__ = ["EpisodeCore", "StepOutput", "RESET_OPTIONS"]
+
+
+def _one_thread_after_fork() -> None:
+    torch.set_num_threads(1)
+
+
+# A process forked after torch's intra-op thread pool has started (Gymnasium's ``async`` vector
+# env forks its workers on Linux) inherits a pool whose threads do not exist in the child: its
+# first parallel operation waits for them forever. The forked child runs torch on one thread
+# instead, which never enters the pool (workers of a vector env are one process per core anyway).
+os.register_at_fork(after_in_child=_one_thread_after_fork)
 
 RESET_OPTIONS = ("theta", "x", "omega")
 """Keys of the reset options: exact initial phases, frequencies and natural frequencies."""

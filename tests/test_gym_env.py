@@ -212,3 +212,34 @@ def test_vector_render_returns_one_frame_per_network():
     assert not np.array_equal(frames[0], frames[1])  # different networks, different pictures
     venv.close()
     assert KuramotoVectorEnv(num_envs=2, n_agents=4).render() is None
+
+
+ASYNC_AFTER_STEPS = """
+import gymnasium as gym
+import kuramoto_env
+
+env = gym.make("kuramoto/sync-v0", n_agents=256)  # large enough for torch's thread pool
+env.reset(seed=0)
+for _ in range(3):
+    env.step(env.action_space.sample())
+vec = gym.make_vec("kuramoto/sync-v0", num_envs=2, vectorization_mode="async", n_agents=256)
+vec.reset(seed=0)
+for _ in range(3):
+    vec.step(vec.action_space.sample())
+vec.close()
+print("stepped")
+"""
+
+
+@pytest.mark.slow
+def test_async_vector_env_after_stepping_an_env_in_the_parent():
+    """Forked workers must not inherit torch's started thread pool (they used to hang)."""
+    import subprocess
+    import sys
+
+    env = {"OMP_NUM_THREADS": "2", "PATH": ""}  # a pool of two threads, as on this machine
+    out = subprocess.run(
+        [sys.executable, "-c", ASYNC_AFTER_STEPS], capture_output=True, text=True, timeout=120,
+        env=env,
+    )  # fmt: skip
+    assert out.returncode == 0 and "stepped" in out.stdout, out.stderr[-2000:]
