@@ -21,7 +21,14 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 MARKER = "<!-- test: run -->"
 FENCE = re.compile(r"^```(python|bash)\s*$")
-PAGES = {"README.md": 3, "docs/env.md": 5, "docs/ph_policy.md": 6, "docs/rl.md": 1}
+PAGES = {
+    "README.md": 3,
+    "docs/env.md": 5,
+    "docs/ph_policy.md": 2,
+    "docs/policies.md": 6,
+    "docs/rl.md": 1,
+    "docs/tasks.md": 1,
+}
 """Each page and the least number of marked blocks it must hold."""
 
 
