@@ -62,6 +62,13 @@ bench: $(STAMP)
 	$(PY) benchmarks/train_speed.py
 	$(PY) benchmarks/rl_throughput.py
 
+# The documentation site (mkdocs + mkdocstrings, API pages from the docstrings) into site/; the
+# docs extra is installed on first use. --strict: any warning fails the build.
+.PHONY: docs
+docs: $(STAMP)
+	$(PY) -c "import mkdocs, mkdocstrings_handlers.python" 2>/dev/null || $(PY) -m pip install --quiet -e ".[docs]"
+	$(PY) -m mkdocs build --strict --site-dir site
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
