@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .actions import RESET_OPTIONS, reset_options
 from .events import fluctuation
 from .problem import KuramotoProblem, new_generator
 
@@ -63,8 +64,6 @@ def _one_thread_after_fork() -> None:
 # instead, which never enters the pool (workers of a vector env are one process per core anyway).
 os.register_at_fork(after_in_child=_one_thread_after_fork)
 
-RESET_OPTIONS = ("theta", "x", "omega")
-"""Keys of the reset options: exact initial phases, frequencies and natural frequencies."""
 
 Mask = Tensor | np.ndarray | Sequence[bool] | None
 
@@ -456,11 +455,12 @@ class EpisodeCore:
         self.coupling = self._put(self.coupling, index, net.coupling_over_n(omega64))
 
     def _options(self, options: dict[str, Any] | None) -> dict[str, Tensor]:
+        options = reset_options(options)
         n, b = self.net.n_agents, self.batch_shape
         shapes = {(n,), (*b, n)}
         wanted = " or ".join(str(s) for s in sorted(shapes))
         given = {}
-        for key, value in (options or {}).items():
+        for key, value in options.items():
             if key not in RESET_OPTIONS:
                 warnings.warn(
                     f"reset option {key!r} is ignored; known options are {RESET_OPTIONS}",

@@ -19,6 +19,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from .actions import check_actions, reset_options
 from .config import KuramotoConfig
 from .episode import EpisodeCore, StepOutput
 from .pettingzoo_env import observation_bounds
@@ -35,20 +36,6 @@ def _centralised_spaces(net: KuramotoProblem) -> tuple[spaces.Box, spaces.Box]:
     obs = spaces.Box(np.tile(low, (n, 1)), np.tile(high, (n, 1)), dtype=np.float32)
     act = spaces.Box(cfg.action_low, cfg.action_high, (n,), dtype=np.float32)
     return obs, act
-
-
-def _check_action(action: Any, shape: tuple[int, ...], low: float, high: float) -> np.ndarray:
-    try:
-        u = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"action must be an array of numbers of shape {shape}") from None
-    if u.shape != shape:
-        raise ValueError(f"action must have shape {shape}, got {u.shape}")
-    finite = np.isfinite(u)
-    if not finite.all():
-        where = tuple(int(i) for i in np.argwhere(~finite)[0])
-        raise ValueError(f"action is NaN or inf at index {where} (agent oscillator_{where[-1]})")
-    return np.clip(u, low, high)
 
 
 class KuramotoGymEnv(gym.Env):
@@ -103,7 +90,7 @@ class KuramotoGymEnv(gym.Env):
     def step(self, action: Any):
         """Apply the gains ``action (N,)``."""
         cfg, net = self.config, self.network
-        u = _check_action(action, (cfg.n_agents,), cfg.action_low, cfg.action_high)
+        u = check_actions(action, (cfg.n_agents,), cfg.action_low, cfg.action_high)
         out = self.core.step(torch.as_tensor(u, dtype=net.dtype, device=net.device))
         rewards = out.reward.to(torch.float64).cpu().numpy()
         info = {"agent_rewards": rewards, **self.core.info(out)}
@@ -194,7 +181,7 @@ class KuramotoVectorEnv(VectorEnv):
         ``"x"``, ``"omega"`` of shape ``(N,)`` or ``(B, N)`` for exact initial conditions, and
         ``"reset_mask"`` ``(B,)`` bool for a partial reset.
         """
-        options = dict(options or {})
+        options = reset_options(options, extra=("reset_mask",))
         mask = options.pop("reset_mask", None)
         if mask is not None:
             mask = np.asarray(mask)
@@ -210,7 +197,7 @@ class KuramotoVectorEnv(VectorEnv):
     def step(self, actions: Any):
         """Step every network with ``actions (B, N)``; next-step autoreset of finished ones."""
         cfg, net = self.config, self.network
-        u = _check_action(actions, (self.num_envs, cfg.n_agents), cfg.action_low, cfg.action_high)
+        u = check_actions(actions, (self.num_envs, cfg.n_agents), cfg.action_low, cfg.action_high)
         out = self.core.step(torch.as_tensor(u, dtype=net.dtype, device=net.device))
         agent_rewards = out.reward.to(torch.float64).cpu().numpy()
         return (

@@ -14,8 +14,9 @@ import torch
 from gymnasium import spaces
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils import parallel_to_aec
-from pettingzoo.utils.wrappers import ClipOutOfBoundsWrapper
+from pettingzoo.utils.wrappers import BaseWrapper
 
+from .actions import check_agent_action
 from .config import KuramotoConfig
 from .episode import EpisodeCore
 from .problem import KuramotoProblem
@@ -183,27 +184,28 @@ class KuramotoParallelEnv(ParallelEnv):
                 raise ValueError(f"action for unknown or finished agent {unknown[0]!r}")
             missing = [a for a in agents if a not in actions]
             raise ValueError(f"missing action for agent {missing[0]!r}")
-        try:
-            u = np.array([actions[a] for a in agents], dtype=np.float64)
-        except (TypeError, ValueError):
-            u = None
-        if u is None or u.shape not in ((len(agents),), (len(agents), 1)):
-            vals = []
-            for a in agents:
-                arr = np.asarray(actions[a])
-                if arr.shape not in ((), (1,)) or not np.issubdtype(arr.dtype, np.number):
-                    raise ValueError(
-                        f"action of agent {a!r} must be a number or shape (1,), got {actions[a]!r}"
-                    )
-                vals.append(float(arr.reshape(-1)[0]))
-            u = np.asarray(vals)
-        u = u.reshape(len(agents))
-        if not np.all(np.isfinite(u)):
-            bad = agents[int(np.flatnonzero(~np.isfinite(u))[0])]
-            raise ValueError(f"action of agent {bad!r} is NaN or inf")
         cfg = self.config
-        u = np.clip(u, cfg.action_low, cfg.action_high)
+        u = np.array(
+            [check_agent_action(a, actions[a], cfg.action_low, cfg.action_high) for a in agents]
+        )
         return torch.as_tensor(u, dtype=self.network.dtype, device=self.network.device)
+
+
+class CheckedActions(BaseWrapper):
+    """The AEC env's actions checked as every front-end's (:mod:`kuramoto_env.actions`).
+
+    ``None`` is the action of an agent whose episode is over (PettingZoo's convention).
+    """
+
+    def step(self, action: Any) -> None:
+        """Check the selected agent's action, clip it, then step."""
+        agent = self.agent_selection
+        if action is None and (self.terminations.get(agent) or self.truncations.get(agent)):
+            super().step(None)
+            return
+        cfg = self.unwrapped.config
+        value = check_agent_action(agent, action, cfg.action_low, cfg.action_high)
+        super().step(np.array([value], dtype=np.float32))
 
 
 def parallel_env(
@@ -227,10 +229,11 @@ def env(render_mode: str | None = None, max_cycles: int | None = None, **kwargs:
     """The env in PettingZoo's AEC API (PettingZoo's ``env`` factory).
 
     :func:`parallel_env` turned into an AEC env by ``pettingzoo.utils.parallel_to_aec`` (which
-    enforces the call order), with ``ClipOutOfBoundsWrapper`` (PettingZoo's wrapper for ``Box``
-    actions: an action outside the bounds is clipped with a warning, a NaN one or one of the wrong
-    shape is refused). Agents act in turn; the step of the network happens when the last live
-    agent has acted. Actions are arrays of shape ``(1,)``.
+    enforces the call order), each action checked as in every front-end
+    (:mod:`kuramoto_env.actions`: a non-numeric, NaN, inf or wrongly shaped action is a
+    ``ValueError`` naming the agent, an action outside the bounds is clipped). Agents act in turn;
+    the step of the network happens when the last live agent has acted. Actions are numbers or
+    arrays of shape ``(1,)``.
 
     Args:
         render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
@@ -238,4 +241,4 @@ def env(render_mode: str | None = None, max_cycles: int | None = None, **kwargs:
         **kwargs: :class:`~kuramoto_env.KuramotoConfig` fields.
     """
     par = parallel_env(render_mode=render_mode, max_cycles=max_cycles, **kwargs)
-    return ClipOutOfBoundsWrapper(parallel_to_aec(par))
+    return CheckedActions(parallel_to_aec(par))

@@ -20,6 +20,7 @@ from torch import Tensor
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from .actions import check_action_tensor
 from .config import KuramotoConfig
 from .episode import RESET_OPTIONS, EpisodeCore, order_parameters
 from .problem import KuramotoProblem
@@ -161,11 +162,24 @@ class KuramotoTorchEnv(EnvBase):
         net, n = self.network, self.n_agents
         td = tensordict if tensordict is not None else TensorDict._new_unsafe({}, self.batch_size)
         reset = td.get("_reset", None)
+        if reset is not None and (
+            reset.dtype != torch.bool
+            or tuple(reset.shape) not in ((self.num_envs,), (self.num_envs, 1))
+        ):
+            raise ValueError(
+                f"_reset must be a bool tensor of shape ({self.num_envs},) or ({self.num_envs}, 1), "
+                f"got {reset.dtype} {tuple(reset.shape)}"
+            )
         mask = None if reset is None else reset.reshape(self.num_envs)
         if mask is not None and bool(mask.all()):
             mask = None
         options = {key: td.get(key, None) for key in RESET_OPTIONS}
         state = td.get("state", None)
+        if state is not None and tuple(state.shape) != (self.num_envs, 2 * n):
+            raise ValueError(
+                f"state must have shape (num_envs, 2 N) = ({self.num_envs}, {2 * n}) "
+                f"([theta | x]), got {tuple(state.shape)}"
+            )
         if kwargs.get("set_state") and state is not None:
             options["theta"] = state[..., :n]
             if self.config.plant != "first_order":
@@ -185,10 +199,12 @@ class KuramotoTorchEnv(EnvBase):
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.n_agents
-        action = tensordict.get(("agents", "action"))
-        if not bool(torch.isfinite(action).all()):
-            self._raise_bad_action(action)
-        u = action.squeeze(-1).clamp(self._low, self._high)
+        u = check_action_tensor(
+            tensordict.get(("agents", "action"), None),
+            (self.num_envs, n, 1),
+            self._low,
+            self._high,
+        )
         state = tensordict.get("state")
         # contiguous halves: the gathers on strided views are about twice as slow
         out = self.core.advance(
@@ -233,15 +249,6 @@ class KuramotoTorchEnv(EnvBase):
                 "truncated": truncated,
             },
             batch_size=self.batch_size,
-        )
-
-    def _raise_bad_action(self, action: Tensor) -> None:
-        bad = ~torch.isfinite(action.reshape(self.num_envs, self.n_agents, -1)).all(-1)
-        env_i, agent_i = (int(v) for v in bad.nonzero()[0])
-        value = float(action.reshape(self.num_envs, self.n_agents, -1)[env_i, agent_i, 0])
-        raise ValueError(
-            f"non-finite action {value} for agent oscillator_{agent_i} of network {env_i} "
-            f"({int(bad.sum())} agent action(s) in the batch are NaN or inf)"
         )
 
     # ------------------------------------------------------------------ helpers

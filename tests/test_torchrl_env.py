@@ -140,7 +140,7 @@ def test_non_finite_action_names_network_and_agent(bad):
     action = torch.ones(3, env.n_agents, 1)
     action[2, 4, 0] = bad
     td["agents", "action"] = action
-    with pytest.raises(ValueError, match="oscillator_4 of network 2"):
+    with pytest.raises(ValueError, match=r"agent 'oscillator_4' \(network 2\)"):
         env.step(td)
     action[2, 4, 0] = 1e9  # finite and out of bounds: clamped, not an error
     env.step(td)
