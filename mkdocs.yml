@@ -30,8 +30,14 @@ nav:
       - "Results: other grid tasks": grid_results_tasks.md
   - Benchmark:
       - Results: results.md
-      - Every column: results_tables.md
+      - "Every column: effort-v1": results_effort-v1.md
+      - "Every column: phase-v1": results_phase-v1.md
+      - "Every column: paper-v1": results_paper-v1.md
       - Robustness: robustness.md
+      - "Robustness: paper-v1 on watts_strogatz": robustness_paper-v1_watts_strogatz.md
+      - "Robustness: paper-v1 on square_lattice": robustness_paper-v1_square_lattice.md
+      - "Robustness: paper-v1 on erdos_renyi": robustness_paper-v1_erdos_renyi.md
+      - "Robustness: paper-v1 on complete": robustness_paper-v1_complete.md
   - Performance:
       - Scaling with N: performance.md
       - Throughput: throughput.md

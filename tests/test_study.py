@@ -215,7 +215,7 @@ def test_a_failed_discrete_gradient_solve_is_recorded_and_reported(
 @pytest.mark.slow
 def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_path, monkeypatch):
     runs, out, figs = tmp_path / "runs", tmp_path / "results.md", tmp_path / "figs"
-    tables = tmp_path / study_plan.TABLES_PAGE
+    tables = study_plan.tables_page(out, tiny.name)
     out.write_text(
         "# Title\n\nHand-written prose.\n\n<!-- BEGIN verdict -->\nstale\n<!-- END verdict -->\n"
     )
