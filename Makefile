@@ -41,11 +41,15 @@ rl-results: $(STAMP)
 	$(PY) -m experiments.paper rl-results --runs runs/rl --direct-runs runs/results --out docs/rl.md --figures docs/figures
 
 # The grid studies of docs/grids.md: references, directly trained controllers and the passivity
-# bound on each grid task (one process; about 20 minutes per task on 2 cores), then MAPPO.
+# bound on each grid task (one process; about 20 minutes per task on 2 cores; the load, fluctuation
+# and case118 tables were made with 60 epochs per run), then MAPPO.
 grid: $(STAMP)
 	$(PY) -m experiments.grid.droop
-	for task in grid39-trip-v1 grid39-load-v1 grid39-fluct-v1 grid39pub-trip-v1 grid118-trip-v1; do \
+	for task in grid39-trip-v1 grid39pub-trip-v1; do \
 		$(PY) -m experiments.grid.control --task $$task --json runs/grid/$$task.json --figures docs/figures || exit 1; \
+	done
+	for task in grid39-load-v1 grid39-fluct-v1 grid118-trip-v1; do \
+		$(PY) -m experiments.grid.control --task $$task --epochs 60 --json runs/grid/$$task.json --figures docs/figures || exit 1; \
 	done
 	$(PY) -m experiments.grid.rl --json runs/grid/rl-grid39-trip-v1.json
 
