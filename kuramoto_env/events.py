@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -76,7 +77,8 @@ class Conditions:
 
     def __getitem__(self, index) -> Conditions:
         """The conditions ``index`` (an int tensor, a slice) selects, along the first dimension."""
-        return Conditions(*(None if t is None else t[index] for t in self._values()))
+        values: list[Any] = [None if t is None else t[index] for t in self._values()]
+        return Conditions(*values)  # theta0 and x0 are tensors, the others tensors or None
 
     def to(self, device=None, dtype=None) -> Conditions:
         """The conditions on ``device`` in ``dtype`` (the machines stay int64)."""
@@ -86,7 +88,8 @@ class Conditions:
                 return None
             return t.to(device=device) if not t.is_floating_point() else t.to(device, dtype)
 
-        return Conditions(*(move(t) for t in self._values()))
+        values: list[Any] = [move(t) for t in self._values()]
+        return Conditions(*values)  # theta0 and x0 are tensors, the others tensors or None
 
     def disturbance(self, n_steps: int, dt: float) -> Tensor | None:
         """``w`` of every sampling period: ``(S, N)`` when held, ``(n_steps, S, N)`` when it varies.

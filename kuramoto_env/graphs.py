@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import networkx as nx
 import numpy as np
@@ -294,9 +295,9 @@ class LaplacianPinv:
         self.probe_iters = int(probe_iters)
         self.method: str | None = "dense" if self.n_nodes <= dense_max_nodes else None
         self._pinv: torch.Tensor | None = None
-        self._lap = None
+        self._lap: Any = None  # scipy CSR matrix (scipy ships no types)
         self._inv_degree: np.ndarray | None = None
-        self._lu = None
+        self._lu: Any = None  # scipy SuperLU factorisation
 
     def __call__(self, omega: torch.Tensor) -> torch.Tensor:
         """``L^+ omega`` of ``omega (*B, N)`` (float64, CPU), shape ``(*B, N)``."""
@@ -337,6 +338,7 @@ class LaplacianPinv:
             a, converged = self._cg(b, 20 * self.probe_iters)
         if not converged:
             a = self._lu_solve(b)
+        assert a is not None  # from _cg when it converged, else from _lu_solve
         return a - a.mean()
 
     def _cg(self, b: np.ndarray, max_iter: int) -> tuple[np.ndarray, bool]:

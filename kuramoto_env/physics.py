@@ -348,7 +348,7 @@ def plant_step(
     """
     stepper = _stepper(method)
     if plant == "swing":
-        _check_swing(inertia, damping)
+        inertia, damping = _check_swing(inertia, damping)
 
         def fs(s: State) -> State:
             return swing_rhs(s[0], s[1], u, omega, edges, inertia, damping, coupling, w)
@@ -375,9 +375,10 @@ def plant_step(
     raise ValueError(f"unknown plant {plant!r}; choose one of {PLANTS}")
 
 
-def _check_swing(inertia, damping) -> None:
+def _check_swing(inertia: Tensor | None, damping: Tensor | None) -> tuple[Tensor, Tensor]:
     if inertia is None or damping is None:
         raise ValueError("the swing plant needs inertia and damping")
+    return inertia, damping
 
 
 def _requires_grad(value) -> bool:
@@ -417,7 +418,7 @@ def plant_step_and_cost(
     if cost_on not in COST_SIGNALS:
         raise ValueError(f"cost_on must be one of {COST_SIGNALS}, got {cost_on!r}")
     if plant == "swing":
-        _check_swing(inertia, damping)
+        inertia, damping = _check_swing(inertia, damping)
         x_dot, d_theta, ws = _swing_parts(theta, x, u, omega, edges, inertia, damping, coupling, w)
 
         def fs(s: State) -> State:

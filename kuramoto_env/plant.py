@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import cast
 
 from torch import Tensor
 
@@ -84,13 +85,15 @@ class Plant:
         """
         h = dt / substeps
         kw = {} if self.kind != "swing" else {"inertia": self.inertia, "damping": self.damping}
+        # None only for the second-order plant, whose step does not read omega (__post_init__)
+        omega = cast(Tensor, self.omega)
         for _ in range(substeps):
             theta, x = plant_step(
                 self.kind,
                 theta,
                 x,
                 u,
-                self.omega,
+                omega,
                 self.edges,
                 self.coupling,
                 h,

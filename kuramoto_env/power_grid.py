@@ -63,7 +63,7 @@ __all__ = [
 GRID_CASES = {"case9": 3, "case39": 10, "case118": 54}
 """The bundled pandapower cases the loader accepts, with their number of generator buses (agents)."""
 
-GRID_PARAMS = {
+GRID_PARAMS: dict[str, Any] = {
     "inertia_h": 5.0,
     "damping_d": 2.0,
     "xd_prime": 0.3,
@@ -493,7 +493,7 @@ BUNDLED_FILE = "data/grids.npz"
 
 
 def _bundle_keys() -> list[tuple[str, str, dict | None]]:
-    keys = [(case, case, None) for case in GRID_CASES]
+    keys: list[tuple[str, str, dict | None]] = [(case, case, None) for case in GRID_CASES]
     keys += [(f"{case}:published", case, table) for case, table in PUBLISHED_MACHINES.items()]
     return keys
 
@@ -527,7 +527,7 @@ def write_bundled(path: str) -> None:
     variants as ``<case>_published``.
     """
     pandapower = _import_pandapower()
-    arrays = {}
+    arrays: dict[str, Any] = {}  # name -> array (Any: savez_compressed's keywords)
     for key, case, table in _bundle_keys():
         net = getattr(pandapower.networks, case)()
         red = reduce_network(net, GRID_PARAMS["xd_prime"], case, table)

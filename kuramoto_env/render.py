@@ -9,7 +9,13 @@ moving artists are drawn (a full redraw happens when the ``r(t)`` axis has to gr
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, cast
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
 __all__ = ["KuramotoRenderer", "EpisodeRenderer", "RENDER_MODES", "check_render_mode"]
 
@@ -32,6 +38,8 @@ class KuramotoRenderer:
         horizon: expected episode length in time units (initial x-range of the ``r(t)`` panel).
         width_px: width of the image in pixels (height is a third of it).
     """
+
+    fig: Figure | None  # None once closed
 
     def __init__(
         self, graph, mode: str, dt: float, horizon: float | None = None, width_px: int = 720
@@ -124,11 +132,12 @@ class KuramotoRenderer:
             self._background = None
         last = r_phase[-1] if r_phase else float("nan")
         self._title.set_text(f"t = {t[-1] if len(t) else 0:.2f}   r(theta) = {last:.4f}")
+        assert self.fig is not None, "the renderer is closed"
         if self.mode == "human":
             self.fig.canvas.draw_idle()
             self._plt.pause(0.001)
             return None
-        canvas = self.fig.canvas
+        canvas = cast("FigureCanvasAgg", self.fig.canvas)  # rgb_array: the Agg canvas of __init__
         if self._background is None:
             canvas.draw()  # static parts only: the moving artists are animated
             self._background = canvas.copy_from_bbox(self.fig.bbox)

@@ -117,7 +117,7 @@ class EdgeBuffers:
     of the plain step.
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._bufs: list[Tensor] = []
 
     def buffers(self, shape: torch.Size, like: Tensor) -> list[Tensor]:

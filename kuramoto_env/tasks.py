@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -101,6 +102,7 @@ class Task:
     @property
     def horizon(self) -> float:
         """``T = max_steps dt``."""
+        assert self.env.max_steps is not None  # checked in __post_init__
         return self.env.max_steps * self.env.dt
 
     def replace(self, **changes) -> Task:
@@ -176,6 +178,7 @@ class TaskData:
     @property
     def omega(self) -> Tensor:
         """``omega (N,)`` as the physics takes it (the plant's)."""
+        assert self.plant.omega is not None  # draw_splits builds the plant with omega
         return self.plant.omega
 
     @property
@@ -256,7 +259,7 @@ _PAPER_ENV = KuramotoConfig(
 _BENCHMARK_ENV = _PAPER_ENV.replace(
     theta_dist="uniform", theta_scale=math.pi / 4, x_std=0.5, dt=0.05, max_steps=60
 )
-_GRID_KW = dict(
+_GRID_KW: dict[str, Any] = dict(
     plant="swing",
     cost_on="deviation",
     integrator="rk4",
@@ -268,7 +271,7 @@ _GRID_KW = dict(
     action_high=10.0,
     divergence_threshold=100.0,
 )
-_GRID_EVENT_KW = {
+_GRID_EVENT_KW: dict[str, Any] = {
     **_GRID_KW,
     "max_steps": 100,
     "theta_scale": 0.02,

@@ -88,7 +88,7 @@ def check_fields(cfg: Any, skip: tuple[str, ...] = ()) -> None:
         if f.name in skip:
             continue
         value, kind = getattr(cfg, f.name), hints[f.name]
-        if dataclasses.is_dataclass(kind):
+        if dataclasses.is_dataclass(kind) and isinstance(kind, type):
             if not isinstance(value, kind):
                 raise ConfigError(f"{f.name} must be a {kind.__name__}, got {type(value).__name__}")
             continue

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -76,7 +77,7 @@ def _count(name: str, value, minimum: int) -> int:
     return value
 
 
-def _placement(policy: nn.Module) -> tuple[torch.device, torch.dtype]:
+def _placement(policy: Any) -> tuple[torch.device, torch.dtype]:
     state = policy.initial_state(())
     return state.device, state.dtype
 
@@ -131,9 +132,10 @@ def io_ratio(
     dt = _positive("dt", dt)
     if not isinstance(y, Tensor) or y.dim() not in (3, 4):
         raise ValueError("y must be a tensor of shape (T, N, m) or (B, T, N, m)")
+    interface: Any = policy  # the closed-loop interface, which nn.Module's type does not declare
     single = y.dim() == 3
     yb = y[None] if single else y
-    want = (policy.n_agents, policy.input_dim)
+    want = (interface.n_agents, interface.input_dim)
     if tuple(yb.shape[-2:]) != want or yb.shape[1] < 1:
         raise ValueError(f"y must have shape (T, {want[0]}, {want[1]}), got {tuple(y.shape)}")
     if not torch.isfinite(yb).all():
@@ -142,7 +144,7 @@ def io_ratio(
     if not (y_energy > 0).all():
         raise ValueError("y must have a non-zero energy")
     state = _initial_states(policy, yb.shape[0], initial_state)
-    u, _ = _rollout(policy, yb, dt, method, state, policy.structure())
+    u, _ = _rollout(policy, yb, dt, method, state, interface.structure())
     ratio = torch.sqrt(dt * (u * u).sum((1, 2, 3)) / y_energy)
     return ratio[0] if single else ratio
 
@@ -201,7 +203,8 @@ def l2_gain(
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ValueError(f"seed must be an integer, got {seed!r}")
     device, dtype = _placement(policy)
-    n, m = policy.n_agents, policy.input_dim
+    interface: Any = policy  # the closed-loop interface, which nn.Module's type does not declare
+    n, m = interface.n_agents, interface.input_dim
     shape = (restarts, horizon_steps, n, m)
     gen = torch.Generator().manual_seed(seed)
     v0 = torch.randn(shape, generator=gen, dtype=torch.float64)
@@ -214,7 +217,7 @@ def l2_gain(
     v = normalised(v0).to(device=device, dtype=dtype).requires_grad_(True)
     state0 = _initial_states(policy, restarts, initial_state)
     with torch.no_grad():
-        structure = policy.structure()
+        structure = interface.structure()
     scale = amplitude / math.sqrt(dt)
     # Adam (Kingma & Ba, default betas), written out: torch.optim's first use costs seconds.
     beta1, beta2, adam_eps = 0.9, 0.999, 1e-8
@@ -249,7 +252,7 @@ def l2_gain(
         with torch.no_grad():
             start = state0[k : k + 1]
             _, end = _rollout(policy, signal[None], dt, method, start, structure)
-            drop = float(policy.hamiltonian(start)[0] - policy.hamiltonian(end)[0])
+            drop = float(interface.hamiltonian(start)[0] - interface.hamiltonian(end)[0])
     return GainEstimate(
         ratio=float(best[k]),
         signal=signal.detach(),

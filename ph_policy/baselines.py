@@ -35,6 +35,7 @@ default ``nn.Linear`` law ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``; the global RNG
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 import numpy as np
 import torch
@@ -268,6 +269,9 @@ class CentralisedMLP(_StaticPolicy):
 class _Neighbourhood(nn.Module):
     """Gather each agent's padded neighbourhood of outputs plus the mask: ``(*B, N, D (m + 1))``."""
 
+    index: Tensor  # buffers (register_buffer): the padded neighbour table and its mask, (N, D)
+    mask: Tensor
+
     def __init__(self, adjacency, device=None, width=None):
         super().__init__()
         index, mask = neighbourhood_table(adjacency, width)
@@ -447,7 +451,10 @@ class DistributedGRU(_Policy):
         return _on_graph(self, adjacency)
 
 
-def _on_graph(policy: _Policy, adjacency) -> _Policy:
+_P = TypeVar("_P", bound=_Policy)
+
+
+def _on_graph(policy: _P, adjacency) -> _P:
     """``policy``'s architecture on ``adjacency`` at the same width, with a copy of its weights."""
     kwargs = {k: v for k, v in policy._init_kwargs.items() if k not in ("adjacency", "dtype")}
     p = next(policy.parameters())
@@ -523,6 +530,7 @@ class Droop(_StaticPolicy):
     """
 
     input_dim = 1
+    gains: Tensor  # a buffer (register_buffer): the k_i, (N,) float64
 
     def __init__(self, gains):
         super().__init__()
@@ -564,6 +572,7 @@ def _activation_name(activation) -> str:
         raise ValueError(
             f"cannot record activation {activation!r}: only classes of torch.nn can be saved"
         )
+    assert isinstance(name, str)  # the __name__ of a class of torch.nn
     return name
 
 

@@ -36,7 +36,7 @@ for ``j`` with ``i in N_c(j)`` (= ``N_c(i)``, the graph is undirected). The forw
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 import networkx as nx
 import numpy as np
@@ -239,6 +239,9 @@ class PortHamiltonianController(nn.Module):
     Shapes: ``xi`` is ``(*B, N, n)``; ``y`` and ``u`` are ``(*B, N, m)``.
     """
 
+    row: Tensor  # buffers (register_buffer): block (row, col) of G, one per communication edge
+    col: Tensor
+
     def __init__(
         self,
         adjacency,
@@ -270,7 +273,7 @@ class PortHamiltonianController(nn.Module):
         self.collatz_iters = collatz_iters
         n_agents, row, col = communication_edges(adjacency)
         self._graph_edges = (n_agents, row, col)  # the record is built on demand (O(|E|))
-        self._init_kwargs = {
+        self._init_kwargs: dict[str, Any] = {
             "state_dim": state_dim,
             "input_dim": input_dim,
             "epsilon": float(epsilon),

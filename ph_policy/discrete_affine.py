@@ -190,8 +190,10 @@ class StepConstants:
         consts = structure.cache.get(key)
         if consts is None:
             with torch.no_grad():
-                d = [None if t is None else t.detach() for t in (structure.jr, k, b, s)]
-                consts = StepConstants(*d, dt, kind)
+                jr, kd, bd, sd = (
+                    None if t is None else t.detach() for t in (structure.jr, k, b, s)
+                )
+                consts = StepConstants(jr, kd, bd, sd, dt, kind)
             structure.cache[key] = consts
         return consts
 
@@ -228,7 +230,8 @@ class _Problem:
         self.base = torch.add(xi, gy, alpha=c.dt)
         self.gy = gy
         self.rounding = 64 * torch.finfo(xi.dtype).eps
-        self._fixed = self._log_cosh_z0 = None
+        self._fixed: Tensor | None = None
+        self._log_cosh_z0: Tensor | None = None
 
     @property
     def fixed(self) -> Tensor:
@@ -304,12 +307,13 @@ def solve_step(c: StepConstants, xi, gy, tol, max_iter):
     """
     pr = _Problem(c, xi, gy, tol)
     it, thr, total, ok = _newton(pr, pr.start(), max_iter)
+    jr, k, b, s = c.params
     for m in (4, 16, 64):
         if ok:
             break
         x = xi
         for j in range(1, m + 1):
-            cj = c if j == m else StepConstants(*c.params, c.dt * j / m, c.kind)
+            cj = c if j == m else StepConstants(jr, k, b, s, c.dt * j / m, c.kind)
             pj = _Problem(cj, xi, gy, tol)
             it, thr, iters, ok = _newton(pj, pj.start() if j == 1 else pj.at(x), max_iter)
             x, total = it.x, total + iters

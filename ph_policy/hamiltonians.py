@@ -73,13 +73,20 @@ class _AffineHamiltonian(nn.Module):
     :class:`LogCoshHamiltonian` can have one (a quadratic's amplitude is already ``K`` and ``b``).
     """
 
-    def __init__(self, n_agents, state_dim, bias=False, generator=None, device=None, dtype=None):
+    # Only on the expanded views of ph_policy.shared (how they were made: inference mode, and
+    # which parameters were tracked by autograd).
+    _made: tuple[bool, dict[str, bool]]
+
+    def __init__(
+        self, n_agents, state_dim, bias=False, generator=None, device=None, dtype=None
+    ) -> None:
         super().__init__()
         self.log_amplitude: Tensor | None = None
         noise = 0.1 * torch.randn(n_agents, state_dim, state_dim, generator=generator, dtype=dtype)
         eye = torch.eye(state_dim, dtype=dtype)
-        self.K = nn.Parameter((eye + noise).to(device))
-        self.b = (
+        # tensors, not only parameters: the expanded views of ph_policy.shared hold plain tensors
+        self.K: Tensor = nn.Parameter((eye + noise).to(device))
+        self.b: Tensor | None = (
             nn.Parameter(torch.zeros(n_agents, state_dim, dtype=dtype, device=device))
             if bias
             else None

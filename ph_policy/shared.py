@@ -82,6 +82,9 @@ class SharedPortHamiltonianController(PortHamiltonianController):
         ValueError: as for :class:`PortHamiltonianController`, or a graph without links.
     """
 
+    edge_weight: Tensor  # buffers of the graph (register_buffer in _init_parameters)
+    is_self: Tensor
+
     def __init__(
         self,
         adjacency,
@@ -239,7 +242,7 @@ def _params(h: nn.Module):
     return [(name, getattr(h, name)) for name in ("K", "b", "log_amplitude")]
 
 
-def _views_valid(h: nn.Module, shared: nn.Module) -> bool:
+def _views_valid(h: _AffineHamiltonian, shared: nn.Module) -> bool:
     """Whether ``h``'s views still read ``shared``'s current parameters with the autograd needed."""
     inference, tracked = h._made
     if inference and not torch.is_inference_mode_enabled():

@@ -24,6 +24,7 @@ import os
 import pickle
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -93,7 +94,8 @@ def save_policy(policy: nn.Module, path: str | os.PathLike) -> Path:
     name = type(policy).__name__
     if POLICY_CLASSES.get(name) is not type(policy):
         raise TypeError(f"save_policy cannot store a {name}; it stores {', '.join(POLICY_CLASSES)}")
-    kwargs = policy.constructor_args()
+    stored: Any = policy  # of a class of POLICY_CLASSES: each has constructor_args()
+    kwargs = stored.constructor_args()
     _check_plain(kwargs, f"{name} argument")
     payload = {
         "format": FORMAT,

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -115,7 +116,9 @@ class PHPolicy(TensorDictModuleBase):
             raise ValueError(f"dt must be > 0, got {dt!r}")
         if not isinstance(y_index, int) or y_index < 0:
             raise ValueError(f"y_index must be a non-negative integer, got {y_index!r}")
-        self.policy = policy
+        # read through its closed-loop interface (n_agents, input_dim, state_dim, initial_state,
+        # structure, step), which nn.Module's type does not declare
+        self.policy: Any = policy
         self.dt = float(dt)
         self.method = method
         self._structure_cache = None  # (tensors, their stamps, structure): _frozen_structure

@@ -41,8 +41,9 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from types import ModuleType
 
-from .config import PRESETS, RL_PRESETS, ConfigError
+from .config import PRESETS, RL_PRESETS, ConfigError, RLConfig, TrainConfig
 
 __all__ = ["main", "default_out"]
 
@@ -79,20 +80,21 @@ def _parse_config(kind: str, argv: list[str], prog: str):
     known, rest = pre.parse_known_args(argv)
     presets = PRESETS if kind == "direct" else RL_PRESETS
     default = "paper" if kind == "direct" else "benchmark"
+    cls: type[TrainConfig] | type[RLConfig]
+    trainer: ModuleType
     if kind == "direct":
-        from .config import TrainConfig as cls
-
-        trainer = direct
+        cls, trainer = TrainConfig, direct
     else:
-        from . import rl as trainer
-        from .config import RLConfig as cls
+        from . import rl
+
+        cls, trainer = RLConfig, rl
     resumable = trainer.RESUMABLE_FIELDS
     if known.resume is not None:
         if known.preset is not None or known.out is not None or known.task is not None:
             raise ValueError(
                 "--resume DIR continues the run in DIR: give no --preset, --task or --out"
             )
-        base = trainer.load_config(known.resume)
+        base: TrainConfig | RLConfig = trainer.load_config(known.resume)
     else:
         name = known.preset or default
         if name not in presets:

@@ -49,6 +49,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -58,7 +59,7 @@ from kuramoto_env import Plant
 from kuramoto_env.choices import COST_SIGNALS
 from kuramoto_env.graphs import EdgeList
 from kuramoto_env.physics import disagreement, edge_sin2, order_parameter, second_order_rhs
-from ph_policy import DistributedGRU, plant_gain
+from ph_policy import DistributedGRU, PortHamiltonianController, plant_gain
 
 from .loop_adjoint import (
     NotConverged,
@@ -136,16 +137,17 @@ def policy_step(
     ``"rk4"``, which integrates a continuous-time policy's ``dynamics`` over the period with ``y``
     held (classical Runge-Kutta; ``u_k`` from the state at the start of the period).
     """
+    interface: Any = policy  # step and dynamics, which nn.Module's type does not declare
     if method != "rk4" or is_discrete_time(policy):
-        return policy.step(state, y, dt, method=method, structure=structure)
-    d1, u = policy.dynamics(state, y, structure)
-    d2, _ = policy.dynamics(state + (dt / 2) * d1, y, structure)
-    d3, _ = policy.dynamics(state + (dt / 2) * d2, y, structure)
-    d4, _ = policy.dynamics(state + dt * d3, y, structure)
+        return interface.step(state, y, dt, method=method, structure=structure)
+    d1, u = interface.dynamics(state, y, structure)
+    d2, _ = interface.dynamics(state + (dt / 2) * d1, y, structure)
+    d3, _ = interface.dynamics(state + (dt / 2) * d2, y, structure)
+    d4, _ = interface.dynamics(state + dt * d3, y, structure)
     return state + (dt / 6) * (d1 + 2 * d2 + 2 * d3 + d4), u
 
 
-def _structure(policy: nn.Module):
+def _structure(policy: Any):
     return policy.structure() if hasattr(policy, "structure") else None
 
 
@@ -311,6 +313,7 @@ def closed_loop_rollout(
     structure = _structure(policy)
     signals = stage = states = None
     if chosen == "fused_dg":
+        assert isinstance(policy, PortHamiltonianController)  # can_fuse_dg checked it
         try:
             signals = ph_dg_rollout(policy, theta0, x0, plant.edges, plant.coupling, dt, n_steps)
         except NotConverged:  # the generic path's solver halves the failing period
@@ -319,6 +322,7 @@ def closed_loop_rollout(
         # Without autograd the loop also sums the disagreement from the plant's edge differences
         # (bitwise that of stage_disagreement).
         of = {"frequency": "x", "phase": "theta"}.get(cost_on)
+        assert isinstance(policy, PortHamiltonianController)  # can_fuse checked it
         out = ph_euler_rollout(
             policy,
             theta0,
@@ -331,7 +335,7 @@ def closed_loop_rollout(
             segments=len(bounds) - 1,
             disagreement_of=of,
         )
-        signals, stage = out[:3], (out[3] if of else None)
+        signals, stage = out[:3], (out[3] if len(out) == 4 else None)  # 4 items iff `of` is set
     if signals is None:
         loop = _Loop(policy, plant, dt, controller_step, structure, substeps, w, w_seq, noise)
         if torch.is_grad_enabled() and len(bounds) > 2:
@@ -559,6 +563,7 @@ class LoopSystem(nn.Module):
     """
 
     input_dim = 1
+    policy: Any  # the controller, read through its closed-loop interface (state_dim, ...)
 
     def __init__(
         self,
@@ -573,7 +578,7 @@ class LoopSystem(nn.Module):
         self.policy, self.plant, self.rest = policy, plant, rest
         self.controller_step, self.output, self.substeps = controller_step, output, substeps
         self.n_agents = plant.n_agents
-        self.state_dim = 2 + policy.state_dim
+        self.state_dim = 2 + self.policy.state_dim
 
     def initial_state(self, batch_shape=(), device=None, dtype=None) -> Tensor:
         """``[theta*, x*, s_0]`` of shape ``(*batch_shape, N, 2 + n)``."""

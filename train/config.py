@@ -97,6 +97,7 @@ class PolicyConfig:
     @property
     def unused_fields(self) -> tuple[str, ...]:
         """Fields that the run's policy never reads (changing them cannot change its numbers)."""
+        ph: tuple[str, ...]
         ph = ("epsilon", "state_dim", "hamiltonian", "alpha_bound", "bias", "amplitude")
         ph += ("init_scale", "controller_step")
         return ("hidden",) if self.policy in PH_POLICIES else ph
@@ -126,7 +127,10 @@ class EvalConfig:
 
     def resolved_test_seed(self, env: KuramotoConfig) -> int:
         """The held-out seed actually used."""
-        return env.seed + 10_000 if self.test_seed is None else self.test_seed
+        if self.test_seed is None:
+            assert env.seed is not None  # a run's env has a seed (_check_eval)
+            return env.seed + 10_000
+        return self.test_seed
 
 
 def _check_problem(env: KuramotoConfig) -> None:
@@ -151,17 +155,19 @@ class _RunMixin:
     @property
     def seed(self) -> int:
         """The run's seed (``env.seed``)."""
+        assert self.env.seed is not None  # checked by every trainer's configuration (_check_eval)
         return self.env.seed
 
     @property
     def n_steps(self) -> int:
         """Sampling periods over the horizon (``env.max_steps``)."""
+        assert self.env.max_steps is not None  # checked by _check_problem
         return self.env.max_steps
 
     @property
     def horizon(self) -> float:
         """The horizon ``T = n_steps * dt``."""
-        return self.env.max_steps * self.env.dt
+        return self.n_steps * self.env.dt
 
     def replace(self, **changes: Any):
         """A validated copy with ``changes``; names of ``env`` fields go to ``env``."""
@@ -245,7 +251,7 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
             raise ConfigError(
                 "val_seed must differ from seed: the validation set needs another seed"
             )
-        if self.segments > self.env.max_steps:
+        if self.segments > self.n_steps:
             raise ConfigError(
                 f"segments must be at most max_steps={self.env.max_steps} (one step per segment), "
                 f"got {self.segments}"
@@ -272,7 +278,7 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
 
     def resolved_val_seed(self) -> int:
         """The validation seed actually used."""
-        return self.env.seed + 20_000 if self.val_seed is None else self.val_seed
+        return self.seed + 20_000 if self.val_seed is None else self.val_seed
 
 
 @dataclass(frozen=True)
@@ -399,7 +405,7 @@ def run_env_config(cfg: TrainConfig | RLConfig) -> KuramotoConfig:
     return env if env.omega_seed is not None else env.replace(omega_seed=env.seed)
 
 
-BENCHMARK_ENV = get_task("benchmark-v0").env.replace(seed=0)
+BENCHMARK_ENV: KuramotoConfig = get_task("benchmark-v0").env.replace(seed=0)
 """The harder benchmark problem (the task ``benchmark-v0``): ``theta(0) ~ U(-pi/4, pi/4)``,
 ``x(0) ~ N(0, 0.5^2)``, ``dt = 0.05`` over ``T = 3``; otherwise the paper's."""
 
@@ -414,7 +420,7 @@ def from_task(task: str, base: TrainConfig | None = None, **changes: Any) -> Tra
     """
     t = get_task(task)
     base = TrainConfig() if base is None else base
-    splits = {
+    splits: dict[str, Any] = {
         "n_train": t.n_train,
         "n_val": t.n_val,
         "n_test": t.n_test,
@@ -425,7 +431,7 @@ def from_task(task: str, base: TrainConfig | None = None, **changes: Any) -> Tra
     return cfg.replace(**changes) if changes else cfg
 
 
-_GRID_SETTINGS = dict(
+_GRID_SETTINGS: dict[str, Any] = dict(
     preset="grid",
     # the pH controller: L2 gain <= 1/0.1; no bias (its state starts at the Hamiltonian's minimum)
     epsilon=0.1,

@@ -30,6 +30,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import networkx as nx
 import torch
@@ -117,7 +118,7 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
     :class:`ph_policy.DistributedGRU`, with ``cfg.hidden`` units. All are seeded with ``seed``.
     """
     env = cfg.env
-    kw = {"seed": cfg.seed, "device": env.device, "dtype": env.torch_dtype}
+    kw: dict[str, Any] = {"seed": cfg.seed, "device": env.device, "dtype": env.torch_dtype}
     if cfg.policy in ("ph", "shared_ph"):
         cls = (
             ph_policy.PortHamiltonianController
@@ -278,7 +279,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     # cost with n_val > 0; else the training loss: with mini-batches the mean over the epoch's
     # steps, exact for full-batch training). "epoch" counts the epochs of updates they had.
     on_val = cfg.keep_best and data.validation is not None
-    best = {"loss": math.inf, "epoch": -1, "model": None}
+    best: dict[str, Any] = {"loss": math.inf, "epoch": -1, "model": None}
     val_costs: list[list[float]] = []  # [epoch, validation cost] of every check
     if ckpt is not None:
         policy.load_state_dict(ckpt["model"])
@@ -302,6 +303,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
     def validate(epoch: int) -> None:
         """The validation cost of the current parameters; keep them if they are the best."""
         nonlocal best
+        assert data.validation is not None  # only called with on_val
         with torch.no_grad():
             ro = rollout(cfg, data, policy, data.validation)
         cost = finite_mean(ro.cost_per_ic)
@@ -344,6 +346,8 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
             elif cfg.keep_best and not on_val:
                 at_start = _snapshot(policy)
             order = torch.randperm(s, generator=shuffle) if batch < s else None
+            epoch_loss: float | Tensor  # a tensor after the first batch
+            r_min: float | Tensor
             epoch_loss, r_min = 0.0, 1.0
             for b in range(0, s, batch):
                 idx = None if order is None else order[b : b + batch].to(device)
@@ -479,6 +483,7 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     tr = rollout(cfg, data, policy, data.train)
     n_hold = cfg.n_steps * cfg.hold_factor
     te = rollout(cfg, data, policy, data.test, n_hold, record=True)
+    assert te.u is not None  # recorded
     on_freq = cfg.env.cost_on != "phase"  # "deviation" (swing plant) is on the frequencies too
     r_phase, r_freq = order_parameter(te.theta), order_parameter(te.x)
     r = r_freq if on_freq else r_phase  # (n_hold + 1, n_test)
@@ -490,6 +495,7 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     grid = {}
     if cfg.env.plant == "swing":  # the frequency metrics of a grid over [0, T]
         at_t = te if cfg.hold_factor == 1 else rollout(cfg, data, policy, data.test, record=True)
+        assert data.problem.inertia is not None  # the swing plant's M
         per_ic = grid_metrics(at_t, data.problem.inertia, cfg.env.dt)
         grid = {f"{k}_test_mean": float(v.mean()) for k, v in per_ic.items()}
     return {
@@ -529,11 +535,12 @@ def diagnostics(cfg: TrainConfig, policy: nn.Module, u: Tensor) -> dict:
     flips = (u[1:] * u[:-1] < 0).double().mean() if u.shape[0] > 1 else torch.tensor(math.nan)
     out = {"u_sign_flip_rate": float(flips), "euler_stiffness": math.nan, "bias_max_abs": math.nan}
     if hasattr(policy, "alpha") and hasattr(getattr(policy, "H", None), "K"):
-        k2 = torch.linalg.matrix_norm(policy.H.K, ord=2) ** 2
-        if policy.H.log_amplitude is not None:
-            k2 = torch.exp(policy.H.log_amplitude) * k2
-        out["euler_stiffness"] = float(cfg.env.dt * policy.alpha() * k2.max())
-        b = getattr(policy.H, "b", None)
+        ph: Any = policy  # the pH controller: alpha() and H, beyond nn.Module's type
+        k2 = torch.linalg.matrix_norm(ph.H.K, ord=2) ** 2
+        if ph.H.log_amplitude is not None:
+            k2 = torch.exp(ph.H.log_amplitude) * k2
+        out["euler_stiffness"] = float(cfg.env.dt * ph.alpha() * k2.max())
+        b = getattr(ph.H, "b", None)
         out["bias_max_abs"] = 0.0 if b is None else float(b.abs().max())
     return out
 

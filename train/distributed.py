@@ -247,7 +247,7 @@ def start_run(ctx: Context, out: Path | None, cfg, resume: bool, resumable) -> d
     return ckpt
 
 
-def epoch_stats(ctx: Context, loss: Tensor, r_min: Tensor, stop: bool):
+def epoch_stats(ctx: Context, loss: float | Tensor, r_min: float | Tensor, stop: bool):
     """``(loss, r_min, stop)`` over all ranks: the summed loss, the least ``r``, any Ctrl-C."""
     device = _collective_device(ctx)
     total = torch.stack([torch.as_tensor(loss, dtype=torch.float64), torch.tensor(float(stop))])

@@ -53,6 +53,7 @@ def simulate(
     data = build_problem(cfg, n_test=n_test, test_seed=test_seed)
     n = cfg.n_steps * hold
     ro = rollout(cfg, data, policy, data.test, n, record=True)
+    assert ro.u is not None  # recorded
     return {
         "t": cfg.env.dt * torch.arange(n + 1, dtype=torch.float64),
         "r_phase": order_parameter(ro.theta).double().cpu(),

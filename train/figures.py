@@ -53,6 +53,7 @@ def trajectories(
     cond = data.test if which == "test" else data.train
     n = cfg.n_steps * cfg.hold_factor
     ro = rollout(cfg, data, policy, cond, n_steps=n, record=True)
+    assert ro.u is not None  # recorded
     z = ro.theta if cfg.env.cost_on == "phase" else ro.x
     t = cfg.env.dt * torch.arange(n + 1, dtype=torch.float64)
     return {"t": t, "r": order_parameter(z).double().cpu(), "u": ro.u.double().cpu()}
@@ -69,6 +70,7 @@ def demo(out: str | os.PathLike, progress: bool = True) -> Path:
         train(get_preset("demo"), out=out, resume=(out / "config.json").exists(), progress=progress)
     run = load_run(out)
     cfg, data, policy, metrics = run.config, run.data, run.policy, run.metrics
+    assert metrics is not None  # the finished run above wrote them
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     te = trajectories(cfg, data, policy, "test")

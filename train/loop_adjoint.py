@@ -37,6 +37,8 @@ cotangents are summed per segment, then over the segments).
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
@@ -154,13 +156,13 @@ def ph_euler_rollout(
     n = theta0.shape[-1]
     flat = (theta0.reshape(-1, n), x0.reshape(-1, n), xi0)
     params = (s.jr, s.g, h.K, h.b, log_amp)
-    stage = None
+    stage: Tensor | None = None
     if not keep:  # no gradient: reused edge buffers, and the loop sums the cost if asked
-        stage = None if disagreement_of is None else _Stage(edges, disagreement_of)
+        collector = None if disagreement_of is None else _Stage(edges, disagreement_of)
         with torch.no_grad():
-            thetas, xs, gains = _forward(*flat, params, consts, stage)
-        if stage is not None:
-            stage = torch.stack(stage.sums).reshape(n_steps, *batch)
+            thetas, xs, gains = _forward(*flat, params, consts, collector)
+        if collector is not None:
+            stage = torch.stack(collector.sums).reshape(n_steps, *batch)
     else:
         thetas, xs, gains = _Rollout.apply(*flat, *params, consts)
     out = (
@@ -411,6 +413,7 @@ def ph_dg_rollout(
         for t in (theta0, x0, s.jr, s.g, h.K, h.b, h.log_amplitude)
     )
     weight = None if edges.unit_weights else edges.weight
+    consts: tuple[Any, ...]
     consts = (edges.src, edges.dst, plant_fused.reverse_edges(edges), weight, coupling)
     consts += (policy.row, policy.col, float(dt), int(n_steps), c, tol, keep, policy)
     consts += (policy_fused.structure_ops(s, policy.row, policy.col, policy.n_agents),)

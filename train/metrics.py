@@ -21,6 +21,7 @@ for every weight of the controller (locally, where ``S`` is positive, in continu
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -73,16 +74,19 @@ def grid_metrics(ro: Rollout, inertia: Tensor, dt: float) -> dict[str, Tensor]:
 def storage(data: TaskData, policy: nn.Module, state: Tensor) -> Tensor:
     """``S + H`` of a loop state ``(*B, N, 2 + n)`` (``[theta, x, xi]``; ``H = 0`` without one)."""
     net = data.problem
+    assert net.theta_star is not None and net.inertia is not None  # a grid's problem has them
     theta, x, xi = state[..., 0], state[..., 1], state[..., 2:]
     s = swing_storage(theta, x, net.theta_star, net.edges, net.inertia)
     if hasattr(policy, "hamiltonian"):
-        s = s + policy.hamiltonian(xi)
+        controller: Any = policy  # the pH controller's hamiltonian, beyond nn.Module's type
+        s = s + controller.hamiltonian(xi)
     return s
 
 
 def grid_loop(data: TaskData, policy: nn.Module, controller_step: str = "euler") -> LoopSystem:
     """The closed loop as a system ``w -> y = theta'`` from the operating point ``(theta*, 0)``."""
     theta_star = data.problem.theta_star
+    assert theta_star is not None  # a grid's problem has its operating point
     return LoopSystem(
         policy, data.plant, (theta_star, torch.zeros_like(theta_star)), controller_step
     )
@@ -114,6 +118,7 @@ def swing_gain(
     est = l2_gain(
         loop, n_steps, dt, amplitude=amplitude, restarts=restarts, iterations=iterations, seed=seed
     )
+    assert data.problem.damping is not None  # a grid's problem has the machines' damping
     delta = float(data.problem.damping.min())
     with torch.no_grad():
         state = loop.initial_state((1,))
