@@ -12,7 +12,15 @@ import torch
 from train import direct
 from train.cli import main
 from train.config import TrainConfig
-from train.direct import METRIC_FIELDS, build_problem, load_run, make_policy, resume, train
+from train.direct import (
+    METRIC_FIELDS,
+    build_problem,
+    load_run,
+    make_policy,
+    resume,
+    summary_line,
+    train,
+)
 from train.runio import RunFileError
 
 TINY = [
@@ -61,9 +69,15 @@ def test_cli_smoke_writes_metrics_and_loss_decreases(tmp_path: Path, capsys):
     assert metrics["control_energy"] > 0 and metrics["train_seconds"] > 0
     assert (out / "checkpoint.pt").exists()
     assert not list(out.glob("*.tmp")), "temporary checkpoint files left behind"
-    # The printed summary is the metrics (minus the loss curve).
-    printed = json.loads(capsys.readouterr().out)
-    assert printed["final_loss"] == metrics["final_loss"]
+    # The printed summary is one line: the held-out cost beside the references, then the file.
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[0] == summary_line(metrics) and printed[1].endswith("metrics.json")
+    assert (
+        f"J = {metrics['test_cost']:.4g} (zero gain {metrics['zero_gain_test_cost']:.4g}"
+        in printed[0]
+    )
+    # the references are chosen without the held-out set, and are no worse than zero there
+    assert metrics["reference"].startswith("constant gain u = ")
 
 
 def test_cli_refuses_a_folder_holding_another_run(tmp_path: Path, capsys):

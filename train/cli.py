@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -162,12 +161,12 @@ def _pipeline_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _print_metrics(metrics: dict) -> None:
-    from .runio import strict_json
+def _print_summary(metrics: dict, out: Path) -> None:
+    """The run's result in one line beside its references; every number is in metrics.json."""
+    from .direct import summary_line
 
-    skip = ("losses", "curve", "history")
-    shown = {k: v for k, v in metrics.items() if k not in skip}
-    print(json.dumps(strict_json(shown), indent=2, sort_keys=True))
+    print(summary_line(metrics))
+    print(f"every metric: {out / 'metrics.json'}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -198,19 +197,24 @@ def main(argv: list[str] | None = None) -> int:
 
                 _, metrics = train_rl(cfg, out=out, resume=resume, progress=progress)
             if main_rank:
-                _print_metrics(metrics)
+                _print_summary(metrics, out)
             return 0
         args = _pipeline_parser().parse_args(argv)
         if args.command == "eval":
-            from .evaluation import evaluate_run
+            from .direct import summary_line
+            from .evaluation import evaluate_run, run_status
+            from .runio import read_json
 
-            for path in evaluate_run(
+            print(f"evaluating {run_status(args.run)}", file=sys.stderr)
+            paths = evaluate_run(
                 args.run,
                 out=args.out,
                 n_test=args.n_test,
                 test_seed=args.test_seed,
                 hold_factor=args.hold_factor,
-            ):
+            )
+            print(summary_line(read_json(paths[0])))
+            for path in paths:
                 print(f"wrote {path}")
         elif args.command == "demo":
             from .figures import demo

@@ -42,7 +42,7 @@ from kuramoto_env.physics import order_parameter
 from kuramoto_env.tasks import TaskData, draw_splits
 
 from . import distributed, runio
-from .closed_loop import Rollout, closed_loop_rollout, is_discrete_time
+from .closed_loop import Rollout, closed_loop_rollout, is_discrete_time, trajectory_cost
 from .config import TrainConfig
 from .metrics import grid_metrics
 from .runio import (
@@ -68,6 +68,8 @@ __all__ = [
     "resume",
     "evaluate",
     "finite_mean",
+    "references",
+    "summary_line",
     "load_run",
     "METRIC_FIELDS",
     "RESUMABLE_FIELDS",
@@ -476,7 +478,9 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     ``r(hold_factor T)`` (the closed loop simulated past the horizon); ``control_energy``: the mean
     over the held-out set of ``int_0^T |u|^2 dt`` (``u`` the plant's gain). Also: the same on the
     training set, ``r(0)``, ``max |u|``, ``K_c``, and the 10x finer-step check. ``r`` is on the
-    cost's signal (``env.cost_on``); ``r_phase_*`` and ``r_frequency_*`` give both. On a grid
+    cost's signal (``env.cost_on``); ``r_phase_*`` and ``r_frequency_*`` give both.
+    ``test_cost``: the task's cost ``J`` on the held-out set over ``[0, T]``, beside the
+    references of :func:`references` on the same conditions. On a grid
     (``plant="swing"``) also the test means of :func:`train.metrics.grid_metrics` over ``[0, T]``
     (``nadir_hz_test_mean``, ...).
     """
@@ -492,6 +496,9 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     energy = cfg.env.dt * (u_T * u_T).sum(-1).sum(0)
     z0 = data.test.x0 if on_freq else data.test.theta0
     fine = _fine_step_check(cfg, data, policy)
+    test_cost = trajectory_cost(
+        te.theta, te.x, te.u, data.edges, cfg.env.cost_on, cfg.env.beta, cfg.n_steps
+    )[0]
     grid = {}
     if cfg.env.plant == "swing":  # the frequency metrics of a grid over [0, T]
         at_t = te if cfg.hold_factor == 1 else rollout(cfg, data, policy, data.test, record=True)
@@ -502,6 +509,8 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
         **grid,
         **fine,
         **diagnostics(cfg, policy, u_T),
+        **references(cfg, data),
+        "test_cost": finite_mean(test_cost),
         "final_loss": float(tr.cost),
         "r_final_train": float(tr.r_final.min()),
         "r_final_train_mean": float(tr.r_final.mean()),
@@ -521,6 +530,56 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
         "n_parameters": sum(p.numel() for p in policy.parameters()),
         **_solver_record(policy),  # the evaluation's solves (training's: training_dg_*)
     }
+
+
+REFERENCE_GAINS = (0.0, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
+"""The constant gains the run's reference is chosen from (:func:`references`)."""
+REFERENCE_KAPPAS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+"""The droop values ``kappa = 1 / R`` a grid run's reference is chosen from."""
+
+
+@torch.no_grad()
+def references(cfg: TrainConfig, data: TaskData) -> dict:
+    """What the run's numbers mean: no control and the best constant control, on its held-out set.
+
+    The zero gain (:class:`ph_policy.ZeroGain`) and the constant gain of :data:`REFERENCE_GAINS`
+    (on a grid, the droop of :data:`REFERENCE_KAPPAS`, :class:`ph_policy.Droop`) of lowest cost on
+    the validation set (the training set without one), then both on the held-out set: its cost
+    ``J`` over ``[0, T]`` and its mean ``r(T)`` on the cost's signal. A reference is chosen
+    without reading the held-out set.
+    """
+    n = cfg.env.n_agents
+    grid = data.problem.grid
+    candidates: dict[float, nn.Module]
+    if grid is not None:
+        candidates = {k: ph_policy.Droop.from_kappa(grid, k) for k in REFERENCE_KAPPAS}
+        label = "droop kappa = {:g}"
+    else:
+        candidates = {g: ph_policy.ConstantGain(n, g) for g in REFERENCE_GAINS}
+        label = "constant gain u = {:g}"
+    choose_on = data.validation if data.validation is not None else data.train
+    costs = {
+        v: finite_mean(rollout(cfg, data, p, choose_on).cost_per_ic) for v, p in candidates.items()
+    }
+    best = min(costs, key=lambda v: (costs[v], v))
+    out = {}
+    for key, policy in (("zero_gain", ph_policy.ZeroGain(n)), ("reference", candidates[best])):
+        ro = rollout(cfg, data, policy, data.test)
+        out[f"{key}_test_cost"] = finite_mean(ro.cost_per_ic)
+        out[f"{key}_r_test_mean"] = float(ro.r_final.mean())
+    return {**out, "reference": label.format(best), "reference_value": best}
+
+
+def summary_line(metrics: dict) -> str:
+    """One line: the held-out cost and ``r(T)`` beside the zero gain's and the reference's."""
+    if "test_cost" not in metrics:
+        return "held-out numbers: see metrics.json"
+    return (
+        f"held-out cost J = {metrics['test_cost']:.4g} (zero gain {metrics['zero_gain_test_cost']:.4g}, "
+        f"{metrics['reference']}: {metrics['reference_test_cost']:.4g}); "
+        f"r(T) = {metrics['r_final_test_mean']:.4f} (zero gain {metrics['zero_gain_r_test_mean']:.4f}, "
+        f"{metrics['reference']}: {metrics['reference_r_test_mean']:.4f})"
+    )
 
 
 @torch.no_grad()

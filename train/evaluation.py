@@ -17,11 +17,20 @@ import torch
 import ph_policy
 from kuramoto_env.physics import order_parameter
 
+from .closed_loop import trajectory_cost
 from .config import RLConfig, TrainConfig, config_from_json
-from .direct import build_problem, rollout
-from .runio import CONFIG_FILE, POLICY_FILE, read_json, write_json
+from .direct import build_problem, finite_mean, references, rollout
+from .runio import (
+    CONFIG_FILE,
+    METRICS_FILE,
+    POLICY_FILE,
+    check_writable,
+    load_checkpoint,
+    read_json,
+    write_json,
+)
 
-__all__ = ["load_policy_and_config", "simulate", "evaluate_run"]
+__all__ = ["load_policy_and_config", "simulate", "evaluate_run", "run_status"]
 
 
 def load_policy_and_config(run: str | os.PathLike) -> tuple[TrainConfig, torch.nn.Module]:
@@ -43,7 +52,8 @@ def simulate(
 ) -> dict:
     """The closed loop from held-out conditions, over ``n = hold_factor * max_steps`` steps.
 
-    Returns ``t (n+1,)``, ``r_phase`` and ``r_frequency`` ``(n+1, S)`` and ``u (n, S, N)``.
+    Returns ``t (n+1,)``, ``r_phase`` and ``r_frequency`` ``(n+1, S)``, ``u (n, S, N)`` and the
+    held-out cost ``cost`` (``J`` over ``[0, T]``, mean over the conditions).
     """
     hold = cfg.hold_factor if hold_factor is None else hold_factor
     if hold < 1:
@@ -51,15 +61,35 @@ def simulate(
     if n_test is not None and n_test < 1:
         raise ValueError(f"--n-test must be >= 1, got {n_test}")
     data = build_problem(cfg, n_test=n_test, test_seed=test_seed)
+    return _simulate(cfg, data, policy, hold)
+
+
+def _simulate(cfg: TrainConfig, data, policy: torch.nn.Module, hold: int) -> dict:
     n = cfg.n_steps * hold
     ro = rollout(cfg, data, policy, data.test, n, record=True)
     assert ro.u is not None  # recorded
+    cost = trajectory_cost(
+        ro.theta, ro.x, ro.u, data.edges, cfg.env.cost_on, cfg.env.beta, cfg.n_steps
+    )[0]
     return {
         "t": cfg.env.dt * torch.arange(n + 1, dtype=torch.float64),
         "r_phase": order_parameter(ro.theta).double().cpu(),
         "r_frequency": order_parameter(ro.x).double().cpu(),
         "u": ro.u.double().cpu(),
+        "cost": finite_mean(cost),
     }
+
+
+def run_status(run: str | os.PathLike) -> str:
+    """Which policy a run folder holds: the end of a finished run, or the checkpoint's epoch."""
+    run = Path(run)
+    if (run / METRICS_FILE).exists():
+        return "the finished run's policy"
+    ckpt = load_checkpoint(run)
+    if ckpt is None:
+        return "an unfinished run's policy (no checkpoint)"
+    unit = "batch" if "history" in ckpt else "epoch"
+    return f"the policy of {unit} {ckpt['epoch']} (the run is unfinished: its last checkpoint)"
 
 
 def evaluate_run(
@@ -71,39 +101,62 @@ def evaluate_run(
 ) -> list[Path]:
     """Re-simulate the run in ``run``; write ``eval.json`` and ``eval.png``, return their paths.
 
-    ``eval.json``: r on both signals at ``T`` and at the end (mean, min), the control energy;
-    ``eval.png``: the ``r(t)`` bands.
+    ``eval.json``: the held-out cost ``J`` and r on both signals at ``T`` and at the end (mean,
+    min), the control energy, beside the zero gain's and the best constant gain's (on a grid:
+    droop's; :func:`train.direct.references`) on the same conditions; which policy was evaluated
+    (``status``); ``eval.png``: the ``r(t)`` bands with the references' means.
     """
-    cfg, policy = load_policy_and_config(run)
-    sim = simulate(cfg, policy, n_test, test_seed, hold_factor)
     out = Path(run) if out is None else Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_writable(out)  # before any work: a folder we can write
+    cfg, policy = load_policy_and_config(run)
+    hold = cfg.hold_factor if hold_factor is None else hold_factor
+    sim = simulate(cfg, policy, n_test, test_seed, hold_factor)
+    data = build_problem(cfg, n_test=n_test, test_seed=test_seed)
+    refs = references(cfg, data)
+    ref_policy = _reference_policy(cfg, data, refs)
+    curves = {
+        "zero gain": _simulate(cfg, data, ph_policy.ZeroGain(cfg.env.n_agents), hold),
+        refs["reference"]: _simulate(cfg, data, ref_policy, hold),
+    }
     k = cfg.n_steps
     u_T = sim["u"][:k]
     metrics = {
         "run": str(run),
+        "status": run_status(run),
         "n_test": int(sim["r_phase"].shape[1]),
         "test_seed": cfg.resolved_test_seed(cfg.env) if test_seed is None else test_seed,
         "horizon": cfg.horizon,
         "hold_time": float(sim["t"][-1]),
+        "test_cost": sim["cost"],
         "control_energy": float((cfg.env.dt * (u_T * u_T).sum(-1).sum(0)).mean()),
+        **refs,
     }
-    for signal in ("phase", "frequency"):
-        r = sim[f"r_{signal}"]
+    signal = "phase" if cfg.env.cost_on == "phase" else "frequency"
+    metrics["r_final_test_mean"] = float(sim[f"r_{signal}"][k].mean())
+    for sig in ("phase", "frequency"):
+        r = sim[f"r_{sig}"]
         metrics |= {
-            f"r_{signal}_final_mean": float(r[k].mean()),
-            f"r_{signal}_final_min": float(r[k].min()),
-            f"r_{signal}_hold_mean": float(r[-1].mean()),
-            f"r_{signal}_hold_min": float(r[-1].min()),
+            f"r_{sig}_final_mean": float(r[k].mean()),
+            f"r_{sig}_final_min": float(r[k].min()),
+            f"r_{sig}_hold_mean": float(r[-1].mean()),
+            f"r_{sig}_hold_min": float(r[-1].min()),
         }
     json_path = out / "eval.json"
     write_json(json_path, metrics)
     png_path = out / "eval.png"
-    _figure(sim, cfg, png_path, title=f"{cfg.policy} on {cfg.env.topology}, N = {cfg.env.n_agents}")
+    title = f"{cfg.policy} on {cfg.env.topology}, N = {cfg.env.n_agents}"
+    _figure(sim, curves, cfg, png_path, title=title)
     return [json_path, png_path]
 
 
-def _figure(sim: dict, cfg: TrainConfig, path: Path, title: str) -> None:
+def _reference_policy(cfg: TrainConfig, data, refs: dict) -> torch.nn.Module:
+    value = float(refs["reference_value"])
+    if data.problem.grid is not None:
+        return ph_policy.Droop.from_kappa(data.problem.grid, value)
+    return ph_policy.ConstantGain(cfg.env.n_agents, value)
+
+
+def _figure(sim: dict, curves: dict, cfg: TrainConfig, path: Path, title: str) -> None:
     from .figures import pyplot, r_band
 
     plt = pyplot()
@@ -112,6 +165,10 @@ def _figure(sim: dict, cfg: TrainConfig, path: Path, title: str) -> None:
         axes, ("phase", "frequency"), ("phases", "frequencies"), strict=True
     ):
         r_band(ax, sim["t"], sim[f"r_{signal}"], "tab:red", "held-out")
+        for (name, ref), colour in zip(curves.items(), ("0.5", "k"), strict=True):
+            ax.plot(
+                ref["t"], ref[f"r_{signal}"].mean(1), color=colour, lw=1, label=f"{name} (mean)"
+            )
         ax.axvline(cfg.horizon, color="k", lw=0.6, ls=":")
         ax.set_xlabel("t")
         ax.set_ylabel(f"r(t) on the {label}")

@@ -46,6 +46,7 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "check_out",
+    "check_writable",
     "check_device",
     "strict_json",
     "load_config",
@@ -172,11 +173,28 @@ def check_out(out: Path, resume: bool) -> None:
             f"--out {out}: already holds a run; continue it with --resume {out} or choose "
             "another --out"
         )
+    check_writable(out)
+
+
+def check_writable(out: Path, flag: str = "--out") -> None:
+    """``out`` (or its nearest existing parent) is a writable folder, else a one-line ``ValueError``.
+
+    The message names ``flag``; called before any work that would write there.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{flag} {out}: exists and is not a folder")
     parent = out
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"--out {out}: {parent} is not a writable folder")
+        raise ValueError(f"{flag} {out}: {parent} is not a writable folder")
+    try:  # the permission bits can say yes where the file system says no (/proc, read-only mounts)
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-check-"):
+            pass
+    except OSError as err:
+        raise ValueError(f"{flag} {out}: cannot write there ({err.strerror or err})") from None
 
 
 def load_config(out: str | os.PathLike, kind: type):
