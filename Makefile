@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint results robustness figures rl-results grid checks bench clean
+.PHONY: demo test test-fast lint results robustness figures rl-results grid checks bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -76,6 +76,11 @@ docs: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
+
+# The tests but the slow ones (about a minute on 2 cores); `make test` runs them all.
+test-fast: lint
+	$(PY) -m pytest -m "not slow"
 
 test: lint
 	$(PY) -m pytest

@@ -106,7 +106,7 @@ def check_agent_action(agent: str, action: Any, low: float, high: float) -> floa
 
 
 def check_action_tensor(
-    action: Tensor | None, shape: tuple[int, ...], low: Tensor | float, high: Tensor | float
+    action: Tensor | None, shape: tuple[int, ...], low: float, high: float
 ) -> Tensor:
     """TorchRL's action ``(*B, N, 1)``: present, of ``shape``, real, finite; clipped, ``(*B, N)``.
 

@@ -327,9 +327,8 @@ class EpisodeCore:
         reset instead (its reset draws come first, then the step's disturbance): its reward is 0,
         its flags ``False``, and ``reset`` marks it in the output.
         """
-        if self.theta is None:
-            raise RuntimeError("call reset() before step()")
-        theta, x, steps = self.theta, self.x, self.steps
+        theta, x = self._state("step")
+        steps = self.steps
         pending = self._pending if self.autoreset and bool(self._pending.any()) else None
         if pending is not None:
             theta, x = self.reset_state(theta, x, pending)
@@ -368,7 +367,7 @@ class EpisodeCore:
 
     def order_parameters(self) -> Tensor:
         """``[r(theta), r(x)]`` of the current state, ``(2, *B)``."""
-        return order_parameters(self.theta, self.x)
+        return order_parameters(*self._state("order_parameters"))
 
     def info(self, out: StepOutput | None = None) -> dict[str, Any]:
         """The info of one network (batch shape ``()``) after ``out`` (or after the reset).
@@ -388,15 +387,19 @@ class EpisodeCore:
 
     def state_array(self) -> np.ndarray:
         """The global states ``[theta, theta_dot]``, float32 ``(*B, 2N)``."""
-        if self.theta is None:
-            raise RuntimeError("call reset() before state()")
-        return self.net.global_state(self.theta, self.x).to(torch.float32).cpu().numpy()
+        return self.net.global_state(*self._state("state")).to(torch.float32).cpu().numpy()
 
     def observation_array(self) -> np.ndarray:
         """Observations ``(*B, N, obs_dim)`` of the current state as float32."""
-        return self.net.observe(self.theta, self.x).to(torch.float32).cpu().numpy()
+        return self.net.observe(*self._state("observe")).to(torch.float32).cpu().numpy()
 
     # ------------------------------------------------------------------ helpers
+    def _state(self, what: str) -> tuple[Tensor, Tensor]:
+        """The current ``(theta, x)``; a clear error before the first reset."""
+        if self.theta is None or self.x is None:
+            raise RuntimeError(f"call reset() before {what}()")
+        return self.theta, self.x
+
     def _mask(self, mask: Mask) -> Tensor:
         m = torch.as_tensor(np.asarray(mask.cpu() if isinstance(mask, Tensor) else mask))
         if m.dtype != torch.bool or tuple(m.shape) != self.batch_shape:

@@ -216,7 +216,8 @@ class KuramotoVectorEnv(VectorEnv):
         """One ``uint8 (H, W, 3)`` frame per network (``rgb_array``), as sync vector envs return."""
         if self.render_mode is None:
             return None
-        return tuple(self._renderer.frame(i) for i in range(self.num_envs))
+        frames = [self._renderer.frame(i) for i in range(self.num_envs)]
+        return tuple(f for f in frames if f is not None)
 
     def close_extras(self, **kwargs: Any) -> None:
         """Drop the renderer's figure."""
@@ -239,7 +240,7 @@ class KuramotoVectorEnv(VectorEnv):
         stepped = np.ones(self.num_envs, bool) if out.reset is None else ~out.reset.cpu().numpy()
         infos["agent_rewards"] = agent_rewards
         infos["_agent_rewards"] = stepped
-        if out.any_terminated:
+        if out.any_terminated and out.reasons is not None:
             bad = np.array([reason is not None for reason in out.reasons])
             infos["diverged"], infos["_diverged"] = bad, bad.copy()
             infos["reason"] = np.array(out.reasons, dtype=object)
