@@ -1,6 +1,6 @@
 r"""Empirical L2 gain of a policy's input-output map ``y -> u``, by gradient ascent on the input.
 
-Sampled data, as in the closed loop (:mod:`train.rollout`): the input ``y_k`` is held over the
+Sampled data, as in the closed loop (:mod:`train.closed_loop`): the input ``y_k`` is held over the
 period ``[t_k, t_{k+1})`` and ``u_k`` is the output of ``policy.step(state_k, y_k, dt)``. For a signal
 ``y = (y_0, .., y_{T-1})`` of shape ``(T, N, m)`` and the policy started from a given state (by
 default its zero :meth:`initial_state`), the energy ratio is::

@@ -338,7 +338,12 @@ class PortHamiltonianController(nn.Module):
     # ------------------------------------------------------------------ structure
     @property
     def l2_gain_bound(self) -> float:
-        """The certified L2 gain bound ``1 / epsilon`` (Theorem 2)."""
+        """``1 / epsilon``: Theorem 2's L2 gain bound from a start with no stored energy.
+
+        That is a start at the Hamiltonian's minimum (e.g. ``xi(0) = 0`` without a bias). From
+        any other start the bound holds with the stored-energy term ``H(xi(0)) - min H``
+        (:func:`ph_policy.analysis.theorem2_bound`).
+        """
         return 1.0 / self.epsilon
 
     @property

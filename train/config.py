@@ -210,7 +210,7 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
     none (``keep_best`` then reads the training loss)."""
     val_seed: int | None = None
     """Seed of the validation set; ``None``: ``seed + 20_000``. It may equal ``test_seed`` (then
-    ``metrics.json`` reports the selection set, as the benchmark's runs do: :mod:`train.study`)."""
+    ``metrics.json`` reports the selection set, as the benchmark's runs do)."""
     val_every: int = 10
     """With ``keep_best`` and ``n_val > 0``: the validation cost ``J`` is computed every this many
     epochs (from the parameters the epoch starts from) and at the end."""

@@ -2,7 +2,7 @@ r"""The Euler closed loop (second-order plant + pH controller) as one autograd n
 
 Backpropagation through a 30-step rollout of a 64-agent network spends its time in per-operation
 overhead: autograd records and replays a few dozen small nodes per step. :func:`ph_euler_rollout`
-runs the same loop as :func:`train.rollout.closed_loop_rollout` (same order of operations, same
+runs the same loop as :func:`train.closed_loop.closed_loop_rollout` (same order of operations, same
 numbers) with the packages' fused step functions and differentiates it by the *discrete adjoint*:
 the backward pass walks the steps in reverse with the closed-form vector-Jacobian products of
 :func:`kuramoto_env.second_order_euler.euler_vjp` (plant) and
@@ -392,7 +392,7 @@ def ph_dg_rollout(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """The closed loop with the discrete-gradient controller step, as one autograd node.
 
-    Same loop, equation, solver and tolerance as :func:`train.rollout.closed_loop_rollout` with
+    Same loop, equation, solver and tolerance as :func:`train.closed_loop.closed_loop_rollout` with
     ``policy_method="discrete_gradient"`` (the solver of :mod:`ph_policy.discrete_affine`); the
     backward is the adjoint recursion of the module docstring with the controller's
     implicit-function vector-Jacobian product (:func:`ph_policy.discrete_affine.dg_vjp`) and the

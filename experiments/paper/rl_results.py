@@ -1,6 +1,6 @@
 """The RL plan of ``docs/rl.md``: train the missing runs, write the table and the learning curves.
 
-``python -m train rl-results --runs runs/rl --direct-runs runs/results --out docs/rl.md`` trains
+``python -m experiments.paper rl-results --runs runs/rl --direct-runs runs/results --out docs/rl.md`` trains
 every run of :data:`RL_PLAN` whose folder lacks ``metrics.json`` (an interrupted run resumes from
 its checkpoint), then rewrites the generated block of the markdown file (between
 ``<!-- BEGIN rl table -->`` and ``<!-- END rl table -->``; the prose around it is kept) and the

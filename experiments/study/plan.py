@@ -1,6 +1,6 @@
 """The benchmark plan: train what is missing, choose on validation, read test once, write the page.
 
-``python -m train results --runs runs/study --out docs/results.md --figures docs/figures`` (``make
+``python -m experiments.study results --runs runs/study --out docs/results.md --figures docs/figures`` (``make
 results``) does, for every task of :data:`experiments.study.tasks.TASKS`:
 
 1. trains every run of :func:`plan_entries` whose folder lacks ``metrics.json`` (an interrupted run resumes

@@ -1,6 +1,6 @@
 r"""What the guarantee buys: the benchmark's trained controllers under stress (docs/robustness.md).
 
-``python -m train robustness`` (``make robustness``) takes the trained runs of one benchmark task
+``python -m experiments.study robustness`` (``make robustness``) takes the trained runs of one benchmark task
 (:mod:`experiments.study.plan`; missing runs are trained first) and simulates every closed loop of every
 graph of the task, for each training seed, under the scenarios below, from the first
 :attr:`Budget.n_conditions` conditions of the task's **test** split (no choice is made on these
