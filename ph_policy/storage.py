@@ -23,6 +23,7 @@ import contextlib
 import os
 import pickle
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +115,9 @@ def save_policy(policy: nn.Module, path: str | os.PathLike) -> Path:
             torch.save(payload, f)
             f.flush()
             os.fsync(f.fileno())
+        mask = os.umask(0)  # the mode a new file gets from the umask (the temp file is 0600)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -143,6 +147,10 @@ def load_policy(path: str | os.PathLike, map_location=None) -> nn.Module:
     path = Path(path)
     if not path.is_file():
         raise PolicyFileError(f"{path}: no such policy file")
+    if not zipfile.is_zipfile(path):
+        raise PolicyFileError(
+            f"{path}: not a torch file (truncated, damaged or another kind of file)"
+        )
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:

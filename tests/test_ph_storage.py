@@ -186,8 +186,8 @@ def _write_bad(path, kind):
 
 BAD = {
     "missing": "no such policy file",
-    "corrupt": "corrupt or truncated",
-    "truncated": "corrupt or truncated",
+    "corrupt": "not a torch file (truncated, damaged",
+    "truncated": "not a torch file (truncated, damaged",
     "state_dict": "not a policy file",
     "checkpoint": "not a policy file",
     "tensor": "not a policy file",

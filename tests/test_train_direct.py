@@ -346,9 +346,18 @@ def test_corrupt_files_are_named_and_the_previous_checkpoint_is_kept(tmp_path: P
     out = tmp_path / "run"
     train(tiny_config(epochs=4, checkpoint_every=2), out=out, progress=False)
     (out / "checkpoint.pt").write_bytes(b"not a checkpoint")
-    assert main(["direct", "--resume", str(out), "--no-progress"]) == 2
+    # the damaged checkpoint is named, and the run goes on from the previous one, said in a line
+    assert main(["direct", "--resume", str(out), "--epochs", "6", "--no-progress"]) == 0
     err = capsys.readouterr().err
-    assert "checkpoint.pt" in err and "checkpoint.prev.pt" in err
+    assert "checkpoint.pt is damaged (not a complete torch file" in err
+    assert "continuing from the previous checkpoint checkpoint.prev.pt (epoch 2)" in err
+    # with both damaged: a one-line error, nothing trained
+    for name in ("checkpoint.pt", "checkpoint.prev.pt"):
+        (out / name).write_bytes(b"not a checkpoint")
+    assert main(["direct", "--resume", str(out), "--epochs", "8", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "damaged checkpoint" in err and "no readable previous checkpoint" in err
+    assert [line.startswith("error:") for line in err.splitlines()].count(True) == 1
     (out / "config.json").write_text('{"kind": "TrainConfig", "env": {"n_agents": 8,')
     with pytest.raises(RunFileError, match="config.json"):
         load_run(out)
@@ -399,3 +408,21 @@ def test_eval_command_resimulates_a_saved_run(tmp_path: Path, capsys):
         assert 0.0 <= ev[key] <= 1.0 + 1e-6
     assert main(["eval", "--run", str(tmp_path / "missing")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_run_files_follow_the_umask_and_a_finished_run_is_not_redone(tmp_path: Path, capsys):
+    old = os.umask(0o027)
+    try:
+        out = tmp_path / "run"
+        train(tiny_config(epochs=2), out=out, progress=False)
+    finally:
+        os.umask(old)
+    for name in ("config.json", "env.json", "metrics.json", "policy.pt", "checkpoint.pt"):
+        assert (out / name).stat().st_mode & 0o777 == 0o640, name
+    before = (out / "metrics.json").read_bytes()
+    stamp = (out / "metrics.json").stat().st_mtime_ns
+    assert main(["direct", "--resume", str(out)]) == 0  # nothing to train: said, not redone
+    captured = capsys.readouterr()
+    assert "the run is finished (2 epochs); nothing to do" in captured.err
+    assert (out / "metrics.json").stat().st_mtime_ns == stamp
+    assert (out / "metrics.json").read_bytes() == before

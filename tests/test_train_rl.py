@@ -282,12 +282,9 @@ def test_resume_gives_the_same_run(tmp_path, monkeypatch):
     monkeypatch.setattr(PPO, "update", update)
     cut = tmp_path / "cut"
     assert not (cut / "metrics.json").exists()
-    # a corrupt checkpoint is named, with the way back to the previous one (batch 1) ...
+    # a damaged checkpoint: the run goes on from the previous one (batch 1) ...
     (cut / "checkpoint.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(RunFileError, match="rename .*checkpoint.prev.pt"):
-        train_rl(cfg, out=cut, resume=True, progress=False)
-    os.replace(cut / "checkpoint.prev.pt", cut / "checkpoint.pt")
-    # ... from which the run resumes to the uninterrupted run's parameters and numbers
+    # ... to the uninterrupted run's parameters and numbers
     resumed, m = train_rl(cfg, out=cut, resume=True, progress=False)
     assert _same_parameters(ref, resumed)
     assert m["curve"] == m_ref["curve"] and m["history"] == m_ref["history"]

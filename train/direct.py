@@ -52,6 +52,7 @@ from .runio import (
     Interrupted,
     RunFileError,
     deferred_interrupt,
+    finished_run,
     read_json,
     save_checkpoint,
     start_run,
@@ -228,6 +229,9 @@ def train(
         distributed.check_batches(cfg.n_train, cfg.batch_size or cfg.n_train, ctx)
         if ctx is None:
             ckpt = start_run(out_path, cfg, resume, RESUMABLE_FIELDS)
+            done = finished_run(out_path, ckpt, cfg.epochs, "epoch", "--epochs")
+            if done is not None:
+                return done
         else:
             ckpt = distributed.start_run(ctx, out_path, cfg, resume, RESUMABLE_FIELDS)
         old_threads = torch.get_num_threads()

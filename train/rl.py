@@ -52,6 +52,7 @@ import contextlib
 import logging
 import math
 import os
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -80,6 +81,7 @@ from .runio import (
     POLICY_FILE,
     Interrupted,
     deferred_interrupt,
+    finished_run,
     save_checkpoint,
     start_run,
     write_json,
@@ -326,6 +328,15 @@ def train_rl(
         raise TypeError(f"expected an RLConfig, got {type(cfg).__name__}")
     out_path = Path(out) if out is not None else None
     ckpt = start_run(out_path, cfg, resume, RESUMABLE_FIELDS)
+    done = finished_run(out_path, ckpt, n_batches(cfg), "batch", "--frames")
+    if done is not None:
+        return done
+    if cfg.frames % frames_per_batch(cfg):
+        print(
+            f"--frames {cfg.frames} rounded up to whole batches: {n_batches(cfg) * frames_per_batch(cfg)} "
+            f"({n_batches(cfg)} batches of {cfg.num_envs} episodes x {cfg.n_steps} steps)",
+            file=sys.stderr,
+        )
     old_threads = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)

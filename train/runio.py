@@ -24,8 +24,10 @@ import json
 import math
 import os
 import signal
+import sys
 import tempfile
 import threading
+import zipfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,7 @@ __all__ = [
     "PREVIOUS_CHECKPOINT_FILE",
     "RunFileError",
     "atomic_write_bytes",
+    "file_mode",
     "write_json",
     "read_json",
     "save_checkpoint",
@@ -48,6 +51,7 @@ __all__ = [
     "check_out",
     "check_writable",
     "check_device",
+    "finished_run",
     "strict_json",
     "load_config",
     "start_run",
@@ -67,14 +71,25 @@ class RunFileError(ValueError):
     """A run folder or one of its files is missing, unreadable or corrupt (the message names it)."""
 
 
+def file_mode() -> int:
+    """The mode a new file gets from the process's umask (``0o666 & ~umask``), as ``open`` gives."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_bytes(path: Path, write: Callable) -> None:
-    """Write via ``write(fileobj)`` to a temp file in ``path``'s folder, fsync, then rename."""
+    """Write via ``write(fileobj)`` to a temp file in ``path``'s folder, fsync, then rename.
+
+    The file gets the mode of the umask (a temporary file is created ``0600``).
+    """
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -128,21 +143,53 @@ def load_checkpoint(folder: Path, map_location: str | torch.device = "cpu") -> d
     path = Path(folder) / CHECKPOINT_FILE
     if not path.exists():
         return None
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:  # noqa: BLE001 - torch raises many kinds for a bad file
-        state, why = None, f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
-    else:
-        why = "not a training checkpoint"
-    if isinstance(state, dict) and "epoch" in state and "model" in state:
+    state, why = _read_checkpoint(path, map_location)
+    if state is not None:
         return state
     prev = Path(folder) / PREVIOUS_CHECKPOINT_FILE
-    hint = (
-        f"; the previous checkpoint is kept: rename {prev} to {CHECKPOINT_FILE} to resume from it"
-        if prev.exists()
-        else ""
+    if prev.exists():
+        earlier, _ = _read_checkpoint(prev, map_location)
+        if earlier is not None:
+            print(
+                f"warning: {path} is damaged ({why}); continuing from the previous checkpoint "
+                f"{prev.name} (epoch {earlier['epoch']})",
+                file=sys.stderr,
+            )
+            return earlier
+    raise RunFileError(f"{path}: damaged checkpoint ({why}); no readable previous checkpoint")
+
+
+def _read_checkpoint(path: Path, map_location) -> tuple[dict | None, str]:
+    """``(state, "")`` of a readable checkpoint, else ``(None, why)`` in plain words."""
+    if not zipfile.is_zipfile(path):
+        return None, "not a complete torch file: truncated or overwritten"
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception:  # noqa: BLE001 - torch raises many kinds for a bad file
+        return None, "torch cannot read it as plain data and tensors"
+    if isinstance(state, dict) and "epoch" in state and "model" in state:
+        return state, ""
+    return None, "a torch file, but not a training checkpoint"
+
+
+def finished_run(out: Path | None, ckpt: dict | None, total: int, unit: str, flag: str):
+    """``(policy, metrics)`` of a finished run asked to resume with nothing left to do, else ``None``.
+
+    Says so in one line on stderr (no evaluation is run again): a run at its last ``unit`` with
+    its ``metrics.json`` is finished; ``flag`` extends it.
+    """
+    if out is None or ckpt is None or ckpt["epoch"] != total:
+        return None
+    if not (Path(out) / METRICS_FILE).exists():
+        return None
+    from ph_policy import load_policy
+
+    print(
+        f"{out}: the run is finished ({total} {unit}s); nothing to do: give a larger {flag} to "
+        "extend it",
+        file=sys.stderr,
     )
-    raise RunFileError(f"{path}: corrupt checkpoint ({why}){hint}")
+    return load_policy(Path(out) / POLICY_FILE), read_json(Path(out) / METRICS_FILE)
 
 
 def check_device(device: str) -> None:
