@@ -426,3 +426,23 @@ def test_run_files_follow_the_umask_and_a_finished_run_is_not_redone(tmp_path: P
     assert "the run is finished (2 epochs); nothing to do" in captured.err
     assert (out / "metrics.json").stat().st_mtime_ns == stamp
     assert (out / "metrics.json").read_bytes() == before
+
+
+def test_compare_prints_a_side_by_side_table_with_the_references(tmp_path, monkeypatch, capsys):
+    from kuramoto_env import tasks as registry
+
+    tiny = registry.get_task("effort-v1").replace(
+        name="tiny-compare-v1", n_agents=8, max_steps=5, n_train=4, n_val=6, n_test=5
+    )
+    monkeypatch.setitem(registry.TASKS, tiny.name, tiny)
+    argv = ["compare", "--task", tiny.name, "--policies", "distributed_mlp", "gru"]
+    argv += ["--seeds", "2", "--epochs", "2", "--out", str(tmp_path), "--no-progress"]
+    assert main(argv) == 0
+    table = capsys.readouterr().out
+    assert "read on the validation split" in table and "| zero gain |" in table
+    assert "| distributed_mlp |" in table and "| gru |" in table
+    result = json.loads((tmp_path / "compare.json").read_text())
+    assert len(result["rows"]["gru"]["cost"]) == 2
+    assert result["reference"]["name"].startswith("constant gain u = ")
+    assert main(["compare", "--task", "nope-v1"]) == 2
+    assert "unknown task" in capsys.readouterr().err

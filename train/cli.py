@@ -21,6 +21,10 @@
 ``torchrun --nproc-per-node P -m train direct ...``
     Data-parallel direct training over ``P`` processes (:mod:`train.distributed`; several machines:
     ``--nnodes``, ``--rdzv-endpoint``); the same updates as one process, rank 0 writes the folder.
+``compare --task NAME [--policies ph distributed_mlp ...] [--seeds K] [--epochs E]``
+    A quick side-by-side table of policies on a registered task (:mod:`train.compare`): each
+    trained for ``K`` seeds with a small budget, read on the task's validation split beside no
+    control and the best constant gain (droop on a grid).
 ``demo``
     A small run (N = 16, Watts-Strogatz; about half a minute on 2 cores) and its figure.
 
@@ -155,6 +159,16 @@ def _pipeline_parser() -> argparse.ArgumentParser:
     ev.add_argument("--n-test", type=int, default=None, help="initial conditions (default: run's)")
     ev.add_argument("--test-seed", type=int, default=None, help="their seed (default: run's)")
     ev.add_argument("--hold-factor", type=int, default=None, help="simulate up to this many T")
+    cmp = sub.add_parser(
+        "compare", help="a quick side-by-side of policies on a registered task (minutes)"
+    )
+    cmp.add_argument("--task", required=True, help="a registered task, e.g. effort-v1")
+    cmp.add_argument("--policies", nargs="+", default=["ph", "distributed_mlp"])
+    cmp.add_argument("--seeds", type=int, default=2, help="training seeds per policy")
+    cmp.add_argument("--epochs", type=int, default=30, help="epochs per run")
+    cmp.add_argument("--preset", default=None, help="the recipe (default: grid or study)")
+    cmp.add_argument("--out", type=Path, default=None, help="also write compare.json there")
+    cmp.add_argument("--no-progress", action="store_true")
     demo = sub.add_parser("demo", help="a small training run and its figure (about 30 s)")
     demo.add_argument("--out", type=Path, default=RUNS / "demo")
     demo.add_argument("--no-progress", action="store_true")
@@ -216,6 +230,19 @@ def main(argv: list[str] | None = None) -> int:
             print(summary_line(read_json(paths[0])))
             for path in paths:
                 print(f"wrote {path}")
+        elif args.command == "compare":
+            from .compare import compare, compare_table
+
+            result = compare(
+                args.task,
+                args.policies,
+                seeds=args.seeds,
+                epochs=args.epochs,
+                preset=args.preset,
+                out=args.out,
+                progress=not args.no_progress,
+            )
+            print(compare_table(result))
         elif args.command == "demo":
             from .figures import demo
 

@@ -427,8 +427,11 @@ def from_task(task: str, base: TrainConfig | None = None, **changes: Any) -> Tra
         "val_seed": t.val_seed,
         "test_seed": t.test_seed,
     }
-    cfg = dataclasses.replace(base, env=t.env.replace(seed=base.env.seed), task=t.name, **splits)
-    return cfg.replace(**changes) if changes else cfg
+    own = {f.name for f in dataclasses.fields(base)}
+    mine = {k: v for k, v in changes.items() if k in own}
+    env_changes = {"seed": base.env.seed, **{k: v for k, v in changes.items() if k not in own}}
+    env = t.env.replace(**env_changes)
+    return dataclasses.replace(base, env=mine.pop("env", env), task=t.name, **{**splits, **mine})
 
 
 _GRID_SETTINGS: dict[str, Any] = dict(
@@ -490,10 +493,30 @@ PRESETS: dict[str, TrainConfig] = {
     ),
     "grid": from_task("grid39-trip-v1", **_GRID_SETTINGS),
 }
+PRESETS["study"] = from_task(
+    "effort-v1",
+    base=PRESETS["paper_multi"],
+    preset="study",
+    n_train=32,
+    batch_size=8,
+    epochs=150,
+    lr=1e-2,
+    lr_schedule="cosine",
+    keep_best=True,  # on the task's validation split
+    # pH only: the paper_multi recipe with L2 gain <= 1/0.05 = 20 (gains of the size these tasks
+    # need); fixed before any result, not tuned on any split
+    epsilon=0.05,
+    amplitude=1.0,
+    init_scale=0.3,
+    alpha_bound="collatz",
+    controller_step="discrete_gradient",
+    hold_factor=5,
+)
 """The named presets of the direct trainer; the comments say why each setting. Each starts from a
 task of :mod:`kuramoto_env.tasks` (``paper``, ``paper_multi``: ``paper-v0``; ``benchmark``:
 ``benchmark-v0``; ``demo``: ``demo-v0``; ``grid``: ``grid39-trip-v1``, the recipe of every grid
-task: :func:`from_task` moves it to another)."""
+task; ``study``: ``effort-v1``, the recipe of the benchmark's ``effort-v1`` and ``phase-v1``;
+:func:`from_task` moves a preset to another task)."""
 
 
 def get_preset(name: str) -> TrainConfig:

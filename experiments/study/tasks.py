@@ -125,35 +125,15 @@ class StudyTask:
         )
 
 
-_DIRECT = dict(
-    n_train=32,
-    batch_size=8,
-    epochs=150,
-    lr=1e-2,
-    lr_schedule="cosine",
-    keep_best=True,
-    epsilon=0.05,
-    amplitude=1.0,
-    init_scale=0.3,
-    alpha_bound="collatz",
-    controller_step="discrete_gradient",
-    hold_factor=5,
-)
-"""Trainer settings of the new tasks (fixed before any result; not tuned on any split): the
-``paper_multi`` recipe of the pH controller with the ``benchmark`` preset's ``epsilon = 0.05`` (L2
-gain <= 20: gains of the size the task needs), on 32 training conditions."""
-
-_PAPER_MULTI = PRESETS["paper_multi"]
-
 TASKS: dict[str, StudyTask] = {
     "effort-v1": StudyTask(
-        config=from_task("effort-v1", base=_PAPER_MULTI, preset="effort-v1", **_DIRECT),
+        config=from_task("effort-v1", base=PRESETS["study"], preset="effort-v1"),
         topologies=("watts_strogatz", "square_lattice"),
         rl=("watts_strogatz", ("ph", "distributed_mlp"), ("mappo", "ippo")),
         betas=(1e-4, 1e-3, 1e-2),
     ),
     "phase-v1": StudyTask(
-        config=from_task("phase-v1", base=_PAPER_MULTI, preset="phase-v1", **_DIRECT),
+        config=from_task("phase-v1", base=PRESETS["study"], preset="phase-v1"),
         topologies=("watts_strogatz", "square_lattice"),
     ),
     "paper-v1": StudyTask(
