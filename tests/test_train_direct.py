@@ -446,3 +446,28 @@ def test_compare_prints_a_side_by_side_table_with_the_references(tmp_path, monke
     assert result["reference"]["name"].startswith("constant gain u = ")
     assert main(["compare", "--task", "nope-v1"]) == 2
     assert "unknown task" in capsys.readouterr().err
+
+
+def test_a_run_logs_its_scalars_through_torchrl_csv(tmp_path: Path):
+    out = tmp_path / "run"
+    train(tiny_config(epochs=3, keep_best=True, n_val=3, val_every=1), out=out, progress=False)
+    loss = (out / "logs" / "scalars" / "train_loss.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in loss] == ["1", "2", "3"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert [float(v.split(",")[1]) for v in loss] == pytest.approx(metrics["losses"], rel=1e-6)
+    val = (out / "logs" / "scalars" / "validation_cost.csv").read_text().splitlines()
+    assert len(val) == 4  # epochs 0, 1, 2 and the end
+    none = tmp_path / "quiet"
+    train(tiny_config(epochs=1, logger="none"), out=none, progress=False)
+    assert not (none / "logs").exists()
+
+
+def test_a_logger_without_its_package_is_refused_before_any_work(tmp_path: Path, capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("tensorboard") is not None:
+        pytest.skip("tensorboard is installed here")
+    out = tmp_path / "run"
+    assert main(["direct", *TINY, "--logger", "tensorboard", "--out", str(out)]) == 2
+    assert "--logger tensorboard needs the tensorboard package" in capsys.readouterr().err
+    assert not out.exists()

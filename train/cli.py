@@ -194,11 +194,13 @@ def main(argv: list[str] | None = None) -> int:
             except SystemExit as done:  # --help, or a bad flag (tyro printed why)
                 return 0 if done.code is None else int(done.code)
             from .distributed import env_rank
+            from .logs import check_logger
             from .runio import check_device, check_out
 
             # under torchrun only rank 0 writes the folder: the others must not find its files
             main_rank = kind != "direct" or env_rank() == 0
             check_device(cfg.env.device)  # every check before anything is printed or written
+            check_logger(cfg.logger)
             if main_rank:
                 check_out(out, resume)
                 print(f"run folder: {out}", file=sys.stderr)

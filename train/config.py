@@ -28,6 +28,8 @@ from kuramoto_env.validation import check_fields, require_non_negative, require_
 from ph_policy.controller import AlphaBound
 from ph_policy.hamiltonians import Hamiltonian
 
+from .logs import LoggerKind
+
 __all__ = [
     "ConfigError",
     "EvalConfig",
@@ -230,6 +232,9 @@ class TrainConfig(_RunMixin, PolicyConfig, EvalConfig):
     """Write a checkpoint (atomically) every this many epochs, and at the end."""
     log_every: int = 10
     """Refresh the progress bar every this many epochs."""
+    logger: LoggerKind = "csv"
+    """Where per-epoch metrics go besides ``metrics.json``: TorchRL's ``csv`` (the run folder's
+    ``logs/``), ``tensorboard``, ``wandb`` or ``none`` (:mod:`train.logs`)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -342,6 +347,9 @@ class RLConfig(_RunMixin, PolicyConfig, EvalConfig):
     """Write a checkpoint (atomically) every this many batches, and at the end."""
     log_every: int = 1
     """Refresh the progress bar every this many batches."""
+    logger: LoggerKind = "csv"
+    """Where per-batch metrics go besides ``metrics.json`` (:mod:`train.logs`; see
+    :class:`TrainConfig`)."""
 
     def __post_init__(self) -> None:
         check_fields(self)

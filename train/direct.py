@@ -44,6 +44,7 @@ from kuramoto_env.tasks import TaskData, draw_splits
 from . import distributed, runio
 from .closed_loop import Rollout, closed_loop_rollout, is_discrete_time, trajectory_cost
 from .config import TrainConfig
+from .logs import make_logger
 from .metrics import grid_metrics
 from .runio import (
     ENV_FILE,
@@ -88,7 +89,7 @@ METRIC_FIELDS = (
 )
 """The fields ``metrics.json`` always holds (more are added, see :func:`evaluate`)."""
 
-RESUMABLE_FIELDS = ("epochs", "threads", "log_every", "checkpoint_every", "segments")
+RESUMABLE_FIELDS = ("epochs", "threads", "log_every", "checkpoint_every", "segments", "logger")
 """Settings that ``--resume`` may change: the run's length and what does not enter the arithmetic
 (``segments`` trades memory for time; the gradients agree to rounding)."""
 
@@ -298,6 +299,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         val_costs = [list(v) for v in ckpt.get("val_costs", [])]
         if start > cfg.epochs:
             raise ValueError(f"--resume: the run is at epoch {start}, past --epochs {cfg.epochs}")
+    log = make_logger(cfg.logger, out_path if main else None)
     objective = None
     if ctx is not None:  # after loading: DDP broadcasts rank 0's parameters (equal already)
         objective = distributed.wrap(
@@ -314,6 +316,8 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
             ro = rollout(cfg, data, policy, data.validation)
         cost = finite_mean(ro.cost_per_ic)
         val_costs.append([epoch, cost])
+        if log is not None:
+            log.log_scalar("validation_cost", cost, step=epoch)
         if cost < best["loss"]:  # NaN and inf are never best
             best = {"loss": cost, "epoch": epoch, "model": _snapshot(policy)}
 
@@ -381,6 +385,9 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
             if ctx is not None:  # every rank takes the same decisions below
                 epoch_loss, r_min, stop = distributed.epoch_stats(ctx, epoch_loss, r_min, stop)
             losses.append(epoch_loss)
+            if log is not None:
+                log.log_scalar("train_loss", float(epoch_loss), step=epoch + 1)
+                log.log_scalar("lr", optimizer.param_groups[0]["lr"], step=epoch + 1)
             loss = float(epoch_loss)
             if cfg.keep_best and not on_val and loss < best["loss"]:  # NaN is never best
                 best = {"loss": loss, "epoch": epoch, "model": at_start}

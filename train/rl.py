@@ -76,6 +76,7 @@ from .direct import (
     make_policy,
     rollout,
 )
+from .logs import make_logger
 from .runio import (
     METRICS_FILE,
     POLICY_FILE,
@@ -99,7 +100,7 @@ __all__ = [
     "load_config",
 ]
 
-RESUMABLE_FIELDS = ("frames", "threads", "log_every", "checkpoint_every")
+RESUMABLE_FIELDS = ("frames", "threads", "log_every", "checkpoint_every", "logger")
 """Settings that ``--resume`` may change: batch ``k`` does not depend on them (``frames`` extends
 or shortens the run)."""
 
@@ -404,6 +405,8 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
         curve["frames"].append(batch * fpb)
         curve["r_final_test_mean"].append(float(ro.r_final.mean()))
         curve["r_final_test_min"].append(float(ro.r_final.min()))
+        if log is not None:
+            log.log_scalar("curve_r_final_test_mean", curve["r_final_test_mean"][-1], step=batch)
 
     def checkpoint(batch: int) -> None:
         if out_path is None:
@@ -421,6 +424,7 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
         save_checkpoint(out_path, state)
         ph_policy.save_policy(policy, out_path / POLICY_FILE)
 
+    log = make_logger(cfg.logger, out_path)
     if start == 0 and not curve["frames"]:
         curve_point(0)
     with warnings.catch_warnings():
@@ -464,6 +468,9 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
                 history[k].append(v)
             history["train_r_final"].append(float(_r_final(env, data).mean()))
             history["scale"].append(float(_log_std(actor).exp().mean()))
+            if log is not None:
+                for k in history:
+                    log.log_scalar(k, history[k][-1], step=batch + 1)
             if (batch + 1) % cfg.eval_every == 0 or batch + 1 == total:
                 curve_point(batch + 1)
             if progress and (batch % cfg.log_every == 0 or batch + 1 == total):
