@@ -301,14 +301,14 @@ def test_resume_gives_the_same_run(tmp_path, monkeypatch):
 def test_out_folder_is_protected(tmp_path):
     out = tmp_path / "run"
     train_rl(tiny(), out=out, progress=False)
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     with pytest.raises(ValueError, match="already holds a run"):
         train_rl(tiny(), out=out, progress=False)
     with pytest.raises(ValueError, match="another configuration"):
         train_rl(tiny(lr=1e-3), out=out, resume=True, progress=False)
     with pytest.raises(ValueError, match="another configuration"):
         train_rl(tiny(n_agents=9, topology="square_lattice"), out=out, resume=True, progress=False)
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # checked before writing
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before  # unchanged
     with pytest.raises(ValueError, match="no run there"):
         train_rl(tiny(), out=tmp_path / "empty", resume=True, progress=False)
     (tmp_path / "file").write_text("x")
