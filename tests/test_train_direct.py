@@ -471,3 +471,21 @@ def test_a_logger_without_its_package_is_refused_before_any_work(tmp_path: Path,
     assert main(["direct", *TINY, "--logger", "tensorboard", "--out", str(out)]) == 2
     assert "--logger tensorboard needs the tensorboard package" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_help_is_short_plain_and_lists_every_flag_once(capsys):
+    assert main(["direct", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert len(text.splitlines()) < 100 and "``" not in text and ":func:" not in text
+    flags = [line.split()[0] for line in text.splitlines() if line.startswith("  --")]
+    assert len(flags) == len(set(flags)) and "--preset" in flags and "--grid-params" in flags
+    assert "--epochs" in flags and "--topology" in flags
+
+
+def test_dict_fields_are_json_flags(tmp_path: Path, capsys):
+    out = tmp_path / "run"
+    argv = ["direct", *TINY, "--epochs", "1", "--graph-params", '{"k": 4}', "--out", str(out)]
+    assert main(argv) == 0
+    assert json.loads((out / "config.json").read_text())["env"]["graph_params"] == {"k": 4}
+    assert main(["direct", *TINY, "--graph-params", "{oops"]) == 2
+    assert "--graph-params: not valid JSON" in capsys.readouterr().err

@@ -41,8 +41,13 @@ exits with status 130; ``--resume DIR`` continues from it.
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
+import inspect
+import json
+import re
 import sys
+import textwrap
 from pathlib import Path
 from types import ModuleType
 
@@ -80,6 +85,9 @@ def _parse_config(kind: str, argv: list[str], prog: str):
     pre.add_argument("--out", type=Path, default=None)
     pre.add_argument("--resume", type=Path, default=None)
     pre.add_argument("--no-progress", action="store_true")
+    pre.add_argument("-h", "--help", action="store_true")
+    for name in _DICT_FIELDS:
+        pre.add_argument(f"--{name.replace('_', '-')}", default=None, dest=name)
     known, rest = pre.parse_known_args(argv)
     presets = PRESETS if kind == "direct" else RL_PRESETS
     default = "paper" if kind == "direct" else "benchmark"
@@ -113,6 +121,9 @@ def _parse_config(kind: str, argv: list[str], prog: str):
         resumable=", ".join(resumable),
         tasks=", ".join(TASKS),
     )
+    if known.help:
+        print(_help(cls, base, prog, description))
+        raise SystemExit(0)
     cfg = tyro.cli(
         cls,
         default=base,
@@ -121,10 +132,82 @@ def _parse_config(kind: str, argv: list[str], prog: str):
         description=f"{(cls.__doc__ or '').splitlines()[0]}\n\n{description}",
         config=(tyro.conf.OmitArgPrefixes,),
     )
+    dicts = {name: _json_dict(name, getattr(known, name)) for name in _DICT_FIELDS}
+    dicts = {k: v for k, v in dicts.items() if v is not None}
+    if dicts:
+        cfg = cfg.replace(**dicts)
     if known.resume is not None:  # the trainer refuses changes outside ``resumable``
         return cfg, known.resume, True, not known.no_progress
     out = known.out if known.out is not None else default_out(cfg, kind)
     return cfg, out, False, not known.no_progress
+
+
+_DICT_FIELDS = ("graph_params", "comm_graph_params", "grid_params")
+"""The env's dict fields, given on the command line as JSON (``--grid-params '{"inertia_h": 4}'``)."""
+_RUN_OPTIONS = ("preset", "task")
+"""Fields set by the run options above the configuration flags (listed once, there)."""
+
+
+def _json_dict(name: str, text: str | None) -> dict | None:
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"--{name.replace('_', '-')}: not valid JSON ({err.msg})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"--{name.replace('_', '-')}: must be a JSON object, got {text!r}")
+    return value
+
+
+def _plain(text: str) -> str:
+    """A docstring's first sentence without reST markup, on one line."""
+    text = " ".join(text.split())
+    text = re.sub(r":(?:func|class|mod|meth|data|attr):`~?([^`]+)`", r"\1", text)
+    text = text.replace("``", "")
+    first = re.split(r"(?<=[a-z0-9)])\.\s(?=[A-Z])", text, maxsplit=1)[0].rstrip(".")
+    return first if len(first) <= 150 else first[:147].rstrip() + "..."
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of the dataclass ``cls`` and its bases (source order)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError):
+            continue
+        body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+        for node, after in zip(body, body[1:], strict=False):
+            if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+                if isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant):
+                    docs[node.target.id] = str(after.value.value)
+    return docs
+
+
+def _help(cls: type, base, prog: str, description: str) -> str:
+    """A short help: the run options, then one line per flag (each once, no markup)."""
+    from kuramoto_env import KuramotoConfig
+
+    lines = [f"usage: {prog} [RUN OPTIONS] [--FIELD VALUE ...]", "", _plain(cls.__doc__ or "")]
+    lines += ["", description.replace("``", ""), "", "Configuration flags (default: the preset's):"]
+    docs = {**_field_docs(KuramotoConfig), **_field_docs(cls)}
+    values = {
+        **base.env.as_dict(),
+        **{f.name: getattr(base, f.name) for f in dataclasses.fields(base)},
+    }
+    for name, doc in docs.items():
+        if name in ("env", *_RUN_OPTIONS) or name not in values:
+            continue
+        value = values[name]
+        shown = "{...}" if isinstance(value, dict) else value
+        flag = f"--{name.replace('_', '-')}"
+        if name in _DICT_FIELDS:
+            flag += " JSON"
+        lines.append(f"  {flag:<26} {_plain(doc)} [{shown}]")
+    return "\n".join(lines)
 
 
 def on_task(cfg, task: str):

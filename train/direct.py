@@ -420,6 +420,8 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         checkpoint(cfg.epochs)
     seconds += time.perf_counter() - t0
     solves = _solver_record(policy)  # the training rollouts' discrete-gradient solves
+    if progress:
+        print(f"evaluating on {cfg.n_test} held-out conditions ...", file=sys.stderr)
     metrics = evaluate(cfg, data, policy) if main else {}
     metrics.update({f"training_{k}": v for k, v in solves.items()})
     if main:
