@@ -48,6 +48,7 @@ import json
 import re
 import sys
 import textwrap
+import typing
 from pathlib import Path
 from types import ModuleType
 
@@ -198,6 +199,7 @@ def _help(cls: type, base, prog: str, description: str) -> str:
         **base.env.as_dict(),
         **{f.name: getattr(base, f.name) for f in dataclasses.fields(base)},
     }
+    hints = {**typing.get_type_hints(KuramotoConfig), **typing.get_type_hints(cls)}
     for name, doc in docs.items():
         if name in ("env", *_RUN_OPTIONS) or name not in values:
             continue
@@ -206,8 +208,21 @@ def _help(cls: type, base, prog: str, description: str) -> str:
         flag = f"--{name.replace('_', '-')}"
         if name in _DICT_FIELDS:
             flag += " JSON"
+        choices = _choices(hints.get(name))
+        if choices:
+            flag += " {" + ",".join(choices) + "}"
         lines.append(f"  {flag:<26} {_plain(doc)} [{shown}]")
     return "\n".join(lines)
+
+
+def _choices(kind) -> tuple[str, ...]:
+    """The values of a ``Literal`` annotation (of its ``Literal`` part in a union), else ``()``."""
+    if typing.get_origin(kind) is typing.Literal:
+        return tuple(str(v) for v in typing.get_args(kind))
+    for part in typing.get_args(kind) if typing.get_origin(kind) is not None else ():
+        if typing.get_origin(part) is typing.Literal:
+            return tuple(str(v) for v in typing.get_args(part))
+    return ()
 
 
 def on_task(cfg, task: str):
