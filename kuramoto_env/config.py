@@ -409,7 +409,9 @@ class KuramotoConfig:
         object.__setattr__(self, "n_agents", n)
         if self.topology != "complete":
             raise ConfigError(
-                "with a grid the coupling graph is the reduced network: leave topology at 'complete'"
+                f"with a grid the coupling graph is the grid's reduced network, but topology is "
+                f"{self.topology!r} (a preset's?): set topology='complete' (--topology complete), "
+                "or start from a grid task (task='grid39-v0'; --preset grid --task grid39-trip-v1)"
             )
         if self.cost_on == "phase":
             raise ConfigError(

@@ -489,3 +489,14 @@ def test_dict_fields_are_json_flags(tmp_path: Path, capsys):
     assert json.loads((out / "config.json").read_text())["env"]["graph_params"] == {"k": 4}
     assert main(["direct", *TINY, "--graph-params", "{oops"]) == 2
     assert "--graph-params: not valid JSON" in capsys.readouterr().err
+
+
+def test_grid_flags_parse_beside_the_json_flags(tmp_path: Path, capsys):
+    """--grid is not taken for an abbreviation of --grid-params; a preset's topology is named."""
+    argv = ["direct", "--plant", "swing", "--grid", "case9", "--cost-on", "deviation"]
+    assert main([*argv, "--epochs", "1", "--out", str(tmp_path / "x")]) == 2
+    assert "topology is 'watts_strogatz' (a preset's?)" in capsys.readouterr().err
+    out = tmp_path / "run"
+    argv += ["--topology", "complete", "--epochs", "1", "--n-test", "4", "--out", str(out)]
+    assert main([*argv, "--no-progress", "--no-fine-check"]) == 0
+    assert json.loads((out / "config.json").read_text())["env"]["grid"] == "case9"

@@ -80,7 +80,7 @@ def _parse_config(kind: str, argv: list[str], prog: str):
 
     from . import direct
 
-    pre = argparse.ArgumentParser(add_help=False)
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     pre.add_argument("--preset", default=None)
     pre.add_argument("--task", default=None)
     pre.add_argument("--out", type=Path, default=None)
