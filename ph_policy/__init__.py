@@ -17,6 +17,7 @@ from .controller import (
     communication_edges,
     communication_pattern,
     plant_gain,
+    resolve_step,
 )
 from .hamiltonians import HAMILTONIANS
 from .shared import SharedPortHamiltonianController
@@ -43,6 +44,7 @@ __all__ = [
     "l2_gain",
     "load_policy",
     "plant_gain",
+    "resolve_step",
     "save_policy",
     "theorem2_bound",
 ]

@@ -36,6 +36,8 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from .controller import resolve_step
+
 __all__ = ["GainEstimate", "io_ratio", "l2_gain", "theorem2_bound"]
 
 
@@ -110,7 +112,7 @@ def io_ratio(
     policy: nn.Module,
     y: Tensor,
     dt: float,
-    method: str = "euler",
+    method: str | None = None,
     initial_state: Tensor | None = None,
 ) -> Tensor:
     """The energy ratio ``sqrt(dt sum |u_k|^2) / sqrt(dt sum |y_k|^2)`` of given input signals.
@@ -120,7 +122,7 @@ def io_ratio(
             ``structure``, ``step``).
         y: inputs of shape ``(T, N, m)`` or a batch ``(B, T, N, m)``; none may be all zero.
         dt: sampling period ``> 0``.
-        method: the step method passed to ``policy.step``.
+        method: the step the policy runs (default: its own, :func:`ph_policy.resolve_step`).
         initial_state: the state at ``k = 0``, shape ``(N, state_dim)`` (default: zero).
 
     Returns:
@@ -130,6 +132,7 @@ def io_ratio(
         ValueError: bad ``dt``, a ``y`` of the wrong shape, non-finite or with zero energy.
     """
     dt = _positive("dt", dt)
+    method = resolve_step(policy, method)
     if not isinstance(y, Tensor) or y.dim() not in (3, 4):
         raise ValueError("y must be a tensor of shape (T, N, m) or (B, T, N, m)")
     interface: Any = policy  # the closed-loop interface, which nn.Module's type does not declare
@@ -155,7 +158,7 @@ def l2_gain(
     dt: float,
     *,
     amplitude: float = 1.0,
-    method: str = "euler",
+    method: str | None = None,
     restarts: int = 4,
     iterations: int = 60,
     lr: float = 0.1,
@@ -178,8 +181,7 @@ def l2_gain(
         horizon_steps: ``T``, the number of periods.
         dt: sampling period ``> 0``.
         amplitude: the L2 norm ``sqrt(dt sum_k |y_k|^2)`` of the input signal ``> 0``.
-        method: the step method passed to ``policy.step`` (``"euler"`` or ``"discrete_gradient"``
-            for the pH controller).
+        method: the step the policy runs (default: its own, :func:`ph_policy.resolve_step`).
         restarts: number of random starts ``>= 1``.
         iterations: Adam steps per restart ``>= 0``.
         lr: Adam's learning rate ``> 0``, in units of the root-mean-square entry of the
@@ -196,6 +198,7 @@ def l2_gain(
     """
     horizon_steps = _count("horizon_steps", horizon_steps, 1)
     dt = _positive("dt", dt)
+    method = resolve_step(policy, method)
     amplitude = _positive("amplitude", amplitude)
     restarts = _count("restarts", restarts, 1)
     iterations = _count("iterations", iterations, 0)

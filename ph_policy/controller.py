@@ -35,6 +35,7 @@ for ``j`` with ``i in N_c(j)`` (= ``N_c(i)``, the graph is undirected). The forw
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
@@ -51,6 +52,7 @@ __all__ = [
     "PHStructure",
     "STEP_METHODS",
     "StepMethod",
+    "resolve_step",
     "ALPHA_BOUNDS",
     "AlphaBound",
     "plant_gain",
@@ -61,9 +63,36 @@ __all__ = [
     "graph_record",
 ]
 
-StepMethod = Literal["euler", "discrete_gradient"]
+StepMethod = Literal["euler", "rk4", "discrete_gradient"]
 """The controller's own steps over one sampling period (:meth:`PortHamiltonianController.step`)."""
 STEP_METHODS: tuple[str, ...] = get_args(StepMethod)
+
+
+def resolve_step(policy, method: str | None = None) -> str:
+    """The step a consumer runs ``policy`` with: ``method`` when given, else the policy's own.
+
+    A pH controller carries its step (:attr:`PortHamiltonianController.step_method`, saved with
+    it); a consumer told to run another one warns once per call site, naming both. Policies without
+    an own step (the baselines, whose ``step`` has no method to choose) resolve to ``method`` or
+    ``"euler"``.
+
+    Raises:
+        ValueError: ``method`` is not one of :data:`STEP_METHODS`.
+    """
+    own = getattr(policy, "step_method", None)
+    if method is None:
+        return own if own is not None else "euler"
+    if method not in STEP_METHODS:
+        raise ValueError(f"unknown step method {method!r}; choose one of {STEP_METHODS}")
+    if own is not None and method != own:
+        warnings.warn(
+            f"{type(policy).__name__} was built with the {own!r} step; running it with "
+            f"{method!r} as told",
+            stacklevel=3,
+        )
+    return method
+
+
 AlphaBound = Literal["collatz", "schur", "exact"]
 """Bounds of ``lambda_max(G G^T)`` in ``alpha`` (:meth:`PortHamiltonianController.lambda_max_bound`)."""
 ALPHA_BOUNDS: tuple[str, ...] = get_args(AlphaBound)
@@ -232,6 +261,10 @@ class PortHamiltonianController(nn.Module):
             Schur test applied to the matrix of block norms, which dominates ``|G|_2``) or
             ``"exact"`` (dense ``eigvalsh`` of ``G^T G``; small graphs only).
         collatz_iters: power iterations ``k`` of the ``"collatz"`` bound.
+        step_method: the controller's own sampled-data step (:meth:`step`), saved with the policy
+            and used by every consumer that is not told otherwise: ``"discrete_gradient"`` (default,
+            the step Theorem 2's inequality holds for at every ``dt``), ``"euler"`` (what the paper
+            trained with; not covered for large ``dt``) or ``"rk4"``.
         init_scale: standard deviation of the initial entries of ``G`` and ``A``.
         seed: seed of the parameter initialisation (own generator; global RNG untouched).
         device, dtype: where the parameters live.
@@ -257,6 +290,7 @@ class PortHamiltonianController(nn.Module):
         device=None,
         dtype=torch.float32,
         collatz_iters: int = 8,
+        step_method: StepMethod = "discrete_gradient",
     ):
         super().__init__()
         if not isinstance(epsilon, (int, float)) or not np.isfinite(epsilon) or epsilon <= 0:
@@ -270,7 +304,10 @@ class PortHamiltonianController(nn.Module):
             raise ValueError(f"unknown alpha_bound {alpha_bound!r}; choose one of {ALPHA_BOUNDS}")
         if not isinstance(collatz_iters, int) or collatz_iters < 0:
             raise ValueError(f"collatz_iters must be an integer >= 0, got {collatz_iters!r}")
+        if step_method not in STEP_METHODS:
+            raise ValueError(f"unknown step_method {step_method!r}; choose one of {STEP_METHODS}")
         self.collatz_iters = collatz_iters
+        self.step_method: StepMethod = step_method
         n_agents, row, col = communication_edges(adjacency)
         self._graph_edges = (n_agents, row, col)  # the record is built on demand (O(|E|))
         self._init_kwargs: dict[str, Any] = {
@@ -285,6 +322,7 @@ class PortHamiltonianController(nn.Module):
             "seed": int(seed),
             "dtype": dtype_name(dtype),
             "collatz_iters": collatz_iters,
+            "step_method": step_method,
         }
         if decentralised:
             row = col = np.arange(n_agents)
@@ -479,7 +517,7 @@ class PortHamiltonianController(nn.Module):
         xi: Tensor,
         y: Tensor,
         dt: float,
-        method: str = "euler",
+        method: str | None = None,
         structure: PHStructure | None = None,
         tol: float | None = None,
         max_iter: int = 50,
@@ -487,7 +525,8 @@ class PortHamiltonianController(nn.Module):
     ) -> tuple[Tensor, Tensor]:
         r"""Advance one sampling period ``dt`` with ``y`` held constant: returns ``(xi_next, u)``.
 
-        Methods (see ``docs/ph_policy.md``):
+        Methods (see ``docs/ph_policy.md``); ``method=None`` runs the controller's own
+        :attr:`step_method`:
 
         * ``"euler"`` (what the paper trained with): ``u_k = G^T dH(xi_k)``,
           ``xi_{k+1} = xi_k + dt * xi_dot(xi_k, y_k)``. Dissipativity is *not* preserved for large
@@ -500,12 +539,15 @@ class PortHamiltonianController(nn.Module):
           parameter value, up to the solver residual. See :func:`ph_policy.discrete.discrete_gradient_step`
           for the derivation, the solver and its gradient. The solver's report (residual, iterations,
           convergence) is stored in :attr:`step_info` after each call.
+        * ``"rk4"``: classical Runge-Kutta on :meth:`dynamics` over the period with ``y`` held,
+          ``u_k`` from ``xi_k`` (as ``"euler"``, not covered by the theorem for large ``dt``).
 
         Args:
             xi: ``(*B, N, n)`` controller state ``xi_k``.
             y: ``(*B, N, m)`` plant outputs ``y_k``, held over the step.
             dt: sampling period ``> 0``.
-            method: ``"euler"`` or ``"discrete_gradient"``.
+            method: ``"euler"``, ``"rk4"`` or ``"discrete_gradient"``; ``None`` (default): the
+                controller's own :attr:`step_method`.
             structure: the output of :meth:`structure`, reused across the steps of one rollout.
             tol: residual tolerance of the implicit solve (default ``1e-10`` in float64, ``1e-5`` in
                 float32); ignored by ``"euler"``.
@@ -519,6 +561,8 @@ class PortHamiltonianController(nn.Module):
             or not np.isfinite(float(dt))
         ):
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
+        if method is None:
+            method = self.step_method
         if method == "euler":
             kind = fused_kind(self)
             if kind is not None:
@@ -544,6 +588,13 @@ class PortHamiltonianController(nn.Module):
                 )
             xi_dot, u = self.dynamics(xi, y, structure)
             return xi + dt * xi_dot, u
+        if method == "rk4":
+            s = self.structure() if structure is None else structure
+            d1, u = self.dynamics(xi, y, s)
+            d2, _ = self.dynamics(xi + (dt / 2) * d1, y, s)
+            d3, _ = self.dynamics(xi + (dt / 2) * d2, y, s)
+            d4, _ = self.dynamics(xi + dt * d3, y, s)
+            return xi + (dt / 6) * (d1 + 2 * d2 + 2 * d3 + d4), u
         if method == "discrete_gradient":
             from .discrete import discrete_gradient_step
 

@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .controller import PortHamiltonianController
+from .controller import PortHamiltonianController, StepMethod
 from .hamiltonians import _AffineHamiltonian, make_hamiltonian
 
 __all__ = ["SharedPortHamiltonianController"]
@@ -74,7 +74,7 @@ class SharedPortHamiltonianController(PortHamiltonianController):
     Args:
         adjacency: communication graph (``N x N`` array or networkx graph) with at least one link.
         state_dim, input_dim, epsilon, hamiltonian, hamiltonian_kwargs, alpha_bound,
-            collatz_iters, init_scale, seed, device, dtype: as for
+            collatz_iters, init_scale, seed, device, dtype, step_method: as for
             :class:`PortHamiltonianController` (there is no ``decentralised``: ``G_nb`` needs the
             links).
 
@@ -99,6 +99,7 @@ class SharedPortHamiltonianController(PortHamiltonianController):
         device=None,
         dtype=torch.float32,
         collatz_iters: int = 8,
+        step_method: StepMethod = "discrete_gradient",
     ):
         super().__init__(
             adjacency,
@@ -114,6 +115,7 @@ class SharedPortHamiltonianController(PortHamiltonianController):
             device=device,
             dtype=dtype,
             collatz_iters=collatz_iters,
+            step_method=step_method,
         )
         del self._init_kwargs["decentralised"]  # constructor_args() matches this signature
 

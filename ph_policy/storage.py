@@ -10,6 +10,9 @@ the dtype and activation as names; everything needed to rebuild the same archite
 ``state_dict`` its tensors, moved to the CPU. :func:`load_policy` reads it with
 ``torch.load(..., weights_only=True)`` (no arbitrary object is ever unpickled), rebuilds the class
 from ``kwargs`` and loads the ``state_dict`` strictly, so the loaded policy gives the same outputs.
+A pH controller's ``kwargs`` hold its own step (``step_method``), so it loads with the step it was
+built and trained with; a file written before the step was stored loads with ``"euler"``, the step
+such files were run with.
 
 Writes are atomic: a temporary file in the target's folder, flushed and fsynced, then renamed over
 the target (``os.replace``), so an interrupted save leaves the old file or the new one, never a
@@ -186,6 +189,9 @@ def load_policy(path: str | os.PathLike, map_location=None) -> nn.Module:
     kwargs, state = payload.get("kwargs"), payload.get("state_dict")
     if not isinstance(kwargs, dict) or not isinstance(state, dict):
         raise PolicyFileError(f"{path}: malformed policy file (kwargs or state_dict missing)")
+    if issubclass(cls, PortHamiltonianController) and "step_method" not in kwargs:
+        # files written before the controller carried its step ran with the Euler step
+        kwargs = {**kwargs, "step_method": "euler"}
     try:
         policy = cls(**_rebuild_args(kwargs))
     except (TypeError, ValueError, KeyError) as err:

@@ -64,6 +64,8 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.modules import recurrent_mode as _torchrl_recurrent_mode
 
+from .controller import resolve_step
+
 __all__ = ["PHPolicy", "LearnedScale", "make_probabilistic_actor"]
 
 NestedKey = str | tuple[str, ...]
@@ -76,8 +78,8 @@ class PHPolicy(TensorDictModuleBase):
         policy: the controller or baseline (``n_agents``, ``input_dim``, ``state_dim``,
             ``initial_state``, ``structure``, ``step``).
         dt: the env's sampling period (one ``step`` of the policy per env step).
-        method: the policy's step method (``"euler"`` or ``"discrete_gradient"`` for the pH
-            controller).
+        method: the step the policy runs; ``None`` (default): its own (a pH controller's
+            ``step_method``, saved with it). Another one is run as told, with a warning.
         observation_key: where the agents' observations are read.
         y_index: first feature of the observation used as ``y_i`` (``input_dim`` features taken).
         y_fn: alternatively, a callable ``obs (*B, N, obs_dim) -> y (*B, N, m)``.
@@ -100,7 +102,7 @@ class PHPolicy(TensorDictModuleBase):
         self,
         policy: nn.Module,
         dt: float,
-        method: str = "euler",
+        method: str | None = None,
         observation_key: NestedKey = ("agents", "observation"),
         y_index: int = 0,
         y_fn: Callable[[Tensor], Tensor] | None = None,
@@ -120,7 +122,7 @@ class PHPolicy(TensorDictModuleBase):
         # structure, step), which nn.Module's type does not declare
         self.policy: Any = policy
         self.dt = float(dt)
-        self.method = method
+        self.method = resolve_step(policy, method)
         self._structure_cache = None  # (tensors, their stamps, structure): _frozen_structure
         self.observation_key = observation_key
         self.y_index = y_index

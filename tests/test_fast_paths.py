@@ -143,7 +143,12 @@ def test_fused_rollout_matches_generic_rollout(hamiltonian, kwargs):
     g = _graph()
     edges = edge_list(g, dtype=F64)
     c = PortHamiltonianController(
-        g, hamiltonian=hamiltonian, hamiltonian_kwargs=kwargs, seed=7, dtype=F64
+        g,
+        hamiltonian=hamiltonian,
+        hamiltonian_kwargs=kwargs,
+        seed=7,
+        dtype=F64,
+        step_method="euler",
     )
     assert can_fuse(c, "second_order", "euler", "euler", 0.4)
     assert not can_fuse(c, "second_order", "rk4", "euler", 0.4)
@@ -180,7 +185,9 @@ def test_fused_rollout_without_gradients_keeps_no_per_step_terms(monkeypatch):
 
     g = _graph()
     edges = edge_list(g, dtype=F64)
-    c = PortHamiltonianController(g, hamiltonian_kwargs={"bias": True}, seed=7, dtype=F64)
+    c = PortHamiltonianController(
+        g, hamiltonian_kwargs={"bias": True}, seed=7, dtype=F64, step_method="euler"
+    )
     theta0 = 0.3 * torch.randn(4, 10, generator=torch.Generator().manual_seed(3), dtype=F64)
     kept = []
     real_forward = fused_rollout._Rollout.forward

@@ -109,7 +109,7 @@ def test_config_checks():
         "has 10 generator buses": dict(
             plant="swing", grid="case39", cost_on="deviation", n_agents=9
         ),
-        "leave topology": dict(
+        "set topology='complete'": dict(
             plant="swing", grid="case39", cost_on="deviation", topology="erdos_renyi"
         ),
         "cost_on='deviation'": dict(plant="swing", grid="case39"),

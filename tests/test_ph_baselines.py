@@ -54,8 +54,10 @@ def test_interface_shapes(kind, batch):
     else:
         sd, u2 = pol.dynamics(s, y)
         assert sd.shape == s.shape
-        # the sampled-data step outputs the continuous-time output at the start of the step
-        torch.testing.assert_close(u2, u)
+        # the explicit steps output the continuous-time output at the start of the step (the
+        # pH controller's own step, the discrete gradient, outputs G^T gbar(xi_k, xi_{k+1}))
+        for method in ("euler", "rk4"):
+            torch.testing.assert_close(u2, pol.step(s, y, 0.1, method=method)[1])
 
 
 @pytest.mark.parametrize("kind", KINDS[1:])

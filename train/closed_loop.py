@@ -59,7 +59,7 @@ from kuramoto_env import Plant
 from kuramoto_env.choices import COST_SIGNALS
 from kuramoto_env.graphs import EdgeList
 from kuramoto_env.physics import disagreement, edge_sin2, order_parameter, second_order_rhs
-from ph_policy import DistributedGRU, PortHamiltonianController, plant_gain
+from ph_policy import DistributedGRU, PortHamiltonianController, plant_gain, resolve_step
 
 from .loop_adjoint import (
     NotConverged,
@@ -127,24 +127,18 @@ def policy_step(
     state: Tensor,
     y: Tensor,
     dt: float,
-    method: str = "euler",
+    method: str | None = None,
     structure=None,
 ) -> tuple[Tensor, Tensor]:
     """One sampling period of a policy: ``(next_state, u_k)`` with ``u_k`` at the start of the step.
 
     ``method`` is passed to the policy's own ``step`` (the common closed-loop interface of
-    :mod:`ph_policy`: ``"euler"``, or ``"discrete_gradient"`` for the pH controller), except
-    ``"rk4"``, which integrates a continuous-time policy's ``dynamics`` over the period with ``y``
-    held (classical Runge-Kutta; ``u_k`` from the state at the start of the period).
+    :mod:`ph_policy`); ``None`` runs the policy's own step (a pH controller's ``step_method``:
+    ``"euler"``, ``"rk4"`` or ``"discrete_gradient"``). The baselines have one step whatever the
+    name.
     """
-    interface: Any = policy  # step and dynamics, which nn.Module's type does not declare
-    if method != "rk4" or is_discrete_time(policy):
-        return interface.step(state, y, dt, method=method, structure=structure)
-    d1, u = interface.dynamics(state, y, structure)
-    d2, _ = interface.dynamics(state + (dt / 2) * d1, y, structure)
-    d3, _ = interface.dynamics(state + (dt / 2) * d2, y, structure)
-    d4, _ = interface.dynamics(state + dt * d3, y, structure)
-    return state + (dt / 6) * (d1 + 2 * d2 + 2 * d3 + d4), u
+    interface: Any = policy  # step, which nn.Module's type does not declare
+    return interface.step(state, y, dt, method=method, structure=structure)
 
 
 def _structure(policy: Any):
@@ -239,7 +233,7 @@ def closed_loop_rollout(
     dt: float,
     n_steps: int,
     *,
-    controller_step: str = "euler",
+    controller_step: str | None = None,
     w: Tensor | None = None,
     noise: Tensor | None = None,
     substeps: int = 1,
@@ -260,8 +254,9 @@ def closed_loop_rollout(
         x0: initial frequencies ``(*B, N)`` (for the first-order plant: ``theta'`` before control).
         dt: sampling period ``> 0``.
         n_steps: periods (``T = n_steps dt``).
-        controller_step: the policy's step within a period (:func:`policy_step`: ``"euler"``,
-            ``"rk4"`` or ``"discrete_gradient"``).
+        controller_step: the policy's step within a period (``"euler"``, ``"rk4"`` or
+            ``"discrete_gradient"``); ``None`` (default): the policy's own
+            (:func:`ph_policy.resolve_step`, which warns when told another one).
         w: a disturbance added to the plant's input: ``(*B, N)`` held over every period, or
             ``(n_steps, *B, N)``, ``w[k]`` held over period ``k``.
         noise: measurement noise ``(n_steps, *B, N)``: the policy sees ``y_k = x_k + noise[k]``.
@@ -287,6 +282,7 @@ def closed_loop_rollout(
         raise ValueError(f"unknown cost_on {cost_on!r}; choose one of {COST_SIGNALS}")
     if gradient not in GRADIENTS:
         raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
+    controller_step = resolve_step(policy, controller_step)
     w_seq = _per_step(w, "w", n_steps, theta0)
     if noise is not None and _per_step(noise, "noise", n_steps, theta0) is None:
         raise ValueError(f"noise must have shape (n_steps, *B, N), got {tuple(noise.shape)}")
@@ -557,7 +553,8 @@ class LoopSystem(nn.Module):
         plant: the plant.
         rest: ``(theta*, x*)`` of shape ``(N,)`` each, the state :meth:`initial_state` starts
             the plant from (an operating point).
-        controller_step: the policy's step (:func:`policy_step`).
+        controller_step: the policy's step; ``None`` (default): its own
+            (:func:`ph_policy.resolve_step`).
         output: ``z = output(theta, x)``, ``(*B, N)``.
         substeps: the plant's steps per period.
     """
@@ -570,13 +567,14 @@ class LoopSystem(nn.Module):
         policy: nn.Module,
         plant: Plant,
         rest: tuple[Tensor, Tensor],
-        controller_step: str = "euler",
+        controller_step: str | None = None,
         output: Callable[[Tensor, Tensor], Tensor] | None = None,
         substeps: int = 1,
     ):
         super().__init__()
         self.policy, self.plant, self.rest = policy, plant, rest
-        self.controller_step, self.output, self.substeps = controller_step, output, substeps
+        self.controller_step = resolve_step(policy, controller_step)
+        self.output, self.substeps = output, substeps
         self.n_agents = plant.n_agents
         self.state_dim = 2 + self.policy.state_dim
 

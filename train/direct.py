@@ -137,6 +137,7 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
             hamiltonian_kwargs=_hamiltonian_kwargs(cfg),
             alpha_bound=cfg.alpha_bound,
             init_scale=cfg.init_scale,
+            step_method=cfg.controller_step,
             **kw,
         )
     if cfg.policy == "centralised_mlp":
@@ -591,8 +592,16 @@ def summary_line(metrics: dict) -> str:
         f"held-out cost J = {metrics['test_cost']:.4g} (zero gain {metrics['zero_gain_test_cost']:.4g}, "
         f"{metrics['reference']}: {metrics['reference_test_cost']:.4g}); "
         f"r(T) = {metrics['r_final_test_mean']:.4f} (zero gain {metrics['zero_gain_r_test_mean']:.4f}, "
-        f"{metrics['reference']}: {metrics['reference_r_test_mean']:.4f})"
+        f"{metrics['reference']}: {metrics['reference_r_test_mean']:.4f})" + _step_note(metrics)
     )
+
+
+def _step_note(metrics: dict) -> str:
+    step = metrics.get("controller_step")
+    if not step:
+        return ""
+    covered = "covered by" if metrics.get("certified") else "not covered by"
+    return f"; {step} controller step, {covered} the L2-gain theorem"
 
 
 @torch.no_grad()
@@ -602,10 +611,19 @@ def diagnostics(cfg: TrainConfig, policy: nn.Module, u: Tensor) -> dict:
     ``u_sign_flip_rate``: the fraction of steps at which a node's gain changes sign (about 1 for a
     period-2 oscillation). For the pH controller, ``euler_stiffness = dt alpha max_i c_i |K_i|_2^2``
     (``c_i`` the Hamiltonian's amplitude, 1 without one; forward Euler on the damped part is stable
-    only below about 2) and ``bias_max_abs = max |b|``.
+    only below about 2) and ``bias_max_abs = max |b|``. ``controller_step``: the step the pH
+    controller ran (``None`` for the baselines); ``certified``: whether Theorem 2's inequality
+    covers the controller as run (a pH controller with the ``discrete_gradient`` step).
     """
     flips = (u[1:] * u[:-1] < 0).double().mean() if u.shape[0] > 1 else torch.tensor(math.nan)
-    out = {"u_sign_flip_rate": float(flips), "euler_stiffness": math.nan, "bias_max_abs": math.nan}
+    out: dict[str, Any] = {
+        "u_sign_flip_rate": float(flips),
+        "euler_stiffness": math.nan,
+        "bias_max_abs": math.nan,
+    }
+    own = getattr(policy, "step_method", None)  # a pH controller's own step (saved with it)
+    out["controller_step"] = None if own is None else cfg.controller_step
+    out["certified"] = own is not None and cfg.controller_step == "discrete_gradient"
     if hasattr(policy, "alpha") and hasattr(getattr(policy, "H", None), "K"):
         ph: Any = policy  # the pH controller: alpha() and H, beyond nn.Module's type
         k2 = torch.linalg.matrix_norm(ph.H.K, ord=2) ** 2
@@ -629,12 +647,11 @@ def _fine_step_check(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dic
     The controller was trained in a sampled-data loop with step ``dt``; a controller that works
     only because of its discretisation (e.g. a period-2 oscillation of the forward-Euler step that
     the Euler plant turns into a contraction) loses its performance when the same parameters run
-    at ``dt / 10`` (forward Euler for the plant and the controller, the first ``FINE_ICS``
-    held-out conditions). The GRU is discrete-time: it is not checked (NaN).
+    at ``dt / 10`` (forward Euler for the first-order and second-order plants, the controller's own
+    step, the first ``FINE_ICS`` held-out conditions). The GRU is discrete-time: it is not checked (NaN).
     """
     if is_discrete_time(policy) or not cfg.fine_check:
         return {"r_final_test_mean_fine": math.nan, "r_hold_test_mean_fine": math.nan}
-    step = "euler" if cfg.controller_step == "rk4" else cfg.controller_step
     # the swing plant keeps its integrator: forward Euler amplifies its lightly damped modes unless
     # dt is about 2 ms (docs/grids.md)
     integrator = cfg.env.integrator if cfg.env.plant == "swing" else "euler"
@@ -642,7 +659,6 @@ def _fine_step_check(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dic
         dt=cfg.env.dt / FINE_FACTOR,
         max_steps=cfg.n_steps * FINE_FACTOR,
         integrator=integrator,
-        controller_step=step,
     )
     n = cfg.n_steps * FINE_FACTOR
     cond = data.test.head(FINE_ICS)

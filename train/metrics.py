@@ -83,7 +83,7 @@ def storage(data: TaskData, policy: nn.Module, state: Tensor) -> Tensor:
     return s
 
 
-def grid_loop(data: TaskData, policy: nn.Module, controller_step: str = "euler") -> LoopSystem:
+def grid_loop(data: TaskData, policy: nn.Module, controller_step: str | None = None) -> LoopSystem:
     """The closed loop as a system ``w -> y = theta'`` from the operating point ``(theta*, 0)``."""
     theta_star = data.problem.theta_star
     assert theta_star is not None  # a grid's problem has its operating point
@@ -97,7 +97,7 @@ def swing_gain(
     policy: nn.Module,
     dt: float,
     n_steps: int,
-    controller_step: str = "euler",
+    controller_step: str | None = None,
     amplitude: float = 1.0,
     restarts: int = 3,
     iterations: int = 30,

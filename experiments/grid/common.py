@@ -149,7 +149,7 @@ class GridStudy:
         policy: nn.Module,
         cond: Conditions,
         n_steps: int | None = None,
-        controller_step: str = "euler",
+        controller_step: str | None = None,
         record: bool = False,
         dt: float | None = None,
         disturbed: bool = True,
@@ -177,13 +177,13 @@ class GridStudy:
         policy: nn.Module,
         cond: Conditions,
         n_steps: int | None = None,
-        controller_step: str = "euler",
+        controller_step: str | None = None,
     ) -> dict[str, Tensor]:
         """:func:`train.metrics.grid_metrics` of every condition."""
         ro = self.rollout(policy, cond, n_steps, controller_step, record=True)
         return grid_metrics(ro, self.inertia, self.dt)
 
-    def mean_metrics(self, policy: nn.Module, cond: Conditions, controller_step: str = "euler"):
+    def mean_metrics(self, policy: nn.Module, cond: Conditions, controller_step: str | None = None):
         """The means over the conditions of :meth:`metrics`."""
         return {
             k: float(v.mean()) for k, v in self.metrics(policy, cond, None, controller_step).items()
@@ -267,7 +267,9 @@ class GridStudy:
         return train_rl(self.rl_config(name, seed, frames, algo, **ppo), progress=False)
 
     # ------------------------------------------------------------------ the guarantee
-    def gain(self, policy: nn.Module, controller_step: str = "euler", n_steps=None, dt=None, **kw):
+    def gain(
+        self, policy: nn.Module, controller_step: str | None = None, n_steps=None, dt=None, **kw
+    ):
         """:func:`train.metrics.swing_gain` of the loop (the task's ``dt`` and horizon by default)."""
         dt = self.dt if dt is None else dt
         n = self.n_steps if n_steps is None else n_steps
@@ -279,7 +281,7 @@ class GridStudy:
         policy: nn.Module,
         cond: Conditions,
         n_steps: int,
-        controller_step: str = "euler",
+        controller_step: str | None = None,
         disturbed: bool = True,
         dt: float | None = None,
     ) -> dict[str, Tensor]:
