@@ -500,3 +500,14 @@ def test_grid_flags_parse_beside_the_json_flags(tmp_path: Path, capsys):
     argv += ["--topology", "complete", "--epochs", "1", "--n-test", "4", "--out", str(out)]
     assert main([*argv, "--no-progress", "--no-fine-check"]) == 0
     assert json.loads((out / "config.json").read_text())["env"]["grid"] == "case9"
+
+
+@pytest.mark.parametrize("command", ["eval", "compare", "demo"])
+def test_every_command_has_a_short_plain_help_and_refuses_bad_flags(command, capsys):
+    assert main([command, "--help"]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"usage: ph-train {command}") and "``" not in text
+    assert "--progress, --no-progress" in text and len(text.splitlines()) < 20
+    assert main([command, "--seeds", "two"]) == 2  # not a flag of eval and demo, not an int
+    assert main(["nope"]) == 2
+    assert "invalid choice: 'nope'" in capsys.readouterr().err

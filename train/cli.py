@@ -15,6 +15,9 @@
 ``rl [--preset NAME] [--out DIR] [FLAGS]`` / ``rl --resume DIR [--frames N]``
     The same for multi-agent PPO through TorchRL (:class:`~train.config.RLConfig`: ``--algo
     mappo|ippo``, ``--frames``, ...).
+``eval --run DIR``, ``compare ...``, ``demo``: each command's flags are a dataclass
+    (:class:`EvalCommand`, :class:`CompareCommand`, :class:`DemoCommand`) read by tyro, as the
+    trainers' configurations are.
 ``eval --run DIR``
     Re-simulate a saved run (direct or RL) on chosen initial conditions (``--n-test``,
     ``--test-seed``, ``--hold-factor``); writes ``eval.json`` and ``eval.png`` (``--out``).
@@ -243,34 +246,101 @@ def on_task(cfg, task: str):
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class EvalCommand:
+    """Re-simulate a saved run (direct or RL): eval.json and eval.png."""
+
+    run: Path
+    """the run folder"""
+    out: Path | None = None
+    """output folder (default: the run's)"""
+    n_test: int | None = None
+    """held-out initial conditions (default: the run's)"""
+    test_seed: int | None = None
+    """their seed (default: the run's)"""
+    hold_factor: int | None = None
+    """simulate up to this many horizons T"""
+    progress: bool = True
+    """say what is evaluated (--no-progress: quiet)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class CompareCommand:
+    """A quick side-by-side of policies on a registered task (minutes)."""
+
+    task: str
+    """a registered task, e.g. effort-v1"""
+    policies: tuple[str, ...] = ("ph", "distributed_mlp")
+    """the policies to train"""
+    seeds: int = 2
+    """training seeds per policy"""
+    epochs: int = 30
+    """epochs per run"""
+    preset: str | None = None
+    """the recipe (default: grid on a grid task, else study)"""
+    out: Path | None = None
+    """also write compare.json there"""
+    progress: bool = True
+    """show the progress bars"""
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoCommand:
+    """A small training run and its figure (about 30 s)."""
+
+    out: Path = RUNS / "demo"
+    """the run folder (resumed if it holds an interrupted demo)"""
+    progress: bool = True
+    """show the progress bar"""
+
+
+_COMMANDS: dict[str, type] = {"eval": EvalCommand, "compare": CompareCommand, "demo": DemoCommand}
+
+
 def _pipeline_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ph-train", description=__doc__.split("\n\n")[0])
+    """The top-level usage: one line per command (each command parses its own flags)."""
+    parser = argparse.ArgumentParser(
+        prog="ph-train",
+        description="Train, evaluate and compare policies; COMMAND --help lists a command's flags.",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     for name, what in (
         ("direct", "direct differentiable training of one policy (see direct --help)"),
         ("rl", "multi-agent PPO (MAPPO / IPPO) through TorchRL (see rl --help)"),
+        *((name, _plain(cls.__doc__ or "")) for name, cls in _COMMANDS.items()),
     ):
         sub.add_parser(name, help=what, add_help=False)
-    ev = sub.add_parser("eval", help="re-simulate a saved run: eval.json and eval.png")
-    ev.add_argument("--run", type=Path, required=True, help="the run folder")
-    ev.add_argument("--out", type=Path, default=None, help="output folder (default: the run's)")
-    ev.add_argument("--n-test", type=int, default=None, help="initial conditions (default: run's)")
-    ev.add_argument("--test-seed", type=int, default=None, help="their seed (default: run's)")
-    ev.add_argument("--hold-factor", type=int, default=None, help="simulate up to this many T")
-    cmp = sub.add_parser(
-        "compare", help="a quick side-by-side of policies on a registered task (minutes)"
-    )
-    cmp.add_argument("--task", required=True, help="a registered task, e.g. effort-v1")
-    cmp.add_argument("--policies", nargs="+", default=["ph", "distributed_mlp"])
-    cmp.add_argument("--seeds", type=int, default=2, help="training seeds per policy")
-    cmp.add_argument("--epochs", type=int, default=30, help="epochs per run")
-    cmp.add_argument("--preset", default=None, help="the recipe (default: grid or study)")
-    cmp.add_argument("--out", type=Path, default=None, help="also write compare.json there")
-    cmp.add_argument("--no-progress", action="store_true")
-    demo = sub.add_parser("demo", help="a small training run and its figure (about 30 s)")
-    demo.add_argument("--out", type=Path, default=RUNS / "demo")
-    demo.add_argument("--no-progress", action="store_true")
     return parser
+
+
+def _command_help(cls: type, prog: str) -> str:
+    """A command's short help: one line per flag with its default (no markup)."""
+    lines = [f"usage: {prog} [--FLAG VALUE ...]", "", _plain(cls.__doc__ or ""), "", "Flags:"]
+    docs = _field_docs(cls)
+    for field in dataclasses.fields(cls):
+        default = field.default
+        if default is dataclasses.MISSING:
+            shown = "required"
+        elif isinstance(default, tuple):
+            shown = " ".join(map(str, default))
+        else:
+            shown = str(default)
+        flag = f"--{field.name.replace('_', '-')}"
+        if field.type in (bool, "bool"):
+            flag = f"--{field.name}, --no-{field.name}"
+        lines.append(f"  {flag:<26} {_plain(docs.get(field.name, ''))} [{shown}]")
+    return "\n".join(lines)
+
+
+def _parse_command(name: str, argv: list[str]):
+    """The flags of ``eval``, ``compare`` or ``demo`` as their dataclass (tyro)."""
+    import tyro
+
+    cls, prog = _COMMANDS[name], f"ph-train {name}"
+    if "-h" in argv or "--help" in argv:
+        print(_command_help(cls, prog))
+        raise SystemExit(0)
+    return tyro.cli(cls, args=argv, prog=prog, description=_plain(cls.__doc__ or ""))
 
 
 def _print_summary(metrics: dict, out: Path) -> None:
@@ -313,13 +383,23 @@ def main(argv: list[str] | None = None) -> int:
             if main_rank:
                 _print_summary(metrics, out)
             return 0
-        args = _pipeline_parser().parse_args(argv)
-        if args.command == "eval":
+        if not argv or argv[0] not in _COMMANDS:
+            try:  # the usage (--help), or the error of a missing or unknown command
+                _pipeline_parser().parse_args(argv)
+            except SystemExit as done:
+                return 0 if done.code is None else int(done.code)
+            return 2
+        try:
+            args = _parse_command(argv[0], argv[1:])
+        except SystemExit as done:  # --help, or a bad flag (tyro printed why)
+            return 0 if done.code is None else int(done.code)
+        if isinstance(args, EvalCommand):
             from .direct import summary_line
             from .evaluation import evaluate_run, run_status
             from .runio import read_json
 
-            print(f"evaluating {run_status(args.run)}", file=sys.stderr)
+            if args.progress:
+                print(f"evaluating {run_status(args.run)}", file=sys.stderr)
             paths = evaluate_run(
                 args.run,
                 out=args.out,
@@ -330,23 +410,23 @@ def main(argv: list[str] | None = None) -> int:
             print(summary_line(read_json(paths[0])))
             for path in paths:
                 print(f"wrote {path}")
-        elif args.command == "compare":
+        elif isinstance(args, CompareCommand):
             from .compare import compare, compare_table
 
             result = compare(
                 args.task,
-                args.policies,
+                list(args.policies),
                 seeds=args.seeds,
                 epochs=args.epochs,
                 preset=args.preset,
                 out=args.out,
-                progress=not args.no_progress,
+                progress=args.progress,
             )
             print(compare_table(result))
-        elif args.command == "demo":
+        elif isinstance(args, DemoCommand):
             from .figures import demo
 
-            print(f"wrote {demo(args.out, progress=not args.no_progress)}")
+            print(f"wrote {demo(args.out, progress=args.progress)}")
     except KeyboardInterrupt as err:
         message = str(err) or "interrupted"
         print(f"{message}; continue with --resume", file=sys.stderr)
