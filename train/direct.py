@@ -421,9 +421,7 @@ def _train(cfg: TrainConfig, out_path: Path | None, ckpt: dict | None, progress:
         checkpoint(cfg.epochs)
     seconds += time.perf_counter() - t0
     solves = _solver_record(policy)  # the training rollouts' discrete-gradient solves
-    if progress:
-        print(f"evaluating on {cfg.n_test} held-out conditions ...", file=sys.stderr)
-    metrics = evaluate(cfg, data, policy) if main else {}
+    metrics = evaluate(cfg, data, policy, progress=progress) if main else {}
     metrics.update({f"training_{k}": v for k, v in solves.items()})
     if main:
         _warn_failed_solves(solves)
@@ -484,8 +482,8 @@ def _solver_record(policy: nn.Module) -> dict:
 
 
 @torch.no_grad()
-def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
-    """The numbers of ``metrics.json`` for the current parameters.
+def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module, progress: bool = False) -> dict:
+    """The numbers of ``metrics.json`` for the current parameters (``progress``: a bar by stage).
 
     ``final_loss``: the cost on the training set (BPTT rollout); ``r_final_train``: min over the
     training initial conditions of ``r(T)``; on the held-out set, ``r(T)`` mean and min and the mean
@@ -498,7 +496,26 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     (``plant="swing"``) also the test means of :func:`train.metrics.grid_metrics` over ``[0, T]``
     (``nadir_hz_test_mean``, ...).
     """
+    from tqdm.auto import tqdm
+
+    stages = ["training set", "held-out set", "finer step", "references"]
+    bar = tqdm(
+        total=len(stages),
+        disable=not progress,
+        desc=f"evaluating on {cfg.n_test} held-out conditions",
+        unit="stage",
+        dynamic_ncols=True,
+    )
+
+    def stage(k: int) -> None:
+        if k:
+            bar.update(1)
+        if k < len(stages):
+            bar.set_postfix_str(stages[k])
+
+    stage(0)
     tr = rollout(cfg, data, policy, data.train)
+    stage(1)
     n_hold = cfg.n_steps * cfg.hold_factor
     te = rollout(cfg, data, policy, data.test, n_hold, record=True)
     assert te.u is not None  # recorded
@@ -509,6 +526,7 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
     u_T = te.u[: cfg.n_steps]
     energy = cfg.env.dt * (u_T * u_T).sum(-1).sum(0)
     z0 = data.test.x0 if on_freq else data.test.theta0
+    stage(2)
     fine = _fine_step_check(cfg, data, policy)
     test_cost = trajectory_cost(
         te.theta, te.x, te.u, data.edges, cfg.env.cost_on, cfg.env.beta, cfg.n_steps
@@ -519,11 +537,15 @@ def evaluate(cfg: TrainConfig, data: TaskData, policy: nn.Module) -> dict:
         assert data.problem.inertia is not None  # the swing plant's M
         per_ic = grid_metrics(at_t, data.problem.inertia, cfg.env.dt)
         grid = {f"{k}_test_mean": float(v.mean()) for k, v in per_ic.items()}
+    stage(3)
+    refs = references(cfg, data)
+    stage(4)
+    bar.close()
     return {
         **grid,
         **fine,
         **diagnostics(cfg, policy, u_T),
-        **references(cfg, data),
+        **refs,
         "test_cost": finite_mean(test_cost),
         "final_loss": float(tr.cost),
         "r_final_train": float(tr.r_final.min()),

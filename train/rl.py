@@ -493,9 +493,7 @@ def _train_rl(cfg: RLConfig, out_path: Path | None, ckpt: dict | None, progress:
         checkpoint(total)
     seconds += time.perf_counter() - t0
     solves = _solver_record(policy)  # collection's and learning-curve evaluations' solves
-    if progress:
-        print(f"evaluating on {tcfg.n_test} held-out conditions ...", file=sys.stderr)
-    metrics = evaluate(tcfg, task_data, policy)
+    metrics = evaluate(tcfg, task_data, policy, progress=progress)
     for key in _DIRECT_TRAINING_ONLY:  # RL has no fixed training set
         metrics.pop(key, None)
     metrics.update({f"training_{k}": v for k, v in solves.items()})
