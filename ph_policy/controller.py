@@ -24,9 +24,12 @@ With this ``u`` the storage function satisfies, for every ``xi`` and ``y`` (Theo
 
     dH/dt = dH^T xi' = -dH^T (alpha I + Lambda) dH + u^T y  <=  u^T y - epsilon |u|^2,
 
-i.e. the controller is epsilon-output-strictly passive from ``y`` to ``u`` and its L2 gain is at
-most ``1 / epsilon``. The paper closes the loop in *negative* feedback (Fig. small_gain_theorem): the
-plant receives ``-u``. :func:`plant_gain` is that interconnection, used everywhere the loop is closed.
+i.e. the controller is epsilon-output-strictly passive from ``y`` to ``u``: integrated,
+``epsilon |u|^2 <= <u, y> + H(xi_0) - H(xi_T)``, so ``|u| <= |y| / epsilon`` plus a term for the stored energy
+``H(xi_0) - min H`` (:func:`ph_policy.theorem2_bound`); the gain is at most ``1 / epsilon`` from a
+state at the Hamiltonian's minimum. The paper closes the loop in *negative* feedback (Fig.
+small_gain_theorem): the plant receives ``-u``. :func:`plant_gain` is that interconnection, used
+everywhere the loop is closed.
 
 Locality: ``xi_i'`` depends on ``xi_i`` and on ``y_j`` for ``j in N_c(i)``; ``u_i`` depends on ``xi_j``
 for ``j`` with ``i in N_c(j)`` (= ``N_c(i)``, the graph is undirected). The forward pass costs
@@ -244,13 +247,18 @@ class PHStructure:
 
 
 class PortHamiltonianController(nn.Module):
-    """Distributed pH controller with L2 gain ``<= 1/epsilon`` for any parameters (Theorem 2).
+    """Distributed pH controller, output strictly passive for any parameters (Theorem 2).
+
+    Its L2 gain is at most ``1/epsilon`` plus the stored-energy term ``H(xi_0) - min H``
+    (:func:`ph_policy.theorem2_bound`); the step that keeps this per sampling period is the
+    discrete gradient (:attr:`step_method`, the default).
 
     Args:
         adjacency: communication graph, ``N x N`` array or networkx graph (self-loops are added).
         state_dim: ``n``, state size of each sub-controller (2 in the paper).
         input_dim: ``m``, size of each agent's ``y_i`` and ``u_i`` (1 for Kuramoto).
-        epsilon: output strict passivity index ``epsilon > 0``; the L2 gain is ``<= 1/epsilon``.
+        epsilon: output strict passivity index ``epsilon > 0``; the L2 gain is ``<= 1/epsilon``
+            plus the stored-energy term.
         hamiltonian: ``"logcosh"`` (paper eq. hamiltonian_example), ``"quadratic"`` or ``"mlp"``.
         hamiltonian_kwargs: forwarded to the Hamiltonian (e.g. ``bias=True``, ``hidden=16``).
         decentralised: use ``G = blkdiag(G_i)`` (no communication) instead of the graph's pattern.

@@ -60,7 +60,8 @@ _SHARED = ("A_shared", "d_shared", "G_self", "G_nb")
 class SharedPortHamiltonianController(PortHamiltonianController):
     r"""Weight-shared distributed pH controller: eq. (Controller) with one set of weights for all.
 
-    L2 gain ``<= 1/epsilon`` for any weights and on any graph (Theorem 2); see the module
+    Output strictly passive for any weights and on any graph (Theorem 2: L2 gain at most
+    ``1/epsilon`` plus the stored-energy term, as for the parent class); see the module
     docstring for what is shared, the degree normalisation of ``G`` and why the bound holds.
 
     Parameters (``n = state_dim``, ``m = input_dim``): ``A_shared`` ``(n, n)``, ``d_shared``

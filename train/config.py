@@ -69,7 +69,9 @@ class PolicyConfig:
     weights over neighbourhoods), ``gru`` (distributed, discrete-time) or ``shared_ph`` (the pH
     controller with one set of weights for every agent, which runs on any graph)."""
     epsilon: float = 0.85
-    """pH controller's output strict passivity index: L2 gain <= 1/epsilon (the paper: 0.85)."""
+    """pH controller's output strict passivity index (the paper: 0.85).
+
+    L2 gain <= 1/epsilon plus the stored-energy term (Theorem 2)."""
     state_dim: int = 2
     """State size per sub-controller (the paper: 2)."""
     hamiltonian: Hamiltonian = "logcosh"

@@ -44,12 +44,13 @@ conditions that diverged (a non-finite state, or one above :data:`~experiments.s
 Disturbances, noise and perturbations are drawn from generators seeded by :data:`STRESS_SEED` and
 the scenario (the same draws for every policy).
 
-What Theorem 2 covers here: the pH controller's ``y -> u`` map has L2 gain ``<= 1/epsilon`` for any
-weights. On the Kuramoto plants the control is a gain on the coupling (``u`` multiplies the
-neighbour sum), so the plant is not a passive system from ``u`` to ``y`` and the theorem bounds the
-controller only, not the closed loop ``w -> y``: the closed-loop columns are measurements, with no
-bound to compare them against. The power-grid plant (docs/grids.md), where ``u`` is injected
-additively, is where the passivity theorem bounds the closed loop.
+What Theorem 2 covers here: the pH controller's ``y -> u`` map has L2 gain ``<= 1/epsilon`` plus the
+stored-energy term ``H(xi_0) - min H`` for any weights. On the Kuramoto plants the control is a gain
+on the coupling (``u`` multiplies the neighbour sum), so the plant is not a passive system from
+``u`` to ``y`` and the theorem bounds the controller only, not the closed loop ``w -> y``: the
+closed-loop columns are measurements, with no bound to compare them against. The power-grid plant
+(docs/grids.md), where ``u`` is injected additively, is where the passivity theorem bounds the
+closed loop.
 """
 
 from __future__ import annotations
