@@ -214,8 +214,13 @@ def _help(cls: type, base, prog: str, description: str) -> str:
         choices = _choices(hints.get(name))
         if choices:
             flag += " {" + ",".join(choices) + "}"
-        lines.append(f"  {flag:<26} {_plain(doc)} [{shown}]")
+        lines.append(_flag_line(flag, doc, shown))
     return "\n".join(lines)
+
+
+def _flag_line(flag: str, doc: str, default) -> str:
+    """One line of a help: the flag, its documentation's first sentence, its default."""
+    return f"  {flag:<26} {_plain(doc)} [{default}]"
 
 
 def _choices(kind) -> tuple[str, ...]:
@@ -328,7 +333,7 @@ def _command_help(cls: type, prog: str) -> str:
         flag = f"--{field.name.replace('_', '-')}"
         if field.type in (bool, "bool"):
             flag = f"--{field.name}, --no-{field.name}"
-        lines.append(f"  {flag:<26} {_plain(docs.get(field.name, ''))} [{shown}]")
+        lines.append(_flag_line(flag, docs.get(field.name, ""), shown))
     return "\n".join(lines)
 
 
