@@ -1,6 +1,15 @@
 """Distributed port-Hamiltonian controllers with an L2-gain guarantee, baselines, and their files."""
 
-from .analysis import GainEstimate, io_ratio, l2_gain, theorem2_bound
+from .analysis import (
+    Certificate,
+    GainEstimate,
+    certificate,
+    io_ratio,
+    l2_gain,
+    stiffness,
+    stored_energy,
+    theorem2_bound,
+)
 from .baselines import (
     CentralisedMLP,
     ConstantGain,
@@ -27,6 +36,7 @@ __all__ = [
     "ALPHA_BOUNDS",
     "HAMILTONIANS",
     "STEP_METHODS",
+    "Certificate",
     "CentralisedMLP",
     "ConstantGain",
     "DistributedGRU",
@@ -38,6 +48,7 @@ __all__ = [
     "PortHamiltonianController",
     "SharedPortHamiltonianController",
     "ZeroGain",
+    "certificate",
     "communication_edges",
     "communication_pattern",
     "io_ratio",
@@ -46,5 +57,7 @@ __all__ = [
     "plant_gain",
     "resolve_step",
     "save_policy",
+    "stiffness",
+    "stored_energy",
     "theorem2_bound",
 ]

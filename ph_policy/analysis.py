@@ -38,7 +38,16 @@ from torch import Tensor, nn
 
 from .controller import resolve_step
 
-__all__ = ["GainEstimate", "io_ratio", "l2_gain", "theorem2_bound"]
+__all__ = [
+    "Certificate",
+    "GainEstimate",
+    "certificate",
+    "io_ratio",
+    "l2_gain",
+    "stiffness",
+    "stored_energy",
+    "theorem2_bound",
+]
 
 
 @dataclass(frozen=True)
@@ -291,3 +300,135 @@ def theorem2_bound(epsilon: float, amplitude: float, storage_drop: float | None 
         raise ValueError("storage_drop is NaN")
     d = max(d, 0.0)
     return (1.0 + math.sqrt(1.0 + 4.0 * epsilon * d / amplitude**2)) / (2.0 * epsilon)
+
+
+def stored_energy(policy: nn.Module, initial_state: Tensor | None = None) -> float:
+    """``H(xi_0) - inf H``: the energy the controller holds at its start, the bound's extra term.
+
+    Every Hamiltonian of :mod:`ph_policy.hamiltonians` is ``>= 0``, and the log-cosh and quadratic
+    ones reach ``0`` where ``K_i xi_i + b_i = 0`` (``K_i`` invertible), so ``H(xi_0)`` is returned:
+    exact for those two, an upper bound for the neural one. ``0`` from ``xi_0 = 0`` without a bias
+    (``xi = 0`` is then the Hamiltonian's minimum), the start under which the plain ``1/epsilon``
+    bound holds.
+    """
+    interface: Any = policy
+    state = _initial_states(policy, 1, initial_state)
+    with torch.no_grad():
+        return float(interface.hamiltonian(state)[0])
+
+
+def stiffness(policy: nn.Module, initial_state: Tensor | None = None) -> float:
+    """``max |lambda|`` of the linearisation ``d xi'/d xi`` of eq. (Controller) at ``xi_0``, ``y = 0``.
+
+    The Jacobian is block diagonal (``J``, ``R`` are block diagonal and ``H`` separable): agent
+    ``i``'s block is ``(J_i - R_i) Hess H_i(xi_{0,i})``, so this costs ``n`` Hessian-vector passes
+    and ``N`` eigenvalue problems of size ``n``, at any ``N``. Forward Euler keeps a linear mode
+    ``lambda`` stable only while ``|1 + dt lambda| < 1`` (``dt |lambda| < 2`` for a real
+    ``lambda < 0``); ``dt`` times this number says how far a sampled controller is from that.
+    """
+    interface: Any = policy
+    xi0 = _initial_states(policy, 1, initial_state)[0].detach()
+    n = interface.state_dim
+    with torch.no_grad():
+        jr = interface.structure().jr.detach()  # (N, n, n) blocks of J - R
+    columns = []
+    with torch.enable_grad():
+        xi = xi0.clone().requires_grad_(True)
+        grad = interface.H.grad(xi)
+        for a in range(n):  # column a of every agent's (symmetric) Hessian at once
+            e = torch.zeros_like(grad)
+            e[..., a] = 1.0
+            (col,) = torch.autograd.grad(grad, xi, e, retain_graph=a < n - 1, allow_unused=True)
+            columns.append(torch.zeros_like(xi0) if col is None else col)
+    hess = torch.stack(columns, dim=-1).detach()  # (N, n, n)
+    blocks = (jr @ hess).to(torch.float64).cpu()
+    return float(torch.linalg.eigvals(blocks).abs().max())
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """What Theorem 2 promises a pH controller as it is run, beside what is measured.
+
+    Attributes:
+        step: the step the controller runs (its own,
+            :attr:`~ph_policy.PortHamiltonianController.step_method`).
+        covered: whether the theorem's inequality holds per sampling period for that step (the
+            discrete gradient: for every ``dt``; Euler and RK4: not in general).
+        epsilon: the output strict passivity index.
+        plain_bound: ``1 / epsilon``, the bound from a start with no stored energy.
+        stored_energy: ``H(xi_0) - inf H`` (:func:`stored_energy`).
+        bound: Theorem 2's bound at the measured amplitude with the stored energy
+            (:func:`theorem2_bound` with ``D = stored_energy``: it holds for every input of that norm).
+        gain: the measured ``|u| / |y|`` (:func:`l2_gain`, a lower bound of the true gain).
+        amplitude: the input norm ``|y|`` the gain was measured at.
+        dt: the sampling period.
+        dt_stiffness: ``dt`` times :func:`stiffness`.
+    """
+
+    step: str
+    covered: bool
+    epsilon: float
+    plain_bound: float
+    stored_energy: float
+    bound: float
+    gain: float
+    amplitude: float
+    dt: float
+    dt_stiffness: float
+
+    def as_dict(self) -> dict:
+        """The fields as plain data (for JSON)."""
+        return dict(self.__dict__)
+
+
+def certificate(
+    policy: nn.Module,
+    horizon_steps: int,
+    dt: float,
+    *,
+    amplitude: float = 1.0,
+    restarts: int = 4,
+    iterations: int = 30,
+    seed: int = 0,
+    initial_state: Tensor | None = None,
+) -> Certificate:
+    """Measure a pH controller against both forms of Theorem 2's bound, at its own step.
+
+    The gain is :func:`l2_gain` over ``horizon_steps`` periods of ``dt`` at input norm
+    ``amplitude`` from ``initial_state`` (default: the controller's zero start), with the
+    controller's own step; ``bound`` adds the stored energy to ``1/epsilon``. Where ``covered`` is
+    true, ``gain <= bound`` must hold (up to the solver residual); ``gain <= plain_bound`` is
+    promised only when ``stored_energy`` is ``0``.
+
+    Raises:
+        ValueError: ``policy`` is not a pH controller (it has no ``epsilon`` or Hamiltonian), or a
+            bad argument of :func:`l2_gain`.
+    """
+    if not (hasattr(policy, "epsilon") and hasattr(policy, "hamiltonian")):
+        raise ValueError(f"a certificate needs a pH controller, got {type(policy).__name__}")
+    interface: Any = policy
+    step = resolve_step(policy)
+    est = l2_gain(
+        policy,
+        horizon_steps,
+        dt,
+        amplitude=amplitude,
+        restarts=restarts,
+        iterations=iterations,
+        seed=seed,
+        initial_state=initial_state,
+    )
+    energy = stored_energy(policy, initial_state)
+    eps = float(interface.epsilon)
+    return Certificate(
+        step=step,
+        covered=step == "discrete_gradient",
+        epsilon=eps,
+        plain_bound=1.0 / eps,
+        stored_energy=energy,
+        bound=theorem2_bound(eps, amplitude, energy),
+        gain=est.ratio,
+        amplitude=est.amplitude,
+        dt=est.dt,
+        dt_stiffness=float(dt) * stiffness(policy, initial_state),
+    )

@@ -17,8 +17,10 @@ from ph_policy import (
     DistributedMLP,
     PortHamiltonianController,
     ZeroGain,
+    certificate,
     io_ratio,
     l2_gain,
+    stiffness,
     theorem2_bound,
 )
 
@@ -172,3 +174,52 @@ def test_io_ratio_bad_signals_raise():
         theorem2_bound(0.5, 1.0, float("nan"))
     assert theorem2_bound(0.5, 1.0, -3.0) == 2.0
     assert theorem2_bound(0.5, 1.0, 1.0) > 2.0
+
+
+@pytest.mark.parametrize(
+    "ham, kw",
+    [("logcosh", {"bias": True, "amplitude": 3.0}), ("quadratic", {"bias": True}), ("mlp", {})],
+)
+def test_stiffness_is_the_linearisations_spectral_radius(ham, kw):
+    """The block-wise Hessian passes give the eigenvalues of the dense Jacobian of eq. (Controller)."""
+    ctrl = PortHamiltonianController(
+        nx.cycle_graph(5), hamiltonian=ham, hamiltonian_kwargs=kw, seed=2, init_scale=1.0,
+        dtype=torch.float64,
+    )  # fmt: skip
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        if ham != "mlp":
+            ctrl.H.b.copy_(torch.randn(ctrl.H.b.shape, generator=gen, dtype=torch.float64))
+    xi0 = torch.randn(5, 2, generator=gen, dtype=torch.float64)
+    n = ctrl.n_agents * ctrl.state_dim
+    y = torch.zeros(5, 1, dtype=torch.float64)
+    jac = torch.autograd.functional.jacobian(
+        lambda z: ctrl.dynamics(z.view(5, 2), y)[0].reshape(-1), xi0.reshape(-1)
+    ).reshape(n, n)
+    want = float(torch.linalg.eigvals(jac).abs().max())
+    assert stiffness(ctrl, xi0) == pytest.approx(want, rel=1e-10)
+
+
+def test_certificate_holds_with_the_stored_energy_and_can_exceed_the_plain_bound():
+    """A large bias stores energy: the measured gain then exceeds 1/epsilon (so the plain bound
+    would be wrong) and stays under the bound with the stored energy (the discrete-gradient step).
+    Without a bias, from xi = 0, nothing is stored and the plain bound holds."""
+    graph = nx.cycle_graph(4)
+    ctrl = PortHamiltonianController(
+        graph, epsilon=0.5, hamiltonian_kwargs={"bias": True}, seed=1, dtype=torch.float64
+    )
+    with torch.no_grad():
+        ctrl.H.b.fill_(6.0)
+    cert = certificate(ctrl, 10, 0.2, amplitude=0.1, restarts=2, iterations=10)
+    assert cert.step == "discrete_gradient" and cert.covered
+    assert cert.stored_energy == pytest.approx(float(ctrl.hamiltonian(ctrl.initial_state())))
+    assert cert.stored_energy > 10 and cert.bound > cert.plain_bound == 2.0
+    assert cert.plain_bound < cert.gain <= cert.bound * (1 + 1e-6), cert
+    rest = PortHamiltonianController(graph, epsilon=0.5, seed=1, dtype=torch.float64)
+    c0 = certificate(rest, 10, 0.2, amplitude=0.1, restarts=2, iterations=10)
+    assert c0.stored_energy == 0.0 and c0.bound == c0.plain_bound
+    assert 0 < c0.gain <= c0.plain_bound * (1 + 1e-6)
+    euler = PortHamiltonianController(graph, epsilon=0.5, seed=1, step_method="euler")
+    assert not certificate(euler, 4, 0.2, iterations=1).covered
+    with pytest.raises(ValueError, match="needs a pH controller"):
+        certificate(ZeroGain(4), 4, 0.2)

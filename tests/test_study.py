@@ -51,7 +51,7 @@ def test_split_seeds_are_disjoint_and_draw_different_conditions(monkeypatch):
         assert all(s + 10_000 != TEST_SEED for s in task.seeds)
         cfg = task.run_config(task.topologies[0], "ph", task.seeds[0])
         assert cfg.resolved_test_seed(cfg.env) == VALIDATION_SEED
-        reg = registered(task.name)
+        reg = registered(task.registered)
         assert reg.split_seed("test", 3) == TEST_SEED
         assert reg.split_seed("validation", 3) == VALIDATION_SEED
     with pytest.raises(ValueError, match="unknown split"):
@@ -217,7 +217,8 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
     runs, out, figs = tmp_path / "runs", tmp_path / "results.md", tmp_path / "figs"
     tables = study_plan.tables_page(out, tiny.name)
     out.write_text(
-        "# Title\n\nHand-written prose.\n\n<!-- BEGIN verdict -->\nstale\n<!-- END verdict -->\n"
+        "# Title\n\nHand-written prose.\n\n<!-- BEGIN verdict tiny-v1 -->\nstale\n"
+        "<!-- END verdict tiny-v1 -->\n"
     )
     study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
     text, full = out.read_text(), tables.read_text()
@@ -228,10 +229,10 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
     written = study_plan.write_study(runs, out, figs, tasks=[tiny.name], max_runs=2)
     assert all(p.exists() for p in written) and tables in written
     full = tables.read_text()
-    assert "| pH | 1 of 2 |" in full and "| distributed MLP | 1 of 2 |" in full
+    assert "| pH, DG step, certified | 1 of 2 |" in full and "| distributed MLP | 1 of 2 |" in full
     study_plan.write_study(runs, out, figs, tasks=[tiny.name])
     text, full = out.read_text(), tables.read_text()
-    assert "| pH | 2 of 2 |" in full and "| incomplete |" not in text
+    assert "| pH, DG step, certified | 2 of 2 |" in full and "| incomplete |" not in text
     assert "not run" not in text.split("<!-- BEGIN task tiny-v1 -->")[1]
     assert study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
     assert out.read_text() == text and tables.read_text() == full  # idempotent
@@ -265,3 +266,52 @@ def test_effort_sweep_table_has_each_weights_own_constant_gain(tmp_path, monkeyp
     low_costs = study_plan._selection(tmp_path, task, "watts_strogatz", 1e-4)["validation_cost"]
     base_costs = study_plan._selection(tmp_path, task, "watts_strogatz")["validation_cost"]
     assert low_costs["0"] == base_costs["0"] and low_costs["20"] < base_costs["20"]  # effort term
+
+
+def test_a_twin_task_trains_its_own_rows_and_reads_the_others_baselines(tmp_path, monkeypatch):
+    """A study task on another's problem (another controller step, a variant row) trains only its
+    own rows, reads the other's baselines, and reports Theorem 2's bound per pH controller."""
+    base = _tiny(monkeypatch)
+    twin = StudyTask(
+        config=base.config.replace(controller_step="euler"),
+        key="tiny-v1-euler",
+        topologies=base.topologies,
+        policies=("ph", "ph_rest"),
+        variants={"ph_rest": {"policy": "ph", "bias": False}},
+        baselines_from=base.name,
+        seeds=base.seeds,
+        gains=base.gains,
+    )
+    monkeypatch.setitem(TASKS, twin.name, twin)
+    assert twin.registered == base.name and twin.summary == base.summary
+    plan = study_plan.plan_entries([twin.name])
+    assert {(e.task, e.policy) for e in plan} == {
+        (twin.name, "ph"),
+        (twin.name, "ph_rest"),
+        (base.name, "distributed_mlp"),
+    }
+    assert len(plan) == len(set(plan))
+    assert len(study_plan.plan_entries([base.name, twin.name])) == 8  # the baselines once
+    rest = twin.run_config("watts_strogatz", "ph_rest", 0)
+    assert rest.policy == "ph" and rest.bias is False and rest.controller_step == "euler"
+    with pytest.raises(ConfigError, match="variant"):
+        StudyTask(config=base.config, key="bad", variants={"ph": {"policy": "ph"}})
+    runs, out, figs = tmp_path / "runs", tmp_path / "results.md", tmp_path / "figs"
+    study_plan.write_study(runs, out, figs, tasks=[twin.name])
+    assert not (runs / base.name / "watts_strogatz" / "ph").exists()  # not the other's pH
+    full = study_plan.tables_page(out, twin.name).read_text()
+    assert "| pH, Euler step, not certified | 2 of 2 |" in full
+    assert "| pH from rest, Euler step, not certified | 2 of 2 |" in full
+    assert "| distributed MLP | 2 of 2 |" in full
+    verdict = out.read_text().split(f"<!-- BEGIN verdict {twin.name} -->")[1]
+    assert "distributed MLP: " in verdict.split("<!-- END")[0]
+    for pol in ("ph", "ph_rest"):
+        for seed in twin.seeds:
+            e = study_plan.Entry(twin.name, "watts_strogatz", pol, seed)
+            cert = study_plan.test_metrics(runs, e)["certificate"]
+            assert cert["step"] == "euler" and not cert["covered"]
+            assert cert["plain_bound"] == pytest.approx(1 / twin.config.epsilon)
+            assert cert["bound"] >= cert["plain_bound"] and cert["dt_stiffness"] > 0
+            if pol == "ph_rest":  # no bias: xi(0) = 0 is the minimum, no stored energy
+                assert cert["stored_energy"] == 0 and cert["bound"] == cert["plain_bound"]
+    assert "Theorem 2 per pH controller" in full and "gain <= bound" in full

@@ -446,8 +446,10 @@ def from_task(task: str, base: TrainConfig | None = None, **changes: Any) -> Tra
 
 _GRID_SETTINGS: dict[str, Any] = dict(
     preset="grid",
-    # the pH controller: L2 gain <= 1/0.1; no bias (its state starts at the Hamiltonian's minimum)
+    # the pH controller: L2 gain <= 1/0.1 (no bias: its state starts at the Hamiltonian's minimum,
+    # with no stored energy), advanced by the certified discrete-gradient step
     epsilon=0.1,
+    controller_step="discrete_gradient",
     init_scale=0.3,
     bias=False,
     alpha_bound="collatz",

@@ -27,15 +27,7 @@ from pathlib import Path
 import networkx as nx
 import torch
 
-from ph_policy import PortHamiltonianController, l2_gain, load_policy, theorem2_bound
-
-
-def stiffness(ctrl: PortHamiltonianController) -> float:
-    """Spectral radius ``rho`` of the controller's Jacobian at ``xi = 0``, ``y = 0``."""
-    xi = ctrl.initial_state(())
-    y = torch.zeros(ctrl.n_agents, ctrl.input_dim, dtype=xi.dtype)
-    jac = torch.autograd.functional.jacobian(lambda a: ctrl.dynamics(a, y)[0], xi)
-    return float(torch.linalg.eigvals(jac.reshape(xi.numel(), -1)).abs().max())
+from ph_policy import PortHamiltonianController, l2_gain, load_policy, stiffness, theorem2_bound
 
 
 def perturbed(ctrl: PortHamiltonianController, sigma: float, seed: int):

@@ -288,6 +288,31 @@ def main() -> None:
         print(f"| {name} ({method} step, dt = {fine_dt:g} s, 2 s) | {g['gain']:.4g} | {bound} |")
     out["gains"] = gains
 
+    # -------------------------------------------------------------- the controllers' own bound
+    print(
+        f"\nThe trained pH controllers' own map y -> u at their step, |y| = 1 over "
+        f"{task.horizon:g} s (ph_policy.certificate): measured gain against 1/epsilon and "
+        "against the bound with the stored energy H(xi0) - min H; dt max|lambda| of the "
+        "linearisation at xi0\n"
+    )
+    print(
+        "| controller | step | covered | measured gain | 1/epsilon | stored energy "
+        "| bound with it | dt max\\|lambda\\| |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    certs = {}
+    for (name, seed), policy in trained.items():
+        if name != "ph":
+            continue
+        c = ph_policy.certificate(policy, study.n_steps, study.dt, iterations=args.gain_iterations)
+        certs[f"{name} seed {seed}"] = c.as_dict()
+        print(
+            f"| pH seed {seed} | {c.step} | {'yes' if c.covered else 'no'} | {c.gain:.4g} "
+            f"| {c.plain_bound:.4g} | {c.stored_energy:.4g} | {c.bound:.4g} "
+            f"| {c.dt_stiffness:.3g} |"
+        )
+    out["certificates"] = certs
+
     # -------------------------------------------------------------- perturbed weights
     n = min(args.robust_ics, task.n_test)
     sub = test.head(n)

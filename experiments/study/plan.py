@@ -35,7 +35,7 @@ from experiments.common import (
     replace_block,
 )
 from kuramoto_env import ConfigError
-from ph_policy import ConstantGain
+from ph_policy import ConstantGain, certificate, resolve_step
 from train.config import RLConfig, config_from_json, shared_fields
 from train.direct import train
 from train.evaluation import load_policy_and_config
@@ -68,6 +68,7 @@ POLICY_NAMES = {
     "distributed_mlp": "distributed MLP",
     "gru": "distributed GRU",
     "shared_ph": "shared pH",
+    "ph_rest": "pH from rest",
 }
 
 
@@ -93,7 +94,8 @@ def plan_entries(tasks: list[str] | None = None) -> list[Entry]:
     """Every run, in order of priority: direct rows, then RL rows, then the effort sweep.
 
     The direct rows go graph by graph (every task's first graph, then every task's second, ...),
-    all seeds of a graph together, so that a partial plan completes whole tables first.
+    all seeds of a graph together, so that a partial plan completes whole tables first. A task
+    that reads another's baselines (``baselines_from``) brings those runs with it, once.
     """
     names = list(TASKS) if not tasks else tasks
     out: list[Entry] = []
@@ -102,7 +104,7 @@ def plan_entries(tasks: list[str] | None = None) -> list[Entry]:
             task = get_task(name)
             if i < len(task.topologies):
                 topo = task.topologies[i]
-                out += [Entry(name, topo, p, s) for s in task.seeds for p in task.policies]
+                out += [Entry(t, topo, p, s) for s in task.seeds for t, p in task.rows()]
     for name in names:
         task = get_task(name)
         if task.rl is not None:
@@ -118,7 +120,7 @@ def plan_entries(tasks: list[str] | None = None) -> list[Entry]:
             for p in task.pareto_policies
             for s in task.seeds
         ]
-    return out
+    return list(dict.fromkeys(out))
 
 
 def run_dir(runs: Path, e: Entry) -> Path:
@@ -244,6 +246,9 @@ def test_metrics(runs: Path, e: Entry) -> dict | None:
     def compute():
         cfg, policy = load_policy_and_config(out)
         m = measure(cfg, policy, TEST_SEED, task.n_test)
+        if hasattr(policy, "epsilon") and hasattr(policy, "hamiltonian"):  # a pH controller
+            m["controller_step"] = resolve_step(policy)
+            m["certificate"] = certify(cfg, policy)
         train_m = read_json(out / METRICS_FILE)
         m["train_seconds"] = train_m.get("train_seconds", math.nan)
         # None for runs whose trainer did not yet record training's solves (older RL runs)
@@ -251,6 +256,27 @@ def test_metrics(runs: Path, e: Entry) -> dict | None:
         return m
 
     return cached(out / TEST_FILE, compute)
+
+
+CERTIFICATE_RESTARTS = 4
+CERTIFICATE_ITERATIONS = 30
+
+
+def certify(cfg, policy) -> dict:
+    """:func:`ph_policy.certificate` of a trained pH controller over the task's horizon, ``|y| = 1``.
+
+    Its own step, from its zero start; the measured ``y -> u`` gain beside ``1/epsilon`` and the
+    bound with the stored energy, and ``dt max|lambda|``. The input signal is found by ascent from
+    starts drawn with the test seed (no training or validation condition is involved).
+    """
+    return certificate(
+        policy,
+        cfg.n_steps,
+        cfg.env.dt,
+        restarts=CERTIFICATE_RESTARTS,
+        iterations=CERTIFICATE_ITERATIONS,
+        seed=TEST_SEED,
+    ).as_dict()
 
 
 def validation_cost(runs: Path, e: Entry) -> float | None:
@@ -276,13 +302,17 @@ def _rows(runs: Path, task: StudyTask, topology: str) -> list[tuple[str, list[di
     ref = reference_metrics(runs, task, topology)
     gain = ref["constant"]["gain"]
     rows = [("zero gain", [ref["zero"]], 1), (f"constant gain u = {gain:g}", [ref["constant"]], 1)]
-    kinds = [("direct", p) for p in task.policies]
+    kinds = [(t, "direct", p) for t, p in task.rows()]
     if task.rl is not None and task.rl[0] == topology:
-        kinds += [(a, p) for a in task.rl[2] for p in task.rl[1]]
-    for algo, pol in kinds:
-        ms = [test_metrics(runs, Entry(task.name, topology, pol, s, algo)) for s in task.seeds]
-        label = Entry(task.name, topology, pol, 0, algo).label
-        rows.append((label, [m for m in ms if m is not None], len(task.seeds)))
+        kinds += [(task.name, a, p) for a in task.rl[2] for p in task.rl[1]]
+    for name, algo, pol in kinds:
+        ms = [test_metrics(runs, Entry(name, topology, pol, s, algo)) for s in task.seeds]
+        done = [m for m in ms if m is not None]
+        label = Entry(name, topology, pol, 0, algo).label
+        steps = {m.get("controller_step") for m in done} - {None}
+        if steps:  # a pH row says its controller step and whether the theorem covers it
+            label += f", {' / '.join(step_cell(st) for st in sorted(steps))}"
+        rows.append((label, done, len(task.seeds)))
     return rows
 
 
@@ -332,6 +362,12 @@ def _table(runs: Path, task: StudyTask, topology: str, columns) -> tuple[str, li
     return head + "\n".join(lines), missing
 
 
+def step_cell(step: str) -> str:
+    """The controller step a pH row ran and whether Theorem 2 covers it, for its label."""
+    words = {"discrete_gradient": "DG step, certified", "euler": "Euler step, not certified"}
+    return words.get(step, f"{step} step, not certified")
+
+
 def verdict(runs: Path, task: StudyTask, topology: str) -> str:
     """The pH controller against the best trained baseline (chosen on validation) and the best constant gain.
 
@@ -341,18 +377,18 @@ def verdict(runs: Path, task: StudyTask, topology: str) -> str:
     ref = reference_metrics(runs, task, topology)
     ph = [test_metrics(runs, Entry(task.name, topology, "ph", s)) for s in task.seeds]
     ph = [m["cost"] for m in ph if m is not None]
-    base_val = {}
-    for pol in task.policies:
-        if pol == "ph":
+    base_val, owner = {}, {}
+    for name, pol in task.rows():
+        if pol == "ph" or pol in task.variants:
             continue
-        v = [validation_cost(runs, Entry(task.name, topology, pol, s)) for s in task.seeds]
+        v = [validation_cost(runs, Entry(name, topology, pol, s)) for s in task.seeds]
         v = [c for c in v if c is not None]
         if len(v) == len(task.seeds):
-            base_val[pol] = sum(v) / len(v)
+            base_val[pol], owner[pol] = sum(v) / len(v), name
     if len(ph) < len(task.seeds) or not base_val:
         return f"| {task.name} | {topology} | incomplete | | | | |"
     best = min(base_val, key=base_val.get)
-    base = [test_metrics(runs, Entry(task.name, topology, best, s))["cost"] for s in task.seeds]
+    base = [test_metrics(runs, Entry(owner[best], topology, best, s))["cost"] for s in task.seeds]
     const = ref["constant"]["cost"]
 
     def compare(a, b):
@@ -458,7 +494,16 @@ def fig_r_bundles(runs: Path, task: StudyTask, path: Path) -> Path:
     cfg = task.config
     fig, axes = plt.subplots(1, len(task.topologies), figsize=(4.2 * len(task.topologies), 3.4))
     axes = [axes] if len(task.topologies) == 1 else list(axes)
-    colours = ["k", "0.55", "tab:red", "tab:green", "tab:blue", "tab:purple"]
+    colours = [
+        "k",
+        "0.55",
+        "tab:red",
+        "tab:green",
+        "tab:blue",
+        "tab:purple",
+        "tab:orange",
+        "tab:brown",
+    ]
     for ax, topo in zip(axes, task.topologies, strict=True):
         for (label, ms, _), colour in zip(_rows(runs, task, topo), colours, strict=False):
             for i, m in enumerate(ms):
@@ -494,6 +539,35 @@ def _settings(task: StudyTask) -> str:
     )
 
 
+def certificate_table(runs: Path, task: StudyTask, topology: str) -> str:
+    """Per pH row: Theorem 2's bound beside the measured ``y -> u`` gain and ``dt max|lambda|``.
+
+    Mean [min, max] over the training seeds (:func:`certify`); "gain <= bound" counts the seeds
+    whose measured gain is within the bound with the stored energy (a covered step must keep it).
+    """
+    head = (
+        "| controller | seeds | 1/epsilon | stored energy H(xi0) - min H | bound with it "
+        "| measured gain, abs(y) = 1 | gain <= bound | dt max abs(lambda) |\n"
+        "|---|---|---|---|---|---|---|---|\n"
+    )
+    lines = []
+    for label, ms, _ in _rows(runs, task, topology):
+        certs = [m["certificate"] for m in ms if "certificate" in m]
+        if not certs:
+            continue
+        kept = sum(c["gain"] <= c["bound"] * (1 + 1e-6) for c in certs)
+        cells = [
+            fmt_range([c["plain_bound"] for c in certs], 4),
+            fmt_range([c["stored_energy"] for c in certs], 4),
+            fmt_range([c["bound"] for c in certs], 4),
+            fmt_range([c["gain"] for c in certs], 4),
+            f"{kept} of {len(certs)}",
+            fmt_range([c["dt_stiffness"] for c in certs], 3),
+        ]
+        lines.append(f"| {label} | {len(certs)} | " + " | ".join(cells) + " |")
+    return head + "\n".join(lines) if lines else ""
+
+
 def _full_block(runs: Path, task: StudyTask) -> str:
     """Every column of every row of a task (the companion page)."""
     parts = [task.summary, "", _settings(task)]
@@ -502,6 +576,9 @@ def _full_block(runs: Path, task: StudyTask) -> str:
         checks, _ = _table(runs, task, topo, _CHECKS)
         parts += ["", f"**{topo}**: test split, mean [min, max] over training seeds.", ""]
         parts += [main, "", checks]
+        cert = certificate_table(runs, task, topo)
+        if cert:
+            parts += ["", "Theorem 2 per pH controller (`ph_policy.certificate`):", "", cert]
         if missing:
             parts += ["", f"Not run yet (0 of {len(task.seeds)} seeds): {', '.join(missing)}."]
     return "\n".join(parts)
@@ -642,7 +719,8 @@ def write_study(
         page.write_text(replace_block(full, f"task {name}", _full_block(runs, get_task(name))))
         written += figs
         pages.append(page)
-    text = replace_block(text, "verdict", verdict_table(runs, [get_task(n) for n in names]))
+    for name in names:
+        text = replace_block(text, f"verdict {name}", verdict_table(runs, [get_task(name)]))
     out.write_text(text)
     return [out, *pages, *written]
 

@@ -67,7 +67,7 @@ from torch import Tensor, nn
 from experiments.common import aggregate, cached, in_processes, relative_path, replace_block
 from kuramoto_env.physics import order_parameter
 from ph_policy import ConstantGain, ZeroGain
-from ph_policy.analysis import l2_gain
+from ph_policy.analysis import l2_gain, stiffness
 from train.closed_loop import LoopSystem, closed_loop_rollout
 from train.direct import build_problem
 from train.evaluation import load_policy_and_config
@@ -264,35 +264,17 @@ def _loop_gain(cfg, problem, policy, amplitude: float, budget: Budget, iteration
     )
 
 
-def _stiffness(policy: nn.Module) -> float:
-    """``max |lambda|`` of the pH controller's linearisation ``d xi'/d xi`` at ``xi = 0, y = 0``.
-
-    Forward Euler is stable on a linear mode ``lambda < 0`` only if ``dt |lambda| < 2``; beyond it
-    the step multiplies that mode by ``1 - dt lambda < -1`` at every period.
-    """
-    pol = copy.deepcopy(policy).double()
-    n, m = pol.n_agents, pol.state_dim
-    y = torch.zeros(n, pol.input_dim, dtype=torch.float64)
-    with torch.no_grad():
-        structure = pol.structure()
-
-    def f(z: Tensor) -> Tensor:
-        return pol.dynamics(z.view(n, m), y, structure)[0].reshape(-1)
-
-    jac = torch.autograd.functional.jacobian(f, torch.zeros(n * m, dtype=torch.float64))
-    return float(torch.linalg.eigvals(jac).abs().max())
-
-
 def _io_gains(cfg, policy: nn.Module, budget: Budget, steps: tuple[str, ...] = IO_STEPS) -> dict:
     """``{"io_<step>": ratio * epsilon}`` of the pH controller's ``y -> u`` map, for both steps.
 
     Theorem 2 (continuous time) and its discrete-gradient counterpart give ``<= 1`` for any
     weights; forward Euler only approaches it as ``dt -> 0``. With ``"dt_lambda_max"``, ``dt``
-    times :func:`_stiffness`. Empty for a policy without ``epsilon``.
+    times :func:`ph_policy.stiffness` (``max |lambda|`` of the linearisation at ``xi = 0``).
+    Empty for a policy without ``epsilon``.
     """
     if not hasattr(policy, "epsilon"):
         return {}
-    out = {"dt_lambda_max": cfg.env.dt * _stiffness(policy)}
+    out = {"dt_lambda_max": cfg.env.dt * stiffness(copy.deepcopy(policy).double())}
     for method in steps:
         est = l2_gain(
             policy,

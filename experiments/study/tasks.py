@@ -15,7 +15,7 @@ the test set is read once per policy, by :func:`experiments.study.plan.test_metr
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from kuramoto_env import ConfigError
 from kuramoto_env.choices import TOPOLOGIES
@@ -54,6 +54,13 @@ class StudyTask:
         rl: ``(topology, policies, algos)`` run by MAPPO / IPPO as well, or ``None``.
         betas: effort weights of the Pareto figure (on ``pareto_topology``), ``()`` for none.
         pareto_policies: the policies trained at every effort weight.
+        key: the study task's name when it differs from the registered task's (a twin of
+            another study task on the same problem, e.g. with another controller step).
+        variants: trained rows that are a policy of :data:`train.config.POLICIES` with other
+            settings: ``{row: {"policy": name, **config changes}}``; a row of ``policies``.
+        baselines_from: another study task on the same problem whose trained baselines (every
+            policy of it that is not a row of this one) this one's tables and verdict read
+            instead of training them again.
     """
 
     config: TrainConfig
@@ -65,15 +72,20 @@ class StudyTask:
     betas: tuple[float, ...] = ()
     pareto_topology: str = "watts_strogatz"
     pareto_policies: tuple[str, ...] = BENCHMARK_POLICIES
+    key: str | None = None
+    variants: dict[str, dict] = field(default_factory=dict)
+    baselines_from: str | None = None
 
     def __post_init__(self) -> None:
         if self.config.task is None:
             raise ConfigError("a study task's configuration must come from a registered task")
         task = get_registered(self.config.task)
-        if set(self.policies) - set(POLICIES):
-            raise ConfigError(
-                f"{self.name}: unknown policies {sorted(set(self.policies) - set(POLICIES))}"
-            )
+        unknown_pols = set(self.policies) - set(POLICIES) - set(self.variants)
+        if unknown_pols:
+            raise ConfigError(f"{self.name}: unknown policies {sorted(unknown_pols)}")
+        for row, changes in self.variants.items():
+            if changes.get("policy") not in POLICIES or row in POLICIES:
+                raise ConfigError(f"{self.name}: variant {row!r} must name a policy of its own")
         if set(self.seeds) & {task.val_seed, task.test_seed}:
             raise ConfigError(f"{self.name}: training seeds overlap the held-out seeds")
         unknown = set(self.topologies) - set(TOPOLOGIES)
@@ -84,23 +96,39 @@ class StudyTask:
 
     @property
     def name(self) -> str:
-        """The registered task's name: the folder of its runs."""
+        """The study task's name (``key``, else the registered task's): the folder of its runs."""
+        return self.key or str(self.config.task)
+
+    @property
+    def registered(self) -> str:
+        """The registered task (``kuramoto_env.tasks``) whose problem and splits it uses."""
         return str(self.config.task)
 
     @property
     def summary(self) -> str:
         """What the task asks and why (the registered task's summary)."""
-        return get_registered(self.name).summary
+        return get_registered(self.registered).summary
 
     @property
     def n_val(self) -> int:
         """Conditions of the validation split."""
-        return get_registered(self.name).n_val
+        return get_registered(self.registered).n_val
 
     @property
     def n_test(self) -> int:
         """Conditions of the test split."""
-        return get_registered(self.name).n_test
+        return get_registered(self.registered).n_test
+
+    def rows(self) -> list[tuple[str, str]]:
+        """``(study task, policy)`` of every trained direct row of its tables, in order.
+
+        Its own ``policies``, then the baselines of ``baselines_from`` it does not train itself.
+        """
+        out = [(self.name, p) for p in self.policies]
+        if self.baselines_from is not None:
+            other = TASKS[self.baselines_from]
+            out += [(other.name, p) for p in other.policies if p != "ph" and p not in self.policies]
+        return out
 
     def run_config(
         self, topology: str, policy: str, seed: int, beta: float | None = None
@@ -111,7 +139,8 @@ class StudyTask:
         evaluated separately (:func:`experiments.study.plan.test_metrics`). With ``keep_best`` the
         run keeps the parameters of lowest cost on the validation split.
         """
-        changes = {"topology": topology, "policy": policy, "seed": seed}
+        changes = {"topology": topology, "seed": seed, **self.variants.get(policy, {})}
+        changes.setdefault("policy", policy)
         if not self.config.keep_best:
             changes["n_val"] = 0
         if beta is not None:
@@ -140,6 +169,25 @@ TASKS: dict[str, StudyTask] = {
         config=from_task("paper-v1", base=PRESETS["paper"], preset="paper-v1", n_train=1),
         topologies=("watts_strogatz", "square_lattice", "erdos_renyi", "complete"),
         # five seeds: its runs are cheap, and its pH rows amplify rounding differences
+        seeds=(0, 1, 2, 3, 4),
+        gains=(0.0, 1.0, 3.0, 10.0, 20.0, 30.0, 50.0, 100.0),
+    ),
+    "paper-v1-certified": StudyTask(
+        config=from_task(
+            "paper-v1",
+            base=PRESETS["paper"],
+            preset="paper-v1-certified",
+            n_train=1,
+            controller_step="discrete_gradient",
+        ),
+        key="paper-v1-certified",
+        topologies=("watts_strogatz", "square_lattice", "erdos_renyi", "complete"),
+        # paper-v1's protocol with the certified controller step; the baselines (no controller
+        # step) are paper-v1's. "ph_rest": the same from no stored energy (no bias: xi(0) = 0 is
+        # the Hamiltonian's minimum), under which the plain 1/epsilon bound holds.
+        policies=("ph", "ph_rest"),
+        variants={"ph_rest": {"policy": "ph", "bias": False}},
+        baselines_from="paper-v1",
         seeds=(0, 1, 2, 3, 4),
         gains=(0.0, 1.0, 3.0, 10.0, 20.0, 30.0, 50.0, 100.0),
     ),
