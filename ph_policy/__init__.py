@@ -2,8 +2,10 @@
 
 from .analysis import (
     Certificate,
+    EulerRegion,
     GainEstimate,
     certificate,
+    euler_region,
     io_ratio,
     l2_gain,
     stiffness,
@@ -41,6 +43,7 @@ __all__ = [
     "ConstantGain",
     "DistributedGRU",
     "DistributedMLP",
+    "EulerRegion",
     "Droop",
     "GainEstimate",
     "PHStructure",
@@ -51,6 +54,7 @@ __all__ = [
     "certificate",
     "communication_edges",
     "communication_pattern",
+    "euler_region",
     "io_ratio",
     "l2_gain",
     "load_policy",

@@ -40,8 +40,11 @@ from .controller import resolve_step
 
 __all__ = [
     "Certificate",
+    "EulerRegion",
     "GainEstimate",
     "certificate",
+    "curvature_bounds",
+    "euler_region",
     "io_ratio",
     "l2_gain",
     "stiffness",
@@ -363,6 +366,8 @@ class Certificate:
         amplitude: the input norm ``|y|`` the gain was measured at.
         dt: the sampling period.
         dt_stiffness: ``dt`` times :func:`stiffness`.
+        euler_theta: :attr:`EulerRegion.theta` at ``dt`` (:func:`euler_region`; forward Euler is
+            certified below ``1``), NaN for a Hamiltonian without a curvature bound.
     """
 
     step: str
@@ -375,6 +380,7 @@ class Certificate:
     amplitude: float
     dt: float
     dt_stiffness: float
+    euler_theta: float
 
     def as_dict(self) -> dict:
         """The fields as plain data (for JSON)."""
@@ -420,6 +426,10 @@ def certificate(
     )
     energy = stored_energy(policy, initial_state)
     eps = float(interface.epsilon)
+    try:
+        theta = euler_region(policy, dt).theta
+    except ValueError:  # no curvature bound (the neural Hamiltonian)
+        theta = math.nan
     return Certificate(
         step=step,
         covered=step == "discrete_gradient",
@@ -431,4 +441,85 @@ def certificate(
         amplitude=est.amplitude,
         dt=est.dt,
         dt_stiffness=float(dt) * stiffness(policy, initial_state),
+        euler_theta=theta,
     )
+
+
+@dataclass(frozen=True)
+class EulerRegion:
+    """Where forward Euler keeps a dissipation inequality of the pH controller (:func:`euler_region`).
+
+    Attributes:
+        theta: ``max_i dt L_i |J_i - R_i|_2^2 / lambda_min(R_i)``; the region is ``theta < 1``.
+        epsilon: ``(1 - theta) epsilon``, the passivity index the Euler step keeps (``0`` outside).
+        delta: ``dt max_i L_i lambda_max(G G^T)``, the input's share of the supply rate.
+        gain_bound: the L2 gain bound from no stored energy,
+            ``(1 + sqrt(1 + 4 epsilon' delta)) / (2 epsilon')`` (``inf`` outside the region).
+    """
+
+    theta: float
+    epsilon: float
+    delta: float
+    gain_bound: float
+
+    @property
+    def inside(self) -> bool:
+        """Whether the Euler step is certified at this ``dt`` (``theta < 1``)."""
+        return self.theta < 1.0
+
+
+def curvature_bounds(policy: nn.Module) -> Tensor:
+    """``L_i >= lambda_max(Hess H_i)`` everywhere, per agent ``(N,)``.
+
+    log-cosh: ``Hess H_i = c_i K_i^T diag(sech^2 z) K_i <= c_i |K_i|_2^2 I``; quadratic:
+    ``K_i^T K_i <= |K_i|_2^2 I``. The neural Hamiltonian has no such bound (its Hessian is unbounded
+    in its weights and state).
+
+    Raises:
+        ValueError: a Hamiltonian without a curvature bound.
+    """
+    h: Any = getattr(policy, "H", None)
+    if h is None or getattr(h, "K", None) is None:
+        raise ValueError(
+            f"{type(h).__name__} has no curvature bound; the Euler region needs the log-cosh or "
+            "quadratic Hamiltonian"
+        )
+    k2 = torch.linalg.matrix_norm(h.K, ord=2) ** 2
+    log_c = getattr(h, "log_amplitude", None)
+    return k2 if log_c is None else torch.exp(log_c) * k2
+
+
+def euler_region(policy: nn.Module, dt: float) -> EulerRegion:
+    r"""Whether forward Euler at ``dt`` keeps a dissipation inequality, and the gain it then certifies.
+
+    The Euler step ``xi+ = xi + dt [(J - R) g + G y]``, ``u = G^T g`` with ``g = dH(xi)``. With
+    ``L_i`` a bound of agent ``i``'s Hessian (:func:`curvature_bounds`), ``H(xi+) - H(xi) <= g^T D
+    + sum_i (L_i / 2) |D_i|^2`` for the increment ``D``. The first term is ``dt (u^T y - g^T R g)``
+    (``J`` is skew). With ``|a + b|^2 <= 2|a|^2 + 2|b|^2`` the second is at most
+    ``dt^2 sum_i L_i |(J_i - R_i) g_i|^2 + dt^2 L_max |G y|^2``, and
+    ``dt L_i |J_i - R_i|_2^2 <= theta lambda_min(R_i)`` bounds the first part by
+    ``dt theta g^T R g``. Since ``R >= alpha I`` and ``alpha >= epsilon lambda_max(G G^T)``,
+    ``g^T R g >= epsilon |u|^2``, so for every state and input::
+
+        H(xi+) - H(xi) <= dt (u^T y - (1 - theta) epsilon |u|^2 + delta |y|^2),
+        delta = dt L_max lambda_max(G G^T) <= dt L_max alpha / epsilon.
+
+    Summed over a horizon from no stored energy, ``epsilon' |u|^2 <= |u| |y| + delta |y|^2``, which
+    gives :attr:`EulerRegion.gain_bound`; it tends to ``1 / epsilon`` as ``dt -> 0``. Outside the
+    region (``theta >= 1``) nothing is certified: the Euler step may then gain energy.
+
+    Raises:
+        ValueError: a Hamiltonian without a curvature bound, or a bad ``dt``.
+    """
+    dt = _positive("dt", dt)
+    interface: Any = policy
+    with torch.no_grad():
+        lip = curvature_bounds(policy).to(torch.float64)
+        s = interface.structure()
+        jr = s.jr.to(torch.float64)
+        r_min = torch.linalg.eigvalsh(-(jr + jr.transpose(-1, -2)) / 2)[..., 0]
+        theta = float((dt * lip * torch.linalg.matrix_norm(jr, ord=2) ** 2 / r_min).max())
+        delta = float(dt * lip.max() * s.alpha.to(torch.float64) / interface.epsilon)
+    eps = max(0.0, 1.0 - theta) * float(interface.epsilon)
+    bound = (1.0 + math.sqrt(1.0 + 4.0 * eps * delta)) / (2.0 * eps) if eps > 0 else math.inf
+    return EulerRegion(theta=theta, epsilon=eps, delta=delta, gain_bound=bound)

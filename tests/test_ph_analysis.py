@@ -18,6 +18,7 @@ from ph_policy import (
     PortHamiltonianController,
     ZeroGain,
     certificate,
+    euler_region,
     io_ratio,
     l2_gain,
     stiffness,
@@ -223,3 +224,48 @@ def test_certificate_holds_with_the_stored_energy_and_can_exceed_the_plain_bound
     assert not certificate(euler, 4, 0.2, iterations=1).covered
     with pytest.raises(ValueError, match="needs a pH controller"):
         certificate(ZeroGain(4), 4, 0.2)
+
+
+def _euler_excess(ctrl, dt, eps, delta, xi, y):
+    """``H(xi+) - H(xi) - dt (u^T y - eps |u|^2 + delta |y|^2)`` of the Euler step, per sample."""
+    xn, u = ctrl.step(xi, y, dt, method="euler")
+    supply = (u * y).sum((-1, -2)) - eps * (u * u).sum((-1, -2)) + delta * (y * y).sum((-1, -2))
+    return ctrl.hamiltonian(xn) - ctrl.hamiltonian(xi) - dt * supply
+
+
+@pytest.mark.parametrize(
+    "ham, kw", [("logcosh", {"bias": True, "amplitude": 2.0}), ("quadratic", {"bias": True})]
+)
+def test_euler_region_keeps_its_inequality_against_an_adversary(ham, kw):
+    """Inside the region (theta < 1) no state and input found by random search and by gradient
+    ascent on the excess breaks ``H(xi+) - H(xi) <= dt (u^T y - eps' |u|^2 + delta |y|^2)``; the
+    Euler gain stays under the region's bound. Outside it the plain inequality (``eps``, no
+    ``delta``) is broken, so the check can fail."""
+    gen = torch.Generator().manual_seed(0)
+    for seed, dt in ((3, 1e-3), (3, 1e-2), (4, 0.02), (5, 0.3)):
+        ctrl = PortHamiltonianController(
+            nx.cycle_graph(5), hamiltonian=ham, hamiltonian_kwargs=kw, epsilon=0.5, seed=seed,
+            init_scale=1.0, dtype=torch.float64, step_method="euler",
+        )  # fmt: skip
+        with torch.no_grad():
+            ctrl.H.b.copy_(torch.randn(ctrl.H.b.shape, generator=gen, dtype=torch.float64))
+        region = euler_region(ctrl, dt)
+        xi = 3 * torch.randn(1000, 5, 2, generator=gen, dtype=torch.float64)
+        y = 3 * torch.randn(1000, 5, 1, generator=gen, dtype=torch.float64)
+        if not region.inside:
+            with torch.no_grad():
+                assert _euler_excess(ctrl, dt, 0.5, 0.0, xi, y).max() > 0
+            continue
+        xi, y = xi.requires_grad_(True), y.requires_grad_(True)
+        opt = torch.optim.Adam([xi, y], lr=0.05)
+        for _ in range(25):
+            worst = _euler_excess(ctrl, dt, region.epsilon, region.delta, xi, y)
+            assert float(worst.max()) <= 1e-9, (dt, region, float(worst.max()))
+            opt.zero_grad()
+            (-worst.sum()).backward()
+            opt.step()
+        est = l2_gain(ctrl, 30, dt, amplitude=1.0, restarts=2, iterations=10)
+        assert est.ratio <= region.gain_bound * (1 + 1e-6)
+    assert euler_region(ctrl, 1e-6).gain_bound == pytest.approx(1 / 0.5, rel=1e-3)
+    with pytest.raises(ValueError, match="no curvature bound"):
+        euler_region(PortHamiltonianController(nx.cycle_graph(3), hamiltonian="mlp"), 0.1)

@@ -543,12 +543,14 @@ def certificate_table(runs: Path, task: StudyTask, topology: str) -> str:
     """Per pH row: Theorem 2's bound beside the measured ``y -> u`` gain and ``dt max|lambda|``.
 
     Mean [min, max] over the training seeds (:func:`certify`); "gain <= bound" counts the seeds
-    whose measured gain is within the bound with the stored energy (a covered step must keep it).
+    whose measured gain is within the bound with the stored energy (a covered step must keep it);
+    "Euler region theta" is :func:`ph_policy.euler_region`'s ``theta`` (forward Euler at the task's
+    ``dt`` certified below 1).
     """
     head = (
         "| controller | seeds | 1/epsilon | stored energy H(xi0) - min H | bound with it "
-        "| measured gain, abs(y) = 1 | gain <= bound | dt max abs(lambda) |\n"
-        "|---|---|---|---|---|---|---|---|\n"
+        "| measured gain, abs(y) = 1 | gain <= bound | dt max abs(lambda) | Euler region theta |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for label, ms, _ in _rows(runs, task, topology):
@@ -563,6 +565,7 @@ def certificate_table(runs: Path, task: StudyTask, topology: str) -> str:
             fmt_range([c["gain"] for c in certs], 4),
             f"{kept} of {len(certs)}",
             fmt_range([c["dt_stiffness"] for c in certs], 3),
+            fmt_range([c.get("euler_theta") for c in certs], 3),
         ]
         lines.append(f"| {label} | {len(certs)} | " + " | ".join(cells) + " |")
     return head + "\n".join(lines) if lines else ""
