@@ -19,6 +19,7 @@ nav:
       - Tasks: tasks.md
   - Controllers:
       - The pH controller: ph_policy.md
+      - What the guarantee covers: certificate.md
       - Policies in TorchRL: policies.md
   - Training:
       - Direct training: training.md
@@ -33,6 +34,7 @@ nav:
       - "Every column: effort-v1": results_effort-v1.md
       - "Every column: phase-v1": results_phase-v1.md
       - "Every column: paper-v1": results_paper-v1.md
+      - "Every column: paper-v1-certified": results_paper-v1-certified.md
       - Robustness: robustness.md
       - "Robustness: paper-v1 on watts_strogatz": robustness_paper-v1_watts_strogatz.md
       - "Robustness: paper-v1 on square_lattice": robustness_paper-v1_square_lattice.md

@@ -337,7 +337,7 @@ def stiffness(policy: nn.Module, initial_state: Tensor | None = None) -> float:
     columns = []
     with torch.enable_grad():
         xi = xi0.clone().requires_grad_(True)
-        grad = interface.H.grad(xi)
+        grad = interface.grad_hamiltonian(xi)
         for a in range(n):  # column a of every agent's (symmetric) Hessian at once
             e = torch.zeros_like(grad)
             e[..., a] = 1.0
@@ -355,13 +355,17 @@ class Certificate:
     Attributes:
         step: the step the controller runs (its own,
             :attr:`~ph_policy.PortHamiltonianController.step_method`).
-        covered: whether the theorem's inequality holds per sampling period for that step (the
-            discrete gradient: for every ``dt``; Euler and RK4: not in general).
+        covered: whether a dissipation inequality holds per sampling period for that step: the
+            discrete gradient's (Theorem 2's, for every ``dt``), or forward Euler's inside its
+            region (:func:`euler_region`, ``theta < 1``); RK4 and Euler outside it: not covered.
         epsilon: the output strict passivity index.
         plain_bound: ``1 / epsilon``, the bound from a start with no stored energy.
         stored_energy: ``H(xi_0) - inf H`` (:func:`stored_energy`).
-        bound: Theorem 2's bound at the measured amplitude with the stored energy
-            (:func:`theorem2_bound` with ``D = stored_energy``: it holds for every input of that norm).
+        bound: the bound at the measured amplitude with the stored energy, for every input of
+            that norm: Theorem 2's (:func:`theorem2_bound` with ``D = stored_energy``), or for an
+            Euler step inside its region that region's, ``(1 + sqrt(1 + 4 e (delta + E / |y|^2)))
+            / (2 e)`` with ``e = (1 - theta) epsilon`` (:class:`EulerRegion`). Where ``covered``
+            is false it is Theorem 2's continuous-time bound, which the step need not keep.
         gain: the measured ``|u| / |y|`` (:func:`l2_gain`, a lower bound of the true gain).
         amplitude: the input norm ``|y|`` the gain was measured at.
         dt: the sampling period.
@@ -426,17 +430,24 @@ def certificate(
     )
     energy = stored_energy(policy, initial_state)
     eps = float(interface.epsilon)
+    bound = theorem2_bound(eps, amplitude, energy)
+    covered = step == "discrete_gradient"
     try:
-        theta = euler_region(policy, dt).theta
+        region: EulerRegion | None = euler_region(policy, dt)
     except ValueError:  # no curvature bound (the neural Hamiltonian)
-        theta = math.nan
+        region = None
+    theta = math.nan if region is None else region.theta
+    if step == "euler" and region is not None and region.inside:
+        covered = True
+        e = region.epsilon
+        bound = (1.0 + math.sqrt(1.0 + 4.0 * e * (region.delta + energy / amplitude**2))) / (2 * e)
     return Certificate(
         step=step,
-        covered=step == "discrete_gradient",
+        covered=covered,
         epsilon=eps,
         plain_bound=1.0 / eps,
         stored_energy=energy,
-        bound=theorem2_bound(eps, amplitude, energy),
+        bound=bound,
         gain=est.ratio,
         amplitude=est.amplitude,
         dt=est.dt,
@@ -468,12 +479,13 @@ class EulerRegion:
         return self.theta < 1.0
 
 
-def curvature_bounds(policy: nn.Module) -> Tensor:
+def curvature_bounds(policy: nn.Module, scaled: bool = True) -> Tensor:
     """``L_i >= lambda_max(Hess H_i)`` everywhere, per agent ``(N,)``.
 
     log-cosh: ``Hess H_i = c_i K_i^T diag(sech^2 z) K_i <= c_i |K_i|_2^2 I``; quadratic:
     ``K_i^T K_i <= |K_i|_2^2 I``. The neural Hamiltonian has no such bound (its Hessian is unbounded
-    in its weights and state).
+    in its weights and state). ``scaled``: include the factors ``s_i`` of a controller kept in the
+    Euler region (:meth:`~ph_policy.PortHamiltonianController.hamiltonian_scale`).
 
     Raises:
         ValueError: a Hamiltonian without a curvature bound.
@@ -486,7 +498,12 @@ def curvature_bounds(policy: nn.Module) -> Tensor:
         )
     k2 = torch.linalg.matrix_norm(h.K, ord=2) ** 2
     log_c = getattr(h, "log_amplitude", None)
-    return k2 if log_c is None else torch.exp(log_c) * k2
+    out = k2 if log_c is None else torch.exp(log_c) * k2
+    interface: Any = policy
+    scale = (
+        interface.hamiltonian_scale() if scaled and hasattr(policy, "hamiltonian_scale") else None
+    )
+    return out if scale is None else scale * out
 
 
 def euler_region(policy: nn.Module, dt: float) -> EulerRegion:

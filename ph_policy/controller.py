@@ -238,11 +238,14 @@ class PHStructure:
         alpha: the scalar damping ``alpha`` (a 0-d tensor).
         cache: per-rollout constants derived from these matrices (the discrete-gradient step's,
             see :mod:`ph_policy.discrete_affine`), filled on first use.
+        h_scale: ``(N,)`` factors ``s_i <= 1`` on the Hamiltonians of a controller kept in the
+            Euler region (``certified_euler_dt``), else ``None``.
     """
 
     jr: Tensor
     g: Tensor
     alpha: Tensor
+    h_scale: Tensor | None = None
     cache: dict = field(default_factory=dict, repr=False, compare=False)
 
 
@@ -269,6 +272,14 @@ class PortHamiltonianController(nn.Module):
             Schur test applied to the matrix of block norms, which dominates ``|G|_2``) or
             ``"exact"`` (dense ``eigvalsh`` of ``G^T G``; small graphs only).
         collatz_iters: power iterations ``k`` of the ``"collatz"`` bound.
+        certified_euler_dt: a sampling period ``dt``: keep the forward-Euler step certified at every
+            period ``<= dt`` for any parameter value, by scaling each ``H_i`` by
+            ``s_i = min(1, euler_theta lambda_min(R_i) / (dt L_i |J_i - R_i|_2^2))`` (``L_i`` the
+            curvature bound of :func:`ph_policy.analysis.curvature_bounds`), so that
+            :func:`ph_policy.euler_region`'s ``theta <= euler_theta < 1``. Needs
+            ``step_method="euler"`` and the log-cosh or quadratic Hamiltonian; ``None`` (default):
+            no scaling. See :meth:`hamiltonian_scale`.
+        euler_theta: the region's margin ``theta`` in ``(0, 1)`` (with ``certified_euler_dt``).
         step_method: the controller's own sampled-data step (:meth:`step`), saved with the policy
             and used by every consumer that is not told otherwise: ``"discrete_gradient"`` (default,
             the step Theorem 2's inequality holds for at every ``dt``), ``"euler"`` (what the paper
@@ -299,6 +310,8 @@ class PortHamiltonianController(nn.Module):
         dtype=torch.float32,
         collatz_iters: int = 8,
         step_method: StepMethod = "discrete_gradient",
+        certified_euler_dt: float | None = None,
+        euler_theta: float = 0.5,
     ):
         super().__init__()
         if not isinstance(epsilon, (int, float)) or not np.isfinite(epsilon) or epsilon <= 0:
@@ -314,6 +327,23 @@ class PortHamiltonianController(nn.Module):
             raise ValueError(f"collatz_iters must be an integer >= 0, got {collatz_iters!r}")
         if step_method not in STEP_METHODS:
             raise ValueError(f"unknown step_method {step_method!r}; choose one of {STEP_METHODS}")
+        if certified_euler_dt is not None:
+            dt_ok = isinstance(certified_euler_dt, (int, float)) and not isinstance(
+                certified_euler_dt, bool
+            )
+            if not dt_ok or not 0 < certified_euler_dt < float("inf"):
+                raise ValueError(
+                    f"certified_euler_dt must be a finite number > 0, got {certified_euler_dt!r}"
+                )
+            if not isinstance(euler_theta, (int, float)) or not 0 < euler_theta < 1:
+                raise ValueError(f"euler_theta must be in (0, 1), got {euler_theta!r}")
+            if step_method != "euler" or hamiltonian not in ("logcosh", "quadratic"):
+                raise ValueError(
+                    "certified_euler_dt needs step_method='euler' and the logcosh or quadratic "
+                    f"Hamiltonian, got {step_method!r} and {hamiltonian!r}"
+                )
+        self.certified_euler_dt = None if certified_euler_dt is None else float(certified_euler_dt)
+        self.euler_theta = float(euler_theta)
         self.collatz_iters = collatz_iters
         self.step_method: StepMethod = step_method
         n_agents, row, col = communication_edges(adjacency)
@@ -332,6 +362,9 @@ class PortHamiltonianController(nn.Module):
             "collatz_iters": collatz_iters,
             "step_method": step_method,
         }
+        if certified_euler_dt is not None:
+            self._init_kwargs["certified_euler_dt"] = self.certified_euler_dt
+            self._init_kwargs["euler_theta"] = self.euler_theta
         if decentralised:
             row = col = np.arange(n_agents)
         self.n_agents = n_agents
@@ -458,7 +491,30 @@ class PortHamiltonianController(nn.Module):
         """Materialise ``J - (alpha I + Lambda)``, the blocks of ``G`` and ``alpha`` once."""
         alpha = self.alpha()
         damping = torch.diag_embed(alpha + torch.exp(self.d))
-        return PHStructure(jr=self.skew() - damping, g=self.G, alpha=alpha)
+        jr = self.skew() - damping
+        return PHStructure(jr=jr, g=self.G, alpha=alpha, h_scale=self.hamiltonian_scale(jr))
+
+    def hamiltonian_scale(self, jr: Tensor | None = None) -> Tensor | None:
+        r"""The factors ``s_i`` on ``H_i`` that keep forward Euler in its certified region.
+
+        ``None`` without ``certified_euler_dt``. With it, for ``dt`` that period,
+        ``s_i = min(1, theta_0 lambda_min(R_i) / (dt L_i |J_i - R_i|_2^2))``: the scaled
+        Hamiltonian ``s_i H_i`` has curvature bound ``s_i L_i``, so :func:`ph_policy.euler_region`'s
+        ``theta = max_i dt s_i L_i |J_i - R_i|_2^2 / lambda_min(R_i) <= theta_0 < 1`` for every
+        parameter value (``J_i - R_i`` does not depend on ``H``, and a positive factor keeps
+        ``s_i H_i >= 0`` and radially unbounded, so Theorem 2 holds unchanged), and at every
+        period ``<= dt`` (``theta`` grows with ``dt``). Differentiable (a ``min``).
+        """
+        if self.certified_euler_dt is None:
+            return None
+        from .analysis import curvature_bounds
+
+        jr = self.structure().jr if jr is None else jr
+        r_min = torch.linalg.eigvalsh(-(jr + jr.transpose(-1, -2)) / 2)[..., 0]
+        spread = torch.linalg.matrix_norm(jr, ord=2) ** 2
+        lip = curvature_bounds(self, scaled=False)
+        cap = self.euler_theta * r_min / (self.certified_euler_dt * lip * spread)
+        return torch.clamp(cap, max=1.0)
 
     def _dense_g(self, g: Tensor) -> Tensor:
         n, m, big_n = self.state_dim, self.input_dim, self.n_agents
@@ -479,14 +535,26 @@ class PortHamiltonianController(nn.Module):
         return {"J": j, "R": r, "G": self._dense_g(self.G), "alpha": s.alpha}
 
     # ------------------------------------------------------------------ dynamics
-    def hamiltonian(self, xi: Tensor) -> Tensor:
-        """Storage function ``H(xi) = sum_i H_i(xi_i) >= 0``, shape ``(*B,)``."""
-        self._check_xi(xi)
-        return self.H(xi).sum(-1)
+    def hamiltonian(self, xi: Tensor, structure: PHStructure | None = None) -> Tensor:
+        """Storage function ``H(xi) = sum_i s_i H_i(xi_i) >= 0``, shape ``(*B,)``.
 
-    def grad_hamiltonian(self, xi: Tensor) -> Tensor:
+        ``s_i = 1`` unless the controller is kept in the Euler region (:meth:`hamiltonian_scale`).
+        """
+        self._check_xi(xi)
+        h = self.H(xi)
+        scale = self._scale(structure)
+        return (h if scale is None else scale * h).sum(-1)
+
+    def grad_hamiltonian(self, xi: Tensor, structure: PHStructure | None = None) -> Tensor:
         """``dH/dxi`` of shape ``(*B, N, n)`` (closed form for logcosh/quadratic)."""
-        return self.H.grad(xi)
+        g = self.H.grad(xi)
+        scale = self._scale(structure)
+        return g if scale is None else scale[:, None] * g
+
+    def _scale(self, structure: PHStructure | None) -> Tensor | None:
+        if self.certified_euler_dt is None:
+            return None
+        return self.hamiltonian_scale() if structure is None else structure.h_scale
 
     def output(self, grad: Tensor, structure: PHStructure | None = None) -> Tensor:
         """``u = G^T dH/dxi``: ``u_j = sum_{i : j in N_c(i)} G_ij^T dH_i``, shape ``(*B, N, m)``."""
@@ -516,7 +584,7 @@ class PortHamiltonianController(nn.Module):
         self._check_xi(xi)
         self._check_y(y, xi)
         s = self.structure() if structure is None else structure
-        grad = self.grad_hamiltonian(xi)
+        grad = self.grad_hamiltonian(xi, s)
         xi_dot = torch.einsum("nab,...nb->...na", s.jr, grad) + self.input_injection(y, s)
         return xi_dot, self.output(grad, s)
 
@@ -606,6 +674,11 @@ class PortHamiltonianController(nn.Module):
         if method == "discrete_gradient":
             from .discrete import discrete_gradient_step
 
+            if self.certified_euler_dt is not None:
+                raise ValueError(
+                    "this controller is kept in the Euler region (certified_euler_dt); it runs "
+                    "the euler step, not the discrete-gradient one"
+                )
             self._check_xi(xi)
             self._check_y(y, xi)
             s = self.structure() if structure is None else structure

@@ -82,6 +82,8 @@ __all__ = [
 
 def dg_kind(controller) -> str | None:
     """``"logcosh"`` or ``"quadratic"`` when the fast step applies to ``controller``, else ``None``."""
+    if getattr(controller, "certified_euler_dt", None) is not None:  # an Euler-only controller
+        return None
     return {LogCoshHamiltonian: "logcosh", QuadraticHamiltonian: "quadratic"}.get(
         type(controller.H)
     )

@@ -71,7 +71,7 @@ def fused_kind(controller) -> str | None:
     The fused step needs one of those Hamiltonians (closed-form ``phi'`` and ``phi''``) and a
     scalar input per agent (``input_dim == 1``).
     """
-    if controller.input_dim != 1:
+    if controller.input_dim != 1 or getattr(controller, "certified_euler_dt", None) is not None:
         return None
     return {LogCoshHamiltonian: "logcosh", QuadraticHamiltonian: "quadratic"}.get(
         type(controller.H)

@@ -269,3 +269,63 @@ def test_euler_region_keeps_its_inequality_against_an_adversary(ham, kw):
     assert euler_region(ctrl, 1e-6).gain_bound == pytest.approx(1 / 0.5, rel=1e-3)
     with pytest.raises(ValueError, match="no curvature bound"):
         euler_region(PortHamiltonianController(nx.cycle_graph(3), hamiltonian="mlp"), 0.1)
+
+
+def test_a_controller_kept_in_the_euler_region_stays_there_for_any_weights(tmp_path):
+    """``certified_euler_dt`` scales each H_i so that theta <= euler_theta at that dt and below, for
+    weights scaled far beyond training; the adversary then finds no state and input that breaks
+    the region's inequality, while the same weights without the scaling break the plain one."""
+    from ph_policy import load_policy, save_policy
+    from ph_policy.discrete_affine import dg_kind
+    from ph_policy.euler_step import fused_kind
+
+    gen = torch.Generator().manual_seed(1)
+    dt = 0.1
+    for ham, kw in (("logcosh", {"bias": True, "amplitude": 1.0}), ("quadratic", {"bias": True})):
+        free = PortHamiltonianController(
+            nx.cycle_graph(5), hamiltonian=ham, hamiltonian_kwargs=kw, epsilon=0.5, seed=0,
+            init_scale=1.0, dtype=torch.float64, step_method="euler",
+        )  # fmt: skip
+        kept = PortHamiltonianController(
+            nx.cycle_graph(5), hamiltonian=ham, hamiltonian_kwargs=kw, epsilon=0.5, seed=0,
+            init_scale=1.0, dtype=torch.float64, step_method="euler", certified_euler_dt=dt,
+            euler_theta=0.6,
+        )  # fmt: skip
+        with torch.no_grad():
+            for a, b in zip(free.parameters(), kept.parameters(), strict=True):
+                a.mul_(8.0).add_(torch.randn(a.shape, generator=gen, dtype=a.dtype))
+                b.copy_(a)
+        assert not euler_region(free, dt).inside
+        for at in (dt, dt / 3):
+            assert euler_region(kept, at).theta <= 0.6 * at / dt * (1 + 1e-9)
+        region = euler_region(kept, dt)
+        xi = 3 * torch.randn(500, 5, 2, generator=gen, dtype=torch.float64)
+        y = 3 * torch.randn(500, 5, 1, generator=gen, dtype=torch.float64)
+        with torch.no_grad():
+            assert _euler_excess(free, dt, 0.5, 0.0, xi, y).max() > 0
+        xi, y = xi.requires_grad_(True), y.requires_grad_(True)
+        opt = torch.optim.Adam([xi, y], lr=0.05)
+        for _ in range(20):
+            worst = _euler_excess(kept, dt, region.epsilon, region.delta, xi, y)
+            assert float(worst.max()) <= 1e-9
+            opt.zero_grad()
+            (-worst.sum()).backward()
+            opt.step()
+        # the fused steps do not know the scaling: every backend falls back to the generic step
+        assert fused_kind(kept) is None and dg_kind(kept) is None and fused_kind(free) == ham
+        save_policy(kept, tmp_path / "kept.pt")
+        back = load_policy(tmp_path / "kept.pt")
+        assert back.certified_euler_dt == dt and back.euler_theta == 0.6
+        assert euler_region(back, dt).theta == pytest.approx(region.theta)
+    with pytest.raises(ValueError, match="runs the euler step"):
+        kept.step(
+            kept.initial_state(), torch.zeros(5, 1, dtype=torch.float64), dt, "discrete_gradient"
+        )
+    for bad in (
+        dict(certified_euler_dt=0.1),  # the default step is the discrete gradient
+        dict(certified_euler_dt=-1.0, step_method="euler"),
+        dict(certified_euler_dt=0.1, step_method="euler", euler_theta=1.0),
+        dict(certified_euler_dt=0.1, step_method="euler", hamiltonian="mlp"),
+    ):
+        with pytest.raises(ValueError, match="certified_euler_dt|euler_theta"):
+            PortHamiltonianController(nx.cycle_graph(3), **bad)

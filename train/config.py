@@ -91,19 +91,29 @@ class PolicyConfig:
     ``discrete_gradient`` (dissipative at every step size, ``ph_policy.discrete``)."""
     hidden: int = 32
     """Hidden width of the MLP and GRU baselines."""
+    euler_theta: float = 0.0
+    """In (0, 1): keep the pH controller's Euler step certified at the task's dt for any weights
+    (ph_policy.euler_region's theta at most this; needs controller_step euler); 0: off."""
 
     def _check_policy(self) -> None:
         require_positive(self, "epsilon", "state_dim", "init_scale", "hidden")
-        require_non_negative(self, "amplitude")
+        require_non_negative(self, "amplitude", "euler_theta")
         if self.policy in PH_POLICIES and self.amplitude and self.hamiltonian != "logcosh":
             raise ConfigError("amplitude > 0 exists for hamiltonian='logcosh' only")
+        if self.euler_theta and self.policy in PH_POLICIES:
+            if self.euler_theta >= 1:
+                raise ConfigError(f"euler_theta must be below 1, got {self.euler_theta!r}")
+            if self.policy != "ph" or self.controller_step != "euler":
+                raise ConfigError("euler_theta > 0 needs policy 'ph' with controller_step 'euler'")
+            if self.hamiltonian not in ("logcosh", "quadratic"):
+                raise ConfigError("euler_theta > 0 needs the logcosh or quadratic hamiltonian")
 
     @property
     def unused_fields(self) -> tuple[str, ...]:
         """Fields that the run's policy never reads (changing them cannot change its numbers)."""
         ph: tuple[str, ...]
         ph = ("epsilon", "state_dim", "hamiltonian", "alpha_bound", "bias", "amplitude")
-        ph += ("init_scale", "controller_step")
+        ph += ("init_scale", "controller_step", "euler_theta")
         return ("hidden",) if self.policy in PH_POLICIES else ph
 
 

@@ -124,6 +124,9 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
     env = cfg.env
     kw: dict[str, Any] = {"seed": cfg.seed, "device": env.device, "dtype": env.torch_dtype}
     if cfg.policy in ("ph", "shared_ph"):
+        region: dict[str, Any] = {}
+        if cfg.euler_theta:  # the Euler step kept in its certified region at the task's dt
+            region = {"certified_euler_dt": env.dt, "euler_theta": cfg.euler_theta}
         cls = (
             ph_policy.PortHamiltonianController
             if cfg.policy == "ph"
@@ -138,6 +141,7 @@ def make_policy(cfg: TrainConfig, graph: nx.Graph) -> nn.Module:
             alpha_bound=cfg.alpha_bound,
             init_scale=cfg.init_scale,
             step_method=cfg.controller_step,
+            **region,
             **kw,
         )
     if cfg.policy == "centralised_mlp":
@@ -622,6 +626,8 @@ def _step_note(metrics: dict) -> str:
     step = metrics.get("controller_step")
     if not step:
         return ""
+    if metrics.get("certified") and step == "euler":
+        return "; euler controller step, kept in its certified region (ph_policy.euler_region)"
     covered = "covered by" if metrics.get("certified") else "not covered by"
     return f"; {step} controller step, {covered} the L2-gain theorem"
 
@@ -634,8 +640,9 @@ def diagnostics(cfg: TrainConfig, policy: nn.Module, u: Tensor) -> dict:
     period-2 oscillation). For the pH controller, ``euler_stiffness = dt alpha max_i c_i |K_i|_2^2``
     (``c_i`` the Hamiltonian's amplitude, 1 without one; forward Euler on the damped part is stable
     only below about 2) and ``bias_max_abs = max |b|``. ``controller_step``: the step the pH
-    controller ran (``None`` for the baselines); ``certified``: whether Theorem 2's inequality
-    covers the controller as run (a pH controller with the ``discrete_gradient`` step).
+    controller ran (``None`` for the baselines); ``certified``: whether a dissipation inequality
+    covers the controller as run (a pH controller with the ``discrete_gradient`` step, or with the
+    Euler step kept in its region, ``certified_euler_dt``).
     """
     flips = (u[1:] * u[:-1] < 0).double().mean() if u.shape[0] > 1 else torch.tensor(math.nan)
     out: dict[str, Any] = {
@@ -645,7 +652,9 @@ def diagnostics(cfg: TrainConfig, policy: nn.Module, u: Tensor) -> dict:
     }
     own = getattr(policy, "step_method", None)  # a pH controller's own step (saved with it)
     out["controller_step"] = None if own is None else cfg.controller_step
-    out["certified"] = own is not None and cfg.controller_step == "discrete_gradient"
+    region_dt = getattr(policy, "certified_euler_dt", None)  # an Euler step kept in its region
+    in_region = region_dt is not None and cfg.controller_step == "euler" and cfg.env.dt <= region_dt
+    out["certified"] = own is not None and (cfg.controller_step == "discrete_gradient" or in_region)
     if hasattr(policy, "alpha") and hasattr(getattr(policy, "H", None), "K"):
         ph: Any = policy  # the pH controller: alpha() and H, beyond nn.Module's type
         k2 = torch.linalg.matrix_norm(ph.H.K, ord=2) ** 2

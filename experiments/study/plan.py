@@ -69,6 +69,7 @@ POLICY_NAMES = {
     "gru": "distributed GRU",
     "shared_ph": "shared pH",
     "ph_rest": "pH from rest",
+    "ph_euler": "pH, Euler in its region",
 }
 
 
@@ -309,9 +310,13 @@ def _rows(runs: Path, task: StudyTask, topology: str) -> list[tuple[str, list[di
         ms = [test_metrics(runs, Entry(name, topology, pol, s, algo)) for s in task.seeds]
         done = [m for m in ms if m is not None]
         label = Entry(name, topology, pol, 0, algo).label
-        steps = {m.get("controller_step") for m in done} - {None}
-        if steps:  # a pH row says its controller step and whether the theorem covers it
-            label += f", {' / '.join(step_cell(st) for st in sorted(steps))}"
+        steps = {
+            (m["controller_step"], m["certificate"]["covered"])
+            for m in done
+            if m.get("controller_step")
+        }
+        if steps:  # a pH row says its controller step and whether a certificate covers it
+            label += f", {' / '.join(step_cell(*st) for st in sorted(steps))}"
         rows.append((label, done, len(task.seeds)))
     return rows
 
@@ -362,10 +367,13 @@ def _table(runs: Path, task: StudyTask, topology: str, columns) -> tuple[str, li
     return head + "\n".join(lines), missing
 
 
-def step_cell(step: str) -> str:
-    """The controller step a pH row ran and whether Theorem 2 covers it, for its label."""
-    words = {"discrete_gradient": "DG step, certified", "euler": "Euler step, not certified"}
-    return words.get(step, f"{step} step, not certified")
+def step_cell(step: str, covered: bool) -> str:
+    """The controller step a pH row ran and whether it is certified, for its label.
+
+    Certified: the discrete-gradient step, or Euler inside its region (``ph_policy.euler_region``).
+    """
+    name = {"discrete_gradient": "DG", "euler": "Euler", "rk4": "RK4"}.get(step, step)
+    return f"{name} step, {'certified' if covered else 'not certified'}"
 
 
 def verdict(runs: Path, task: StudyTask, topology: str) -> str:

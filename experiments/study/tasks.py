@@ -184,11 +184,15 @@ TASKS: dict[str, StudyTask] = {
         topologies=("watts_strogatz", "square_lattice", "erdos_renyi", "complete"),
         # paper-v1's protocol with the certified controller step; the baselines (no controller
         # step) are paper-v1's. "ph_rest": the same from no stored energy (no bias: xi(0) = 0 is
-        # the Hamiltonian's minimum), under which the plain 1/epsilon bound holds.
-        policies=("ph", "ph_rest"),
-        variants={"ph_rest": {"policy": "ph", "bias": False}},
+        # the Hamiltonian's minimum), under which the plain 1/epsilon bound holds. "ph_euler":
+        # the authors' Euler step kept in its certified region (ph_policy.euler_region).
+        policies=("ph", "ph_rest", "ph_euler"),
+        variants={
+            "ph_rest": {"policy": "ph", "bias": False},
+            "ph_euler": {"policy": "ph", "controller_step": "euler", "euler_theta": 0.5},
+        },
         baselines_from="paper-v1",
-        seeds=(0, 1, 2, 3, 4),
+        seeds=(0, 1, 2),  # the discrete-gradient step does not amplify rounding as Euler does
         gains=(0.0, 1.0, 3.0, 10.0, 20.0, 30.0, 50.0, 100.0),
     ),
 }
