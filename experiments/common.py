@@ -1,4 +1,4 @@
-"""Helpers every experiment shares: cached results, worker processes, generated page blocks."""
+"""Helpers every experiment shares: cached results, parallel runs, generated page blocks."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ from train.runio import read_json, write_json
 
 __all__ = [
     "cached",
-    "in_processes",
+    "ENGINES",
+    "dispatch",
+    "parallel",
     "replace_block",
     "relative_path",
     "aggregate",
@@ -38,15 +40,77 @@ def _one_thread() -> None:
     torch.set_num_threads(1)  # one process per core
 
 
-def in_processes(workers: int, job: Callable, items: list) -> None:
-    """``job(item)`` for every item in ``workers`` processes (spawned), each taking the next."""
+ENGINES = ("processes", "ray")
+"""How the independent runs of a plan are dispatched (:func:`dispatch`)."""
+
+
+def parallel(workers: int, engine: str, n_items: int) -> bool:
+    """Whether :func:`dispatch` is worth it: Ray always, processes for more than one of each."""
+    return engine == "ray" or (workers > 1 and n_items > 1)
+
+
+def dispatch(
+    job: Callable, items: list, workers: int, engine: str = "processes", address: str | None = None
+) -> None:
+    """``job(item)`` for every item, each in a worker with one torch thread; errors propagate.
+
+    ``engine="processes"``: ``workers`` local processes (spawned), each taking the next item.
+    ``engine="ray"``: one Ray task per item (one CPU each): on a local Ray instance of ``workers``
+    CPUs, or on the running cluster at ``address`` (e.g. ``"ray://head:10001"`` or ``"auto"``),
+    whose workers get this repository on their path; the run folders must then be on a file
+    system every node sees. The jobs are the plan's idempotent steps (a finished run is skipped, an
+    interrupted one resumes from its checkpoint), so an interrupted dispatch resumes by running the
+    command again, with either engine.
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; choose one of {ENGINES}")
     if not items:
+        return
+    if engine == "ray":
+        _on_ray(job, items, workers, address)
         return
     import multiprocessing
 
     with multiprocessing.get_context("spawn").Pool(workers, initializer=_one_thread) as pool:
         for _ in pool.imap_unordered(job, items, chunksize=1):
             pass
+
+
+def _ray_task(job: Callable, item):
+    _one_thread()
+    return job(item)
+
+
+def _on_ray(job: Callable, items: list, workers: int, address: str | None) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("engine 'ray' needs ray: pip install ray") from None
+    import os
+
+    root = str(Path(__file__).resolve().parents[1])  # the repository: experiments/ is not installed
+    path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
+    started = not ray.is_initialized()
+    if started:
+        env = {"env_vars": {"PYTHONPATH": path}} if address is None else {"working_dir": root}
+        if address is not None:
+            env["excludes"] = ["runs/", ".venv/", ".git/", "site/", "docs/figures/"]
+        ray.init(
+            address=address,
+            num_cpus=workers if address is None else None,
+            runtime_env=env,
+            include_dashboard=False,
+            log_to_driver=False,
+        )
+    try:
+        task = ray.remote(num_cpus=1)(_ray_task)
+        pending = [task.remote(job, item) for item in items]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            ray.get(done)  # a job's error is raised here
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def replace_block(text: str, name: str, body: str) -> str:

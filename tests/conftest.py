@@ -48,3 +48,14 @@ def tiny_study_task(monkeypatch, base="effort-v1", name="tiny-v1", n_val=6, n_te
     task = study_tasks.StudyTask(**kw)
     monkeypatch.setitem(study_tasks.TASKS, name, task)
     return task
+
+
+def with_tasks(study: dict, registered: dict, job, item):
+    """``job(item)`` with the study tasks ``study`` and the registered tasks ``registered`` (both
+    ``{name: task}``) in their registries: the patch of :func:`tiny_study_task`, in a worker."""
+    from experiments.study import tasks as study_tasks
+    from kuramoto_env import tasks as registry
+
+    study_tasks.TASKS.update(study)
+    registry.TASKS.update(registered)
+    return job(item)

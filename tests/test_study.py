@@ -2,13 +2,14 @@
 check against a reference ODE solution, the row's cost equal to the trainer's, solver failures
 recorded and reported, and a tiny plan end to end."""
 
+import functools
 import json
 import math
 
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_study_task
+from conftest import tiny_study_task, with_tasks
 from scipy.integrate import solve_ivp
 
 import train.direct as direct
@@ -315,3 +316,40 @@ def test_a_twin_task_trains_its_own_rows_and_reads_the_others_baselines(tmp_path
             if pol == "ph_rest":  # no bias: xi(0) = 0 is the minimum, no stored energy
                 assert cert["stored_energy"] == 0 and cert["bound"] == cert["plain_bound"]
     assert "Theorem 2 per pH controller" in full and "gain <= bound" in full
+
+
+@pytest.mark.slow
+def test_a_tiny_plan_on_a_local_ray_instance_trains_what_processes_train(
+    tiny, tmp_path, monkeypatch
+):
+    """The runs dispatched as Ray tasks (two CPUs) are bitwise the runs trained one after the
+    other in this process; a second dispatch finds them finished and trains nothing."""
+    pytest.importorskip("ray")
+    from experiments.common import dispatch
+    from kuramoto_env import tasks as registry
+
+    monkeypatch.setenv("PYTHONPATH", str(__import__("pathlib").Path(__file__).parent))
+    entries = study_plan.plan_entries([tiny.name])
+    for e in entries:
+        study_plan.ensure(tmp_path / "local", e, progress=False)
+    ensure = functools.partial(study_plan.ensure, tmp_path / "ray", progress=False)
+    job = functools.partial(
+        with_tasks, {tiny.name: tiny}, {tiny.name: registry.get_task(tiny.name)}, ensure
+    )
+    dispatch(job, entries, 2, engine="ray")
+    for e in entries:
+        a = torch.load(study_plan.run_dir(tmp_path / "local", e) / "policy.pt", weights_only=False)
+        b = torch.load(study_plan.run_dir(tmp_path / "ray", e) / "policy.pt", weights_only=False)
+        for key, value in a["state_dict"].items():
+            assert torch.equal(value, b["state_dict"][key]), (e, key)
+    stamp = {
+        e: (study_plan.run_dir(tmp_path / "ray", e) / "metrics.json").stat().st_mtime_ns
+        for e in entries
+    }
+    dispatch(job, entries, 2, engine="ray")  # resumable: finished runs are skipped
+    assert all(
+        (study_plan.run_dir(tmp_path / "ray", e) / "metrics.json").stat().st_mtime_ns == t
+        for e, t in stamp.items()
+    )
+    with pytest.raises(ValueError, match="unknown engine"):
+        dispatch(job, entries, 2, engine="dask")

@@ -6,7 +6,21 @@ import argparse
 import sys
 from pathlib import Path
 
-from experiments.common import run_command
+from experiments.common import ENGINES, run_command
+
+
+def _engine_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="processes",
+        help="dispatch the runs to local processes (default) or Ray tasks",
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        help="with --engine ray: the cluster's address (default: a local Ray of --workers CPUs)",
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -18,6 +32,7 @@ def _parser() -> argparse.ArgumentParser:
     res.add_argument("--figures", type=Path, default=Path("docs/figures"))
     res.add_argument("--tasks", nargs="*", default=None, help="tasks (default all)")
     res.add_argument("--workers", type=int, default=1, help="training processes (default 1)")
+    _engine_flags(res)
     res.add_argument("--max-runs", type=int, default=None, help="train at most this many runs")
     res.add_argument("--no-train", action="store_true", help="only read existing runs")
     res.add_argument("--no-progress", action="store_true")
@@ -28,6 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     rob.add_argument("--out", type=Path, default=Path("docs/robustness.md"))
     rob.add_argument("--figures", type=Path, default=Path("docs/figures"))
     rob.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    _engine_flags(rob)
     rob.add_argument("--conditions", type=int, default=64, help="test conditions per scenario")
     rob.add_argument("--gain-iterations", type=int, default=20, help="Adam steps per gain")
     rob.add_argument("--gain-restarts", type=int, default=3, help="restarts per gain")
@@ -58,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.no_progress,
                 max_runs=args.max_runs,
                 workers=args.workers,
+                engine=args.engine,
+                address=args.address,
             )
         else:
             from .robustness import IO_STEPS, Budget, write_robustness
@@ -80,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
                 topologies=args.topologies,
                 budget=budget,
                 workers=args.workers,
+                engine=args.engine,
+                address=args.address,
             )
         return paths
 

@@ -29,8 +29,9 @@ from pathlib import Path
 
 from experiments.common import (
     cached,
+    dispatch,
     fmt_range,
-    in_processes,
+    parallel,
     relative_path,
     replace_block,
 )
@@ -691,11 +692,15 @@ def write_study(
     progress: bool = True,
     max_runs: int | None = None,
     workers: int = 1,
+    engine: str = "processes",
+    address: str | None = None,
 ) -> list[Path]:
     """Steps 1-4 of the module docstring; returns the files written.
 
     ``max_runs`` trains at most that many missing runs (in :func:`plan_entries`'s order) before writing;
-    ``workers > 1`` trains them in that many processes (one thread each, without progress bars).
+    ``workers > 1`` trains them in that many processes (one thread each, without progress bars);
+    ``engine="ray"`` dispatches them as Ray tasks instead, locally or on the cluster at ``address``
+    (:func:`experiments.common.dispatch`).
     """
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
@@ -706,19 +711,20 @@ def write_study(
     if train_missing:
         missing = [e for e in plan_entries(names) if not (run_dir(runs, e) / METRICS_FILE).exists()]
         missing = missing if max_runs is None else missing[:max_runs]
-        if workers > 1 and len(missing) > 1:
-            in_processes(workers, functools.partial(ensure, runs, progress=False), missing)
+        if parallel(workers, engine, len(missing)):
+            job = functools.partial(ensure, runs, progress=False)
+            dispatch(job, missing, workers, engine, address)
         else:
             for e in missing:
                 ensure(runs, e, progress=progress)
-    if workers > 1:  # every run is trained: read the test split of each, in parallel
+    if parallel(workers, engine, 2):  # every run is trained: read the test split of each
         todo = [
             e
             for e in plan_entries(names)
             if (run_dir(runs, e) / METRICS_FILE).exists()
             and not (run_dir(runs, e) / TEST_FILE).exists()
         ]
-        in_processes(workers, functools.partial(test_metrics, runs), todo)
+        dispatch(functools.partial(test_metrics, runs), todo, workers, engine, address)
     text = out.read_text() if out.exists() else "# Results\n"
     out.parent.mkdir(parents=True, exist_ok=True)
     written, pages = [], []

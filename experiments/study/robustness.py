@@ -64,7 +64,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from experiments.common import aggregate, cached, in_processes, relative_path, replace_block
+from experiments.common import aggregate, cached, dispatch, parallel, relative_path, replace_block
 from kuramoto_env.physics import order_parameter
 from ph_policy import ConstantGain, ZeroGain
 from ph_policy.analysis import l2_gain, stiffness
@@ -626,6 +626,8 @@ def write_robustness(
     topologies: tuple[str, ...] | None = None,
     budget: Budget = Budget(),
     workers: int = 1,
+    engine: str = "processes",
+    address: str | None = None,
 ) -> list[Path]:
     """Train what is missing, run every scenario (cached per graph), rewrite the page's blocks.
 
@@ -633,7 +635,8 @@ def write_robustness(
     task's other graphs). The generated blocks of ``out`` (``<!-- BEGIN robustness <task> ...
     -->``) are replaced, the prose around them kept; they show every graph of the task whose
     scenarios are cached, so that graphs can be run by separate calls (with different budgets).
-    Returns the files written.
+    ``workers``, ``engine``, ``address``: how the runs and the graphs' scenarios are dispatched
+    (:func:`experiments.common.dispatch`). Returns the files written.
     """
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
@@ -649,16 +652,16 @@ def write_robustness(
     ]
     needed += [Entry(task.name, source, p, s) for p in TRANSFER_POLICIES for s in task.seeds]
     missing = [e for e in needed if not (run_dir(runs, e) / METRICS_FILE).exists()]
-    if workers > 1 and len(missing) > 1:
-        in_processes(workers, functools.partial(ensure, runs, progress=False), missing)
+    if parallel(workers, engine, len(missing)):
+        dispatch(functools.partial(ensure, runs, progress=False), missing, workers, engine, address)
     for e in missing:
         ensure(runs, e, progress=False)
     for t in {*topologies, source}:  # the constant gain is chosen before the processes need it
         selected_gain(runs, task, t)
     items = [*topologies, "transfer"]
     job = functools.partial(_job, runs, task.name, budget)
-    if workers > 1:
-        in_processes(workers, job, items)
+    if parallel(workers, engine, len(items)):
+        dispatch(job, items, workers, engine, address)
     for item in items:
         job(item)
     base = _study_dir(runs, task)
