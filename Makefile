@@ -20,7 +20,7 @@ demo: $(STAMP)
 
 # docs/results.md: the benchmark (train.study). Trains every run of its plan that runs/study lacks
 # (two processes; an interrupted run resumes), chooses the references on validation, evaluates on
-# test once, rewrites the tables and figures. About 2 hours on 2 cores from nothing.
+# test once, rewrites the tables and figures. About 2.5 hours on 2 cores from nothing.
 results: $(STAMP)
 	$(PY) -m experiments.study results --runs runs/study --out docs/results.md --figures docs/figures --workers 2
 
@@ -41,7 +41,7 @@ rl-results: $(STAMP)
 	$(PY) -m experiments.paper rl-results --runs runs/rl --direct-runs runs/results --out docs/rl.md --figures docs/figures
 
 # The grid studies of docs/grids.md: references, directly trained controllers and the passivity
-# bound on each grid task (one process; about 20 minutes per task on 2 cores; the load, fluctuation
+# bound on each grid task (one process; about 40 minutes per 100-epoch task on 2 cores; the load, fluctuation
 # and case118 tables were made with 60 epochs per run), then MAPPO.
 grid: $(STAMP)
 	$(PY) -m experiments.grid.droop
