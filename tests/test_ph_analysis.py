@@ -221,7 +221,12 @@ def test_certificate_holds_with_the_stored_energy_and_can_exceed_the_plain_bound
     assert c0.stored_energy == 0.0 and c0.bound == c0.plain_bound
     assert 0 < c0.gain <= c0.plain_bound * (1 + 1e-6)
     euler = PortHamiltonianController(graph, epsilon=0.5, seed=1, step_method="euler")
-    assert not certificate(euler, 4, 0.2, iterations=1).covered
+    outside, inside = (
+        certificate(euler, 4, 2.0, iterations=1),
+        certificate(euler, 4, 1e-3, iterations=1),
+    )
+    assert outside.euler_theta >= 1 and not outside.covered  # Euler outside its region
+    assert inside.euler_theta < 1 and inside.covered and inside.bound > inside.plain_bound
     with pytest.raises(ValueError, match="needs a pH controller"):
         certificate(ZeroGain(4), 4, 0.2)
 
