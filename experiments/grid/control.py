@@ -7,14 +7,16 @@ mechanical power at ``t = 0``, small initial angle and frequency perturbations) 
 2. trains the pH controller and the distributed MLP directly, one run per seed (0, 1, 2), with
    Adam's learning rate chosen on validation from ``--lrs`` with the first seed;
 3. prints the test metrics of no control, droop and the trained policies (mean over the test
-   conditions; for the trained ones mean and [min, max] over the seeds);
+   conditions; for the trained ones mean and [min, max] over the seeds), and each trained pH
+   controller's certificate (``ph_policy.certificate``: its step, the measured ``y -> u`` gain
+   against ``1/epsilon`` and the bound with its stored energy, ``dt max|lambda|``);
 4. measures the closed-loop L2 gain ``w -> y`` of each loop (``train.metrics.swing_gain``: the
    lower bound of ``ph_policy.analysis.l2_gain``) against the passivity bound;
 5. perturbs the weights (every parameter times 10, and fresh random pH controllers at
    ``init_scale`` 1 and 10) and simulates the test trips for ``4 T``, and the unforced loop from
    the test perturbations (``w = 0``), where ``S + H`` must not grow.
 
-One thread, float64, CPU; about 20 minutes for the default task (its 100 epochs per run).
+One thread, float64, CPU; about 40 minutes for the default task (its 100 epochs per run).
 
     python -m experiments.grid.control
     python -m experiments.grid.control --task grid39-load-v1 --epochs 60
@@ -242,6 +244,31 @@ def main() -> None:
         for path in figures(study, test, kappa, trained, args.seeds, Path(args.figures)):
             print(f"wrote {path}")
 
+    # -------------------------------------------------------------- the controllers' own bound
+    print(
+        f"\nThe trained pH controllers' own map y -> u at their step, |y| = 1 over "
+        f"{task.horizon:g} s (ph_policy.certificate): measured gain against 1/epsilon and "
+        "against the bound with the stored energy H(xi0) - min H; dt max|lambda| of the "
+        "linearisation at xi0\n"
+    )
+    print(
+        "| controller | step | covered | measured gain | 1/epsilon | stored energy "
+        "| bound with it | dt max\\|lambda\\| |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    certs = {}
+    for (name, seed), policy in trained.items():
+        if name != "ph":
+            continue
+        c = ph_policy.certificate(policy, study.n_steps, study.dt, iterations=args.gain_iterations)
+        certs[f"{name} seed {seed}"] = c.as_dict()
+        print(
+            f"| pH seed {seed} | {c.step} | {'yes' if c.covered else 'no'} | {c.gain:.4g} "
+            f"| {c.plain_bound:.4g} | {c.stored_energy:.4g} | {c.bound:.4g} "
+            f"| {c.dt_stiffness:.3g} |"
+        )
+    out["certificates"] = certs
+
     # -------------------------------------------------------------- measured gains vs the bound
     print(
         f"\nClosed-loop L2 gain w -> y (rad/s per p.u.), |w| = 1 p.u. s^0.5 from the operating "
@@ -287,31 +314,6 @@ def main() -> None:
         bound = f"{g['bound']:.4g}" if passive else "none (not passive)"
         print(f"| {name} ({method} step, dt = {fine_dt:g} s, 2 s) | {g['gain']:.4g} | {bound} |")
     out["gains"] = gains
-
-    # -------------------------------------------------------------- the controllers' own bound
-    print(
-        f"\nThe trained pH controllers' own map y -> u at their step, |y| = 1 over "
-        f"{task.horizon:g} s (ph_policy.certificate): measured gain against 1/epsilon and "
-        "against the bound with the stored energy H(xi0) - min H; dt max|lambda| of the "
-        "linearisation at xi0\n"
-    )
-    print(
-        "| controller | step | covered | measured gain | 1/epsilon | stored energy "
-        "| bound with it | dt max\\|lambda\\| |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    certs = {}
-    for (name, seed), policy in trained.items():
-        if name != "ph":
-            continue
-        c = ph_policy.certificate(policy, study.n_steps, study.dt, iterations=args.gain_iterations)
-        certs[f"{name} seed {seed}"] = c.as_dict()
-        print(
-            f"| pH seed {seed} | {c.step} | {'yes' if c.covered else 'no'} | {c.gain:.4g} "
-            f"| {c.plain_bound:.4g} | {c.stored_energy:.4g} | {c.bound:.4g} "
-            f"| {c.dt_stiffness:.3g} |"
-        )
-    out["certificates"] = certs
 
     # -------------------------------------------------------------- perturbed weights
     n = min(args.robust_ics, task.n_test)
