@@ -23,18 +23,18 @@ demo: $(STAMP)
 # runs/ on a file system every node sees); without Ray: RUNS_ON="--engine processes --workers 2".
 RUNS_ON ?= --engine ray --workers 2
 
-# docs/results.md: the benchmark (experiments.study). Trains every run of its plan that runs/study
+# docs/results.md: the benchmark (experiments.study). Trains every run of its plan that results/study
 # lacks (an interrupted run resumes), chooses the references on validation, evaluates on test once,
 # rewrites the tables and figures. About 2.5 hours on 2 cores from nothing.
 results: $(STAMP)
-	$(PY) -m experiments.study results --runs runs/study --out docs/results.md --figures docs/figures $(RUNS_ON)
+	$(PY) -m experiments.study results --runs results/study --out docs/results.md --figures docs/figures --commit $(RUNS_ON)
 
 # docs/robustness.md: stress scenarios of the benchmark's trained controllers (experiments.study.robustness);
-# reuses the runs of `make results` under runs/study and trains the missing ones.
+# reuses the runs of `make results` under results/study and trains the missing ones.
 robustness: $(STAMP)
-	$(PY) -m experiments.study robustness --task paper-v1 --topologies watts_strogatz square_lattice --runs runs/study $(RUNS_ON)
-	$(PY) -m experiments.study robustness --task paper-v1 --topologies erdos_renyi complete --perturbed-io-steps euler --runs runs/study $(RUNS_ON)
-	$(PY) -m experiments.study robustness --task effort-v1 --topologies watts_strogatz --gain-iterations 8 --gain-restarts 2 --runs runs/study $(RUNS_ON)
+	$(PY) -m experiments.study robustness --task paper-v1 --topologies watts_strogatz square_lattice --runs results/study $(RUNS_ON)
+	$(PY) -m experiments.study robustness --task paper-v1 --topologies erdos_renyi complete --perturbed-io-steps euler --runs results/study $(RUNS_ON)
+	$(PY) -m experiments.study robustness --task effort-v1 --topologies watts_strogatz --gain-iterations 8 --gain-restarts 2 --runs results/study $(RUNS_ON)
 
 # The paper-reproduction figures under docs/figures from runs/results (missing paper runs are trained).
 figures: $(STAMP)

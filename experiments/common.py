@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import re
+import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +22,7 @@ __all__ = [
     "aggregate",
     "fmt_range",
     "run_command",
+    "GitRecorder",
 ]
 
 
@@ -50,9 +53,17 @@ def parallel(workers: int, engine: str, n_items: int) -> bool:
 
 
 def dispatch(
-    job: Callable, items: list, workers: int, engine: str = "processes", address: str | None = None
+    job: Callable,
+    items: list,
+    workers: int,
+    engine: str = "processes",
+    address: str | None = None,
+    on_done: Callable | None = None,
 ) -> None:
     """``job(item)`` for every item, each in a worker with one torch thread; errors propagate.
+
+    ``on_done(item)``, if given, is called here (in the calling process) as each item finishes,
+    in the order they finish.
 
     ``engine="processes"``: ``workers`` local processes (spawned), each taking the next item.
     ``engine="ray"``: one Ray task per item (one CPU each): on a local Ray instance of ``workers``
@@ -66,14 +77,20 @@ def dispatch(
         raise ValueError(f"unknown engine {engine!r}; choose one of {ENGINES}")
     if not items:
         return
+    done = on_done or (lambda item: None)
     if engine == "ray":
-        _on_ray(job, items, workers, address)
+        _on_ray(job, items, workers, address, done)
         return
     import multiprocessing
 
     with multiprocessing.get_context("spawn").Pool(workers, initializer=_one_thread) as pool:
-        for _ in pool.imap_unordered(job, items, chunksize=1):
-            pass
+        for i in pool.imap_unordered(functools.partial(_indexed, job, items), range(len(items))):
+            done(items[i])
+
+
+def _indexed(job: Callable, items: list, i: int) -> int:
+    job(items[i])
+    return i
 
 
 def _ray_task(job: Callable, item):
@@ -81,7 +98,7 @@ def _ray_task(job: Callable, item):
     return job(item)
 
 
-def _on_ray(job: Callable, items: list, workers: int, address: str | None) -> None:
+def _on_ray(job: Callable, items: list, workers: int, address: str | None, done: Callable) -> None:
     try:
         import ray
     except ImportError:
@@ -104,13 +121,53 @@ def _on_ray(job: Callable, items: list, workers: int, address: str | None) -> No
         )
     try:
         task = ray.remote(num_cpus=1)(_ray_task)
-        pending = [task.remote(job, item) for item in items]
+        pending = {task.remote(job, item): item for item in items}
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            ray.get(done)  # a job's error is raised here
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            ray.get(ready)  # a job's error is raised here
+            done(pending.pop(ready[0]))
     finally:
         if started:
             ray.shutdown()
+
+
+class GitRecorder:
+    """Commits a results folder's files as they are written (a plan's ``--commit``).
+
+    ``recorder(paths, message)`` stages ``paths`` (git's ignore rules apply: a results folder's
+    ``.gitignore`` keeps checkpoints and logs out) and commits only them, leaving anything else
+    staged as it was; nothing is committed when they have not changed. A long study so leaves
+    every finished run in the repository's history as it finishes, and survives the machine.
+    """
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        top = self._git("rev-parse", "--show-toplevel", check=False)
+        if top.returncode != 0:
+            raise ValueError(f"--commit needs {self.folder} inside a git work tree")
+
+    def _git(self, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+        try:
+            proc = subprocess.run(
+                ["git", "-C", str(self.folder), *args], capture_output=True, text=True
+            )
+        except FileNotFoundError:
+            raise ValueError("--commit needs git on the PATH") from None
+        if check and proc.returncode != 0:
+            raise ValueError(f"git {args[0]} failed: {proc.stderr.strip().splitlines()[-1]}")
+        return proc
+
+    def __call__(self, paths: list[Path], message: str) -> bool:
+        """Commit ``paths`` (files or folders) with ``message``; whether a commit was made."""
+        names = [str(Path(p).resolve()) for p in paths if Path(p).exists()]
+        if not names:
+            return False
+        self._git("add", "--", *names)
+        if self._git("diff", "--cached", "--quiet", "--", *names, check=False).returncode == 0:
+            return False
+        self._git("commit", "--quiet", "-m", message, "--", *names)
+        return True
 
 
 def replace_block(text: str, name: str, body: str) -> str:

@@ -301,8 +301,9 @@ def test_a_twin_task_trains_its_own_rows_and_reads_the_others_baselines(tmp_path
     study_plan.write_study(runs, out, figs, tasks=[twin.name])
     assert not (runs / base.name / "watts_strogatz" / "ph").exists()  # not the other's pH
     full = study_plan.tables_page(out, twin.name).read_text()
-    assert "| pH, Euler step, not certified | 2 of 2 |" in full
-    assert "| pH from rest, Euler step, not certified | 2 of 2 |" in full
+    # these small Euler controllers lie inside the Euler step's certified region (theta < 1)
+    assert "| pH, Euler step, certified | 2 of 2 |" in full
+    assert "| pH from rest, Euler step, certified | 2 of 2 |" in full
     assert "| distributed MLP | 2 of 2 |" in full
     verdict = out.read_text().split(f"<!-- BEGIN verdict {twin.name} -->")[1]
     assert "distributed MLP: " in verdict.split("<!-- END")[0]
@@ -310,11 +311,14 @@ def test_a_twin_task_trains_its_own_rows_and_reads_the_others_baselines(tmp_path
         for seed in twin.seeds:
             e = study_plan.Entry(twin.name, "watts_strogatz", pol, seed)
             cert = study_plan.test_metrics(runs, e)["certificate"]
-            assert cert["step"] == "euler" and not cert["covered"]
+            assert cert["step"] == "euler" and cert["covered"] == (cert["euler_theta"] < 1)
+            assert cert["covered"]
             assert cert["plain_bound"] == pytest.approx(1 / twin.config.epsilon)
+            # the region's bound: above 1/epsilon by the step's delta and the stored energy
             assert cert["bound"] >= cert["plain_bound"] and cert["dt_stiffness"] > 0
+            assert cert["gain"] <= cert["bound"]
             if pol == "ph_rest":  # no bias: xi(0) = 0 is the minimum, no stored energy
-                assert cert["stored_energy"] == 0 and cert["bound"] == cert["plain_bound"]
+                assert cert["stored_energy"] == 0
     assert "Theorem 2 per pH controller" in full and "gain <= bound" in full
 
 
@@ -336,7 +340,9 @@ def test_a_tiny_plan_on_a_local_ray_instance_trains_what_processes_train(
     job = functools.partial(
         with_tasks, {tiny.name: tiny}, {tiny.name: registry.get_task(tiny.name)}, ensure
     )
-    dispatch(job, entries, 2, engine="ray")
+    done = []
+    dispatch(job, entries, 2, engine="ray", on_done=done.append)
+    assert sorted(done) == sorted(entries)  # each reported once, as it finished
     for e in entries:
         a = torch.load(study_plan.run_dir(tmp_path / "local", e) / "policy.pt", weights_only=False)
         b = torch.load(study_plan.run_dir(tmp_path / "ray", e) / "policy.pt", weights_only=False)
@@ -353,3 +359,55 @@ def test_a_tiny_plan_on_a_local_ray_instance_trains_what_processes_train(
     )
     with pytest.raises(ValueError, match="unknown engine"):
         dispatch(job, entries, 2, engine="dask")
+
+
+@pytest.mark.slow
+def test_committed_results_regenerate_the_tables_on_a_fresh_clone(tiny, tmp_path):
+    """``--commit``: each run's small outputs are committed as they finish (checkpoints and logs
+    stay out); a fresh clone rewrites the same pages from them and has nothing to train."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    def git(*args, cwd=tmp_path / "repo"):
+        out = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, check=True)
+        return out.stdout
+
+    repo = tmp_path / "repo"
+    (repo / "results").mkdir(parents=True)
+    git("init", "--quiet")
+    git("config", "user.email", "study@example.org")
+    git("config", "user.name", "study")
+    root = Path(__file__).resolve().parents[1]
+    shutil.copy(root / "results" / ".gitignore", repo / "results" / ".gitignore")
+    (repo / "notes.txt").write_text("staged, not part of a result\n")
+    git("add", "notes.txt")
+    runs = repo / "results" / "study"
+    out, figs = tmp_path / "a" / "results.md", tmp_path / "a" / "figs"
+    study_plan.write_study(runs, out, figs, tasks=[tiny.name], commit=True)
+    entries = study_plan.plan_entries([tiny.name])
+    log = git("log", "--format=%s")
+    for e in entries:
+        name = str(study_plan.run_dir(Path(), e))
+        assert f"Results: {name} trained" in log and f"Results: {name} tested" in log
+    tracked = git("ls-tree", "-r", "--name-only", "HEAD").split()
+    assert "notes.txt" not in tracked  # what else was staged stays staged, uncommitted
+    for e in entries:
+        leaf = study_plan.run_dir(Path("results/study"), e)
+        for f in ("config.json", "metrics.json", "policy.pt", "test.json"):
+            assert str(leaf / f) in tracked
+    assert not [t for t in tracked if "checkpoint" in t or "/logs/" in t]
+    # a new machine: a clone, the tables from the committed results alone, nothing trained
+    git("clone", "--quiet", str(repo), str(tmp_path / "clone"), cwd=tmp_path)
+    runs2 = tmp_path / "clone" / "results" / "study"
+    out2, figs2 = tmp_path / "b" / "results.md", tmp_path / "b" / "figs"
+    study_plan.write_study(runs2, out2, figs2, tasks=[tiny.name], train_missing=False)
+    assert out2.read_text() == out.read_text()
+    page = study_plan.tables_page(out, tiny.name).read_text()
+    assert study_plan.tables_page(out2, tiny.name).read_text() == page
+    assert not list(runs2.rglob("checkpoint*.pt"))
+    study_plan.write_study(runs2, out2, figs2, tasks=[tiny.name], commit=True)
+    assert not list(runs2.rglob("checkpoint*.pt"))  # nothing was trained again
+    assert git("status", "--porcelain", cwd=tmp_path / "clone") == ""
+    with pytest.raises(ValueError, match="inside a git work tree"):
+        study_plan.write_study(tmp_path / "elsewhere", out, figs, tasks=[tiny.name], commit=True)

@@ -27,7 +27,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m experiments.study", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     res = sub.add_parser("results", help="train, choose on validation, test once, write the pages")
-    res.add_argument("--runs", type=Path, default=Path("runs/study"))
+    res.add_argument(
+        "--runs", type=Path, default=Path("results/study"), help="the runs' folder (committed)"
+    )
     res.add_argument("--out", type=Path, default=Path("docs/results.md"))
     res.add_argument("--figures", type=Path, default=Path("docs/figures"))
     res.add_argument("--tasks", nargs="*", default=None, help="tasks (default all)")
@@ -36,10 +38,15 @@ def _parser() -> argparse.ArgumentParser:
     res.add_argument("--max-runs", type=int, default=None, help="train at most this many runs")
     res.add_argument("--no-train", action="store_true", help="only read existing runs")
     res.add_argument("--no-progress", action="store_true")
+    res.add_argument(
+        "--commit",
+        action="store_true",
+        help="git-commit each run's small outputs (metrics, test reading, policy) as it finishes",
+    )
     rob = sub.add_parser("robustness", help="stress scenarios of a task's trained controllers")
     rob.add_argument("--task", default="paper-v1", help="study task (default paper-v1)")
     rob.add_argument("--topologies", nargs="*", default=None, help="graphs (default all)")
-    rob.add_argument("--runs", type=Path, default=Path("runs/study"))
+    rob.add_argument("--runs", type=Path, default=Path("results/study"))
     rob.add_argument("--out", type=Path, default=Path("docs/robustness.md"))
     rob.add_argument("--figures", type=Path, default=Path("docs/figures"))
     rob.add_argument("--workers", type=int, default=1, help="processes (default 1)")
@@ -76,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                 workers=args.workers,
                 engine=args.engine,
                 address=args.address,
+                commit=args.commit,
             )
         else:
             from .robustness import IO_STEPS, Budget, write_robustness

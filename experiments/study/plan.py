@@ -1,7 +1,7 @@
 """The benchmark plan: train what is missing, choose on validation, read test once, write the page.
 
-``python -m experiments.study results --runs runs/study --out docs/results.md --figures docs/figures`` (``make
-results``) does, for every task of :data:`experiments.study.tasks.TASKS`:
+``python -m experiments.study results --runs results/study --out docs/results.md --figures docs/figures
+--commit`` (``make results``) does, for every task of :data:`experiments.study.tasks.TASKS`:
 
 1. trains every run of :func:`plan_entries` whose folder lacks ``metrics.json`` (an interrupted run resumes
    from its checkpoint): every policy on every graph and training seed by direct training, the
@@ -13,10 +13,14 @@ results``) does, for every task of :data:`experiments.study.tasks.TASKS`:
 4. rewrites the generated blocks of the results page (between ``<!-- BEGIN name -->`` and
    ``<!-- END name -->``; the prose around them is kept) and its figures.
 
-Folders: ``runs/study/<task>/<topology>/<policy>/seed<k>`` (direct),
+Folders: ``results/study/<task>/<topology>/<policy>/seed<k>`` (direct),
 ``.../<policy>-<algo>/seed<k>`` (RL), ``.../<policy>/beta<b>-seed<k>`` (effort sweep),
 ``.../zero`` and ``.../constant`` (references). ``--no-train`` only reads what exists: a missing
-run is a "not run" cell, never a number.
+run is a "not run" cell, never a number. The folder is part of the repository: its
+``.gitignore`` keeps checkpoints and logs out, and ``--commit`` commits each run's configuration,
+metrics, policy file and test reading as they are written, so a study longer than one sitting
+continues on another machine from a clone, and the tables regenerate from the committed results
+alone (``--no-train``).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from experiments.common import (
+    GitRecorder,
     cached,
     dispatch,
     fmt_range,
@@ -694,13 +699,16 @@ def write_study(
     workers: int = 1,
     engine: str = "processes",
     address: str | None = None,
+    commit: bool = False,
 ) -> list[Path]:
     """Steps 1-4 of the module docstring; returns the files written.
 
     ``max_runs`` trains at most that many missing runs (in :func:`plan_entries`'s order) before writing;
     ``workers > 1`` trains them in that many processes (one thread each, without progress bars);
     ``engine="ray"`` dispatches them as Ray tasks instead, locally or on the cluster at ``address``
-    (:func:`experiments.common.dispatch`).
+    (:func:`experiments.common.dispatch`). ``commit=True`` commits each run's small outputs to
+    git as it finishes and again with its test reading, then the references and the validation
+    readings (:class:`experiments.common.GitRecorder`; ``runs`` must be in a git work tree).
     """
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
@@ -708,23 +716,38 @@ def write_study(
     names = list(TASKS) if not tasks else tasks
     for name in names:
         get_task(name)
+    record = GitRecorder(runs) if commit else None
+
+    def recorded(what: str):
+        if record is None:
+            return None
+        return lambda e: record([run_dir(runs, e)], f"Results: {run_dir(Path(), e)} {what}")
+
     if train_missing:
         missing = [e for e in plan_entries(names) if not (run_dir(runs, e) / METRICS_FILE).exists()]
         missing = missing if max_runs is None else missing[:max_runs]
         if parallel(workers, engine, len(missing)):
             job = functools.partial(ensure, runs, progress=False)
-            dispatch(job, missing, workers, engine, address)
+            dispatch(job, missing, workers, engine, address, on_done=recorded("trained"))
         else:
             for e in missing:
                 ensure(runs, e, progress=progress)
+                if record is not None:
+                    recorded("trained")(e)
+    todo = [
+        e
+        for e in plan_entries(names)
+        if (run_dir(runs, e) / METRICS_FILE).exists()
+        and not (run_dir(runs, e) / TEST_FILE).exists()
+    ]
     if parallel(workers, engine, 2):  # every run is trained: read the test split of each
-        todo = [
-            e
-            for e in plan_entries(names)
-            if (run_dir(runs, e) / METRICS_FILE).exists()
-            and not (run_dir(runs, e) / TEST_FILE).exists()
-        ]
-        dispatch(functools.partial(test_metrics, runs), todo, workers, engine, address)
+        job = functools.partial(test_metrics, runs)
+        dispatch(job, todo, workers, engine, address, on_done=recorded("tested"))
+    else:
+        for e in todo:
+            test_metrics(runs, e)
+            if record is not None:
+                recorded("tested")(e)
     text = out.read_text() if out.exists() else "# Results\n"
     out.parent.mkdir(parents=True, exist_ok=True)
     written, pages = [], []
@@ -739,6 +762,8 @@ def write_study(
     for name in names:
         text = replace_block(text, f"verdict {name}", verdict_table(runs, [get_task(name)]))
     out.write_text(text)
+    if record is not None:  # the references and validation readings of the tables
+        record([runs / name for name in names], f"Results: references of {', '.join(names)}")
     return [out, *pages, *written]
 
 
