@@ -29,6 +29,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -174,6 +175,9 @@ def main() -> None:
     args = parser.parse_args()
     sys.stdout.reconfigure(line_buffering=True)  # every table line as it is measured
     torch.set_num_threads(1)
+    # every row names the step it ran: the loop's warning about a step other than the
+    # controller's own would only repeat it
+    warnings.filterwarnings("ignore", message=r".* step; running it with '\w+' as told")
     t0 = time.perf_counter()
     study = GridStudy.of(args.task)
     task = study.task
