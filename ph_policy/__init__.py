@@ -15,6 +15,7 @@ from .analysis import (
 from .baselines import (
     CentralisedMLP,
     ConstantGain,
+    DecayingGain,
     DistributedGRU,
     DistributedMLP,
     Droop,
@@ -41,6 +42,7 @@ __all__ = [
     "Certificate",
     "CentralisedMLP",
     "ConstantGain",
+    "DecayingGain",
     "DistributedGRU",
     "DistributedMLP",
     "EulerRegion",

@@ -21,7 +21,8 @@ maximum degree with zeros, followed by the 0/1 mask of real entries (so a shared
 padded slot from a zero output): ``(1 + d_max) * (m + 1)`` features per agent.
 
 Reference policies without parameters: :class:`ConstantGain` (every agent applies the same plant
-gain, the uncontrolled network for gain 1) and :class:`ZeroGain` (gain 0).
+gain, the uncontrolled network for gain 1), :class:`ZeroGain` (gain 0) and :class:`DecayingGain`
+(an open-loop schedule: the same plant gain ``a exp(-t / tau)`` at every agent, whatever ``y``).
 
 Every class records its constructor arguments as plain data (:meth:`constructor_args`: the graph as
 ``n`` and an edge list, the dtype and activation as names), which :func:`ph_policy.save_policy`
@@ -46,6 +47,7 @@ from .controller import communication_edges, dtype_name, graph_record
 __all__ = [
     "CentralisedMLP",
     "ConstantGain",
+    "DecayingGain",
     "DistributedGRU",
     "DistributedMLP",
     "Droop",
@@ -514,6 +516,56 @@ class ZeroGain(ConstantGain):
     def extra_repr(self) -> str:
         """``n_agents`` in the module's repr."""
         return f"n_agents={self.n_agents}"
+
+
+class DecayingGain(_Policy):
+    """Open-loop reference: every agent applies the plant gain ``a exp(-t / tau)``, whatever ``y``.
+
+    A schedule, not feedback: the output depends on the time since the start only, so a
+    feedback policy that does no better than the best schedule has not shown that feedback pays.
+    ``tau = inf`` is :class:`ConstantGain` ``a``. The state is the elapsed time ``t`` (seconds,
+    ``state_dim = 1``, the same at every agent, ``t(0) = 0``): :meth:`step` returns
+    ``(t + dt, u_k)`` with ``u_k = -a exp(-t_k / tau)`` held over the period (the closed loop's
+    sign convention, as for :class:`ConstantGain`), exact at every ``dt``; :meth:`dynamics`
+    returns ``(1, u(t))``. Outputs take ``y``'s dtype and device.
+
+    Args:
+        n_agents: ``N``.
+        gain: ``a``, the plant gain at ``t = 0`` (a finite number).
+        tau: the decay time in seconds (``> 0``; ``math.inf`` for a constant gain).
+    """
+
+    input_dim = 1
+    state_dim = 1
+
+    def __init__(self, n_agents: int, gain: float = 1.0, tau: float = 1.0):
+        super().__init__()
+        ConstantGain(n_agents, gain)  # the same checks of n_agents and gain
+        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not float(tau) > 0:
+            raise ValueError(f"tau must be a number > 0 (math.inf allowed), got {tau!r}")
+        self.n_agents, self.gain, self.tau = n_agents, float(gain), float(tau)
+        self._init_kwargs = {"n_agents": n_agents, "gain": self.gain, "tau": self.tau}
+
+    def schedule(self, t: Tensor) -> Tensor:
+        """``u(t) = -a exp(-t / tau)`` elementwise (``-a`` for ``tau = inf``)."""
+        return -self.gain * torch.exp(-t / self.tau)
+
+    def dynamics(self, state: Tensor, y: Tensor, structure=None) -> tuple[Tensor, Tensor]:
+        """``(t_dot = 1, u(t))``."""
+        self._check(state, y)
+        return torch.ones_like(state), self.schedule(state).to(y.dtype)
+
+    def step(
+        self, state: Tensor, y: Tensor, dt: float, method: str = "euler", structure=None
+    ) -> tuple[Tensor, Tensor]:
+        """``(t_k + dt, u(t_k))``; ``method`` is accepted for interface parity (any name)."""
+        self._check_dt(dt)
+        self._check(state, y)
+        return state + float(dt), self.schedule(state).to(y.dtype)
+
+    def extra_repr(self) -> str:
+        """``n_agents``, ``gain`` and ``tau`` in the module's repr."""
+        return f"n_agents={self.n_agents}, gain={self.gain:g}, tau={self.tau:g}"
 
 
 class Droop(_StaticPolicy):

@@ -36,6 +36,7 @@ from torch import Tensor, nn
 from .baselines import (
     CentralisedMLP,
     ConstantGain,
+    DecayingGain,
     DistributedGRU,
     DistributedMLP,
     Droop,
@@ -68,6 +69,7 @@ POLICY_CLASSES: dict[str, type[nn.Module]] = {
         DistributedMLP,
         DistributedGRU,
         ConstantGain,
+        DecayingGain,
         ZeroGain,
         Droop,
     )

@@ -8,6 +8,7 @@ import torch
 from ph_policy import (
     CentralisedMLP,
     ConstantGain,
+    DecayingGain,
     DistributedGRU,
     DistributedMLP,
     PortHamiltonianController,
@@ -175,6 +176,42 @@ def test_reference_policies_interface(pol, gain, dtype):
     assert torch.all(plant_gain(u) == gain)  # the plant receives the gain
     sd, u2 = pol.dynamics(s, y, pol.structure())  # continuous-time rollouts work too
     assert sd.shape == s.shape and torch.equal(u2, u)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_decaying_gain_is_an_open_loop_schedule(dtype):
+    """u_k = -a exp(-k dt / tau) at every agent whatever y; tau = inf is the constant gain."""
+    import math
+
+    pol = DecayingGain(N, gain=4.0, tau=0.8)
+    assert pol.state_dim == 1 and list(pol.parameters()) == []
+    gen = torch.Generator().manual_seed(0)
+    dt, s, s_other = (
+        0.25,
+        pol.initial_state((3,), dtype=dtype),
+        pol.initial_state((3,), dtype=dtype),
+    )
+    for k in range(6):
+        y = torch.randn(3, N, 1, generator=gen, dtype=torch.float64).to(dtype)
+        s, u = pol.step(s, y, dt)
+        s_other, u_other = pol.step(s_other, 100 * y, dt)
+        assert u.dtype == dtype and torch.equal(u, u_other)  # no feedback
+        want = torch.full_like(u, -4.0 * math.exp(-k * dt / 0.8))
+        torch.testing.assert_close(u, want)
+    assert s.shape == (3, N, 1) and torch.allclose(s, torch.full_like(s, 6 * dt))
+    sd, u_c = pol.dynamics(s, y)
+    assert torch.equal(sd, torch.ones_like(s))
+    torch.testing.assert_close(u_c, torch.full_like(u_c, -4.0 * math.exp(-6 * dt / 0.8)))
+    const, flat = ConstantGain(N, gain=4.0), DecayingGain(N, gain=4.0, tau=math.inf)
+    s = flat.initial_state((2,), dtype=dtype)
+    for _ in range(3):
+        s, u = flat.step(s, y[:2], dt)
+        assert torch.equal(u, const.step(torch.zeros(2, N, 0, dtype=dtype), y[:2], dt)[1])
+    for bad in (0.0, -1.0, float("nan"), "1", True):
+        with pytest.raises(ValueError, match="tau"):
+            DecayingGain(N, gain=1.0, tau=bad)
+    with pytest.raises(ValueError, match="gain"):
+        DecayingGain(N, gain=float("nan"))
 
 
 def test_reference_policies_bad_input():

@@ -12,6 +12,7 @@ import ph_policy
 from ph_policy import (
     CentralisedMLP,
     ConstantGain,
+    DecayingGain,
     DistributedGRU,
     DistributedMLP,
     PolicyFileError,
@@ -45,6 +46,7 @@ CASES = {
     "dmlp": lambda: DistributedMLP(GRAPH, share_params=False, hidden=5, dtype=torch.float64),
     "gru": lambda: DistributedGRU(GRAPH, hidden=3),
     "const": lambda: ConstantGain(N, gain=-1.25),
+    "schedule": lambda: DecayingGain(N, gain=3.0, tau=0.7),
     "zero": lambda: ZeroGain(N),
 }
 

@@ -83,6 +83,7 @@ def test_selection_and_training_never_read_the_test_split(tiny, tmp_path, monkey
     monkeypatch.setattr(study_measure, "build_problem", spy)
     # the choices: the constant gain, the runs (keep_best on validation), the best baseline
     sel = study_plan.choose_constant_gain(tiny, "watts_strogatz")
+    sched = study_plan.choose_schedule(tiny, "watts_strogatz", sel)
     for e in study_plan.plan_entries([tiny.name]):
         study_plan.ensure(tmp_path, e, progress=False)
         study_plan.validation_cost(tmp_path, e)
@@ -92,6 +93,15 @@ def test_selection_and_training_never_read_the_test_split(tiny, tmp_path, monkey
     assert float(sel["gain"]) in tiny.gains
     costs = sel["validation_cost"]
     assert costs[f"{sel['gain']:g}"] == min(costs.values())
+    # the schedule: the constant gains are among its candidates, so it is never worse on validation
+    tau = "inf" if sched["tau"] is None else f"{sched['tau']:g}"
+    sched_costs = sched["validation_cost"]
+    assert (
+        sched_costs[f"{sched['gain']:g}/{tau}"] == min(sched_costs.values()) <= min(costs.values())
+    )
+    assert len(sched_costs) == len(tiny.gains) + (len(tiny.gains) - 1) * len(
+        study_plan.SCHEDULE_TAUS
+    )
     # reading the tables is what touches test, once per policy (then cached in test.json)
     seen.clear()
     study_plan.verdict_table(tmp_path, [tiny])
@@ -226,7 +236,7 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
     assert "Hand-written prose." in text and "stale" not in text and "| incomplete |" in text
     assert "| pH | not run |" in text and "| zero gain | " in text
     assert "Not run yet (0 of 2 seeds): pH, distributed MLP." in full
-    assert "| zero gain | 1 |" in full
+    assert "| zero gain | 1 |" in full and "| best schedule" in full
     written = study_plan.write_study(runs, out, figs, tasks=[tiny.name], max_runs=2)
     assert all(p.exists() for p in written) and tables in written
     full = tables.read_text()
@@ -342,7 +352,7 @@ def test_a_tiny_plan_on_a_local_ray_instance_trains_what_processes_train(
     )
     done = []
     dispatch(job, entries, 2, engine="ray", on_done=done.append)
-    assert sorted(done) == sorted(entries)  # each reported once, as it finished
+    assert sorted(done, key=str) == sorted(entries, key=str)  # each reported once
     for e in entries:
         a = torch.load(study_plan.run_dir(tmp_path / "local", e) / "policy.pt", weights_only=False)
         b = torch.load(study_plan.run_dir(tmp_path / "ray", e) / "policy.pt", weights_only=False)

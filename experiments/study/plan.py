@@ -41,7 +41,7 @@ from experiments.common import (
     replace_block,
 )
 from kuramoto_env import ConfigError
-from ph_policy import ConstantGain, certificate, resolve_step
+from ph_policy import ConstantGain, DecayingGain, certificate, resolve_step
 from train.config import RLConfig, config_from_json, shared_fields
 from train.direct import train
 from train.evaluation import load_policy_and_config
@@ -209,6 +209,56 @@ def choose_constant_gain(task: StudyTask, topology: str, beta: float | None = No
     return {"gain": best, "validation_cost": {f"{g:g}": c for g, c in costs.items()}}
 
 
+SCHEDULE_TAUS = (0.03, 0.1, 0.3, 1.0)
+"""Decay times of the schedule reference, as fractions of the horizon ``T``."""
+
+
+def choose_schedule(
+    task: StudyTask, topology: str, constant: dict, beta: float | None = None
+) -> dict:
+    """The open-loop schedule ``u = a exp(-t / tau)`` of lowest cost on the *validation* split.
+
+    ``a`` from ``task.gains`` (each nonzero one), ``tau`` from :data:`SCHEDULE_TAUS` times the
+    horizon, and ``tau = inf``: the constant gains, whose validation costs ``constant`` (the
+    :func:`choose_constant_gain` record) already holds; so the best schedule is never worse on
+    validation than the best constant gain. Returns ``{"gain", "tau" (None: constant),
+    "validation_cost": {"a/tau": cost}}``. Reads no test condition.
+    """
+    cfg = reference_config(task, topology, beta)
+    horizon = cfg.n_steps * cfg.env.dt
+    costs = {(float(g), None): c for g, c in constant["validation_cost"].items()}
+    for g in task.gains:
+        if g == 0:
+            continue
+        for f in SCHEDULE_TAUS:
+            policy = DecayingGain(cfg.env.n_agents, gain=g, tau=f * horizon)
+            costs[(float(g), f * horizon)] = split_cost(cfg, policy, VALIDATION_SEED, task.n_val)
+    finite = {k: c for k, c in costs.items() if math.isfinite(c)}
+    gain, tau = min(finite or costs, key=lambda k: (costs[k], k[1] is not None, k[0]))
+    return {
+        "gain": gain,
+        "tau": tau,
+        "validation_cost": {
+            f"{g:g}/{'inf' if t is None else f'{t:g}'}": c for (g, t), c in costs.items()
+        },
+    }
+
+
+def schedule_policy(n_agents: int, selection: dict):
+    """The reference of a :func:`choose_schedule` record (a constant gain where ``tau`` is None)."""
+    if selection["tau"] is None:
+        return ConstantGain(n_agents, gain=float(selection["gain"]))
+    return DecayingGain(n_agents, gain=float(selection["gain"]), tau=float(selection["tau"]))
+
+
+def schedule_label(selection: dict) -> str:
+    """The schedule's row label: ``schedule u = a exp(-t / tau)`` (or the constant it is)."""
+    a = float(selection["gain"])
+    if selection["tau"] is None:
+        return f"best schedule: constant u = {a:g}"
+    return f"best schedule u = {a:g} exp(-t / {float(selection['tau']):.3g})"
+
+
 def _selection(runs: Path, task: StudyTask, topology: str, beta: float | None = None) -> dict:
     """:func:`choose_constant_gain`, computed once (``constant/selection.json``)."""
     tag = "" if beta is None else f"-beta{beta:g}"
@@ -236,7 +286,23 @@ def reference_metrics(
 
     zero = cached(base / f"zero{tag}" / TEST_FILE, on_test(0.0))
     const = cached(base / f"constant{tag}" / TEST_FILE, on_test(float(sel["gain"])))
-    return {"zero": zero, "constant": const, "selection": sel}
+    chosen = cached(
+        base / f"schedule{tag}" / SELECTION_FILE,
+        lambda: choose_schedule(task, topology, sel, beta),
+    )
+
+    def schedule_on_test():
+        m = measure(cfg, schedule_policy(n, chosen), TEST_SEED, task.n_test)
+        return {"gain": chosen["gain"], "tau": chosen["tau"], **m}
+
+    schedule = cached(base / f"schedule{tag}" / TEST_FILE, schedule_on_test)
+    return {
+        "zero": zero,
+        "constant": const,
+        "selection": sel,
+        "schedule": schedule,
+        "schedule_selection": chosen,
+    }
 
 
 def test_metrics(runs: Path, e: Entry) -> dict | None:
@@ -308,7 +374,11 @@ def _rows(runs: Path, task: StudyTask, topology: str) -> list[tuple[str, list[di
     """``(label, per-seed test metrics, planned seeds)`` per row: references first."""
     ref = reference_metrics(runs, task, topology)
     gain = ref["constant"]["gain"]
-    rows = [("zero gain", [ref["zero"]], 1), (f"constant gain u = {gain:g}", [ref["constant"]], 1)]
+    rows = [
+        ("zero gain", [ref["zero"]], 1),
+        (f"constant gain u = {gain:g}", [ref["constant"]], 1),
+        (schedule_label(ref["schedule_selection"]), [ref["schedule"]], 1),
+    ]
     kinds = [(t, "direct", p) for t, p in task.rows()]
     if task.rl is not None and task.rl[0] == topology:
         kinds += [(task.name, a, p) for a in task.rl[2] for p in task.rl[1]]
@@ -383,7 +453,7 @@ def step_cell(step: str, covered: bool) -> str:
 
 
 def verdict(runs: Path, task: StudyTask, topology: str) -> str:
-    """The pH controller against the best trained baseline (chosen on validation) and the best constant gain.
+    """The pH controller against the best baseline, constant gain and schedule (on validation).
 
     "lower" / "higher" only where the seed ranges of the test cost do not overlap (and, against
     the constant gain, where pH's whole range lies on one side); otherwise "within the spread".
@@ -400,7 +470,7 @@ def verdict(runs: Path, task: StudyTask, topology: str) -> str:
         if len(v) == len(task.seeds):
             base_val[pol], owner[pol] = sum(v) / len(v), name
     if len(ph) < len(task.seeds) or not base_val:
-        return f"| {task.name} | {topology} | incomplete | | | | |"
+        return f"| {task.name} | {topology} | incomplete | | | | | | |"
     best = min(base_val, key=base_val.get)
     base = [test_metrics(runs, Entry(owner[best], topology, best, s))["cost"] for s in task.seeds]
     const = ref["constant"]["cost"]
@@ -412,17 +482,21 @@ def verdict(runs: Path, task: StudyTask, topology: str) -> str:
             return "pH higher"
         return "within the spread"
 
+    sched = ref["schedule"]["cost"]
+    label = schedule_label(ref["schedule_selection"]).removeprefix("best schedule").strip(": ")
     return (
         f"| {task.name} | {topology} | {fmt_range(ph, 4)} | {POLICY_NAMES[best]}: {fmt_range(base, 4)} | "
         f"{compare(ph, base)} | u = {ref['constant']['gain']:g}: {const:.4f} | "
-        f"{compare(ph, [const])} |"
+        f"{compare(ph, [const])} | {label}: {sched:.4f} | {compare(ph, [sched])} |"
     )
 
 
 def verdict_table(runs: Path, tasks: list[StudyTask]) -> str:
     head = (
         "| task | graph | pH test cost | best baseline (chosen on validation) | pH vs baseline | "
-        "best constant gain (chosen on validation) | pH vs constant |\n|---|---|---|---|---|---|---|\n"
+        "best constant gain (chosen on validation) | pH vs constant | "
+        "best open-loop schedule (chosen on validation) | pH vs schedule |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
     )
     return head + "\n".join(verdict(runs, t, topo) for t in tasks for topo in t.topologies)
 
@@ -605,22 +679,22 @@ def _compact_table(runs: Path, task: StudyTask) -> str:
     """One row per policy, per graph the test cost and r at 5T on the task's cost signal."""
     signal = "phase" if task.config.env.cost_on == "phase" else "frequency"
     per_topo = {t: _rows(runs, task, t) for t in task.topologies}
+    grouped = ("constant gain", "best schedule")  # their settings differ by graph
+
+    def key_of(label: str) -> str:
+        return next((g for g in grouped if label.startswith(g)), label)
+
     labels: list[str] = []
     for rows in per_topo.values():
         for label, _, _ in rows:
-            key = "constant gain" if label.startswith("constant gain") else label
-            if key not in labels:
-                labels.append(key)
+            if key_of(label) not in labels:
+                labels.append(key_of(label))
     head = "| policy | " + " | ".join(f"{t}: J | r {signal} 5T" for t in task.topologies) + " |"
     lines = [head, "|---" * (2 * len(task.topologies) + 1) + "|"]
     for key in labels:
         cells = []
         for rows in per_topo.values():
-            found = [
-                (label, ms)
-                for label, ms, _ in rows
-                if label == key or (key == "constant gain" and label.startswith(key))
-            ]
+            found = [(label, ms) for label, ms, _ in rows if key_of(label) == key]
             if not found:  # not in this graph's plan
                 cells += ["-", ""]
                 continue
@@ -629,8 +703,8 @@ def _compact_table(runs: Path, task: StudyTask) -> str:
                 continue
             label, ms = found[0]
             cost = fmt_range([m["cost"] for m in ms], 4)
-            if key == "constant gain":
-                cost = f"u = {label.rsplit('= ', 1)[-1]}: {cost}"
+            if key in grouped:
+                cost = f"{label.removeprefix(key).strip(': ')}: {cost}"
             cells += [cost, fmt_range([m[f"r_{signal}_hold_mean"] for m in ms], 4)]
         lines.append(f"| {key} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -763,7 +837,8 @@ def write_study(
         text = replace_block(text, f"verdict {name}", verdict_table(runs, [get_task(name)]))
     out.write_text(text)
     if record is not None:  # the references and validation readings of the tables
-        record([runs / name for name in names], f"Results: references of {', '.join(names)}")
+        folders = [runs / name for name in names] + [run_dir(runs, e) for e in plan_entries(names)]
+        record(folders, f"Results: references of {', '.join(names)}")
     return [out, *pages, *written]
 
 
