@@ -156,6 +156,35 @@ def figures(study, test, kappa, trained, seeds, folder: Path) -> list[Path]:
     return [trip, nadir]
 
 
+def print_certificates(study: GridStudy, policies: dict, iterations: int) -> dict:
+    """Print and return :func:`ph_policy.certificate` of each trained pH controller ``{label: policy}``.
+
+    Its own step, ``|y| = 1`` over the task's horizon: the measured ``y -> u`` gain against
+    ``1/epsilon`` and against the bound with the stored energy, and ``dt max|lambda|``.
+    """
+    print(
+        f"\nThe trained pH controllers' own map y -> u at their step, |y| = 1 over "
+        f"{study.task.horizon:g} s (ph_policy.certificate): measured gain against 1/epsilon and "
+        "against the bound with the stored energy H(xi0) - min H; dt max|lambda| of the "
+        "linearisation at xi0\n"
+    )
+    print(
+        "| controller | step | covered | measured gain | 1/epsilon | stored energy "
+        "| bound with it | dt max\\|lambda\\| |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    certs = {}
+    for label, policy in policies.items():
+        c = ph_policy.certificate(policy, study.n_steps, study.dt, iterations=iterations)
+        certs[label] = c.as_dict()
+        print(
+            f"| {label} | {c.step} | {'yes' if c.covered else 'no'} | {c.gain:.4g} "
+            f"| {c.plain_bound:.4g} | {c.stored_energy:.4g} | {c.bound:.4g} "
+            f"| {c.dt_stiffness:.3g} |"
+        )
+    return certs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="grid39-trip-v1", choices=GRID_TASKS)
@@ -249,28 +278,8 @@ def main() -> None:
             print(f"wrote {path}")
 
     # -------------------------------------------------------------- the controllers' own bound
-    print(
-        f"\nThe trained pH controllers' own map y -> u at their step, |y| = 1 over "
-        f"{task.horizon:g} s (ph_policy.certificate): measured gain against 1/epsilon and "
-        "against the bound with the stored energy H(xi0) - min H; dt max|lambda| of the "
-        "linearisation at xi0\n"
-    )
-    print(
-        "| controller | step | covered | measured gain | 1/epsilon | stored energy "
-        "| bound with it | dt max\\|lambda\\| |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    certs = {}
-    for (name, seed), policy in trained.items():
-        if name != "ph":
-            continue
-        c = ph_policy.certificate(policy, study.n_steps, study.dt, iterations=args.gain_iterations)
-        certs[f"{name} seed {seed}"] = c.as_dict()
-        print(
-            f"| pH seed {seed} | {c.step} | {'yes' if c.covered else 'no'} | {c.gain:.4g} "
-            f"| {c.plain_bound:.4g} | {c.stored_energy:.4g} | {c.bound:.4g} "
-            f"| {c.dt_stiffness:.3g} |"
-        )
+    ph = {f"pH seed {seed}": pol for (name, seed), pol in trained.items() if name == "ph"}
+    certs = print_certificates(study, ph, args.gain_iterations)
     out["certificates"] = certs
 
     # -------------------------------------------------------------- measured gains vs the bound

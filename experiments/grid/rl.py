@@ -11,8 +11,10 @@ For a ``trip`` or ``load`` task of ``kuramoto_env.tasks`` the script
 3. prints the test metrics of no control, droop and the RL-trained policies (mean over the test
    conditions; trained: mean and [min, max] over the seeds), the same columns as
    ``experiments/grid/control.py``, whose directly trained rows they sit beside in docs/grids.md;
-4. measures the closed-loop L2 gain ``w -> y`` of each RL-trained pH loop against the passivity
-   bound.
+4. prints each RL-trained pH controller's certificate (``ph_policy.certificate``: its step, its
+   measured ``y -> u`` gain against ``1/epsilon`` and the bound with the stored energy,
+   ``dt max|lambda|``) and measures the closed-loop L2 gain ``w -> y`` of its loop against the
+   passivity bound.
 
 One thread, float64, CPU.
 
@@ -33,7 +35,7 @@ from pathlib import Path
 import torch
 
 from experiments.grid.common import GRID_TASKS, RL_ALGOS, TRAIN_SEEDS, GridStudy
-from experiments.grid.control import table_row
+from experiments.grid.control import print_certificates, table_row
 
 
 def main() -> None:
@@ -127,6 +129,8 @@ def main() -> None:
         print(table_row(label, v) if isinstance(v, dict) else table_row(label, v[0], v[1]))
 
     if "ph" in args.policies:
+        ph = {f"pH seed {seed} ({args.algo})": trained[("ph", seed)] for seed in args.seeds}
+        out["certificates"] = print_certificates(study, ph, args.gain_iterations)
         print(
             f"\nClosed-loop L2 gain w -> y of the RL-trained pH loops (|w| = 1 p.u. s^0.5 over "
             f"{task.horizon:g} s; 3 restarts x {args.gain_iterations} Adam steps, a lower bound)\n"
