@@ -31,10 +31,12 @@ nav:
       - "Results: other grid tasks": grid_results_tasks.md
   - Benchmark:
       - Results: results.md
+      - Running the benchmark: study.md
       - "Every column: effort-v1": results_effort-v1.md
       - "Every column: phase-v1": results_phase-v1.md
       - "Every column: paper-v1": results_paper-v1.md
       - "Every column: paper-v1-certified": results_paper-v1-certified.md
+      - "Checks: paper-v1-certified": results_paper-v1-certified_checks.md
       - Robustness: robustness.md
       - "Robustness: paper-v1 on watts_strogatz": robustness_paper-v1_watts_strogatz.md
       - "Robustness: paper-v1 on square_lattice": robustness_paper-v1_square_lattice.md

@@ -234,7 +234,10 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
     study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
     text, full = out.read_text(), tables.read_text()
     assert "Hand-written prose." in text and "stale" not in text and "| incomplete |" in text
-    assert "| pH | not run |" in text and "| zero gain | " in text
+    summary = full.split("<!-- BEGIN summary tiny-v1 -->")[1].split("<!-- END summary")[0]
+    assert "| pH | not run |" in summary and "| zero gain | " in summary
+    assert "<!-- BEGIN task tiny-v1 -->" not in text  # the tables are on the task's page
+    assert full.index("BEGIN summary tiny-v1") < full.index("BEGIN task tiny-v1")
     assert "Not run yet (0 of 2 seeds): pH, distributed MLP." in full
     assert "| zero gain | 1 |" in full and "| best schedule" in full
     written = study_plan.write_study(runs, out, figs, tasks=[tiny.name], max_runs=2)
@@ -244,7 +247,7 @@ def test_tiny_plan_writes_the_page_with_every_row_and_keeps_the_prose(tiny, tmp_
     study_plan.write_study(runs, out, figs, tasks=[tiny.name])
     text, full = out.read_text(), tables.read_text()
     assert "| pH, DG step, certified | 2 of 2 |" in full and "| incomplete |" not in text
-    assert "not run" not in text.split("<!-- BEGIN task tiny-v1 -->")[1]
+    assert "not run" not in full.split("<!-- BEGIN summary tiny-v1 -->")[1].split("<!-- END")[0]
     assert study_plan.write_study(runs, out, figs, tasks=[tiny.name], train_missing=False)
     assert out.read_text() == text and tables.read_text() == full  # idempotent
     with pytest.raises(Exception, match="unknown study task"):
