@@ -51,6 +51,7 @@ def test_fields_a_policy_does_not_read_do_not_change_its_run(tmp_path, policy):
         "amplitude": 2.0,
         "alpha_bound": "collatz",
         "controller_step": "discrete_gradient",
+        "euler_theta": 0.5,
         "hidden": 7,
     }
     unused = base.unused_fields
