@@ -84,13 +84,13 @@ def dispatch(
     import multiprocessing
 
     with multiprocessing.get_context("spawn").Pool(workers, initializer=_one_thread) as pool:
-        for i in pool.imap_unordered(functools.partial(_indexed, job, items), range(len(items))):
-            done(items[i])
+        for item in pool.imap_unordered(functools.partial(_returning, job), items, chunksize=1):
+            done(item)
 
 
-def _indexed(job: Callable, items: list, i: int) -> int:
-    job(items[i])
-    return i
+def _returning(job: Callable, item):
+    job(item)
+    return item
 
 
 def _ray_task(job: Callable, item):

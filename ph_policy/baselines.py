@@ -482,14 +482,8 @@ class ConstantGain(_StaticPolicy):
 
     def __init__(self, n_agents: int, gain: float = 1.0):
         super().__init__()
-        if not isinstance(n_agents, int) or isinstance(n_agents, bool) or n_agents < 1:
-            raise ValueError(f"n_agents must be a positive integer, got {n_agents!r}")
-        if (
-            isinstance(gain, bool)
-            or not isinstance(gain, (int, float))
-            or not math.isfinite(float(gain))
-        ):
-            raise ValueError(f"gain must be a finite number, got {gain!r}")
+        _check_int("n_agents", n_agents)
+        _check_gain(gain)
         self.n_agents, self.gain = n_agents, float(gain)
         self._init_kwargs = {"n_agents": n_agents, "gain": self.gain}
 
@@ -540,7 +534,8 @@ class DecayingGain(_Policy):
 
     def __init__(self, n_agents: int, gain: float = 1.0, tau: float = 1.0):
         super().__init__()
-        ConstantGain(n_agents, gain)  # the same checks of n_agents and gain
+        _check_int("n_agents", n_agents)
+        _check_gain(gain)
         if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not float(tau) > 0:
             raise ValueError(f"tau must be a number > 0 (math.inf allowed), got {tau!r}")
         self.n_agents, self.gain, self.tau = n_agents, float(gain), float(tau)
@@ -626,6 +621,15 @@ def _activation_name(activation) -> str:
         )
     assert isinstance(name, str)  # the __name__ of a class of torch.nn
     return name
+
+
+def _check_gain(gain) -> None:
+    if (
+        isinstance(gain, bool)
+        or not isinstance(gain, (int, float))
+        or not math.isfinite(float(gain))
+    ):
+        raise ValueError(f"gain must be a finite number, got {gain!r}")
 
 
 def _check_int(name: str, val) -> None:

@@ -253,12 +253,17 @@ def schedule_policy(n_agents: int, selection: dict):
     return DecayingGain(n_agents, gain=float(selection["gain"]), tau=float(selection["tau"]))
 
 
-def schedule_label(selection: dict) -> str:
-    """The schedule's row label: ``schedule u = a exp(-t / tau)`` (or the constant it is)."""
+def schedule_setting(selection: dict) -> str:
+    """The chosen schedule: ``u = a exp(-t / tau)`` (or ``constant u = a``)."""
     a = float(selection["gain"])
     if selection["tau"] is None:
-        return f"best schedule: constant u = {a:g}"
-    return f"best schedule u = {a:g} exp(-t / {float(selection['tau']):.3g})"
+        return f"constant u = {a:g}"
+    return f"u = {a:g} exp(-t / {float(selection['tau']):.3g})"
+
+
+def schedule_label(selection: dict) -> str:
+    """The schedule's row label: ``best schedule: <setting>``."""
+    return f"best schedule: {schedule_setting(selection)}"
 
 
 def _selection(runs: Path, task: StudyTask, topology: str, beta: float | None = None) -> dict:
@@ -485,7 +490,7 @@ def verdict(runs: Path, task: StudyTask, topology: str) -> str:
         return "within the spread"
 
     sched = ref["schedule"]["cost"]
-    label = schedule_label(ref["schedule_selection"]).removeprefix("best schedule").strip(": ")
+    label = schedule_setting(ref["schedule_selection"])
     return (
         f"| {task.name} | {topology} | {fmt_range(ph, 4)} | {POLICY_NAMES[best]}: {fmt_range(base, 4)} | "
         f"{compare(ph, base)} | u = {ref['constant']['gain']:g}: {const:.4f} | "
@@ -809,7 +814,7 @@ def write_study(
 
     def recorded(what: str):
         if record is None:
-            return None
+            return lambda e: None
         return lambda e: record([run_dir(runs, e)], f"Results: {run_dir(Path(), e)} {what}")
 
     if train_missing:
@@ -821,8 +826,7 @@ def write_study(
         else:
             for e in missing:
                 ensure(runs, e, progress=progress)
-                if record is not None:
-                    recorded("trained")(e)
+                recorded("trained")(e)
     todo = [
         e
         for e in plan_entries(names)
@@ -835,8 +839,7 @@ def write_study(
     else:
         for e in todo:
             test_metrics(runs, e)
-            if record is not None:
-                recorded("tested")(e)
+            recorded("tested")(e)
     text = out.read_text() if out.exists() else "# Results\n"
     out.parent.mkdir(parents=True, exist_ok=True)
     written, pages = [], []
