@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/policy_step.py [--sizes 64 1000 10000 100000] [--degree 10] [--batch 1]
-        [--dtype float64] [--repeats 5] [--threads N] [--grad]
+        [--dtype float64] [--repeats 5] [--threads N] [--grad] [--compile]
 
 For each ``N`` a sparse Erdos-Renyi communication graph of mean degree ``--degree`` is built
 (``networkx.fast_gnp_random_graph``, seed 0) and a logcosh controller (bias on, seed 0). Printed
@@ -20,9 +20,15 @@ discrete-gradient step, how many of them wait for a value on the host (``syncs``
 ``bool``, ``int``, ``item``). Everything under ``torch.no_grad()``; with ``--grad``, the steps are
 timed forward and backward instead (a scalar of ``(xi', u)`` differentiated with respect to ``xi``
 and every parameter, the structure rebuilt each time as in training). The last column is one call
-of the TorchRL module :class:`ph_policy.torchrl.PHPolicy` around the controller (Euler step,
-without autograd, as a collector calls it: observation and state read from a ``TensorDict``, action
-and next state written).
+of the TorchRL module :class:`ph_policy.torchrl.PHPolicy` around the controller (its own step,
+the discrete gradient, without autograd, as a collector calls it: observation and state read
+from a ``TensorDict``, action and next state written).
+
+With ``--compile`` the discrete-gradient step runs its Newton iterations as one compiled kernel
+(:func:`ph_policy.compile_solver`); ``1st s`` is the first call of the step, which compiles it (or
+loads it from inductor's on-disk cache) and is not part of the median; ``ops`` and ``syncs`` of
+the discrete-gradient step are not counted then (the counting mode would run the kernel's
+operations one by one).
 
 The state and input are ``N(0, 0.3^2)``: the size of a trained controller's signals, for which
 Newton takes 2-3 iterations (random parameters of a larger scale take more).
@@ -40,7 +46,7 @@ from tensordict import TensorDict
 from torch.overrides import TorchFunctionMode
 from torch.profiler import ProfilerActivity, profile
 
-from ph_policy import PortHamiltonianController
+from ph_policy import PortHamiltonianController, compile_solver
 from ph_policy.torchrl import PHPolicy
 
 
@@ -109,17 +115,22 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--grad", action="store_true", help="time forward + backward of the steps")
+    ap.add_argument(
+        "--compile", action="store_true", help="compiled Newton kernel (ph_policy.compile_solver)"
+    )
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.compile:
+        compile_solver(True)
     dtype = getattr(torch, args.dtype)
     print(
         f"torch {torch.__version__}, threads {torch.get_num_threads()}, {args.dtype}, "
-        f"batch {args.batch}, mean degree {args.degree}"
+        f"batch {args.batch}, mean degree {args.degree}, compiled solver {args.compile}"
     )
     head = (
         f"{'N':>7} {'|E_c|':>9} {'dyn ms':>8} {'ns/edge':>8} {'dyn MiB':>8} {'struct ms':>9} "
-        f"{'Euler ms':>8} {'DG ms':>8} {'iters':>5} {'DG/Eul':>6} {'ns/edge':>8} {'DG MiB':>7} "
+        f"{'Euler ms':>8} {'DG ms':>8} {'1st s':>6} {'iters':>5} {'DG/Eul':>6} {'ns/edge':>8} {'DG MiB':>7} "
         f"{'TorchRL ms':>10} {'Eul ops':>7} {'DG ops':>6} {'syncs':>5}"
     )
     print(head)
@@ -151,6 +162,9 @@ def main() -> None:
             def collect(module=module, td=td):
                 return module(td.clone(False))
 
+            t0 = time.perf_counter()
+            dg()  # the first call: compiles the kernel with --compile
+            t_first = time.perf_counter() - t0
             t_dyn = median_time(dyn, args.repeats)
             t_struct = median_time(ctrl.structure, args.repeats)
             if args.grad:
@@ -171,10 +185,12 @@ def main() -> None:
             m_dg = peak_memory(dg)
             ops_eu, _ = call_count(euler)
             ops_dg, syncs_dg = call_count(dg)
+            if args.compile:  # the counting mode runs the kernel's operations one by one
+                ops_dg, syncs_dg = "-", "-"
         per_edge = 1e9 / (e * args.batch)
         print(
             f"{n:>7} {e:>9} {1e3 * t_dyn:>8.3f} {t_dyn * per_edge:>8.1f} {m_dyn / 2**20:>8.2f} "
-            f"{1e3 * t_struct:>9.3f} {1e3 * t_eu:>8.3f} {1e3 * t_dg:>8.3f} {iters:>5} "
+            f"{1e3 * t_struct:>9.3f} {1e3 * t_eu:>8.3f} {1e3 * t_dg:>8.3f} {t_first:>6.2f} {iters:>5} "
             f"{t_dg / t_eu:>6.1f} {t_dg * per_edge:>8.1f} "
             f"{m_dg / 2**20:>7.2f} {1e3 * t_mod:>10.3f} {ops_eu:>7} {ops_dg:>6} {syncs_dg:>5}",
             flush=True,

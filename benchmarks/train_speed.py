@@ -12,6 +12,11 @@ whole budget).
     python benchmarks/train_speed.py --presets paper --repeat 3
     python benchmarks/train_speed.py --paper-epochs 5 --epochs 2 --n-agents 16   # a quick check
     python benchmarks/train_speed.py --presets paper --profile   # where an epoch's time goes
+    python benchmarks/train_speed.py --presets paper --controller-step discrete_gradient [--compile]
+
+``--controller-step`` overrides the presets' controller step (``discrete_gradient``: the certified
+twin); ``--compile`` turns on the compiled Newton kernel of that step
+(:func:`ph_policy.compile_solver`; the first repeat includes compiling or loading it).
 
 ``--profile`` adds, per preset, ``torch.profiler`` over ``--profile-epochs`` training steps (the
 trainer's rollout on its training conditions, backward, Adam; after one warm-up step): the time
@@ -26,6 +31,7 @@ import time
 
 import torch
 
+from ph_policy import compile_solver
 from train.config import POLICIES, get_preset
 from train.direct import build_problem, make_policy, rollout, train
 
@@ -77,10 +83,18 @@ def main() -> None:
     parser.add_argument("--topology", default="watts_strogatz")
     parser.add_argument("--policy", default="ph", choices=POLICIES)
     parser.add_argument("--n-agents", type=int, default=None, help="default: each preset's")
+    parser.add_argument("--controller-step", choices=["euler", "discrete_gradient"], default=None)
+    parser.add_argument("--compile", action="store_true", help="ph_policy.compile_solver()")
     parser.add_argument("--profile", action="store_true", help="also profile training steps")
     parser.add_argument("--profile-epochs", type=int, default=20, help="steps profiled")
     args = parser.parse_args()
-    print(f"torch {torch.__version__}, {args.threads} thread(s), topology {args.topology}")
+    if args.compile:
+        compile_solver(True)
+    step = args.controller_step or "each preset's"
+    print(
+        f"torch {torch.__version__}, {args.threads} thread(s), topology {args.topology}, "
+        f"controller step {step}, compiled solver {args.compile}"
+    )
     print(
         f"{'preset':<12} {'epochs':>6} {'train s':>9} {'epochs/s':>9} {'eval s':>7} {'r(T) train':>11}"
     )
@@ -95,6 +109,8 @@ def main() -> None:
         changes = {"epochs": epochs, "topology": args.topology, "policy": args.policy}
         if args.n_agents is not None:
             changes["n_agents"] = args.n_agents
+        if args.controller_step is not None:
+            changes["controller_step"] = args.controller_step
         cfg = cfg.replace(threads=args.threads, **changes)
         for _ in range(args.repeat):
             t0 = time.perf_counter()

@@ -31,6 +31,7 @@ from .controller import (
     plant_gain,
     resolve_step,
 )
+from .dg_kernel import compile_solver
 from .hamiltonians import HAMILTONIANS
 from .shared import SharedPortHamiltonianController
 from .storage import PolicyFileError, load_policy, save_policy
@@ -55,6 +56,7 @@ __all__ = [
     "ZeroGain",
     "certificate",
     "communication_edges",
+    "compile_solver",
     "communication_pattern",
     "euler_region",
     "io_ratio",

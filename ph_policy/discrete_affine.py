@@ -60,6 +60,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
+from . import dg_kernel
 from .euler_step import BlockOps, from_agent_major, structure_ops, sum_into, to_agent_major
 from .hamiltonians import LogCoshHamiltonian, QuadraticHamiltonian, log_cosh
 
@@ -268,11 +269,14 @@ class _Problem:
 class _Iterate:
     """A Newton iterate: ``x``, ``z``, ``q``, ``F``, ``drift``; the slope and error on demand."""
 
-    def __init__(self, pr, x, z, q, f, drift):
+    def __init__(self, pr, x, z, q, f, drift, known=None):
         self.pr, self.x, self.z, self.q, self.f, self.drift = pr, x, z, q, f, drift
+        self._q_z = self._merit = self.gbar = None
+        if known is not None:  # (err, emax, q_z, gbar) of the compiled kernel's final iterate
+            self.err, self.emax, self._q_z, self.gbar = known
+            return
         self.err = f.abs().amax(-1)  # (N, M)
         self.emax = float(self.err.max()) if self.err.numel() else 0.0
-        self._q_z = self._merit = None
 
     @property
     def q_z(self) -> Tensor:
@@ -299,14 +303,21 @@ class _Iterate:
 def solve_step(c: StepConstants, xi, gy, tol, max_iter):
     """Solve ``F(x) = 0`` (agent-major, no autograd): Newton from ``xi``, then continuation.
 
-    If Newton from ``x = xi`` fails, the same equation is solved along the step sizes
-    ``dt j / M``, ``j = 1..M``, each warm-started at the previous solution (``M = 4, 16, 64``), as
-    the reference solver does (the solution path is smooth for a convex ``H``).
+    With :func:`ph_policy.dg_kernel.compile_solver` on (``n = 2``), the compiled Newton rounds of
+    :mod:`ph_policy.dg_kernel` are tried first; the safeguarded solver below runs only when they
+    do not bring every agent within its bound. If Newton from ``x = xi`` fails, the same equation
+    is solved along the step sizes ``dt j / M``, ``j = 1..M``, each warm-started at the previous
+    solution (``M = 4, 16, 64``), as the reference solver does (the solution path is smooth for a
+    convex ``H``).
 
     Returns ``(iterate, threshold, iterations, ok)``; ``threshold`` is the bound the residual was
     held to (``tol`` itself when every residual is below it); ``ok`` is ``False`` when some agent
     did not reach its bound.
     """
+    kernel = dg_kernel.solve(c, xi, gy, tol)
+    if kernel is not None:  # the compiled rounds (ph_policy.dg_kernel) reached every bound
+        x, q, q_z, gbar, err, thr, emax, iters = kernel
+        return _Iterate(None, x, None, q, None, None, (err, emax, q_z, gbar)), thr, iters, True
     pr = _Problem(c, xi, gy, tol)
     it, thr, total, ok = _newton(pr, pr.start(), max_iter)
     jr, k, b, s = c.params
@@ -544,7 +555,8 @@ def fast_step(ctrl, xi, y, dt, structure, tol, max_iter):
             it.x, it.q, q_z, consts, xi_am, y_am, jr, g, k, b, s, row, col, ops
         )
     else:
-        xi_next, u = it.x, output(pullback(it.q, k, s), g, row, col, n_agents, ops)
+        gbar = pullback(it.q, k, s) if it.gbar is None else it.gbar
+        xi_next, u = it.x, output(gbar, g, row, col, n_agents, ops)
     info = step_report(it, thr, iters, ok, tol, batch)
     return from_agent_major(xi_next, batch), from_agent_major(u, batch), info
 

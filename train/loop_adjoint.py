@@ -448,7 +448,7 @@ class _DGRollout(torch.autograd.Function):
             if not ok:
                 raise NotConverged(f"discrete-gradient step: max residual {it.emax:.3e}")
             worst = max(worst, float(it.emax))
-            gbar = policy_dg.pullback(it.q, k, log_amp)
+            gbar = policy_dg.pullback(it.q, k, log_amp) if it.gbar is None else it.gbar
             u = policy_dg.output(gbar, g, row, col, n_agents, ops)
             q = -u[..., 0].T
             theta, x, ps = plant_fused.euler_forward(theta, x, q, src, dst, weight, coupling, dt)
