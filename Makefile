@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint results robustness figures rl-results grid checks bench clean
+.PHONY: demo test test-fast lint results robustness figures rl-results grid grid-references checks bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -57,6 +57,17 @@ grid: $(STAMP)
 		$(PY) -m experiments.grid.control --task $$task --epochs 60 --json runs/grid/$$task.json --figures docs/figures || exit 1; \
 	done
 	$(PY) -m experiments.grid.rl --json runs/grid/rl-grid39-trip-v1.json
+	$(MAKE) grid-references
+
+# Stronger references, pH beside a droop channel, and the stress scenarios (docs/grid_references.md;
+# the per-task numbers are committed under results/grid/, so --render alone rewrites the tables)
+grid-references: $(STAMP)
+	$(PY) -m experiments.grid.references --page docs/grid_references.md
+	for task in grid39-trip-v1 grid39-load-v1 grid39-fluct-v1 grid39pub-trip-v1; do \
+		$(PY) -m experiments.grid.droop_ph --task $$task || exit 1; \
+	done
+	$(PY) -m experiments.grid.droop_ph --task grid118-trip-v1 --epochs 60
+	$(PY) -m experiments.grid.droop_ph --render docs/grid_references.md
 
 # Checks of the guarantee and of the references, printed (docs/ph_policy.md quotes them).
 checks: $(STAMP)

@@ -404,8 +404,12 @@ def _rows(runs: Path, task: StudyTask, topology: str) -> list[tuple[str, list[di
     return rows
 
 
+RELATIVE = "relative_cost"
+"""The column key of ``J`` divided by the zero gain's ``J`` on the same graph and test split."""
+
 _MAIN = [
     ("cost J", "cost", 4),
+    ("J / zero gain", RELATIVE, 3),
     ("r phase T", "r_phase_T_mean", 4),
     ("r phase 5T", "r_phase_hold_mean", 4),
     ("worst r phase T", "r_phase_T_min", 3),
@@ -427,8 +431,16 @@ _CHECKS = [
 ]
 
 
+def _relative(rows) -> list[tuple[str, list[dict], int]]:
+    """``rows`` with every metrics dict given :data:`RELATIVE` (the first row is the zero gain)."""
+    zero = rows[0][1][0]["cost"] if rows and rows[0][1] else None
+    if not zero:
+        return rows
+    return [(label, [{**m, RELATIVE: m["cost"] / zero} for m in ms], n) for label, ms, n in rows]
+
+
 def _table(runs: Path, task: StudyTask, topology: str, columns) -> tuple[str, list[str]]:
-    rows = _rows(runs, task, topology)
+    rows = _relative(_rows(runs, task, topology))
     cols = [c for c in columns if c[1] is None or any(c[1] in m for _, ms, _ in rows for m in ms)]
     head = "| policy | seeds | " + " | ".join(c[0] for c in cols) + " |\n"
     head += "|---" * (len(cols) + 2) + "|\n"
@@ -691,9 +703,8 @@ def _full_block(runs: Path, task: StudyTask) -> str:
 
 
 def _compact_table(runs: Path, task: StudyTask) -> str:
-    """One row per policy, per graph the test cost and r at 5T on the task's cost signal."""
-    signal = "phase" if task.config.env.cost_on == "phase" else "frequency"
-    per_topo = {t: _rows(runs, task, t) for t in task.topologies}
+    """One row per policy, per graph the test cost and the cost relative to the zero gain's."""
+    per_topo = {t: _relative(_rows(runs, task, t)) for t in task.topologies}
     grouped = ("constant gain", "best schedule")  # their settings differ by graph
 
     def key_of(label: str) -> str:
@@ -704,7 +715,7 @@ def _compact_table(runs: Path, task: StudyTask) -> str:
         for label, _, _ in rows:
             if key_of(label) not in labels:
                 labels.append(key_of(label))
-    head = "| policy | " + " | ".join(f"{t}: J | r {signal} 5T" for t in task.topologies) + " |"
+    head = "| policy | " + " | ".join(f"{t}: J | J / zero" for t in task.topologies) + " |"
     lines = [head, "|---" * (2 * len(task.topologies) + 1) + "|"]
     for key in labels:
         cells = []
@@ -720,7 +731,7 @@ def _compact_table(runs: Path, task: StudyTask) -> str:
             cost = fmt_range([m["cost"] for m in ms], 4)
             if key in grouped:
                 cost = f"{label.removeprefix(key).strip(': ')}: {cost}"
-            cells += [cost, fmt_range([m[f"r_{signal}_hold_mean"] for m in ms], 4)]
+            cells += [cost, fmt_range([m.get(RELATIVE) for m in ms], 3)]
         lines.append(f"| {key} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

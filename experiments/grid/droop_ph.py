@@ -1,0 +1,272 @@
+r"""pH beside a learned droop channel on the grid, against droop and per-machine droop, under stress.
+
+The controller (:class:`DroopPH`) is the ``grid`` preset's pH controller (discrete-gradient step)
+plus a static channel, a per-machine droop ``k_i = k_i^0 exp(l_i)`` with learned ``l_i``::
+
+    u_c = G^T dH/dxi + k * y          (the plant receives -u_c; y = theta', rad/s)
+
+Both parts are passive (the pH part for any weights, eq. (Controller); the droop part because
+``k_i >= 0`` for every ``l_i``), so the sum is, and the swing loop's dissipation inequality holds
+with the droop's damping added to the machines' (``S`` the swing storage, ``H`` the controller's)::
+
+    d(S + H)/dt <= w^T y - sum_i (D_i + k_i) y_i^2 - epsilon |u_pH|^2 <= w^T y - delta_k |y|^2,
+    delta_k = min_i (D_i + k_i),
+
+which gives the closed-loop gain bound of :func:`train.metrics.swing_gain` with ``delta_k`` in
+place of ``min_i D_i`` (:func:`ph_policy.analysis.theorem2_bound`): a bound that takes the
+droop's damping into account, for droop, per-machine droop and :class:`DroopPH` alike.
+
+For one grid task the script trains, with the recipe of
+:func:`experiments.grid.references.train_policy` (Adam, cosine schedule, clipping, the kept
+epoch of lowest validation cost; learning rate chosen on validation from
+:data:`~experiments.grid.common.LRS` with seed 0, then seeds 0-2):
+
+- the per-machine droop (:class:`~experiments.grid.references.LearnedDroop`),
+- the plain pH controller,
+- :class:`DroopPH`, its droop started at the uniform droop chosen on validation,
+
+and evaluates them and the uniform droop on the test split under the scenarios of
+:data:`SCENARIOS` (the test conditions with their events scaled: nominal, twice and three times
+the event, and the event with its sign reversed, a loss of load instead of generation: an
+over-frequency event that training never saw). Per scenario: mean ``J``, the worst mean-frequency
+nadir and peak (Hz), and the share of conditions with a machine more than 2 Hz from nominal, or
+whose state is not finite. Seed 0's closed-loop gain of every loop is measured against both bounds.
+
+    python -m experiments.grid.droop_ph --task grid39-trip-v1            # results/grid/<task>.json
+    python -m experiments.grid.droop_ph --render docs/grid_references.md  # the tables, from the files
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from experiments.common import replace_block
+from ph_policy import Droop
+from ph_policy.analysis import theorem2_bound
+
+from .common import GRID_TASKS, LRS, TRAIN_SEEDS, GridStudy
+from .references import EPOCHS, WIDE_KAPPAS, LearnedDroop, cost, train_policy
+
+SCENARIOS = {"nominal": 1.0, "event x2": 2.0, "event x3": 3.0, "sign reversed": -1.0}
+"""The test events' scale per scenario."""
+BEYOND_HZ = 2.0
+"""A machine this far from nominal frequency (Hz) counts as an excursion."""
+RESULTS = Path("results/grid")
+"""Where each task's numbers are kept (one JSON file per task, committed)."""
+
+
+class DroopPH(nn.Module):
+    """A pH controller plus a learned per-machine droop channel (module docstring).
+
+    Args:
+        ph: the :class:`~ph_policy.PortHamiltonianController` (trained with this module).
+        k0: the droop gains ``k^0`` the channel starts from, ``(N,)``, ``>= 0``.
+    """
+
+    def __init__(self, ph: nn.Module, k0: Tensor):
+        super().__init__()
+        self.ph = ph
+        self.register_buffer("k0", torch.as_tensor(k0, dtype=torch.float64))
+        self.log_k = nn.Parameter(torch.zeros_like(self.k0))
+        self.state_dim, self.step_method = ph.state_dim, ph.step_method
+
+    def gains(self) -> Tensor:
+        """The droop channel's ``k_i = k_i^0 exp(l_i)``."""
+        return self.k0 * torch.exp(self.log_k)
+
+    def structure(self):
+        """The pH part's structure (computed once per rollout)."""
+        return self.ph.structure()
+
+    def initial_state(self, *args, **kwargs) -> Tensor:
+        """The pH part's initial state."""
+        return self.ph.initial_state(*args, **kwargs)
+
+    def hamiltonian(self, xi: Tensor) -> Tensor:
+        """The pH part's ``H`` (the droop channel stores nothing)."""
+        return self.ph.hamiltonian(xi)
+
+    def step(self, state, y, dt, method=None, structure=None):
+        """The pH step with the droop's output added."""
+        xi, u = self.ph.step(state, y, dt, method=method, structure=structure)
+        return xi, u + self.gains().to(y)[:, None] * y
+
+    def dynamics(self, state, y, structure=None):
+        """The pH dynamics with the droop's output added."""
+        xi_dot, u = self.ph.dynamics(state, y, structure)
+        return xi_dot, u + self.gains().to(y)[:, None] * y
+
+
+def scaled(cond, factor: float):
+    """The conditions with their event scaled by ``factor``."""
+    return dataclasses.replace(cond, w=None if cond.w is None else factor * cond.w)
+
+
+@torch.no_grad()
+def scenario_metrics(study: GridStudy, policy) -> dict:
+    """Every scenario's numbers on the test split (module docstring)."""
+    out = {}
+    for name, factor in SCENARIOS.items():
+        m = study.metrics(policy, scaled(study.data.test, factor))
+        finite = torch.isfinite(m["cost"])
+        beyond = (m["max_dev_hz"] > BEYOND_HZ) | ~finite
+        mean_cost = float(m["cost"].mean())
+        out[name] = {
+            "cost": mean_cost if math.isfinite(mean_cost) else None,
+            "nadir_hz": float(m["nadir_hz"][finite].min()) if finite.any() else None,
+            "beyond": float(beyond.double().mean()),
+            "not_finite": float((~finite).double().mean()),
+        }
+    return out
+
+
+def gain_check(study: GridStudy, policy, gains: Tensor | None, iterations: int) -> dict:
+    """The measured closed-loop gain against the passivity bound, with and without the droop's damping."""
+    g = study.gain(policy, iterations=iterations)
+    damping = study.damping
+    delta_k = float((damping + (0 if gains is None else gains)).min())
+    tight = theorem2_bound(delta_k, 1.0, g["storage_drop"])
+    return {"gain": g["gain"], "bound": g["bound"], "bound_with_droop": tight}
+
+
+def run_task(name: str, epochs: int, iterations: int) -> dict:
+    """Train, test and stress every policy of one task (module docstring)."""
+    t0 = time.perf_counter()
+    study = GridStudy.of(name)
+    wide = {k: cost(study, Droop.from_kappa(study.grid, k)) for k in WIDE_KAPPAS}
+    kappa = min(wide, key=wide.get)
+    droop = Droop.from_kappa(study.grid, kappa)
+    k0 = droop.gains
+
+    makers = {
+        "per-machine droop": lambda seed: LearnedDroop(k0),
+        "pH": lambda seed: study.policy("ph", seed),
+        "pH + droop channel": lambda seed: DroopPH(study.policy("ph", seed), k0),
+    }
+    results: dict = {
+        "task": name,
+        "kappa": kappa,
+        "epochs": epochs,
+        "policies": {"droop": {"scenarios": [scenario_metrics(study, droop)]}},
+    }
+    results["policies"]["droop"]["gain"] = gain_check(study, droop, k0, iterations)
+    for label, make in makers.items():
+        by_lr = {
+            lr: train_policy(study, make(TRAIN_SEEDS[0]), TRAIN_SEEDS[0], lr, epochs) for lr in LRS
+        }
+        lr = min(by_lr, key=lambda v: by_lr[v][1])
+        trained = {TRAIN_SEEDS[0]: by_lr[lr][0]}
+        for seed in TRAIN_SEEDS[1:]:
+            trained[seed] = train_policy(study, make(seed), seed, lr, epochs)[0]
+        first = trained[TRAIN_SEEDS[0]]
+        channel = first.gains if isinstance(first, Droop) else None
+        if isinstance(first, DroopPH):
+            channel = first.gains().detach()
+        entry = {
+            "lr": lr,
+            "validation_by_lr": {str(k): v[1] for k, v in by_lr.items()},
+            "scenarios": [scenario_metrics(study, p) for p in trained.values()],
+            "gain": gain_check(study, first, channel, iterations),
+        }
+        if channel is not None:
+            entry["droop_factor"] = [float((channel / k0).min()), float((channel / k0).max())]
+        results["policies"][label] = entry
+        print(f"{name}: {label} done (lr {lr:g}), {time.perf_counter() - t0:.0f} s", flush=True)
+    results["seconds"] = time.perf_counter() - t0
+    return results
+
+
+def _cell(values: list, digits: int = 4, pct: bool = False) -> str:
+    v = [x for x in values if x is not None]
+    if not v:
+        return "not finite"
+    f = (lambda x: f"{100 * x:.0f} %") if pct else (lambda x: f"{x:.{digits}g}")
+    if len(v) == 1 or max(v) == min(v):
+        return f(v[0])
+    return f"{f(sum(v) / len(v))} [{f(min(v))}, {f(max(v))}]"
+
+
+def render(results: list[dict]) -> str:
+    """The tables of the page (one per task), from :func:`run_task`'s results."""
+    parts = []
+    for r in results:
+        lines = [
+            f"**{r['task']}** (uniform droop kappa = {r['kappa']:g} chosen on validation; "
+            f"trained policies: mean [min, max] over seeds 0-2, {r['epochs']} epochs):",
+            "",
+            "| policy | lr | " + " | ".join(f"{s}: J" for s in SCENARIOS) + " | "
+            "x2: worst nadir (Hz) | x2: beyond 2 Hz | reversed: beyond 2 Hz | "
+            "gain (seed 0) | bound, min D | bound, min (D + k) |",
+            "|---" * (len(SCENARIOS) + 8) + "|",
+        ]
+        for label, p in r["policies"].items():
+            sc = p["scenarios"]
+            cells = [_cell([s[name]["cost"] for s in sc]) for name in SCENARIOS]
+            cells.append(_cell([s["event x2"]["nadir_hz"] for s in sc], 3))
+            cells.append(_cell([s["event x2"]["beyond"] for s in sc], pct=True))
+            cells.append(_cell([s["sign reversed"]["beyond"] for s in sc], pct=True))
+            g = p["gain"]
+            cells += [f"{g['gain']:.3g}", f"{g['bound']:.3g}", f"{g['bound_with_droop']:.3g}"]
+            lr = f"{p['lr']:g}" if "lr" in p else "-"
+            lines.append(f"| {label} | {lr} | " + " | ".join(cells) + " |")
+        factors = [
+            f"{label}: {p['droop_factor'][0]:.2f}-{p['droop_factor'][1]:.2f}"
+            for label, p in r["policies"].items()
+            if "droop_factor" in p
+        ]
+        lines += [
+            "",
+            "Learned droop gains over the uniform droop's (seed 0): " + "; ".join(factors),
+        ]
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts)
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", choices=GRID_TASKS, default=None, help="train and test one task")
+    parser.add_argument("--epochs", type=int, default=EPOCHS)
+    parser.add_argument("--gain-iterations", type=int, default=15)
+    parser.add_argument("--results", type=Path, default=RESULTS, help="one JSON file per task")
+    parser.add_argument("--render", default=None, help="write the tables into this page")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    if args.task is None and args.render is None:
+        parser.error("give --task (train and test) or --render (the tables), or both")
+    if args.task is not None:
+        r = run_task(args.task, args.epochs, args.gain_iterations)
+        _write_json(args.results / f"{args.task}.json", r)
+        print(render([r]))
+    if args.render is not None:
+        files = sorted(args.results.glob("*.json"), key=lambda p: GRID_TASKS.index(p.stem))
+        results = [json.loads(f.read_text()) for f in files]
+        machine = f"{platform.machine()}, torch {torch.__version__}, one thread"
+        body = (
+            f"Generated by `python -m experiments.grid.droop_ph --render {args.render}` from "
+            f"`{args.results}/` ({machine}); each task's file by "
+            "`python -m experiments.grid.droop_ph --task <task>`.\n\n" + render(results) + "\n"
+        )
+        page = Path(args.render)
+        old = page.read_text() if page.exists() else ""
+        page.write_text(replace_block(old, "droop_ph", body))
+
+
+if __name__ == "__main__":
+    main()

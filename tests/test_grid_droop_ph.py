@@ -1,0 +1,91 @@
+"""pH beside a droop channel: passive for any weights and any channel gain, the bound with the
+droop's damping, the stress scenarios' scaled events, and one tiny task end to end."""
+
+from __future__ import annotations
+
+import json
+
+import networkx as nx
+import pytest
+import torch
+
+import ph_policy
+from experiments.grid import droop_ph as dp
+from experiments.grid import references as refs
+from kuramoto_env import tasks as registry
+
+TINY = "grid9-tiny-dph-v1"
+
+
+@pytest.fixture
+def tiny(monkeypatch):
+    task = registry.get_task("grid9-trip-v1").replace(
+        name=TINY, n_train=4, n_val=6, n_test=5, max_steps=12
+    )
+    monkeypatch.setitem(registry.TASKS, TINY, task)
+    monkeypatch.setattr(dp, "WIDE_KAPPAS", (0.0, 5.0, 50.0))
+    monkeypatch.setattr(dp, "LRS", (0.01, 0.1))
+    monkeypatch.setattr(dp, "GRID_TASKS", (*dp.GRID_TASKS, TINY))
+    return TINY
+
+
+def _controller(scale: float):
+    ph = ph_policy.PortHamiltonianController(
+        nx.cycle_graph(4), epsilon=0.1, dtype=torch.float64, seed=1
+    )
+    with torch.no_grad():
+        for p in ph.parameters():
+            p.mul_(scale)
+    return ph
+
+
+@pytest.mark.parametrize("scale", [1.0, 5.0])
+def test_droop_channel_keeps_the_loop_passive(scale):
+    """With the discrete-gradient step, every period: ``dt y.u >= H' - H + dt min k |y|^2``."""
+    ph = _controller(scale)
+    policy = dp.DroopPH(ph, torch.tensor([0.5, 1.0, 2.0, 0.1], dtype=torch.float64))
+    with torch.no_grad():
+        policy.log_k.copy_(torch.tensor([-3.0, 0.5, 1.0, 2.0]))
+    k_min = float(policy.gains().min())
+    assert k_min > 0
+    gen = torch.Generator().manual_seed(0)
+    xi = policy.initial_state((8,), dtype=torch.float64)
+    dt = 0.5
+    with torch.no_grad():
+        for _ in range(20):
+            y = 3 * torch.randn(8, 4, 1, generator=gen, dtype=torch.float64)
+            nxt, u = policy.step(xi, y, dt, method="discrete_gradient")
+            supplied = dt * (y * u).sum((-1, -2))
+            stored = policy.hamiltonian(nxt) - policy.hamiltonian(xi)
+            assert torch.all(supplied >= stored + dt * k_min * (y * y).sum((-1, -2)) - 1e-9)
+            xi = nxt
+
+
+def test_scaled_events_scale_only_the_event():
+    cond = registry.get_task("grid9-trip-v1").data(0).test
+    twice = dp.scaled(cond, 2.0)
+    assert torch.equal(twice.w, 2 * cond.w) and torch.equal(twice.theta0, cond.theta0)
+    assert torch.equal(twice.machine, cond.machine)
+
+
+def test_one_tiny_task_end_to_end(tiny, tmp_path, monkeypatch):
+    r = dp.run_task(tiny, epochs=2, iterations=1)
+    for label in ("per-machine droop", "pH", "pH + droop channel"):
+        p = r["policies"][label]
+        assert p["lr"] == min(dp.LRS, key=lambda v: p["validation_by_lr"][str(v)])
+        assert len(p["scenarios"]) == 3  # one per seed
+        g = p["gain"]
+        assert g["gain"] <= g["bound"] + 1e-9 and g["bound_with_droop"] <= g["bound"] + 1e-12
+    droop = r["policies"]["droop"]
+    assert droop["scenarios"][0]["nominal"]["cost"] == pytest.approx(
+        refs.cost(
+            refs.GridStudy.of(tiny),
+            ph_policy.Droop.from_kappa(refs.GridStudy.of(tiny).grid, r["kappa"]),
+            "test",
+        )
+    )
+    (tmp_path / f"{tiny}.json").write_text(json.dumps(r))
+    page = tmp_path / "page.md"
+    monkeypatch.setattr("sys.argv", ["droop_ph", "--render", str(page), "--results", str(tmp_path)])
+    dp.main()
+    assert f"**{tiny}**" in page.read_text()
