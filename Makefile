@@ -60,7 +60,8 @@ grid: $(STAMP)
 	$(MAKE) grid-references
 
 # Stronger references, pH beside a droop channel, and the stress scenarios (docs/grid_references.md;
-# the per-task numbers are committed under results/grid/, so --render alone rewrites the tables)
+# about 2 h 30 min on one core, case118 45 min of it; the per-task numbers are committed under
+# results/grid/, so --render alone rewrites the tables)
 grid-references: $(STAMP)
 	$(PY) -m experiments.grid.references --page docs/grid_references.md
 	for task in grid39-trip-v1 grid39-load-v1 grid39-fluct-v1 grid39pub-trip-v1; do \

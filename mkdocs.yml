@@ -29,6 +29,7 @@ nav:
       - The swing model and its data: grid_model.md
       - "Results: grid39-trip-v1": grid_results.md
       - "Results: other grid tasks": grid_results_tasks.md
+      - "Stronger references and stress": grid_references.md
   - Benchmark:
       - Results: results.md
       - Running the benchmark: study.md

@@ -89,3 +89,20 @@ def test_one_tiny_task_end_to_end(tiny, tmp_path, monkeypatch):
     monkeypatch.setattr("sys.argv", ["droop_ph", "--render", str(page), "--results", str(tmp_path)])
     dp.main()
     assert f"**{tiny}**" in page.read_text()
+
+
+def test_the_page_is_rendered_from_the_committed_results(tmp_path, monkeypatch):
+    """docs/grid_references.md's stress tables are what --render makes of results/grid/."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    page = root / "docs" / "grid_references.md"
+    copy = tmp_path / "page.md"
+    copy.write_text(page.read_text())
+    monkeypatch.chdir(root)
+    monkeypatch.setattr(
+        "sys.argv", ["droop_ph", "--render", "docs/grid_references.md", "--results", "results/grid"]
+    )
+    monkeypatch.setattr(dp, "Path", lambda p: copy if p == "docs/grid_references.md" else Path(p))
+    dp.main()
+    assert copy.read_text() == page.read_text()

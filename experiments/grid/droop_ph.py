@@ -24,6 +24,7 @@ epoch of lowest validation cost; learning rate chosen on validation from
 - the per-machine droop (:class:`~experiments.grid.references.LearnedDroop`),
 - the plain pH controller,
 - :class:`DroopPH`, its droop started at the uniform droop chosen on validation,
+- the distributed MLP (the ``grid`` preset's, the unstructured baseline; no passivity bound),
 
 and evaluates them and the uniform droop on the test split under the scenarios of
 :data:`SCENARIOS` (the test conditions with their events scaled: nominal, twice and three times
@@ -139,8 +140,17 @@ def gain_check(study: GridStudy, policy, gains: Tensor | None, iterations: int) 
     return {"gain": g["gain"], "bound": g["bound"], "bound_with_droop": tight}
 
 
-def run_task(name: str, epochs: int, iterations: int) -> dict:
-    """Train, test and stress every policy of one task (module docstring)."""
+POLICIES = ("per-machine droop", "pH", "pH + droop channel", "distributed MLP")
+"""The trained policies, in the tables' order."""
+PASSIVE = {"droop", "per-machine droop", "pH", "pH + droop channel"}
+"""The policies the passivity bound covers (the MLP has none)."""
+
+
+def run_task(name: str, epochs: int, iterations: int, policies=POLICIES, previous=None) -> dict:
+    """Train, test and stress the ``policies`` of one task (module docstring).
+
+    ``previous``: an earlier result of the same task and epochs whose other policies are kept.
+    """
     t0 = time.perf_counter()
     study = GridStudy.of(name)
     wide = {k: cost(study, Droop.from_kappa(study.grid, k)) for k in WIDE_KAPPAS}
@@ -152,15 +162,17 @@ def run_task(name: str, epochs: int, iterations: int) -> dict:
         "per-machine droop": lambda seed: LearnedDroop(k0),
         "pH": lambda seed: study.policy("ph", seed),
         "pH + droop channel": lambda seed: DroopPH(study.policy("ph", seed), k0),
+        "distributed MLP": lambda seed: study.policy("distributed_mlp", seed),
     }
-    results: dict = {
-        "task": name,
-        "kappa": kappa,
-        "epochs": epochs,
-        "policies": {"droop": {"scenarios": [scenario_metrics(study, droop)]}},
-    }
+    results: dict = {"task": name, "kappa": kappa, "epochs": epochs, "policies": {}}
+    if previous is not None:
+        if (previous["task"], previous["epochs"], previous["kappa"]) != (name, epochs, kappa):
+            raise ValueError(f"{name}: the kept results are of other settings; run every policy")
+        results["policies"] = previous["policies"]
+    results["policies"]["droop"] = {"scenarios": [scenario_metrics(study, droop)]}
     results["policies"]["droop"]["gain"] = gain_check(study, droop, k0, iterations)
-    for label, make in makers.items():
+    for label in policies:
+        make = makers[label]
         by_lr = {
             lr: train_policy(study, make(TRAIN_SEEDS[0]), TRAIN_SEEDS[0], lr, epochs) for lr in LRS
         }
@@ -181,6 +193,9 @@ def run_task(name: str, epochs: int, iterations: int) -> dict:
         if channel is not None:
             entry["droop_factor"] = [float((channel / k0).min()), float((channel / k0).max())]
         results["policies"][label] = entry
+        results["policies"] = {
+            k: results["policies"][k] for k in ("droop", *POLICIES) if k in results["policies"]
+        }
         print(f"{name}: {label} done (lr {lr:g}), {time.perf_counter() - t0:.0f} s", flush=True)
     results["seconds"] = time.perf_counter() - t0
     return results
@@ -209,19 +224,24 @@ def render(results: list[dict]) -> str:
             "gain (seed 0) | bound, min D | bound, min (D + k) |",
             "|---" * (len(SCENARIOS) + 8) + "|",
         ]
-        for label, p in r["policies"].items():
+        ordered = [(k, r["policies"][k]) for k in ("droop", *POLICIES) if k in r["policies"]]
+        for label, p in ordered:
             sc = p["scenarios"]
             cells = [_cell([s[name]["cost"] for s in sc]) for name in SCENARIOS]
             cells.append(_cell([s["event x2"]["nadir_hz"] for s in sc], 3))
             cells.append(_cell([s["event x2"]["beyond"] for s in sc], pct=True))
             cells.append(_cell([s["sign reversed"]["beyond"] for s in sc], pct=True))
             g = p["gain"]
-            cells += [f"{g['gain']:.3g}", f"{g['bound']:.3g}", f"{g['bound_with_droop']:.3g}"]
+            cells.append(f"{g['gain']:.3g}")
+            if label in PASSIVE:
+                cells += [f"{g['bound']:.3g}", f"{g['bound_with_droop']:.3g}"]
+            else:
+                cells += ["none (not passive)", "none"]
             lr = f"{p['lr']:g}" if "lr" in p else "-"
             lines.append(f"| {label} | {lr} | " + " | ".join(cells) + " |")
         factors = [
             f"{label}: {p['droop_factor'][0]:.2f}-{p['droop_factor'][1]:.2f}"
-            for label, p in r["policies"].items()
+            for label, p in ordered
             if "droop_factor" in p
         ]
         lines += [
@@ -246,13 +266,24 @@ def main() -> None:
     parser.add_argument("--gain-iterations", type=int, default=15)
     parser.add_argument("--results", type=Path, default=RESULTS, help="one JSON file per task")
     parser.add_argument("--render", default=None, help="write the tables into this page")
+    parser.add_argument(
+        "--policies",
+        nargs="+",
+        choices=POLICIES,
+        default=list(POLICIES),
+        help="train only these (the task's file keeps the others)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.task is None and args.render is None:
         parser.error("give --task (train and test) or --render (the tables), or both")
     if args.task is not None:
-        r = run_task(args.task, args.epochs, args.gain_iterations)
-        _write_json(args.results / f"{args.task}.json", r)
+        path = args.results / f"{args.task}.json"
+        previous = None
+        if set(args.policies) != set(POLICIES) and path.exists():
+            previous = json.loads(path.read_text())
+        r = run_task(args.task, args.epochs, args.gain_iterations, args.policies, previous)
+        _write_json(path, r)
         print(render([r]))
     if args.render is not None:
         files = sorted(args.results.glob("*.json"), key=lambda p: GRID_TASKS.index(p.stem))
