@@ -59,3 +59,14 @@ def with_tasks(study: dict, registered: dict, job, item):
     study_tasks.TASKS.update(study)
     registry.TASKS.update(registered)
     return job(item)
+
+
+def tiny_grid_task(monkeypatch, name: str) -> str:
+    """``grid9-trip-v1`` made small (4 / 6 / 5 conditions, 12 steps), registered as ``name``."""
+    from kuramoto_env import tasks as registry
+
+    task = registry.get_task("grid9-trip-v1").replace(
+        name=name, n_train=4, n_val=6, n_test=5, max_steps=12
+    )
+    monkeypatch.setitem(registry.TASKS, name, task)
+    return name

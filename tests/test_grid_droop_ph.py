@@ -8,6 +8,7 @@ import json
 import networkx as nx
 import pytest
 import torch
+from conftest import tiny_grid_task
 
 import ph_policy
 from experiments.grid import droop_ph as dp
@@ -19,10 +20,7 @@ TINY = "grid9-tiny-dph-v1"
 
 @pytest.fixture
 def tiny(monkeypatch):
-    task = registry.get_task("grid9-trip-v1").replace(
-        name=TINY, n_train=4, n_val=6, n_test=5, max_steps=12
-    )
-    monkeypatch.setitem(registry.TASKS, TINY, task)
+    tiny_grid_task(monkeypatch, TINY)
     monkeypatch.setattr(dp, "WIDE_KAPPAS", (0.0, 5.0, 50.0))
     monkeypatch.setattr(dp, "LRS", (0.01, 0.1))
     monkeypatch.setattr(dp, "GRID_TASKS", (*dp.GRID_TASKS, TINY))

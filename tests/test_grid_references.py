@@ -6,20 +6,17 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import tiny_grid_task
 
 import ph_policy
 from experiments.grid import references as refs
-from kuramoto_env import tasks as registry
 
 TINY = "grid9-tiny-refs-v1"
 
 
 @pytest.fixture
 def tiny(monkeypatch):
-    task = registry.get_task("grid9-trip-v1").replace(
-        name=TINY, n_train=4, n_val=6, n_test=5, max_steps=12
-    )
-    monkeypatch.setitem(registry.TASKS, TINY, task)
+    tiny_grid_task(monkeypatch, TINY)
     monkeypatch.setattr(refs, "WIDE_KAPPAS", (0.0, 5.0, 50.0))
     monkeypatch.setattr(refs, "KAPPAS", (0.0, 5.0))
     monkeypatch.setattr(refs, "OFFSETS", (-0.01, 0.0, 0.01))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import tiny_grid_task
 
 import ph_policy
 from experiments.grid.common import GridStudy, perturbed
@@ -17,11 +18,7 @@ TINY = "grid9-tiny-v1"
 
 @pytest.fixture
 def case9(monkeypatch):
-    task = registry.get_task("grid9-trip-v1").replace(
-        name=TINY, n_train=4, n_val=6, n_test=5, max_steps=12
-    )
-    monkeypatch.setitem(registry.TASKS, TINY, task)
-    return GridStudy.of(TINY, epochs=4)
+    return GridStudy.of(tiny_grid_task(monkeypatch, TINY), epochs=4)
 
 
 def _hand_cost(study, gains, cond, beta, n_steps):
