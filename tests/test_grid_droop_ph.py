@@ -66,12 +66,28 @@ def test_scaled_events_scale_only_the_event():
     assert torch.equal(twice.machine, cond.machine)
 
 
+def test_a_delayed_event_is_off_then_the_held_event(tiny):
+    study = refs.GridStudy.of(tiny)
+    cond = study.data.test
+    w = dp.delayed_event(study, cond)
+    assert w.shape == (study.n_steps, len(cond), study.n_agents)
+    on = (w != 0).any(-1)  # (n, S)
+    starts = on.double().argmax(0)
+    assert bool((starts <= study.n_steps // 2).all()) and bool(on[-1].all())
+    for s in range(len(cond)):
+        k = int(starts[s])
+        assert not bool(on[:k, s].any())
+        assert torch.equal(w[k:, s], cond.w[s].expand(study.n_steps - k, -1))
+    assert torch.equal(dp.delayed_event(study, cond), w)  # the same starts for every policy
+
+
 def test_one_tiny_task_end_to_end(tiny, tmp_path, monkeypatch):
     r = dp.run_task(tiny, epochs=2, iterations=1)
     for label in ("per-machine droop", "pH", "pH + droop channel"):
         p = r["policies"][label]
         assert p["lr"] == min(dp.LRS, key=lambda v: p["validation_by_lr"][str(v)])
         assert len(p["scenarios"]) == 3  # one per seed
+        assert set(p["scenarios"][0]) == {*dp.SCENARIOS, dp.RANDOM_TIME}
         g = p["gain"]
         assert g["gain"] <= g["bound"] + 1e-9 and g["bound_with_droop"] <= g["bound"] + 1e-12
     droop = r["policies"]["droop"]

@@ -29,7 +29,8 @@ epoch of lowest validation cost; learning rate chosen on validation from
 and evaluates them and the uniform droop on the test split under the scenarios of
 :data:`SCENARIOS` (the test conditions with their events scaled: nominal, twice and three times
 the event, and the event with its sign reversed, a loss of load instead of generation: an
-over-frequency event that training never saw). Per scenario: mean ``J``, the worst mean-frequency
+over-frequency event that training never saw), and the nominal event switched on at a random
+period of the horizon's first half (:func:`delayed_event`). Per scenario: mean ``J``, the worst mean-frequency
 nadir and peak (Hz), and the share of conditions with a machine more than 2 Hz from nominal, or
 whose state is not finite. Seed 0's closed-loop gain of every loop is measured against both bounds.
 
@@ -54,12 +55,18 @@ from torch import Tensor, nn
 from experiments.common import replace_block
 from ph_policy import Droop
 from ph_policy.analysis import theorem2_bound
+from train.closed_loop import closed_loop_rollout
+from train.metrics import grid_metrics
 
 from .common import GRID_TASKS, LRS, TRAIN_SEEDS, GridStudy
 from .references import EPOCHS, WIDE_KAPPAS, LearnedDroop, cost, train_policy
 
 SCENARIOS = {"nominal": 1.0, "event x2": 2.0, "event x3": 3.0, "sign reversed": -1.0}
 """The test events' scale per scenario."""
+RANDOM_TIME = "random time"
+"""The scenario of the nominal events switched on at a random time (:func:`delayed_event`)."""
+STRESS_SEED = 7
+"""Seed of the random event times."""
 BEYOND_HZ = 2.0
 """A machine this far from nominal frequency (Hz) counts as an excursion."""
 RESULTS = Path("results/grid")
@@ -113,12 +120,45 @@ def scaled(cond, factor: float):
     return dataclasses.replace(cond, w=None if cond.w is None else factor * cond.w)
 
 
+def delayed_event(study: GridStudy, cond) -> Tensor | None:
+    """The event of each condition switched on at a random period of the horizon's first half.
+
+    ``(n_steps, S, N)``: the held event (or the fluctuation) times ``1[k >= k_s]``, ``k_s`` drawn
+    uniformly from ``0 .. n_steps // 2`` per condition by a generator seeded with
+    :data:`STRESS_SEED` (the same starts for every policy).
+    """
+    n = study.n_steps
+    w = cond.disturbance(n, study.dt)
+    if w is None:
+        return None
+    if w.dim() == 2:
+        w = w.expand(n, *w.shape)
+    gen = torch.Generator().manual_seed(STRESS_SEED)
+    start = torch.randint(0, n // 2 + 1, (len(cond),), generator=gen)
+    on = (torch.arange(n)[:, None] >= start[None, :]).to(w.dtype)
+    return w * on[..., None]
+
+
 @torch.no_grad()
 def scenario_metrics(study: GridStudy, policy) -> dict:
     """Every scenario's numbers on the test split (module docstring)."""
     out = {}
-    for name, factor in SCENARIOS.items():
-        m = study.metrics(policy, scaled(study.data.test, factor))
+    test = study.data.test
+    runs = {name: study.metrics(policy, scaled(test, f)) for name, f in SCENARIOS.items()}
+    ro = closed_loop_rollout(
+        policy,
+        study.data.plant,
+        test.theta0,
+        test.x0,
+        study.dt,
+        study.n_steps,
+        w=delayed_event(study, test),
+        cost_on="deviation",
+        beta=study.task.env.beta,
+        record=True,
+    )
+    runs[RANDOM_TIME] = grid_metrics(ro, study.inertia, study.dt)
+    for name, m in runs.items():
         finite = torch.isfinite(m["cost"])
         beyond = (m["max_dev_hz"] > BEYOND_HZ) | ~finite
         mean_cost = float(m["cost"].mean())
@@ -219,15 +259,17 @@ def render(results: list[dict]) -> str:
             f"**{r['task']}** (uniform droop kappa = {r['kappa']:g} chosen on validation; "
             f"trained policies: mean [min, max] over seeds 0-2, {r['epochs']} epochs):",
             "",
-            "| policy | lr | " + " | ".join(f"{s}: J" for s in SCENARIOS) + " | "
+            "| policy | lr | " + " | ".join(f"{s}: J" for s in (*SCENARIOS, RANDOM_TIME)) + " | "
             "x2: worst nadir (Hz) | x2: beyond 2 Hz | reversed: beyond 2 Hz | "
             "gain (seed 0) | bound, min D | bound, min (D + k) |",
-            "|---" * (len(SCENARIOS) + 8) + "|",
+            "|---" * (len(SCENARIOS) + 9) + "|",
         ]
         ordered = [(k, r["policies"][k]) for k in ("droop", *POLICIES) if k in r["policies"]]
         for label, p in ordered:
             sc = p["scenarios"]
             cells = [_cell([s[name]["cost"] for s in sc]) for name in SCENARIOS]
+            timed = [s[RANDOM_TIME]["cost"] for s in sc if RANDOM_TIME in s]
+            cells.append(_cell(timed) if timed else "not run")
             cells.append(_cell([s["event x2"]["nadir_hz"] for s in sc], 3))
             cells.append(_cell([s["event x2"]["beyond"] for s in sc], pct=True))
             cells.append(_cell([s["sign reversed"]["beyond"] for s in sc], pct=True))
