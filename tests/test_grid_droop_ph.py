@@ -37,15 +37,19 @@ def _controller(scale: float):
     return ph
 
 
+@pytest.mark.parametrize("floor", [False, True])
 @pytest.mark.parametrize("scale", [1.0, 5.0])
-def test_droop_channel_keeps_the_loop_passive(scale):
-    """With the discrete-gradient step, every period: ``dt y.u >= H' - H + dt min k |y|^2``."""
+def test_droop_channel_keeps_the_loop_passive(scale, floor):
+    """With the discrete-gradient step, every period: ``dt y.u >= H' - H + dt min k |y|^2``; with
+    the floor, ``k >= k^0`` whatever the learned factors."""
     ph = _controller(scale)
-    policy = dp.DroopPH(ph, torch.tensor([0.5, 1.0, 2.0, 0.1], dtype=torch.float64))
+    k0 = torch.tensor([0.5, 1.0, 2.0, 0.1], dtype=torch.float64)
+    policy = dp.DroopPH(ph, k0, floor=floor)
     with torch.no_grad():
-        policy.log_k.copy_(torch.tensor([-3.0, 0.5, 1.0, 2.0]))
+        policy.log_k.copy_(torch.tensor([-30.0, 0.5, 1.0, 2.0]))
     k_min = float(policy.gains().min())
     assert k_min > 0
+    assert bool((policy.gains() >= k0).all()) == floor
     gen = torch.Generator().manual_seed(0)
     xi = policy.initial_state((8,), dtype=torch.float64)
     dt = 0.5

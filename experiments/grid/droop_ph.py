@@ -24,6 +24,7 @@ epoch of lowest validation cost; learning rate chosen on validation from
 - the per-machine droop (:class:`~experiments.grid.references.LearnedDroop`),
 - the plain pH controller,
 - :class:`DroopPH`, its droop started at the uniform droop chosen on validation,
+- :class:`DroopPH` with a floor, its droop kept at or above that uniform droop,
 - the distributed MLP (the ``grid`` preset's, the unstructured baseline; no passivity bound),
 
 and evaluates them and the uniform droop on the test split under the scenarios of
@@ -69,6 +70,8 @@ STRESS_SEED = 7
 """Seed of the random event times."""
 BEYOND_HZ = 2.0
 """A machine this far from nominal frequency (Hz) counts as an excursion."""
+FLOOR_START = -4.0
+"""``l_i`` at the start of a floored channel (``k = k^0 (1 + e^-4)``, about ``1.018 k^0``)."""
 RESULTS = Path("results/grid")
 """Where each task's numbers are kept (one JSON file per task, committed)."""
 
@@ -79,18 +82,22 @@ class DroopPH(nn.Module):
     Args:
         ph: the :class:`~ph_policy.PortHamiltonianController` (trained with this module).
         k0: the droop gains ``k^0`` the channel starts from, ``(N,)``, ``>= 0``.
+        floor: keep ``k_i >= k_i^0`` (``k_i = k_i^0 (1 + exp(l_i))``, started at ``l_i`` =
+            :data:`FLOOR_START`, about ``1.02 k^0``): the channel cannot fall below the droop.
     """
 
-    def __init__(self, ph: nn.Module, k0: Tensor):
+    def __init__(self, ph: nn.Module, k0: Tensor, floor: bool = False):
         super().__init__()
-        self.ph = ph
+        self.ph, self.floor = ph, bool(floor)
         self.register_buffer("k0", torch.as_tensor(k0, dtype=torch.float64))
-        self.log_k = nn.Parameter(torch.zeros_like(self.k0))
+        start = FLOOR_START if self.floor else 0.0
+        self.log_k = nn.Parameter(torch.full_like(self.k0, start))
         self.state_dim, self.step_method = ph.state_dim, ph.step_method
 
     def gains(self) -> Tensor:
-        """The droop channel's ``k_i = k_i^0 exp(l_i)``."""
-        return self.k0 * torch.exp(self.log_k)
+        """``k_i = k_i^0 exp(l_i)``, or with the floor ``k_i = k_i^0 (1 + exp(l_i)) >= k_i^0``."""
+        factor = torch.exp(self.log_k)
+        return self.k0 * (1.0 + factor if self.floor else factor)
 
     def structure(self):
         """The pH part's structure (computed once per rollout)."""
@@ -180,9 +187,15 @@ def gain_check(study: GridStudy, policy, gains: Tensor | None, iterations: int) 
     return {"gain": g["gain"], "bound": g["bound"], "bound_with_droop": tight}
 
 
-POLICIES = ("per-machine droop", "pH", "pH + droop channel", "distributed MLP")
+POLICIES = (
+    "per-machine droop",
+    "pH",
+    "pH + droop channel",
+    "pH + droop floor",
+    "distributed MLP",
+)
 """The trained policies, in the tables' order."""
-PASSIVE = {"droop", "per-machine droop", "pH", "pH + droop channel"}
+PASSIVE = {"droop", "per-machine droop", "pH", "pH + droop channel", "pH + droop floor"}
 """The policies the passivity bound covers (the MLP has none)."""
 
 
@@ -202,6 +215,7 @@ def run_task(name: str, epochs: int, iterations: int, policies=POLICIES, previou
         "per-machine droop": lambda seed: LearnedDroop(k0),
         "pH": lambda seed: study.policy("ph", seed),
         "pH + droop channel": lambda seed: DroopPH(study.policy("ph", seed), k0),
+        "pH + droop floor": lambda seed: DroopPH(study.policy("ph", seed), k0, floor=True),
         "distributed MLP": lambda seed: study.policy("distributed_mlp", seed),
     }
     results: dict = {"task": name, "kappa": kappa, "epochs": epochs, "policies": {}}
