@@ -60,7 +60,7 @@ grid: $(STAMP)
 	$(MAKE) grid-references
 
 # Stronger references, pH beside a droop channel, and the stress scenarios (docs/grid_references.md;
-# about 2 h 30 min on one core, case118 45 min of it; the per-task numbers are committed under
+# about 3 h 30 min on one core, case118 1 h of it; the per-task numbers are committed under
 # results/grid/, so --render alone rewrites the tables)
 grid-references: $(STAMP)
 	$(PY) -m experiments.grid.references --page docs/grid_references.md
