@@ -60,7 +60,7 @@ from train.closed_loop import closed_loop_rollout
 from train.metrics import grid_metrics
 
 from .common import GRID_TASKS, LRS, TRAIN_SEEDS, GridStudy
-from .references import EPOCHS, WIDE_KAPPAS, LearnedDroop, cost, train_policy
+from .references import EPOCHS, WIDE_KAPPAS, LearnedDroop, train_policy
 
 SCENARIOS = {"nominal": 1.0, "event x2": 2.0, "event x3": 3.0, "sign reversed": -1.0}
 """The test events' scale per scenario."""
@@ -206,8 +206,7 @@ def run_task(name: str, epochs: int, iterations: int, policies=POLICIES, previou
     """
     t0 = time.perf_counter()
     study = GridStudy.of(name)
-    wide = {k: cost(study, Droop.from_kappa(study.grid, k)) for k in WIDE_KAPPAS}
-    kappa = min(wide, key=wide.get)
+    kappa, _ = study.choose_droop(WIDE_KAPPAS)
     droop = Droop.from_kappa(study.grid, kappa)
     k0 = droop.gains
 

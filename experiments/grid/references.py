@@ -142,10 +142,8 @@ def task_references(name: str, epochs: int = EPOCHS) -> dict:
     """Every reference of task ``name``: the choices on validation and the test costs."""
     study = GridStudy.of(name)
     t0 = time.perf_counter()
-    narrow = {k: cost(study, Droop.from_kappa(study.grid, k)) for k in KAPPAS}
-    kappa = min(narrow, key=narrow.get)
-    wide = {k: cost(study, Droop.from_kappa(study.grid, k)) for k in WIDE_KAPPAS}
-    kappa_w = min(wide, key=wide.get)
+    kappa, _ = study.choose_droop(KAPPAS)
+    kappa_w, _ = study.choose_droop(WIDE_KAPPAS)
     pairs = {(k, c): cost(study, offset_droop(study, k, c)) for k in WIDE_KAPPAS for c in OFFSETS}
     kappa_o, c_o = min(pairs, key=pairs.get)
     k0 = Droop.from_kappa(study.grid, kappa_w).gains
