@@ -86,7 +86,14 @@ def test_a_delayed_event_is_off_then_the_held_event(tiny):
 
 
 def test_one_tiny_task_end_to_end(tiny, tmp_path, monkeypatch):
-    r = dp.run_task(tiny, epochs=2, iterations=1)
+    r = dp.run_task(tiny, epochs=2, iterations=1, results_dir=tmp_path)
+    study = refs.GridStudy.of(tiny)
+    k0 = ph_policy.Droop.from_kappa(study.grid, r["kappa"]).gains
+    for label in dp.POLICIES:  # every trained policy is kept and evaluates as it was tested
+        for seed, sc in zip(dp.TRAIN_SEEDS, r["policies"][label]["scenarios"], strict=True):
+            path = dp.policy_path(tmp_path, tiny, label, seed)
+            kept = dp.load_policy(study, label, seed, k0, path)
+            assert refs.cost(study, kept, "test") == sc["nominal"]["cost"]
     for label in ("per-machine droop", "pH", "pH + droop channel"):
         p = r["policies"][label]
         assert p["lr"] == min(dp.LRS, key=lambda v: p["validation_by_lr"][str(v)])

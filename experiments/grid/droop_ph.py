@@ -74,6 +74,8 @@ FLOOR_START = -4.0
 """``l_i`` at the start of a floored channel (``k = k^0 (1 + e^-4)``, about ``1.018 k^0``)."""
 RESULTS = Path("results/grid")
 """Where each task's numbers are kept (one JSON file per task, committed)."""
+POLICY_DIR = "policies"
+"""Under :data:`RESULTS`: ``<task>/<policy>-seed<k>.pt``, each trained policy's ``state_dict``."""
 
 
 class DroopPH(nn.Module):
@@ -199,10 +201,57 @@ PASSIVE = {"droop", "per-machine droop", "pH", "pH + droop channel", "pH + droop
 """The policies the passivity bound covers (the MLP has none)."""
 
 
-def run_task(name: str, epochs: int, iterations: int, policies=POLICIES, previous=None) -> dict:
+def policy_path(results: Path, task: str, label: str, seed: int) -> Path:
+    """Where the trained ``label`` of ``task`` and ``seed`` is kept (:data:`POLICY_DIR`)."""
+    slug = label.replace(" + ", "-").replace(" ", "-").lower()
+    return results / POLICY_DIR / task / f"{slug}-seed{seed}.pt"
+
+
+def make_policy(study: GridStudy, label: str, seed: int, k0: Tensor) -> nn.Module:
+    """The untrained policy ``label`` of :data:`POLICIES` for ``seed``, its droop from ``k0``."""
+    if label == "per-machine droop":
+        return LearnedDroop(k0)
+    if label == "pH":
+        return study.policy("ph", seed)
+    if label in ("pH + droop channel", "pH + droop floor"):
+        return DroopPH(study.policy("ph", seed), k0, floor=label == "pH + droop floor")
+    if label == "distributed MLP":
+        return study.policy("distributed_mlp", seed)
+    raise ValueError(f"unknown policy {label!r}; choose one of {POLICIES}")
+
+
+def save_policy(path: Path, policy: nn.Module) -> None:
+    """Write ``policy``'s ``state_dict`` to ``path`` atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(policy.state_dict(), tmp)
+    os.replace(tmp, path)
+
+
+def load_policy(study: GridStudy, label: str, seed: int, k0: Tensor, path: Path) -> nn.Module:
+    """The trained ``label`` kept at ``path`` (:func:`save_policy`), ready to evaluate."""
+    if not path.exists():
+        raise FileNotFoundError(f"no trained policy at {path}: run --task {study.task.name} first")
+    state = torch.load(path, weights_only=True)
+    policy = Droop(torch.zeros_like(k0)) if label == "per-machine droop" else None
+    if policy is None:
+        policy = make_policy(study, label, seed, k0)
+    policy.load_state_dict(state)
+    return policy.eval()
+
+
+def run_task(
+    name: str,
+    epochs: int,
+    iterations: int,
+    policies=POLICIES,
+    previous=None,
+    results_dir: Path = RESULTS,
+) -> dict:
     """Train, test and stress the ``policies`` of one task (module docstring).
 
     ``previous``: an earlier result of the same task and epochs whose other policies are kept.
+    Each trained policy is written to :func:`policy_path` under ``results_dir``.
     """
     t0 = time.perf_counter()
     study = GridStudy.of(name)
@@ -210,13 +259,10 @@ def run_task(name: str, epochs: int, iterations: int, policies=POLICIES, previou
     droop = Droop.from_kappa(study.grid, kappa)
     k0 = droop.gains
 
-    makers = {
-        "per-machine droop": lambda seed: LearnedDroop(k0),
-        "pH": lambda seed: study.policy("ph", seed),
-        "pH + droop channel": lambda seed: DroopPH(study.policy("ph", seed), k0),
-        "pH + droop floor": lambda seed: DroopPH(study.policy("ph", seed), k0, floor=True),
-        "distributed MLP": lambda seed: study.policy("distributed_mlp", seed),
-    }
+    def maker(label):
+        return lambda seed: make_policy(study, label, seed, k0)
+
+    makers = {label: maker(label) for label in POLICIES}
     results: dict = {"task": name, "kappa": kappa, "epochs": epochs, "policies": {}}
     if previous is not None:
         if (previous["task"], previous["epochs"], previous["kappa"]) != (name, epochs, kappa):
@@ -233,6 +279,8 @@ def run_task(name: str, epochs: int, iterations: int, policies=POLICIES, previou
         trained = {TRAIN_SEEDS[0]: by_lr[lr][0]}
         for seed in TRAIN_SEEDS[1:]:
             trained[seed] = train_policy(study, make(seed), seed, lr, epochs)[0]
+        for seed, p in trained.items():
+            save_policy(policy_path(results_dir, name, label, seed), p)
         first = trained[TRAIN_SEEDS[0]]
         channel = first.gains if isinstance(first, Droop) else None
         if isinstance(first, DroopPH):
@@ -337,7 +385,9 @@ def main() -> None:
         previous = None
         if set(args.policies) != set(POLICIES) and path.exists():
             previous = json.loads(path.read_text())
-        r = run_task(args.task, args.epochs, args.gain_iterations, args.policies, previous)
+        r = run_task(
+            args.task, args.epochs, args.gain_iterations, args.policies, previous, args.results
+        )
         _write_json(path, r)
         print(render([r]))
     if args.render is not None:
