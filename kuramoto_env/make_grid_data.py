@@ -18,7 +18,7 @@ import numpy as np
 
 from .power_grid import BUNDLED_FILE, GRID_CASES, load_grid, write_bundled
 
-CHECKED = ("coupling", "theta_star", "power", "inertia", "damping", "emf")
+CHECKED = ("coupling", "conductance", "theta_star", "power", "inertia", "damping", "emf")
 """The quantities ``--check`` compares."""
 
 

@@ -33,6 +33,16 @@ with inertia and damping of Filatrella, Nielsen and Pedersen, Eur. Phys. J. B 61
 
     M_i theta_i'' + D_i theta_i' = P_i - sum_j K_ij sin(theta_i - theta_j) + u_i + w_i,   y_i = theta_i'
 
+The lossy variant (``losses=``, :class:`TransferConductances`) keeps the transfer conductances
+``G'_ij`` of the reduced network (``docs/grids.md``) that the lossless model freezes into ``P``::
+
+    M_i theta_i'' + D_i theta_i' = P_i - sum_j K_ij sin(theta_i - theta_j) + u_i + w_i
+                                   - sum_j G'_ij [cos(theta_i - theta_j) - cos(theta*_i - theta*_j)]
+
+with the same operating point ``theta*`` (the extra term vanishes there). It is not passive in
+general, so the passivity bound does not cover it: it checks how a controller trained on the
+lossless model fares on the more accurate one.
+
 Here the control enters **additively** (a power injection), unlike the gains of the two Kuramoto
 plants. Units (``docs/grids.md``): time in seconds; ``theta_i`` in radians, the rotor (internal EMF)
 angle in the frame rotating at the nominal frequency ``2 pi f_0``; ``x_i = theta_i'`` in rad/s, the
@@ -45,6 +55,7 @@ p.u. s^2/rad, ``D_i`` in p.u. s/rad. ``K_ij`` is the weight of the coupling grap
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import networkx as nx
 import numpy as np
@@ -64,6 +75,7 @@ __all__ = [
     "first_order_rhs",
     "second_order_rhs",
     "swing_rhs",
+    "TransferConductances",
     "electrical_power",
     "swing_storage",
     "euler_step",
@@ -177,6 +189,35 @@ def _second_order_parts(theta, x, u, edges, coupling, w):
     return x_dot, d_theta, d_x
 
 
+@dataclass(frozen=True, eq=False)
+class TransferConductances:
+    """The lossy swing plant's conductance term on the coupling graph's directed edges.
+
+    Attributes:
+        weight: ``(E,)`` ``G'_ij`` (p.u.) of every directed edge ``j -> i`` of the plant's edges.
+        cos_star: ``(E,)`` ``cos(theta*_i - theta*_j)`` at the operating point.
+
+    Built by :func:`kuramoto_env.power_grid.transfer_conductances`.
+    """
+
+    weight: Tensor
+    cos_star: Tensor
+
+    def power(self, theta: Tensor, edges: EdgeList) -> Tensor:
+        """``sum_j G'_ij [cos(theta_i - theta_j) - cos(theta*_i - theta*_j)]``, ``(*B, N)`` (p.u.)."""
+        return self.of_differences(edge_diff(theta, edges), edges)
+
+    def of_differences(self, d_theta: Tensor, edges: EdgeList) -> Tensor:
+        """:meth:`power` from the edge differences ``theta_j - theta_i`` ``(*B, E)``."""
+        return neighbour_sum(self.weight * (torch.cos(d_theta) - self.cos_star), edges)
+
+    def to(self, device=None, dtype=None) -> TransferConductances:
+        """A copy on ``device`` in ``dtype``."""
+        return TransferConductances(
+            self.weight.to(device=device, dtype=dtype), self.cos_star.to(device=device, dtype=dtype)
+        )
+
+
 def electrical_power(theta: Tensor, edges: EdgeList, coupling: float | Tensor = 1.0) -> Tensor:
     """Electrical power out of each node, ``P_e,i = sum_j K_ij sin(theta_i - theta_j)``, ``(*B, N)``.
 
@@ -196,6 +237,7 @@ def swing_rhs(
     damping: Tensor,
     coupling: float | Tensor = 1.0,
     w: Tensor | None = None,
+    losses: TransferConductances | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Right-hand side of the swing equation (module docstring; ``docs/grids.md``).
 
@@ -212,20 +254,24 @@ def swing_rhs(
         damping: ``D >= 0``, broadcastable to ``(*B, N)`` (p.u. s/rad).
         coupling: scale factor on ``K``.
         w: optional disturbance power, broadcastable to ``(*B, N)`` (p.u.).
+        losses: the transfer conductances of the lossy variant (module docstring); ``None``:
+            the lossless model.
 
     Returns:
         ``(theta', x')``, each ``(*B, N)``.
     """
-    return x, _swing_parts(theta, x, u, power, edges, inertia, damping, coupling, w)[0]
+    return x, _swing_parts(theta, x, u, power, edges, inertia, damping, coupling, w, losses)[0]
 
 
-def _swing_parts(theta, x, u, power, edges, inertia, damping, coupling, w):
+def _swing_parts(theta, x, u, power, edges, inertia, damping, coupling, w, losses=None):
     # returns (x', d_theta, K_ij sin(d_theta)) so a cost can reuse the edge terms
     d_theta = edge_diff(theta, edges)
     ws = _weighted(torch.sin(d_theta), edges)
     accel = power + coupling * neighbour_sum(ws, edges) - damping * x + u
     if w is not None:
         accel = accel + w
+    if losses is not None:
+        accel = accel - losses.of_differences(d_theta, edges)
     return accel / inertia, d_theta, ws
 
 
@@ -313,6 +359,7 @@ def plant_step(
     *,
     inertia: Tensor | None = None,
     damping: Tensor | None = None,
+    losses: TransferConductances | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Advance the plant by one sampling period ``dt`` with the input ``u`` held constant (ZOH).
 
@@ -342,16 +389,19 @@ def plant_step(
             closed-form backward (not twice differentiable).
         inertia: ``M`` of the swing plant, broadcastable to ``(*B, N)`` (only for ``"swing"``).
         damping: ``D`` of the swing plant, broadcastable to ``(*B, N)`` (only for ``"swing"``).
+        losses: the lossy swing plant's transfer conductances (only for ``"swing"``).
 
     Returns:
         ``(theta_next, x_next)``.
     """
     stepper = _stepper(method)
+    if losses is not None and plant != "swing":
+        raise ValueError(f"transfer conductances apply to the swing plant only, not {plant!r}")
     if plant == "swing":
         inertia, damping = _check_swing(inertia, damping)
 
         def fs(s: State) -> State:
-            return swing_rhs(s[0], s[1], u, omega, edges, inertia, damping, coupling, w)
+            return swing_rhs(s[0], s[1], u, omega, edges, inertia, damping, coupling, w, losses)
 
         theta_n, x_n = stepper(fs, (theta, x), dt)
         return theta_n, x_n
@@ -401,6 +451,7 @@ def plant_step_and_cost(
     *,
     inertia: Tensor | None = None,
     damping: Tensor | None = None,
+    losses: TransferConductances | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """:func:`plant_step` plus the per-node stage cost at the state the step starts from.
 
@@ -411,18 +462,22 @@ def plant_step_and_cost(
     under the held gain ``u``. The cost reuses the edge differences of the first stage of the
     integrator, so it costs a few ``O(|E|)`` operations instead of a second pass over the edges.
     ``cost_on="deviation"`` is ``x_i^2``, the squared frequency (for the swing plant: its deviation
-    from the nominal frequency), with ``x`` the frequency passed in. ``inertia`` and ``damping``:
-    the swing plant's, as in :func:`plant_step`.
+    from the nominal frequency), with ``x`` the frequency passed in. ``inertia``, ``damping`` and
+    ``losses``: the swing plant's, as in :func:`plant_step`.
     """
     stepper = _stepper(method)
     if cost_on not in COST_SIGNALS:
         raise ValueError(f"cost_on must be one of {COST_SIGNALS}, got {cost_on!r}")
+    if losses is not None and plant != "swing":
+        raise ValueError(f"transfer conductances apply to the swing plant only, not {plant!r}")
     if plant == "swing":
         inertia, damping = _check_swing(inertia, damping)
-        x_dot, d_theta, ws = _swing_parts(theta, x, u, omega, edges, inertia, damping, coupling, w)
+        x_dot, d_theta, ws = _swing_parts(
+            theta, x, u, omega, edges, inertia, damping, coupling, w, losses
+        )
 
         def fs(s: State) -> State:
-            return swing_rhs(s[0], s[1], u, omega, edges, inertia, damping, coupling, w)
+            return swing_rhs(s[0], s[1], u, omega, edges, inertia, damping, coupling, w, losses)
 
         theta_n, x_n = stepper(fs, (theta, x), dt, k1=(x, x_dot))
         if cost_on == "deviation":

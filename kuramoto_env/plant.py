@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import cast
+from typing import Any, cast
 
 from torch import Tensor
 
 from .choices import INTEGRATORS, PLANTS
 from .graphs import EdgeList
-from .physics import plant_step
+from .physics import TransferConductances, plant_step
 
 __all__ = ["Plant"]
 
@@ -38,6 +38,9 @@ class Plant:
             ``(*B, 1)``.
         integrator: ``"euler"`` or ``"rk4"`` over each (sub)step, the input held.
         inertia, damping: ``M`` and ``D`` of the swing plant (``None`` for the others).
+        losses: the swing plant's transfer conductances (the lossy variant of
+            :mod:`kuramoto_env.physics`; :func:`kuramoto_env.power_grid.transfer_conductances`);
+            ``None``: lossless. A lossy plant runs on the generic closed loop only.
     """
 
     kind: str
@@ -47,6 +50,7 @@ class Plant:
     integrator: str = "euler"
     inertia: Tensor | None = None
     damping: Tensor | None = None
+    losses: TransferConductances | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in PLANTS:
@@ -58,6 +62,10 @@ class Plant:
         swing = self.inertia is not None and self.damping is not None
         if (self.kind == "swing") != swing or (self.inertia is None) != (self.damping is None):
             raise ValueError("the swing plant, and only it, needs inertia and damping")
+        if self.losses is not None and self.kind != "swing":
+            raise ValueError(
+                f"transfer conductances apply to the swing plant only, not {self.kind!r}"
+            )
 
     @property
     def n_agents(self) -> int:
@@ -84,7 +92,9 @@ class Plant:
         to the input, held over the period.
         """
         h = dt / substeps
-        kw = {} if self.kind != "swing" else {"inertia": self.inertia, "damping": self.damping}
+        kw: dict[str, Any] = {}
+        if self.kind == "swing":
+            kw = {"inertia": self.inertia, "damping": self.damping, "losses": self.losses}
         # None only for the second-order plant, whose step does not read omega (__post_init__)
         omega = cast(Tensor, self.omega)
         for _ in range(substeps):

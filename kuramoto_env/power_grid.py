@@ -25,6 +25,10 @@ Motter, "Comparative analysis of existing models for power-grid synchronization"
    the operating point), the operating point ``theta*_i = arg E_i``, and
    ``P_i = sum_j K_ij sin(theta*_i - theta*_j)``, the machine's power less what its conductances
    take at the operating point, so that ``theta*`` (with ``theta' = 0``) is an exact equilibrium;
+   the transfer conductances ``G'_ij = |E_i| |E_j| G_ij`` (``i != j``) are kept beside the model
+   (:attr:`GridModel.conductance`) for the lossy plant of :func:`transfer_conductances`, which
+   adds ``-sum_j G'_ij [cos(theta_i - theta_j) - cos(theta*_i - theta*_j)]`` to the swing
+   equation's right-hand side (the same equilibrium ``theta*``);
 5. ``M_i = 2 H_i S_i / (2 pi f_0 S_base)`` and ``D_i = d_i S_i / (2 pi f_0 S_base)`` from the inertia
    constant ``H_i`` (s) and the damping ``d_i`` (p.u. power per p.u. speed) on the machine's rating
    ``S_i`` (documented defaults: pandapower's cases carry no dynamic data; for case39 the published
@@ -43,6 +47,7 @@ from typing import Any
 
 import networkx as nx
 import numpy as np
+import torch
 
 from .choices import MACHINE_DATA
 
@@ -58,6 +63,7 @@ __all__ = [
     "write_bundled",
     "BUNDLED_FILE",
     "check_grid_params",
+    "transfer_conductances",
 ]
 
 GRID_CASES = {"case9": 3, "case39": 10, "case118": 54}
@@ -118,6 +124,9 @@ class GridModel:
         power: ``P_i`` (p.u.), the injections that balance the network at ``theta_star``.
         theta_star: the operating point (rad), the internal EMF angles of the power flow.
         coupling: ``(N, N)`` symmetric ``K_ij`` (p.u.), zero diagonal.
+        conductance: ``(N, N)`` symmetric transfer conductances ``G'_ij = |E_i| |E_j| G_ij``
+            (p.u., ``G = Re Y_red``), zero diagonal; the lossless model leaves them out
+            (:func:`transfer_conductances` puts them back).
         emf: ``|E_i|`` (p.u.).
         machine_power: ``P_g,i`` of the power flow (p.u.).
         rating_mva: the machine rating ``S_i`` (MVA) that scales ``H``, ``d`` and ``x'_d``.
@@ -135,6 +144,7 @@ class GridModel:
     power: np.ndarray
     theta_star: np.ndarray
     coupling: np.ndarray
+    conductance: np.ndarray
     emf: np.ndarray
     machine_power: np.ndarray
     rating_mva: np.ndarray
@@ -344,7 +354,8 @@ def reduce_network(
 
     Returns plain arrays: ``gen_bus``, ``bus_number`` (the case's own numbering, pandapower's bus
     ``name``), ``rating_mva``, ``emf`` (``|E|``), ``theta_star``, ``machine_power``, ``coupling``
-    (``(N, N)``), and ``conductance_ratio``, ``base_mva``, ``f_hz``.
+    and ``conductance`` (``(N, N)``), ``y_red`` (the reduced admittance matrix, complex, ``(N, N)``),
+    and ``conductance_ratio``, ``base_mva``, ``f_hz``.
     """
     pandapower = _import_pandapower()
     pandapower.runpp(net, numba=False)
@@ -415,6 +426,8 @@ def reduce_network(
     mag = np.abs(emf)
     coupling = np.where(off, mag[:, None] * mag[None, :] * b_red, 0.0)
     coupling = 0.5 * (coupling + coupling.T)
+    conductance = np.where(off, mag[:, None] * mag[None, :] * g_red, 0.0)
+    conductance = 0.5 * (conductance + conductance.T)
     if np.any(coupling[off] < 0):
         raise ValueError(f"{name}: the reduced network has negative couplings (capacitive)")
     nz = off & (b_red != 0)
@@ -426,6 +439,8 @@ def reduce_network(
         "theta_star": np.angle(emf),
         "machine_power": s_gen.real,
         "coupling": coupling,
+        "conductance": conductance,
+        "y_red": y_red,
         "conductance_ratio": float(np.abs(g_red[nz] / b_red[nz]).max()) if nz.any() else 0.0,
         "base_mva": s_base,
         "f_hz": f_hz,
@@ -455,6 +470,7 @@ def _model(name: str, red: dict[str, Any], par: dict[str, float]) -> GridModel:
         power=power,
         theta_star=theta_star,
         coupling=coupling,
+        conductance=red["conductance"],
         emf=red["emf"],
         machine_power=red["machine_power"],
         rating_mva=red["rating_mva"],
@@ -512,9 +528,10 @@ def bundled_reduction(key: str) -> dict:
     if not data:
         raise ValueError(f"no bundled reduction {key!r}")
     n = data["gen_bus"].shape[0]
-    coupling = np.zeros((n, n))
-    coupling[np.triu_indices(n, 1)] = data.pop("coupling_upper")
-    data["coupling"] = coupling + coupling.T
+    for name in ("coupling", "conductance"):
+        full = np.zeros((n, n))
+        full[np.triu_indices(n, 1)] = data.pop(f"{name}_upper")
+        data[name] = full + full.T
     for name in ("conductance_ratio", "base_mva", "f_hz"):
         data[name] = float(data[name])
     return data
@@ -523,7 +540,7 @@ def bundled_reduction(key: str) -> dict:
 def write_bundled(path: str) -> None:
     """Write the reduced networks of :data:`GRID_CASES` (default ``xd_prime``) to ``path`` (npz).
 
-    Every array exactly (float64, int64); the upper triangle of ``K``; the published-machine
+    Every array exactly (float64, int64); the upper triangles of ``K`` and ``G'``; the published-machine
     variants as ``<case>_published``.
     """
     pandapower = _import_pandapower()
@@ -535,8 +552,37 @@ def write_bundled(path: str) -> None:
         for field in _ARRAYS:
             kind = np.int64 if field in ("gen_bus", "bus_number") else np.float64
             arrays[f"{name}.{field}"] = np.asarray(red[field], dtype=kind)
-        upper = red["coupling"][np.triu_indices(len(red["gen_bus"]), 1)]
-        arrays[f"{name}.coupling_upper"] = np.asarray(upper, dtype=np.float64)
+        for field in ("coupling", "conductance"):
+            upper = red[field][np.triu_indices(len(red["gen_bus"]), 1)]
+            arrays[f"{name}.{field}_upper"] = np.asarray(upper, dtype=np.float64)
         for field in ("conductance_ratio", "base_mva", "f_hz"):
             arrays[f"{name}.{field}"] = np.asarray(float(red[field]))
     np.savez_compressed(path, **arrays)
+
+
+def transfer_conductances(model: GridModel, edges, device=None, dtype=torch.float64):
+    """The lossy plant's conductance term of ``model`` on the coupling graph's ``edges``.
+
+    A :class:`~kuramoto_env.physics.TransferConductances` for the swing plant
+    (:class:`~kuramoto_env.plant.Plant` ``losses=``): ``G'_ij`` and ``cos(theta*_i - theta*_j)``
+    on every directed edge of ``edges`` (the coupling graph of :meth:`GridModel.graph`).
+
+    Raises:
+        ValueError: a pair of machines has a transfer conductance but no coupling edge.
+    """
+    from .physics import TransferConductances
+
+    src, dst = edges.src.cpu().numpy(), edges.dst.cpu().numpy()
+    on_edges = np.zeros(model.conductance.shape, dtype=bool)
+    on_edges[dst, src] = True
+    outside = np.abs(model.conductance[~on_edges & ~np.eye(model.n_nodes, dtype=bool)])
+    if outside.size and float(outside.max()) > 0:
+        raise ValueError(
+            f"{model.name}: transfer conductances between machines the coupling graph does not join"
+        )
+    weight = model.conductance[dst, src]
+    cos_star = np.cos(model.theta_star[dst] - model.theta_star[src])
+    return TransferConductances(
+        torch.as_tensor(weight, dtype=dtype, device=device),
+        torch.as_tensor(cos_star, dtype=dtype, device=device),
+    )

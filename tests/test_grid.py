@@ -31,6 +31,10 @@ def test_bundled_model_invariants(case):
     assert grid.n_nodes == n and k.shape == (n, n)
     assert np.array_equal(k, k.T) and np.all(np.diag(k) == 0)
     assert np.all(k[~np.eye(n, dtype=bool)] > 0)  # the reduced network is complete
+    g = grid.conductance
+    assert np.array_equal(g, g.T) and np.all(np.diag(g) == 0)
+    nz = k > 0
+    assert np.isclose(np.abs(g[nz] / k[nz]).max(), grid.conductance_ratio, rtol=1e-12)
     assert np.all(grid.inertia > 0) and np.all(grid.damping > 0)
     # theta* is an exact equilibrium, the injections balance
     assert grid.equilibrium_residual() < 1e-12
@@ -85,7 +89,8 @@ def test_bundled_reduction_equals_pandapower():
     net = networks.case9()
     fresh = grid_from_pandapower(net, name="case9")
     bundled = load_grid("case9", source="bundled")
-    for key in ("coupling", "theta_star", "power", "inertia", "damping", "emf", "machine_power"):
+    keys = ("coupling", "conductance", "theta_star", "power", "inertia", "damping", "emf")
+    for key in (*keys, "machine_power"):
         assert np.allclose(getattr(fresh, key), getattr(bundled, key), rtol=1e-9, atol=1e-12), key
     assert np.array_equal(fresh.gen_bus, bundled.gen_bus)
     # case9's machines at buses 0, 1, 2 (pandapower's indices): 71.6 (slack), 163, 85 MW
@@ -302,7 +307,7 @@ def test_published_bundle_equals_pandapower():
     pytest.importorskip("pandapower.networks")
     a = load_grid("case39", source="bundled", machine_data="published")
     b = load_grid("case39", source="pandapower", machine_data="published")
-    for key in ("coupling", "theta_star", "power", "inertia", "emf"):
+    for key in ("coupling", "conductance", "theta_star", "power", "inertia", "emf"):
         np.testing.assert_allclose(getattr(a, key), getattr(b, key), rtol=1e-12, atol=1e-12)
 
 

@@ -216,7 +216,7 @@ def choose_backend(
     """
     if gradient == "adjoint":
         return "adjoint"
-    plain = not disturbed and substeps == 1
+    plain = not disturbed and substeps == 1 and plant.losses is None
     args = (policy, plant.kind, plant.integrator, controller_step, plant.coupling)
     if plain and segments == 1 and can_fuse_dg(*args):
         return "fused_dg"
