@@ -131,3 +131,40 @@ def test_the_page_is_rendered_from_the_committed_results(tmp_path, monkeypatch):
     monkeypatch.setattr(dp, "Path", lambda p: copy if p == "docs/grid_references.md" else Path(p))
     dp.main()
     assert copy.read_text() == page.read_text()
+
+
+def test_weight_noise_perturbs_the_trained_numbers_only():
+    ph = _controller(1.0)
+    k0 = torch.tensor([0.5, 1.0, 2.0, 0.1], dtype=torch.float64)
+    policy = dp.DroopPH(ph, k0)
+    same = dp.noisy(policy, 0.0)
+    for (name, a), b in zip(policy.state_dict().items(), same.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+    moved = dp.noisy(policy, 0.3)
+    before, after = policy.state_dict(), moved.state_dict()
+    for name in ("ph.A", "ph.G", "k0"):
+        assert not torch.equal(before[name], after[name]), name
+    for name in ("log_k", "ph.row", "ph.col"):
+        assert torch.equal(before[name], after[name]), name
+    assert torch.equal(dp.noisy(policy, 0.3).k0, moved.k0)  # one seeded generator
+    assert torch.equal(policy.k0, k0)  # the original is untouched
+
+
+@pytest.mark.slow
+def test_the_kept_policies_run_the_extra_scenarios(tiny, tmp_path):
+    pytest.importorskip("pandapower.networks")
+    r = dp.run_task(tiny, epochs=2, iterations=1, results_dir=tmp_path)
+    (tmp_path / f"{tiny}.json").write_text(json.dumps(r))
+    s = dp.stress_task(tiny, tmp_path)
+    assert s["tripped_line"].startswith("line ")
+    study = refs.GridStudy.of(tiny)
+    for p in s["policies"].values():
+        assert len(p["extra"]) == len(p["scenarios"])
+        assert set(p["extra"][0]) == set(dp.EXTRA)
+    # the lossy column of the uniform droop is that droop's cost on the lossy plant
+    droop = ph_policy.Droop.from_kappa(study.grid, r["kappa"])
+    lossy = study.metrics(droop, study.data.test, plant=study.lossy_plant())["cost"].mean()
+    assert s["policies"]["droop"]["extra"][0]["lossy"]["cost"] == float(lossy)
+    assert "line trip: J" in dp.render([s])
+    with pytest.raises(FileNotFoundError, match="run --task"):
+        dp.stress_task(tiny, tmp_path / "nothing")

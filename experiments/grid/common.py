@@ -18,11 +18,15 @@ import copy
 import math
 from dataclasses import dataclass
 
+import networkx as nx
 import torch
 from torch import Tensor, nn
 
 import ph_policy
 from kuramoto_env import Conditions
+from kuramoto_env.graphs import edge_list
+from kuramoto_env.plant import Plant
+from kuramoto_env.power_grid import grid_from_pandapower, transfer_conductances
 from kuramoto_env.tasks import TASKS, VALIDATION_SEED, Task, TaskData, get_task
 from train.closed_loop import Rollout, closed_loop_rollout
 from train.config import PRESETS, RLConfig, TrainConfig, from_task
@@ -112,6 +116,59 @@ class GridStudy:
         """``D`` ``(N,)``."""
         return self.data.problem.damping
 
+    def lossy_plant(self) -> Plant:
+        """The closed loop's plant with the transfer conductances kept (``docs/grids.md``).
+
+        The lossless plant plus ``-sum_j G'_ij [cos(theta_ij) - cos(theta*_ij)]``
+        (:func:`kuramoto_env.power_grid.transfer_conductances`): the same operating point, the
+        more accurate model; no passivity bound covers it.
+        """
+        plant = self.data.plant
+        losses = transfer_conductances(
+            self.grid, plant.edges, plant.edges.weight.device, plant.edges.weight.dtype
+        )
+        return plant.replace(losses=losses)
+
+    def tripped_plant(self) -> tuple[Plant, str]:
+        """The plant after the outage of the most loaded line, and the line's name.
+
+        The task's case with that line out of service, through the same power flow and reduction
+        (:func:`kuramoto_env.power_grid.grid_from_pandapower`, the task's machine parameters); the
+        most loaded line (pandapower's ``loading_percent``) whose outage leaves every machine
+        connected and the power flow converging. Returns the post-outage plant (its ``K`` and
+        ``P``; the same machines, ``M`` and ``D``) and ``"line a-b"`` (the case's bus numbers).
+        Run from the task's conditions (near the pre-outage operating point), the loop must move
+        to the new operating point while it meets the event: the line trips when the event
+        starts. Needs pandapower.
+        """
+        import pandapower
+        import pandapower.networks
+
+        case = self.task.env.grid
+        params = dict(self.grid.params)
+        net = getattr(pandapower.networks, case)()
+        pandapower.runpp(net, numba=False)
+        order = net.res_line.loading_percent.sort_values(ascending=False).index
+        for line in order:
+            trial = copy.deepcopy(net)
+            trial.line.at[line, "in_service"] = False
+            try:
+                model = grid_from_pandapower(trial, name=case, **params)
+            except Exception:  # noqa: BLE001 - a non-converging outage: try the next line
+                continue
+            if model.n_nodes != self.n_agents or not nx.is_connected(model.graph()):
+                continue
+            break
+        else:
+            raise RuntimeError(f"{case}: no line outage keeps the power flow converging")
+        plant = self.data.plant
+        weight = plant.edges.weight
+        edges = edge_list(model.graph(), device=weight.device, dtype=weight.dtype)
+        power = torch.tensor(model.power, dtype=weight.dtype, device=weight.device)
+        buses = net.bus.name if "name" in net.bus else net.bus.index + 1
+        a, b = net.line.from_bus[line], net.line.to_bus[line]
+        return plant.replace(edges=edges, omega=power), f"line {buses[a]}-{buses[b]}"
+
     def conditions(self, split: str, seed: int = 0) -> Conditions:
         """The conditions of a split (the training split of training seed ``seed``)."""
         if split == "train":
@@ -153,13 +210,17 @@ class GridStudy:
         record: bool = False,
         dt: float | None = None,
         disturbed: bool = True,
+        plant: Plant | None = None,
     ) -> Rollout:
-        """The closed loop from ``cond`` with its event (``disturbed``) at the sampling period ``dt``."""
+        """The closed loop from ``cond`` with its event (``disturbed``) at the sampling period ``dt``.
+
+        ``plant``: another plant than the task's (:meth:`lossy_plant`, :meth:`tripped_plant`).
+        """
         dt = self.dt if dt is None else dt
         n = self.n_steps if n_steps is None else n_steps
         return closed_loop_rollout(
             policy,
-            self.data.plant,
+            self.data.plant if plant is None else plant,
             cond.theta0,
             cond.x0,
             dt,
@@ -178,9 +239,10 @@ class GridStudy:
         cond: Conditions,
         n_steps: int | None = None,
         controller_step: str | None = None,
+        plant: Plant | None = None,
     ) -> dict[str, Tensor]:
-        """:func:`train.metrics.grid_metrics` of every condition."""
-        ro = self.rollout(policy, cond, n_steps, controller_step, record=True)
+        """:func:`train.metrics.grid_metrics` of every condition (on ``plant``, default the task's)."""
+        ro = self.rollout(policy, cond, n_steps, controller_step, record=True, plant=plant)
         return grid_metrics(ro, self.inertia, self.dt)
 
     def mean_metrics(self, policy: nn.Module, cond: Conditions, controller_step: str | None = None):

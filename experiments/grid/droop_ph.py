@@ -34,14 +34,19 @@ over-frequency event that training never saw), and the nominal event switched on
 period of the horizon's first half (:func:`delayed_event`). Per scenario: mean ``J``, the worst mean-frequency
 nadir and peak (Hz), and the share of conditions with a machine more than 2 Hz from nominal, or
 whose state is not finite. Seed 0's closed-loop gain of every loop is measured against both bounds.
+Every trained policy is kept (:func:`policy_path`); ``--stress`` runs the kept ones, without
+training, on :data:`EXTRA`: the plant with its transfer conductances (the lossy model), a line
+outage, and perturbed weights.
 
     python -m experiments.grid.droop_ph --task grid39-trip-v1            # results/grid/<task>.json
+    python -m experiments.grid.droop_ph --stress grid39-trip-v1          # the kept policies, EXTRA
     python -m experiments.grid.droop_ph --render docs/grid_references.md  # the tables, from the files
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import math
@@ -148,10 +153,22 @@ def delayed_event(study: GridStudy, cond) -> Tensor | None:
     return w * on[..., None]
 
 
+def _summary(m: dict) -> dict:
+    """One scenario's numbers from :func:`train.metrics.grid_metrics` of every condition."""
+    finite = torch.isfinite(m["cost"])
+    beyond = (m["max_dev_hz"] > BEYOND_HZ) | ~finite
+    mean_cost = float(m["cost"].mean())
+    return {
+        "cost": mean_cost if math.isfinite(mean_cost) else None,
+        "nadir_hz": float(m["nadir_hz"][finite].min()) if finite.any() else None,
+        "beyond": float(beyond.double().mean()),
+        "not_finite": float((~finite).double().mean()),
+    }
+
+
 @torch.no_grad()
 def scenario_metrics(study: GridStudy, policy) -> dict:
     """Every scenario's numbers on the test split (module docstring)."""
-    out = {}
     test = study.data.test
     runs = {name: study.metrics(policy, scaled(test, f)) for name, f in SCENARIOS.items()}
     ro = closed_loop_rollout(
@@ -167,17 +184,80 @@ def scenario_metrics(study: GridStudy, policy) -> dict:
         record=True,
     )
     runs[RANDOM_TIME] = grid_metrics(ro, study.inertia, study.dt)
-    for name, m in runs.items():
-        finite = torch.isfinite(m["cost"])
-        beyond = (m["max_dev_hz"] > BEYOND_HZ) | ~finite
-        mean_cost = float(m["cost"].mean())
-        out[name] = {
-            "cost": mean_cost if math.isfinite(mean_cost) else None,
-            "nadir_hz": float(m["nadir_hz"][finite].min()) if finite.any() else None,
-            "beyond": float(beyond.double().mean()),
-            "not_finite": float((~finite).double().mean()),
-        }
+    return {name: _summary(m) for name, m in runs.items()}
+
+
+def noisy(policy: nn.Module, sigma: float, seed: int = STRESS_SEED) -> nn.Module:
+    """A copy of ``policy`` with every trained number multiplied by ``1 + sigma * e``, ``e ~ N(0, 1)``.
+
+    Every parameter (the pH weights, the MLP's) and the gains of every droop channel
+    (:class:`~ph_policy.Droop`'s ``gains``, :class:`DroopPH`'s ``k0``, which scales its learned
+    gains); the channels' log-factors are left alone, so a droop gain is perturbed once. One
+    generator seeded with ``seed``, in ``state_dict`` order. The pH part keeps its certificate for
+    any weights; a droop gain stays ``>= 0`` while ``1 + sigma e > 0``.
+    """
+    out = copy.deepcopy(policy)
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for name, t in out.state_dict(keep_vars=True).items():
+            leaf = name.rsplit(".", 1)[-1]
+            trained = isinstance(t, nn.Parameter) and leaf not in ("log_k", "log_factor")
+            if trained or leaf in ("gains", "k0"):
+                e = torch.randn(t.shape, generator=gen, dtype=torch.float64).to(t)
+                t.mul_(1.0 + sigma * e)
     return out
+
+
+WEIGHT_NOISE = (0.1, 0.3)
+"""The relative weight noise ``sigma`` of the stress scenarios (:func:`noisy`)."""
+EXTRA = ("lossy", "lossy, event x2", "line trip", *(f"weights {s:.0%}" for s in WEIGHT_NOISE))
+"""The scenarios run on the kept policies (:func:`stress_task`): the nominal events on the lossy
+plant (:meth:`GridStudy.lossy_plant`), twice the event there, the nominal events with the most
+loaded line tripped (:meth:`GridStudy.tripped_plant`), and the nominal events with the weights
+perturbed by :data:`WEIGHT_NOISE`."""
+
+
+@torch.no_grad()
+def extra_metrics(study: GridStudy, policy: nn.Module, lossy, tripped) -> dict:
+    """:data:`EXTRA`'s numbers on the test split for one policy (``lossy``, ``tripped``: plants)."""
+    test = study.data.test
+    runs = {
+        "lossy": study.metrics(policy, test, plant=lossy),
+        "lossy, event x2": study.metrics(policy, scaled(test, 2.0), plant=lossy),
+        "line trip": study.metrics(policy, test, plant=tripped),
+    }
+    for sigma, name in zip(WEIGHT_NOISE, EXTRA[3:], strict=True):
+        runs[name] = study.metrics(noisy(policy, sigma), test)
+    return {name: _summary(m) for name, m in runs.items()}
+
+
+def stress_task(name: str, results_dir: Path = RESULTS) -> dict:
+    """:data:`EXTRA` for every kept policy of task ``name``: no training, the files of ``--task``.
+
+    Reads ``results_dir/<task>.json`` and the policies of :func:`policy_path`, adds each
+    policy's ``"extra"`` (one entry per seed; the uniform droop: one) and the tripped line, and
+    returns the updated results.
+    """
+    path = results_dir / f"{name}.json"
+    if not path.exists():
+        raise FileNotFoundError(f"no results for {name} at {path}: run --task {name} first")
+    results = json.loads(path.read_text())
+    study = GridStudy.of(name)
+    k0 = Droop.from_kappa(study.grid, results["kappa"]).gains
+    lossy = study.lossy_plant()
+    tripped, line = study.tripped_plant()
+    results["tripped_line"] = line
+    for label, entry in results["policies"].items():
+        if label == "droop":
+            kept = [Droop(k0)]
+        else:
+            seeds = TRAIN_SEEDS[: len(entry["scenarios"])]
+            kept = [
+                load_policy(study, label, s, k0, policy_path(results_dir, name, label, s))
+                for s in seeds
+            ]
+        entry["extra"] = [extra_metrics(study, p, lossy, tripped) for p in kept]
+    return results
 
 
 def gain_check(study: GridStudy, policy, gains: Tensor | None, iterations: int) -> dict:
@@ -351,8 +431,29 @@ def render(results: list[dict]) -> str:
             "",
             "Learned droop gains over the uniform droop's (seed 0): " + "; ".join(factors),
         ]
+        if all("extra" in p for _, p in ordered):
+            lines += ["", *_extra_table(r, ordered)]
         parts.append("\n".join(lines))
     return "\n\n".join(parts)
+
+
+def _extra_table(r: dict, ordered: list) -> list[str]:
+    """The kept policies' table of :data:`EXTRA` (:func:`stress_task`)."""
+    lines = [
+        f"Kept policies, no retraining (`--stress`): the lossy plant (transfer conductances), "
+        f"{r['tripped_line']} tripped, weights perturbed:",
+        "",
+        "| policy | nominal: J | " + " | ".join(f"{s}: J" for s in EXTRA) + " | "
+        "lossy x2: beyond 2 Hz | weights 30%: beyond 2 Hz |",
+        "|---" * (len(EXTRA) + 4) + "|",
+    ]
+    for label, p in ordered:
+        cells = [_cell([s["nominal"]["cost"] for s in p["scenarios"]])]
+        cells += [_cell([s[name]["cost"] for s in p["extra"]]) for name in EXTRA]
+        cells.append(_cell([s["lossy, event x2"]["beyond"] for s in p["extra"]], pct=True))
+        cells.append(_cell([s[EXTRA[-1]]["beyond"] for s in p["extra"]], pct=True))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -368,6 +469,12 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=EPOCHS)
     parser.add_argument("--gain-iterations", type=int, default=15)
     parser.add_argument("--results", type=Path, default=RESULTS, help="one JSON file per task")
+    parser.add_argument(
+        "--stress",
+        choices=GRID_TASKS,
+        default=None,
+        help="evaluate the kept policies of one task on the extra scenarios (no training)",
+    )
     parser.add_argument("--render", default=None, help="write the tables into this page")
     parser.add_argument(
         "--policies",
@@ -378,8 +485,8 @@ def main() -> None:
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
-    if args.task is None and args.render is None:
-        parser.error("give --task (train and test) or --render (the tables), or both")
+    if args.task is None and args.stress is None and args.render is None:
+        parser.error("give --task (train and test), --stress (kept policies) or --render (tables)")
     if args.task is not None:
         path = args.results / f"{args.task}.json"
         previous = None
@@ -390,6 +497,10 @@ def main() -> None:
         )
         _write_json(path, r)
         print(render([r]))
+    if args.stress is not None:
+        r = stress_task(args.stress, args.results)
+        _write_json(args.results / f"{args.stress}.json", r)
+        print(render([r]))
     if args.render is not None:
         files = sorted(args.results.glob("*.json"), key=lambda p: GRID_TASKS.index(p.stem))
         results = [json.loads(f.read_text()) for f in files]
@@ -397,7 +508,8 @@ def main() -> None:
         body = (
             f"Generated by `python -m experiments.grid.droop_ph --render {args.render}` from "
             f"`{args.results}/` ({machine}); each task's file by "
-            "`python -m experiments.grid.droop_ph --task <task>`.\n\n" + render(results) + "\n"
+            "`python -m experiments.grid.droop_ph --task <task>`, then "
+            "`--stress <task>`.\n\n" + render(results) + "\n"
         )
         page = Path(args.render)
         old = page.read_text() if page.exists() else ""
