@@ -168,3 +168,46 @@ def test_the_kept_policies_run_the_extra_scenarios(tiny, tmp_path):
     assert "line trip: J" in dp.render([s])
     with pytest.raises(FileNotFoundError, match="run --task"):
         dp.stress_task(tiny, tmp_path / "nothing")
+
+
+@pytest.mark.parametrize("kind", ["ph", "mlp"])
+def test_a_link_down_cuts_that_neighbour_only(kind):
+    """After :func:`links_down` of link {0, 1} on a 4-cycle, ``u_0`` no longer reads ``y_1`` and
+    still reads ``y_3``; the faulted pH controller is still passive per period."""
+    graph = nx.cycle_graph(4)
+    if kind == "ph":
+        policy = _controller(1.0)
+    else:
+        policy = ph_policy.DistributedMLP(graph, dtype=torch.float64, seed=0)
+    faulted = dp.links_down(policy, graph, [(0, 1)])
+    gen = torch.Generator().manual_seed(3)
+    xi = (
+        torch.randn(4, policy.state_dim, generator=gen, dtype=torch.float64)
+        if kind == "ph"
+        else None
+    )
+    y = torch.randn(4, 1, generator=gen, dtype=torch.float64, requires_grad=True)
+
+    def out(p):
+        if kind == "ph":
+            return p.step(xi, y, 0.1, method="discrete_gradient")[1]
+        return p.policy(y)
+
+    for p, reads_1 in ((policy, True), (faulted, False)):
+        (grad,) = torch.autograd.grad(out(p)[0, 0], y)
+        assert (float(grad[1].abs()) > 0) == reads_1
+        assert float(grad[3].abs()) > 0
+    if kind == "ph":
+        with torch.no_grad():
+            yy = 3 * torch.randn(8, 4, 1, generator=gen, dtype=torch.float64)
+            x0 = faulted.initial_state((8,), dtype=torch.float64) + 0.5
+            nxt, u = faulted.step(x0, yy, 0.5, method="discrete_gradient")
+            stored = faulted.hamiltonian(nxt) - faulted.hamiltonian(x0)
+            assert torch.all(0.5 * (yy * u).sum((-1, -2)) >= stored - 1e-9)
+
+
+def test_failed_links_are_a_seeded_share():
+    graph = nx.complete_graph(10)
+    a = dp.failed_links(graph, 0.2)
+    assert len(a) == 9 and a == dp.failed_links(graph, 0.2) and set(a) <= set(graph.edges())
+    assert len(dp.failed_links(graph, 1.0)) == 45

@@ -36,7 +36,7 @@ nadir and peak (Hz), and the share of conditions with a machine more than 2 Hz f
 whose state is not finite. Seed 0's closed-loop gain of every loop is measured against both bounds.
 Every trained policy is kept (:func:`policy_path`); ``--stress`` runs the kept ones, without
 training, on :data:`EXTRA`: the plant with its transfer conductances (the lossy model), a line
-outage, and perturbed weights.
+outage, perturbed weights and communication links down.
 
     python -m experiments.grid.droop_ph --task grid39-trip-v1            # results/grid/<task>.json
     python -m experiments.grid.droop_ph --stress grid39-trip-v1          # the kept policies, EXTRA
@@ -55,11 +55,12 @@ import platform
 import time
 from pathlib import Path
 
+import networkx as nx
 import torch
 from torch import Tensor, nn
 
 from experiments.common import replace_block
-from ph_policy import Droop
+from ph_policy import DistributedMLP, Droop, PortHamiltonianController
 from ph_policy.analysis import theorem2_bound
 from train.closed_loop import closed_loop_rollout
 from train.metrics import grid_metrics
@@ -210,11 +211,60 @@ def noisy(policy: nn.Module, sigma: float, seed: int = STRESS_SEED) -> nn.Module
 
 WEIGHT_NOISE = (0.1, 0.3)
 """The relative weight noise ``sigma`` of the stress scenarios (:func:`noisy`)."""
-EXTRA = ("lossy", "lossy, event x2", "line trip", *(f"weights {s:.0%}" for s in WEIGHT_NOISE))
+LINK_FAILURE = 0.2
+"""The share of communication links down in the ``links down`` scenario (:func:`failed_links`)."""
+
+
+def failed_links(graph: nx.Graph, share: float, seed: int = STRESS_SEED) -> list[tuple[int, int]]:
+    """``round(share |E|)`` links of ``graph`` drawn without replacement by a seeded generator."""
+    edges = sorted(tuple(sorted(e)) for e in graph.edges())
+    k = round(share * len(edges))
+    pick = torch.randperm(len(edges), generator=torch.Generator().manual_seed(seed))[:k]
+    return [edges[i] for i in sorted(pick.tolist())]
+
+
+def links_down(policy: nn.Module, graph: nx.Graph, failed) -> nn.Module:
+    """``policy`` with the communication links ``failed`` down (both directions).
+
+    The pH controller loses the blocks ``G_ij`` and ``G_ji`` of each link (agent ``i`` neither
+    hears ``y_j`` nor sends ``dH_i`` to ``j``): a pH controller of other weights, its structure
+    (``alpha``) recomputed from the remaining ``G``, so Theorem 2 still holds. The distributed
+    MLP runs on the graph without those links (:meth:`~ph_policy.DistributedMLP.on_graph`: the
+    neighbour is seen as absent, through the mask). The droops do not communicate.
+    """
+    if isinstance(policy, Droop):
+        return policy
+    if isinstance(policy, DroopPH):
+        out = copy.deepcopy(policy)
+        out.ph = links_down(policy.ph, graph, failed)
+        return out
+    if isinstance(policy, PortHamiltonianController):
+        out = copy.deepcopy(policy)
+        pairs = {(a, b) for a, b in failed} | {(b, a) for a, b in failed}
+        down = [(int(r), int(c)) in pairs for r, c in zip(out.row, out.col, strict=True)]
+        with torch.no_grad():
+            out.G[torch.tensor(down)] = 0.0
+        return out
+    if isinstance(policy, DistributedMLP):
+        kept = graph.copy()
+        kept.remove_edges_from(failed)
+        return policy.on_graph(kept)
+    raise TypeError(f"no communication fault for a {type(policy).__name__}")
+
+
+EXTRA = (
+    "lossy",
+    "lossy, event x2",
+    "line trip",
+    *(f"weights {s:.0%}" for s in WEIGHT_NOISE),
+    f"links {LINK_FAILURE:.0%} down",
+    "no communication",
+)
 """The scenarios run on the kept policies (:func:`stress_task`): the nominal events on the lossy
 plant (:meth:`GridStudy.lossy_plant`), twice the event there, the nominal events with the most
-loaded line tripped (:meth:`GridStudy.tripped_plant`), and the nominal events with the weights
-perturbed by :data:`WEIGHT_NOISE`."""
+loaded line tripped (:meth:`GridStudy.tripped_plant`), with the weights perturbed by
+:data:`WEIGHT_NOISE`, with :data:`LINK_FAILURE` of the communication links down and with every
+link down (:func:`links_down`)."""
 
 
 @torch.no_grad()
@@ -226,8 +276,11 @@ def extra_metrics(study: GridStudy, policy: nn.Module, lossy, tripped) -> dict:
         "lossy, event x2": study.metrics(policy, scaled(test, 2.0), plant=lossy),
         "line trip": study.metrics(policy, test, plant=tripped),
     }
-    for sigma, name in zip(WEIGHT_NOISE, EXTRA[3:], strict=True):
+    for sigma, name in zip(WEIGHT_NOISE, EXTRA[3:5], strict=True):
         runs[name] = study.metrics(noisy(policy, sigma), test)
+    graph = study.data.comm_graph
+    for share, name in zip((LINK_FAILURE, 1.0), EXTRA[5:], strict=True):
+        runs[name] = study.metrics(links_down(policy, graph, failed_links(graph, share)), test)
     return {name: _summary(m) for name, m in runs.items()}
 
 
@@ -441,7 +494,7 @@ def _extra_table(r: dict, ordered: list) -> list[str]:
     """The kept policies' table of :data:`EXTRA` (:func:`stress_task`)."""
     lines = [
         f"Kept policies, no retraining (`--stress`): the lossy plant (transfer conductances), "
-        f"{r['tripped_line']} tripped, weights perturbed:",
+        f"{r['tripped_line']} tripped, weights perturbed, communication links down:",
         "",
         "| policy | nominal: J | " + " | ".join(f"{s}: J" for s in EXTRA) + " | "
         "lossy x2: beyond 2 Hz | weights 30%: beyond 2 Hz |",
@@ -451,7 +504,7 @@ def _extra_table(r: dict, ordered: list) -> list[str]:
         cells = [_cell([s["nominal"]["cost"] for s in p["scenarios"]])]
         cells += [_cell([s[name]["cost"] for s in p["extra"]]) for name in EXTRA]
         cells.append(_cell([s["lossy, event x2"]["beyond"] for s in p["extra"]], pct=True))
-        cells.append(_cell([s[EXTRA[-1]]["beyond"] for s in p["extra"]], pct=True))
+        cells.append(_cell([s["weights 30%"]["beyond"] for s in p["extra"]], pct=True))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
 
