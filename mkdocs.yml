@@ -30,6 +30,7 @@ nav:
       - "Results: grid39-trip-v1": grid_results.md
       - "Results: other grid tasks": grid_results_tasks.md
       - "Stronger references and stress": grid_references.md
+      - "Stress on the kept policies": grid_stress.md
   - Benchmark:
       - Results: results.md
       - Running the benchmark: study.md
