@@ -6,7 +6,8 @@ Public API (everything else may change):
   ``stage_cost``, ``edge_sin2``, ``disagreement``, ``critical_coupling``), ``make_graph``,
   ``edge_list``, ``EdgeList``, ``neighbour_table``, ``validate_graph``;
 - power grids (the swing plant, ``plant="swing", grid="case39"``): :func:`load_grid`,
-  :class:`GridModel`, ``GRID_CASES`` (:mod:`kuramoto_env.power_grid`; ``docs/grids.md``);
+  :class:`GridModel`, ``GRID_CASES``, :func:`transfer_conductances` (the lossy plant)
+  (:mod:`kuramoto_env.power_grid`; ``docs/grids.md``);
 - configuration and core: :class:`KuramotoConfig`, :class:`KuramotoProblem` (with
   ``draw_conditions`` and ``plant``), ``new_generator``, :class:`Conditions` (initial conditions and
   their grid events, :mod:`kuramoto_env.events`), :class:`Plant` (a plant's constants and its
@@ -42,7 +43,7 @@ from .physics import (
     stage_cost,
 )
 from .plant import Plant
-from .power_grid import GRID_CASES, GridModel, load_grid
+from .power_grid import GRID_CASES, GridModel, load_grid, transfer_conductances
 from .problem import KuramotoProblem, new_generator
 from .registration import register_envs
 from .tasks import TASKS, Task, get_task
@@ -68,6 +69,7 @@ __all__ = [
     "env",
     "get_task",
     "load_grid",
+    "transfer_conductances",
     "make_graph",
     "neighbour_table",
     "new_generator",
