@@ -507,13 +507,14 @@ def _extra_table(r: dict, ordered: list) -> list[str]:
         "links down:",
         "",
         "| policy | nominal: J | " + " | ".join(f"{s}: J" for s in EXTRA) + " | "
-        "lossy x2: beyond 2 Hz | weights 30%: beyond 2 Hz |",
-        "|---" * (len(EXTRA) + 4) + "|",
+        "lossy x2: beyond 2 Hz | line trip: beyond 2 Hz | weights 30%: beyond 2 Hz |",
+        "|---" * (len(EXTRA) + 5) + "|",
     ]
     for label, p in ordered:
         cells = [_cell([s["nominal"]["cost"] for s in p["scenarios"]])]
         cells += [_cell([s[name]["cost"] for s in p["extra"]]) for name in EXTRA]
-        cells.append(_cell([s["lossy, event x2"]["beyond"] for s in p["extra"]], pct=True))
+        for name in ("lossy, event x2", "line trip"):
+            cells.append(_cell([s[name]["beyond"] for s in p["extra"]], pct=True))
         cells.append(_cell([s["weights 30%"]["beyond"] for s in p["extra"]], pct=True))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
