@@ -507,15 +507,15 @@ def _extra_table(r: dict, ordered: list) -> list[str]:
         "links down:",
         "",
         "| policy | nominal: J | " + " | ".join(f"{s}: J" for s in EXTRA) + " | "
-        "lossy x2: beyond 2 Hz | line trip: beyond 2 Hz | weights 30%: beyond 2 Hz |",
-        "|---" * (len(EXTRA) + 5) + "|",
+        "lossy x2: beyond 2 Hz | line trip: beyond 2 Hz | weights 30%: beyond 2 Hz | "
+        "no communication: beyond 2 Hz |",
+        "|---" * (len(EXTRA) + 6) + "|",
     ]
     for label, p in ordered:
         cells = [_cell([s["nominal"]["cost"] for s in p["scenarios"]])]
         cells += [_cell([s[name]["cost"] for s in p["extra"]]) for name in EXTRA]
-        for name in ("lossy, event x2", "line trip"):
+        for name in ("lossy, event x2", "line trip", "weights 30%", "no communication"):
             cells.append(_cell([s[name]["beyond"] for s in p["extra"]], pct=True))
-        cells.append(_cell([s["weights 30%"]["beyond"] for s in p["extra"]], pct=True))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
 
