@@ -134,3 +134,19 @@ def test_the_pages_are_rendered_from_the_committed_results(tmp_path, monkeypatch
     monkeypatch.setattr(dp, "Path", lambda p: copy if p == target else Path(p))
     dp.main()
     assert copy.read_text() == page.read_text()
+
+
+@pytest.mark.slow
+def test_restored_policies_are_the_kept_ones(tiny, tmp_path):
+    r = dp.run_task(tiny, epochs=2, iterations=1, results_dir=tmp_path, policies=("pH",))
+    (tmp_path / f"{tiny}.json").write_text(json.dumps(r))
+    path = dp.policy_path(tmp_path, tiny, "pH", 1)
+    kept = torch.load(path, weights_only=True)
+    path.unlink()
+    dp.restore_policies(tiny, tmp_path, ["pH"])
+    restored = torch.load(path, weights_only=True)
+    assert all(torch.equal(kept[k], restored[k]) for k in kept)
+    r["policies"]["pH"]["scenarios"][0]["nominal"]["cost"] += 1e-12  # a file that disagrees
+    (tmp_path / f"{tiny}.json").write_text(json.dumps(r))
+    with pytest.raises(RuntimeError, match="pH seed 0 retrained gives"):
+        dp.restore_policies(tiny, tmp_path, ["pH"])

@@ -285,6 +285,36 @@ def extra_metrics(study: GridStudy, policy: nn.Module, lossy, tripped) -> dict:
     return {name: _summary(m) for name, m in runs.items()}
 
 
+def restore_policies(name: str, results_dir: Path = RESULTS, policies=None) -> None:
+    """Train again the kept policies of a task whose numbers are there but whose files are not.
+
+    Each label of ``policies`` in ``results_dir/<task>.json`` is trained with seeds 0-2 at the
+    learning rate that file records (no search: the choice was made on validation when the file
+    was written), with the file's epochs, and kept (:func:`policy_path`). The numbers are not
+    written again: each retrained policy's nominal test cost must equal the recorded one,
+    exactly, or a ``RuntimeError`` says which differs (the training is bitwise reproducible).
+    """
+    path = results_dir / f"{name}.json"
+    if not path.exists():
+        raise FileNotFoundError(f"no results for {name} at {path}: run --task {name} first")
+    results = json.loads(path.read_text())
+    study = GridStudy.of(name)
+    k0 = Droop.from_kappa(study.grid, results["kappa"]).gains
+    for label in POLICIES if policies is None else policies:
+        entry = results["policies"][label]
+        for seed, recorded in zip(TRAIN_SEEDS, entry["scenarios"], strict=True):
+            policy = make_policy(study, label, seed, k0)
+            trained = train_policy(study, policy, seed, entry["lr"], results["epochs"])[0]
+            got = scenario_metrics(study, trained)["nominal"]["cost"]
+            if got != recorded["nominal"]["cost"]:
+                raise RuntimeError(
+                    f"{name}: {label} seed {seed} retrained gives test J {got!r}, "
+                    f"the file records {recorded['nominal']['cost']!r}"
+                )
+            save_policy(policy_path(results_dir, name, label, seed), trained)
+        print(f"{name}: {label} restored (lr {entry['lr']:g})", flush=True)
+
+
 def stress_task(name: str, results_dir: Path = RESULTS) -> dict:
     """:data:`EXTRA` for every kept policy of task ``name``: no training, the files of ``--task``.
 
@@ -539,6 +569,12 @@ def main() -> None:
         default=None,
         help="evaluate the kept policies of one task on the extra scenarios (no training)",
     )
+    parser.add_argument(
+        "--restore",
+        choices=GRID_TASKS,
+        default=None,
+        help="train again the kept policies of a task at its recorded learning rates",
+    )
     parser.add_argument("--render", default=None, help="write the tables into this page")
     parser.add_argument(
         "--render-stress", default=None, help="write the --stress tables into this page"
@@ -552,8 +588,8 @@ def main() -> None:
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
-    if args.task is None and args.stress is None and args.render is None and not args.render_stress:
-        parser.error("give --task (train and test), --stress (kept policies) or --render (tables)")
+    if not (args.task or args.stress or args.restore or args.render or args.render_stress):
+        parser.error("give --task, --restore, --stress or --render / --render-stress")
     if args.task is not None:
         path = args.results / f"{args.task}.json"
         previous = None
@@ -564,6 +600,8 @@ def main() -> None:
         )
         _write_json(path, r)
         print(render([r]))
+    if args.restore is not None:
+        restore_policies(args.restore, args.results, args.policies)
     if args.stress is not None:
         r = stress_task(args.stress, args.results)
         _write_json(args.results / f"{args.stress}.json", r)
