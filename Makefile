@@ -62,14 +62,18 @@ grid: $(STAMP)
 # Stronger references, pH beside a droop channel, and the stress scenarios (docs/grid_references.md
 # and docs/grid_stress.md; hours on one core, case118 the longest). Each task's numbers and
 # trained policies are committed under results/grid/: a task whose file and policies are there is
-# not trained again, and the two --render commands alone rewrite the tables.
+# not trained again (one whose policies are missing is retrained at its recorded learning rates,
+# --restore), and the two --render commands alone rewrite the tables.
 GRID_STRESS_TASKS := grid39-trip-v1 grid39-load-v1 grid39-fluct-v1 grid39pub-trip-v1 grid118-trip-v1
 grid-references: $(STAMP)
 	$(PY) -m experiments.grid.references --page docs/grid_references.md
 	for task in $(GRID_STRESS_TASKS); do \
 		epochs=100; [ $$task = grid118-trip-v1 ] && epochs=60; \
-		[ -f results/grid/$$task.json ] && [ -d results/grid/policies/$$task ] || \
+		if [ ! -f results/grid/$$task.json ]; then \
 			$(PY) -m experiments.grid.droop_ph --task $$task --epochs $$epochs || exit 1; \
+		elif [ ! -d results/grid/policies/$$task ]; then \
+			$(PY) -m experiments.grid.droop_ph --restore $$task || exit 1; \
+		fi; \
 		grep -q '"extra"' results/grid/$$task.json || \
 			$(PY) -m experiments.grid.droop_ph --stress $$task || exit 1; \
 	done
