@@ -150,3 +150,92 @@ def test_restored_policies_are_the_kept_ones(tiny, tmp_path):
     (tmp_path / f"{tiny}.json").write_text(json.dumps(r))
     with pytest.raises(RuntimeError, match="pH seed 0 retrained gives"):
         dp.restore_policies(tiny, tmp_path, ["pH"])
+
+
+def test_stress_refuses_a_policy_file_of_another_run(tiny, tmp_path, monkeypatch):
+    r = dp.run_task(tiny, epochs=2, iterations=1, results_dir=tmp_path, policies=("pH",))
+    r["policies"]["pH"]["scenarios"][1]["nominal"]["cost"] *= 1.5
+    (tmp_path / f"{tiny}.json").write_text(json.dumps(r))
+    monkeypatch.setattr(dp.GridStudy, "tripped_plant", lambda self: (self.data.plant, "line 1-2"))
+    with pytest.raises(RuntimeError, match="pH of seed 1 gives test J"):
+        dp.stress_task(tiny, tmp_path)
+
+
+def test_weight_noise_perturbs_the_trained_numbers_only():
+    ph = _controller(1.0)
+    k0 = torch.tensor([0.5, 1.0, 2.0, 0.1], dtype=torch.float64)
+    policy = dp.DroopPH(ph, k0)
+    same = dp.noisy(policy, 0.0)
+    for (name, a), b in zip(policy.state_dict().items(), same.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+    moved = dp.noisy(policy, 0.3)
+    before, after = policy.state_dict(), moved.state_dict()
+    for name in ("ph.A", "ph.G", "k0"):
+        assert not torch.equal(before[name], after[name]), name
+    for name in ("log_k", "ph.row", "ph.col"):
+        assert torch.equal(before[name], after[name]), name
+    assert torch.equal(dp.noisy(policy, 0.3).k0, moved.k0)  # one seeded generator
+    assert torch.equal(policy.k0, k0)  # the original is untouched
+
+
+@pytest.mark.slow
+def test_the_kept_policies_run_the_extra_scenarios(tiny, tmp_path):
+    pytest.importorskip("pandapower.networks")
+    r = dp.run_task(tiny, epochs=2, iterations=1, results_dir=tmp_path)
+    (tmp_path / f"{tiny}.json").write_text(json.dumps(r))
+    s = dp.stress_task(tiny, tmp_path)
+    assert s["tripped_line"].startswith("line ")
+    study = refs.GridStudy.of(tiny)
+    for p in s["policies"].values():
+        assert len(p["extra"]) == len(p["scenarios"])
+        assert set(p["extra"][0]) == set(dp.EXTRA)
+    # the lossy column of the uniform droop is that droop's cost on the lossy plant
+    droop = ph_policy.Droop.from_kappa(study.grid, r["kappa"])
+    lossy = study.metrics(droop, study.data.test, plant=study.lossy_plant())["cost"].mean()
+    assert s["policies"]["droop"]["extra"][0]["lossy"]["cost"] == float(lossy)
+    assert "line trip: J" in dp.render_stress([s]) and "line trip" not in dp.render([s])
+    with pytest.raises(FileNotFoundError, match="run --task"):
+        dp.stress_task(tiny, tmp_path / "nothing")
+
+
+@pytest.mark.parametrize("kind", ["ph", "mlp"])
+def test_a_link_down_cuts_that_neighbour_only(kind):
+    """After :func:`links_down` of link {0, 1} on a 4-cycle, ``u_0`` no longer reads ``y_1`` and
+    still reads ``y_3``; the faulted pH controller is still passive per period."""
+    graph = nx.cycle_graph(4)
+    if kind == "ph":
+        policy = _controller(1.0)
+    else:
+        policy = ph_policy.DistributedMLP(graph, dtype=torch.float64, seed=0)
+    faulted = dp.links_down(policy, graph, [(0, 1)])
+    gen = torch.Generator().manual_seed(3)
+    xi = (
+        torch.randn(4, policy.state_dim, generator=gen, dtype=torch.float64)
+        if kind == "ph"
+        else None
+    )
+    y = torch.randn(4, 1, generator=gen, dtype=torch.float64, requires_grad=True)
+
+    def out(p):
+        if kind == "ph":
+            return p.step(xi, y, 0.1, method="discrete_gradient")[1]
+        return p.policy(y)
+
+    for p, reads_1 in ((policy, True), (faulted, False)):
+        (grad,) = torch.autograd.grad(out(p)[0, 0], y)
+        assert (float(grad[1].abs()) > 0) == reads_1
+        assert float(grad[3].abs()) > 0
+    if kind == "ph":
+        with torch.no_grad():
+            yy = 3 * torch.randn(8, 4, 1, generator=gen, dtype=torch.float64)
+            x0 = faulted.initial_state((8,), dtype=torch.float64) + 0.5
+            nxt, u = faulted.step(x0, yy, 0.5, method="discrete_gradient")
+            stored = faulted.hamiltonian(nxt) - faulted.hamiltonian(x0)
+            assert torch.all(0.5 * (yy * u).sum((-1, -2)) >= stored - 1e-9)
+
+
+def test_failed_links_are_a_seeded_share():
+    graph = nx.complete_graph(10)
+    a = dp.failed_links(graph, 0.2)
+    assert len(a) == 9 and a == dp.failed_links(graph, 0.2) and set(a) <= set(graph.edges())
+    assert len(dp.failed_links(graph, 1.0)) == 45

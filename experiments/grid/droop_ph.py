@@ -318,9 +318,10 @@ def restore_policies(name: str, results_dir: Path = RESULTS, policies=None) -> N
 def stress_task(name: str, results_dir: Path = RESULTS) -> dict:
     """:data:`EXTRA` for every kept policy of task ``name``: no training, the files of ``--task``.
 
-    Reads ``results_dir/<task>.json`` and the policies of :func:`policy_path`, adds each
-    policy's ``"extra"`` (one entry per seed; the uniform droop: one) and the tripped line, and
-    returns the updated results.
+    Reads ``results_dir/<task>.json`` and the policies of :func:`policy_path` (each must give
+    the nominal test cost the file records, exactly, or a ``RuntimeError`` says which does not),
+    adds each policy's ``"extra"`` (one entry per seed; the uniform droop: one) and the tripped
+    line, and returns the updated results.
     """
     path = results_dir / f"{name}.json"
     if not path.exists():
@@ -340,6 +341,13 @@ def stress_task(name: str, results_dir: Path = RESULTS) -> dict:
                 load_policy(study, label, s, k0, policy_path(results_dir, name, label, s))
                 for s in seeds
             ]
+        for seed, p, recorded in zip(TRAIN_SEEDS, kept, entry["scenarios"], strict=False):
+            got = _summary(study.metrics(p, study.data.test))["cost"]
+            if got != recorded["nominal"]["cost"]:
+                raise RuntimeError(
+                    f"{name}: the kept {label} of seed {seed} gives test J {got!r}, the file "
+                    f"records {recorded['nominal']['cost']!r}: its policy file is of another run"
+                )
         entry["extra"] = [extra_metrics(study, p, lossy, tripped) for p in kept]
     return results
 
