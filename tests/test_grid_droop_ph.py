@@ -179,7 +179,7 @@ def test_weight_noise_perturbs_the_trained_numbers_only():
 
 
 @pytest.mark.slow
-def test_the_kept_policies_run_the_extra_scenarios(tiny, tmp_path):
+def test_the_kept_policies_run_the_extra_scenarios(tiny, tmp_path, monkeypatch):
     pytest.importorskip("pandapower.networks")
     r = dp.run_task(tiny, epochs=2, iterations=1, results_dir=tmp_path)
     (tmp_path / f"{tiny}.json").write_text(json.dumps(r))
@@ -196,6 +196,22 @@ def test_the_kept_policies_run_the_extra_scenarios(tiny, tmp_path):
     assert "line trip: J" in dp.render_stress([s]) and "line trip" not in dp.render([s])
     with pytest.raises(FileNotFoundError, match="run --task"):
         dp.stress_task(tiny, tmp_path / "nothing")
+    # a second call computes only the scenarios the file lacks, and gives the same numbers
+    full = json.loads(json.dumps(s))
+    for p in s["policies"].values():
+        for e in p["extra"]:
+            del e["line trip"]
+    (tmp_path / f"{tiny}.json").write_text(json.dumps(s))
+    asked = []
+    real = dp.extra_metrics
+
+    def spy(*args):
+        asked.append(tuple(args[4]))
+        return real(*args)
+
+    monkeypatch.setattr(dp, "extra_metrics", spy)
+    assert dp.stress_task(tiny, tmp_path) == full
+    assert set(asked) == {("line trip",)}
 
 
 @pytest.mark.parametrize("kind", ["ph", "mlp"])

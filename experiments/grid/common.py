@@ -240,10 +240,15 @@ class GridStudy:
         n_steps: int | None = None,
         controller_step: str | None = None,
         plant: Plant | None = None,
+        dt: float | None = None,
     ) -> dict[str, Tensor]:
-        """:func:`train.metrics.grid_metrics` of every condition (on ``plant``, default the task's)."""
-        ro = self.rollout(policy, cond, n_steps, controller_step, record=True, plant=plant)
-        return grid_metrics(ro, self.inertia, self.dt)
+        """:func:`train.metrics.grid_metrics` of every condition.
+
+        On ``plant`` (default the task's), at the sampling period ``dt`` (default the task's).
+        """
+        dt = self.dt if dt is None else dt
+        ro = self.rollout(policy, cond, n_steps, controller_step, record=True, dt=dt, plant=plant)
+        return grid_metrics(ro, self.inertia, dt)
 
     def mean_metrics(self, policy: nn.Module, cond: Conditions, controller_step: str | None = None):
         """The means over the conditions of :meth:`metrics`."""

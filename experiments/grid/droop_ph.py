@@ -260,29 +260,48 @@ EXTRA = (
     *(f"weights {s:.0%}" for s in WEIGHT_NOISE),
     f"links {LINK_FAILURE:.0%} down",
     "no communication",
+    "no communication, 5 ms",
 )
 """The scenarios run on the kept policies (:func:`stress_task`): the nominal events on the lossy
 plant (:meth:`GridStudy.lossy_plant`), twice the event there, the nominal events with the most
 loaded line tripped (:meth:`GridStudy.tripped_plant`), with the weights perturbed by
-:data:`WEIGHT_NOISE`, with :data:`LINK_FAILURE` of the communication links down and with every
-link down (:func:`links_down`)."""
+:data:`WEIGHT_NOISE`, with :data:`LINK_FAILURE` of the communication links down, with every
+link down (:func:`links_down`), and with every link down at a sampling period :data:`FINER`
+times shorter (the same horizon, the same events; the controller's step at the shorter period):
+whether a failure comes from the sampling or from the continuous-time loop."""
+FINER = 10
+"""The sampling period of the last scenario is the task's divided by this (50 ms -> 5 ms)."""
 
 
 @torch.no_grad()
-def extra_metrics(study: GridStudy, policy: nn.Module, lossy, tripped) -> dict:
-    """:data:`EXTRA`'s numbers on the test split for one policy (``lossy``, ``tripped``: plants)."""
+def extra_metrics(study: GridStudy, policy: nn.Module, lossy, tripped, names=EXTRA) -> dict:
+    """The numbers of the scenarios ``names`` of :data:`EXTRA` on the test split for one policy.
+
+    ``lossy``, ``tripped``: the plants of those scenarios.
+    """
     test = study.data.test
-    runs = {
-        "lossy": study.metrics(policy, test, plant=lossy),
-        "lossy, event x2": study.metrics(policy, scaled(test, 2.0), plant=lossy),
-        "line trip": study.metrics(policy, test, plant=tripped),
-    }
-    for sigma, name in zip(WEIGHT_NOISE, EXTRA[3:5], strict=True):
-        runs[name] = study.metrics(noisy(policy, sigma), test)
     graph = study.data.comm_graph
-    for share, name in zip((LINK_FAILURE, 1.0), EXTRA[5:], strict=True):
-        runs[name] = study.metrics(links_down(policy, graph, failed_links(graph, share)), test)
-    return {name: _summary(m) for name, m in runs.items()}
+    noise = dict(zip(EXTRA[3:5], WEIGHT_NOISE, strict=True))
+    links = dict(zip(EXTRA[5:7], (LINK_FAILURE, 1.0), strict=True))
+    out = {}
+    for name in names:
+        if name == "lossy":
+            m = study.metrics(policy, test, plant=lossy)
+        elif name == "lossy, event x2":
+            m = study.metrics(policy, scaled(test, 2.0), plant=lossy)
+        elif name == "line trip":
+            m = study.metrics(policy, test, plant=tripped)
+        elif name in noise:
+            m = study.metrics(noisy(policy, noise[name]), test)
+        elif name in links:
+            m = study.metrics(links_down(policy, graph, failed_links(graph, links[name])), test)
+        elif name == "no communication, 5 ms":
+            alone = links_down(policy, graph, failed_links(graph, 1.0))
+            m = study.metrics(alone, test, study.n_steps * FINER, dt=study.dt / FINER)
+        else:
+            raise ValueError(f"unknown stress scenario {name!r}; choose from {EXTRA}")
+        out[name] = _summary(m)
+    return out
 
 
 def restore_policies(name: str, results_dir: Path = RESULTS, policies=None) -> None:
@@ -320,8 +339,8 @@ def stress_task(name: str, results_dir: Path = RESULTS) -> dict:
 
     Reads ``results_dir/<task>.json`` and the policies of :func:`policy_path` (each must give
     the nominal test cost the file records, exactly, or a ``RuntimeError`` says which does not),
-    adds each policy's ``"extra"`` (one entry per seed; the uniform droop: one) and the tripped
-    line, and returns the updated results.
+    adds each policy's ``"extra"`` (one entry per seed; the uniform droop: one; only the
+    scenarios the file does not have yet) and the tripped line, and returns the updated results.
     """
     path = results_dir / f"{name}.json"
     if not path.exists():
@@ -348,7 +367,11 @@ def stress_task(name: str, results_dir: Path = RESULTS) -> dict:
                     f"{name}: the kept {label} of seed {seed} gives test J {got!r}, the file "
                     f"records {recorded['nominal']['cost']!r}: its policy file is of another run"
                 )
-        entry["extra"] = [extra_metrics(study, p, lossy, tripped) for p in kept]
+        done = entry.get("extra", [{} for _ in kept])
+        for have, p in zip(done, kept, strict=True):
+            missing = [n for n in EXTRA if n not in have]
+            have.update(extra_metrics(study, p, lossy, tripped, missing))
+        entry["extra"] = done
     return results
 
 
@@ -546,14 +569,21 @@ def _extra_table(r: dict, ordered: list) -> list[str]:
         "",
         "| policy | nominal: J | " + " | ".join(f"{s}: J" for s in EXTRA) + " | "
         "lossy x2: beyond 2 Hz | line trip: beyond 2 Hz | weights 30%: beyond 2 Hz | "
-        "no communication: beyond 2 Hz |",
-        "|---" * (len(EXTRA) + 6) + "|",
+        + " | ".join(f"{n}: beyond 2 Hz" for n in EXTRA[6:])
+        + " |",
+        "|---" * (2 * len(EXTRA) - 1) + "|",
     ]
+
+    def column(p, name, key, pct=False):
+        if not all(name in s for s in p["extra"]):
+            return "not run"
+        return _cell([s[name][key] for s in p["extra"]], pct=pct)
+
     for label, p in ordered:
         cells = [_cell([s["nominal"]["cost"] for s in p["scenarios"]])]
-        cells += [_cell([s[name]["cost"] for s in p["extra"]]) for name in EXTRA]
-        for name in ("lossy, event x2", "line trip", "weights 30%", "no communication"):
-            cells.append(_cell([s[name]["beyond"] for s in p["extra"]], pct=True))
+        cells += [column(p, name, "cost") for name in EXTRA]
+        for name in ("lossy, event x2", "line trip", "weights 30%", *EXTRA[6:]):
+            cells.append(column(p, name, "beyond", pct=True))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
 
