@@ -563,9 +563,7 @@ def render_stress(results: list[dict]) -> str:
 def _extra_table(r: dict, ordered: list) -> list[str]:
     """The kept policies' table of :data:`EXTRA` (:func:`stress_task`)."""
     lines = [
-        f"The kept policies (seeds 0-2, mean [min, max]), no retraining: the lossy plant "
-        f"(transfer conductances), {r['tripped_line']} tripped, weights perturbed, communication "
-        "links down:",
+        f"The kept policies (mean [min, max] over seeds 0-2); {r['tripped_line']} tripped:",
         "",
         "| policy | nominal: J | " + " | ".join(f"{s}: J" for s in EXTRA) + " | "
         "lossy x2: beyond 2 Hz | line trip: beyond 2 Hz | weights 30%: beyond 2 Hz | "
