@@ -304,6 +304,16 @@ def extra_metrics(study: GridStudy, policy: nn.Module, lossy, tripped, names=EXT
     return out
 
 
+def _recorded(name: str, results_dir: Path) -> tuple[dict, GridStudy, Tensor]:
+    """The results file of task ``name``, its study, and the uniform droop's gains it chose."""
+    path = results_dir / f"{name}.json"
+    if not path.exists():
+        raise FileNotFoundError(f"no results for {name} at {path}: run --task {name} first")
+    results = json.loads(path.read_text())
+    study = GridStudy.of(name)
+    return results, study, Droop.from_kappa(study.grid, results["kappa"]).gains
+
+
 def restore_policies(name: str, results_dir: Path = RESULTS, policies=None) -> None:
     """Train again the kept policies of a task whose numbers are there but whose files are not.
 
@@ -313,12 +323,7 @@ def restore_policies(name: str, results_dir: Path = RESULTS, policies=None) -> N
     written again: each retrained policy's nominal test cost must equal the recorded one,
     exactly, or a ``RuntimeError`` says which differs (the training is bitwise reproducible).
     """
-    path = results_dir / f"{name}.json"
-    if not path.exists():
-        raise FileNotFoundError(f"no results for {name} at {path}: run --task {name} first")
-    results = json.loads(path.read_text())
-    study = GridStudy.of(name)
-    k0 = Droop.from_kappa(study.grid, results["kappa"]).gains
+    results, study, k0 = _recorded(name, results_dir)
     for label in POLICIES if policies is None else policies:
         entry = results["policies"][label]
         for seed, recorded in zip(TRAIN_SEEDS, entry["scenarios"], strict=True):
@@ -342,12 +347,7 @@ def stress_task(name: str, results_dir: Path = RESULTS) -> dict:
     adds each policy's ``"extra"`` (one entry per seed; the uniform droop: one; only the
     scenarios the file does not have yet) and the tripped line, and returns the updated results.
     """
-    path = results_dir / f"{name}.json"
-    if not path.exists():
-        raise FileNotFoundError(f"no results for {name} at {path}: run --task {name} first")
-    results = json.loads(path.read_text())
-    study = GridStudy.of(name)
-    k0 = Droop.from_kappa(study.grid, results["kappa"]).gains
+    results, study, k0 = _recorded(name, results_dir)
     lossy = study.lossy_plant()
     tripped, line = study.tripped_plant()
     results["tripped_line"] = line
