@@ -211,12 +211,6 @@ class TransferConductances:
         """:meth:`power` from the edge differences ``theta_j - theta_i`` ``(*B, E)``."""
         return neighbour_sum(self.weight * (torch.cos(d_theta) - self.cos_star), edges)
 
-    def to(self, device=None, dtype=None) -> TransferConductances:
-        """A copy on ``device`` in ``dtype``."""
-        return TransferConductances(
-            self.weight.to(device=device, dtype=dtype), self.cos_star.to(device=device, dtype=dtype)
-        )
-
 
 def electrical_power(theta: Tensor, edges: EdgeList, coupling: float | Tensor = 1.0) -> Tensor:
     """Electrical power out of each node, ``P_e,i = sum_j K_ij sin(theta_i - theta_j)``, ``(*B, N)``.
@@ -395,8 +389,7 @@ def plant_step(
         ``(theta_next, x_next)``.
     """
     stepper = _stepper(method)
-    if losses is not None and plant != "swing":
-        raise ValueError(f"transfer conductances apply to the swing plant only, not {plant!r}")
+    _check_losses(plant, losses)
     if plant == "swing":
         inertia, damping = _check_swing(inertia, damping)
 
@@ -429,6 +422,11 @@ def _check_swing(inertia: Tensor | None, damping: Tensor | None) -> tuple[Tensor
     if inertia is None or damping is None:
         raise ValueError("the swing plant needs inertia and damping")
     return inertia, damping
+
+
+def _check_losses(plant: str, losses: TransferConductances | None) -> None:
+    if losses is not None and plant != "swing":
+        raise ValueError(f"transfer conductances apply to the swing plant only, not {plant!r}")
 
 
 def _requires_grad(value) -> bool:
@@ -468,8 +466,7 @@ def plant_step_and_cost(
     stepper = _stepper(method)
     if cost_on not in COST_SIGNALS:
         raise ValueError(f"cost_on must be one of {COST_SIGNALS}, got {cost_on!r}")
-    if losses is not None and plant != "swing":
-        raise ValueError(f"transfer conductances apply to the swing plant only, not {plant!r}")
+    _check_losses(plant, losses)
     if plant == "swing":
         inertia, damping = _check_swing(inertia, damping)
         x_dot, d_theta, ws = _swing_parts(

@@ -211,10 +211,13 @@ class GridStudy:
         dt: float | None = None,
         disturbed: bool = True,
         plant: Plant | None = None,
+        w: Tensor | None = None,
     ) -> Rollout:
         """The closed loop from ``cond`` with its event (``disturbed``) at the sampling period ``dt``.
 
-        ``plant``: another plant than the task's (:meth:`lossy_plant`, :meth:`tripped_plant`).
+        ``plant``: another plant than the task's (:meth:`lossy_plant`, :meth:`tripped_plant`);
+        ``w``: another disturbance than the conditions' events (held ``(S, N)`` or per period
+        ``(n_steps, S, N)``).
         """
         dt = self.dt if dt is None else dt
         n = self.n_steps if n_steps is None else n_steps
@@ -226,7 +229,7 @@ class GridStudy:
             dt,
             n,
             controller_step=controller_step,
-            w=cond.disturbance(n, dt) if disturbed else None,
+            w=w if w is not None else cond.disturbance(n, dt) if disturbed else None,
             cost_on="deviation",
             beta=self.task.env.beta,
             record=record,
@@ -241,13 +244,17 @@ class GridStudy:
         controller_step: str | None = None,
         plant: Plant | None = None,
         dt: float | None = None,
+        w: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """:func:`train.metrics.grid_metrics` of every condition.
 
-        On ``plant`` (default the task's), at the sampling period ``dt`` (default the task's).
+        On ``plant`` (default the task's), at the sampling period ``dt`` (default the task's),
+        under ``w`` (default the conditions' events; :meth:`rollout`).
         """
         dt = self.dt if dt is None else dt
-        ro = self.rollout(policy, cond, n_steps, controller_step, record=True, dt=dt, plant=plant)
+        ro = self.rollout(
+            policy, cond, n_steps, controller_step, record=True, dt=dt, plant=plant, w=w
+        )
         return grid_metrics(ro, self.inertia, dt)
 
     def mean_metrics(self, policy: nn.Module, cond: Conditions, controller_step: str | None = None):

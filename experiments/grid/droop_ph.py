@@ -63,8 +63,6 @@ from torch import Tensor, nn
 from experiments.common import replace_block
 from ph_policy import DistributedMLP, Droop, PortHamiltonianController
 from ph_policy.analysis import theorem2_bound
-from train.closed_loop import closed_loop_rollout
-from train.metrics import grid_metrics
 
 from .common import GRID_TASKS, LRS, TRAIN_SEEDS, GridStudy
 from .references import EPOCHS, WIDE_KAPPAS, LearnedDroop, train_policy
@@ -173,20 +171,18 @@ def scenario_metrics(study: GridStudy, policy) -> dict:
     """Every scenario's numbers on the test split (module docstring)."""
     test = study.data.test
     runs = {name: study.metrics(policy, scaled(test, f)) for name, f in SCENARIOS.items()}
-    ro = closed_loop_rollout(
-        policy,
-        study.data.plant,
-        test.theta0,
-        test.x0,
-        study.dt,
-        study.n_steps,
-        w=delayed_event(study, test),
-        cost_on="deviation",
-        beta=study.task.env.beta,
-        record=True,
-    )
-    runs[RANDOM_TIME] = grid_metrics(ro, study.inertia, study.dt)
+    runs[RANDOM_TIME] = study.metrics(policy, test, w=delayed_event(study, test))
     return {name: _summary(m) for name, m in runs.items()}
+
+
+def _check_recorded(study: GridStudy, policy, recorded: dict, what: str) -> None:
+    """Raise ``RuntimeError`` unless ``policy``'s nominal test ``J`` is exactly ``recorded``'s."""
+    got = _summary(study.metrics(policy, study.data.test))["cost"]
+    if got != recorded["nominal"]["cost"]:
+        raise RuntimeError(
+            f"{study.task.name}: {what} gives test J {got!r}, the file records "
+            f"{recorded['nominal']['cost']!r}"
+        )
 
 
 def noisy(policy: nn.Module, sigma: float, seed: int = STRESS_SEED) -> nn.Module:
@@ -329,12 +325,7 @@ def restore_policies(name: str, results_dir: Path = RESULTS, policies=None) -> N
         for seed, recorded in zip(TRAIN_SEEDS, entry["scenarios"], strict=True):
             policy = make_policy(study, label, seed, k0)
             trained = train_policy(study, policy, seed, entry["lr"], results["epochs"])[0]
-            got = scenario_metrics(study, trained)["nominal"]["cost"]
-            if got != recorded["nominal"]["cost"]:
-                raise RuntimeError(
-                    f"{name}: {label} seed {seed} retrained gives test J {got!r}, "
-                    f"the file records {recorded['nominal']['cost']!r}"
-                )
+            _check_recorded(study, trained, recorded, f"{label} seed {seed} retrained")
             save_policy(policy_path(results_dir, name, label, seed), trained)
         print(f"{name}: {label} restored (lr {entry['lr']:g})", flush=True)
 
@@ -361,12 +352,7 @@ def stress_task(name: str, results_dir: Path = RESULTS) -> dict:
                 for s in seeds
             ]
         for seed, p, recorded in zip(TRAIN_SEEDS, kept, entry["scenarios"], strict=False):
-            got = _summary(study.metrics(p, study.data.test))["cost"]
-            if got != recorded["nominal"]["cost"]:
-                raise RuntimeError(
-                    f"{name}: the kept {label} of seed {seed} gives test J {got!r}, the file "
-                    f"records {recorded['nominal']['cost']!r}: its policy file is of another run"
-                )
+            _check_recorded(study, p, recorded, f"the kept {label} of seed {seed}")
         done = entry.get("extra", [{} for _ in kept])
         for have, p in zip(done, kept, strict=True):
             missing = [n for n in EXTRA if n not in have]
